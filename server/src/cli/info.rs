@@ -1,0 +1,10 @@
+//! `mmvi info`.
+
+use clap::Args;
+
+#[derive(Debug, Args)]
+pub struct InfoArgs {}
+
+pub fn run(_args: InfoArgs) -> anyhow::Result<()> {
+    anyhow::bail!("`mmvi info` is not implemented yet")
+}

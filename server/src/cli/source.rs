@@ -1,0 +1,62 @@
+//! Where a command's data set comes from: `--demo`, `--manifest M`, `--volume F.mmvi` or files.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use clap::Args;
+
+use crate::volume::{self, MultiVolume, ReadOptions, ResampledVolume, phantom, resample};
+
+#[derive(Debug, Clone, Args)]
+pub struct SourceArgs {
+    /// Use the built-in procedural phantom.
+    #[arg(long, conflicts_with_all = ["manifest", "files"])]
+    pub demo: bool,
+    /// Edge length of the demo phantom in voxels.
+    #[arg(long, default_value_t = phantom::DEFAULT_DEMO_SIZE as u64, value_parser = clap::value_parser!(u64).range(2..=1024))]
+    pub demo_size: u64,
+    /// A TOML manifest naming the modalities' files.
+    #[arg(long, conflicts_with = "files")]
+    pub manifest: Option<PathBuf>,
+    /// Voxel budget of the reference grid.
+    #[arg(long, default_value_t = resample::DEFAULT_MAX_VOXELS)]
+    pub max_voxels: u64,
+    /// Spacing in mm for files that carry none (TIFF, raw), as X,Y,Z.
+    #[arg(long, value_delimiter = ',', num_args = 3)]
+    pub spacing: Option<Vec<f64>>,
+    /// Volume files, one modality each.
+    #[arg(value_name = "FILE")]
+    pub files: Vec<PathBuf>,
+}
+
+impl SourceArgs {
+    /// Loads the modalities as read from their files (not yet resampled).
+    pub fn load(&self) -> anyhow::Result<MultiVolume> {
+        if self.demo {
+            return Ok(phantom::phantom(self.demo_size as usize));
+        }
+        if let Some(m) = &self.manifest {
+            return Ok(volume::manifest::load_manifest(m, self.max_voxels)?);
+        }
+        if self.files.is_empty() {
+            bail!("no data: give --demo, --manifest M or one or more volume files");
+        }
+        let spacing = match &self.spacing {
+            Some(s) => Some([s[0], s[1], s[2]]),
+            None => None,
+        };
+        let mut modalities = Vec::new();
+        for f in &self.files {
+            let opts = ReadOptions { spacing, max_voxels: Some(self.max_voxels), ..Default::default() };
+            modalities.push(volume::read_file(f, &opts)?);
+        }
+        let name = modalities.first().map(|m| m.name.clone()).unwrap_or_default();
+        Ok(MultiVolume { name, modalities })
+    }
+
+    /// Loads and resamples onto the reference grid.
+    pub fn load_resampled(&self) -> anyhow::Result<ResampledVolume> {
+        let v = self.load()?;
+        resample::to_reference(&v, self.max_voxels).context("resampling onto the reference grid")
+    }
+}

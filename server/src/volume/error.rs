@@ -1,0 +1,60 @@
+//! Errors of reading, validating and resampling volumes. Each names the file and the field.
+
+use std::path::PathBuf;
+
+#[derive(Debug, thiserror::Error)]
+pub enum VolumeError {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}: file not found", path.display())]
+    NotFound { path: PathBuf },
+    #[error("{}: field `{field}`: {message}", path.display())]
+    Field { path: PathBuf, field: String, message: String },
+    #[error("{}: {message}", path.display())]
+    Format { path: PathBuf, message: String },
+    #[error("{}: truncated: header declares {expected} bytes of voxel data, file holds {found}", path.display())]
+    Truncated { path: PathBuf, expected: u64, found: u64 },
+    #[error("{}: dims {dims:?} overflow the address space", path.display())]
+    DimsOverflow { path: PathBuf, dims: Vec<u64> },
+    #[error("{}: {voxels} voxels exceed the budget of {limit} voxels", path.display())]
+    TooLarge { path: PathBuf, voxels: u64, limit: u64 },
+    #[error("{}: unknown voxel type `{name}`", path.display())]
+    UnknownType { path: PathBuf, name: String },
+    #[error("{}: unknown encoding `{name}`", path.display())]
+    UnknownEncoding { path: PathBuf, name: String },
+    #[error("{}: the voxel-to-world transform is singular or not finite ({field})", path.display())]
+    SingularAffine { path: PathBuf, field: String },
+    #[error("{}: gzip data is corrupt: {message}", path.display())]
+    Gzip { path: PathBuf, message: String },
+    #[error("{}: unsupported file type (expected .nii, .nii.gz, .nrrd, .nhdr, .tif, .tiff, .raw + .json, .json, .mmvi)", path.display())]
+    UnsupportedFile { path: PathBuf },
+    #[error("{}: manifest: {message}", path.display())]
+    Manifest { path: PathBuf, message: String },
+    #[error("{message}")]
+    Invalid { message: String },
+}
+
+impl VolumeError {
+    pub fn field(path: impl Into<PathBuf>, field: impl Into<String>, message: impl Into<String>) -> Self {
+        VolumeError::Field { path: path.into(), field: field.into(), message: message.into() }
+    }
+
+    pub fn format(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
+        VolumeError::Format { path: path.into(), message: message.into() }
+    }
+
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        let path = path.into();
+        if source.kind() == std::io::ErrorKind::NotFound {
+            VolumeError::NotFound { path }
+        } else {
+            VolumeError::Io { path, source }
+        }
+    }
+}
+
+pub type Result<T, E = VolumeError> = std::result::Result<T, E>;

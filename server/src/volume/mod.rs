@@ -1,0 +1,19 @@
+//! Volumes: the model, one reader/writer per file format, the manifest, the reference grid,
+//! resampling and normalization, and the procedural demo phantom.
+
+pub mod error;
+pub mod manifest;
+pub mod model;
+pub mod nifti;
+pub mod nrrd;
+pub mod phantom;
+pub mod raw;
+pub mod read;
+pub mod reference;
+pub mod resample;
+pub mod tiff;
+
+pub use error::{Result, VolumeError};
+pub use model::{Modality, MultiVolume, VoxelType, Voxels};
+pub use read::{ReadOptions, read_file};
+pub use reference::{Channel, ReferenceGrid, ResampledVolume};
