@@ -201,8 +201,14 @@ pub struct Modality {
     /// Voxel counts along x, y, z (x fastest in `voxels`).
     pub dims: [usize; 3],
     pub voxels: Voxels,
-    /// Maps voxel indices (centre of voxel (i,j,k) at (i,j,k)) to world coordinates (mm).
+    /// Maps voxel indices (centre of voxel (i,j,k) at (i,j,k)) to mmvi's world: RAS+
+    /// millimetres (x to the right, y anterior, z superior; the NIfTI convention). Files in
+    /// another space (NRRD `left-posterior-superior`, ...) are converted on reading.
     pub world_from_voxel: DMat4,
+    /// The space the file declares (`RAS`, `LPS`, `scanner-xyz`, ...) and the affine exactly as
+    /// the file states it in that space; `mmvi info` reports these next to the world affine.
+    pub file_space: String,
+    pub file_space_from_voxel: DMat4,
     /// Real value = `scale_slope * stored + scale_inter` (NIfTI `scl_slope`/`scl_inter`).
     pub scale_slope: f64,
     pub scale_inter: f64,
@@ -232,6 +238,8 @@ impl Modality {
             dims,
             voxels,
             world_from_voxel,
+            file_space: "RAS".into(),
+            file_space_from_voxel: world_from_voxel,
             scale_slope: 1.0,
             scale_inter: 0.0,
             value_range: [0.0, 0.0],
