@@ -1,0 +1,288 @@
+// The viewer's state and the scene JSON it sends (docs/scene.md), the URL-hash encoding
+// that makes a view shareable, and JSON export/import.
+//
+// State = {camera, lights, tfs: {MODALITY: {points, visible}}, ambient, background,
+//          shading, quality, algorithm}. Colours in the state are linear, as in the scene.
+//
+// DOM-free apart from `downloadJson` / `readJsonFile`, which only touch the DOM when called.
+
+import { defaultCamera, isPanned, LIMITS, wrapDeg } from './orbit.js';
+import { hiddenPoints, normalizePoints, presetPoints, roundPoints, withEndPoints } from './tf.js';
+
+export const ALGORITHMS = ['deferred', 'standard', 'reference'];
+export const LAYER_CHOICES = [7, 15, 31, 63];
+export const OVERSAMPLING_CHOICES = [1, 2, 4];
+export const ENTRY_POINT_MODES = ['exact', 'paper'];
+/** Colour maps given to a volume's modalities in order, when the server suggests none. */
+export const DEFAULT_PRESETS = ['bone', 'hot', 'viridis', 'magma', 'cividis', 'inferno'];
+
+const finite = (x, fallback) => (Number.isFinite(+x) && x !== null && x !== '' ? +x : fallback);
+const clamp = (x, lo, hi) => Math.min(hi, Math.max(lo, x));
+const color3 = (c, fallback) =>
+  Array.isArray(c) && c.length >= 3 && c.slice(0, 3).every((x) => Number.isFinite(+x))
+    ? c.slice(0, 3).map((x) => clamp(+x, 0, 1))
+    : fallback.slice();
+
+export function defaultLight(i = 0) {
+  // A key light from the upper left of the default view, then lights around it.
+  const az = [-40, 120, 200, 60][i % 4];
+  const el = [50, 10, 30, -20][i % 4];
+  const color = [[1, 1, 1], [1, 0.8, 0.6], [0.6, 0.75, 1], [0.8, 1, 0.7]][i % 4];
+  return { type: 'directional', azimuth_deg: az, elevation_deg: el, distance: 3, color, intensity: 1 };
+}
+
+export function defaultQuality() {
+  return { step_voxels: 0.5, layers: 31, entry_points: 'exact', light_oversampling: 1 };
+}
+
+export function defaultState() {
+  return {
+    camera: defaultCamera(),
+    lights: [defaultLight(0)],
+    tfs: {},
+    ambient: 0.15,
+    background: [0, 0, 0],
+    shading: { phase_g: 0.3, gradient_shading: 0.6 },
+    quality: defaultQuality(),
+    algorithm: 'deferred',
+  };
+}
+
+/** Transfer functions for a volume's modalities: kept where `prev` has one, else a preset. */
+export function tfsForModalities(modalities, prev = {}, suggested = {}) {
+  const out = {};
+  modalities.forEach((m, i) => {
+    const name = typeof m === 'string' ? m : m.name;
+    if (prev[name]) out[name] = { points: withEndPoints(prev[name].points), visible: prev[name].visible !== false };
+    else if (suggested[name]?.points) out[name] = { points: withEndPoints(suggested[name].points), visible: true };
+    else out[name] = { points: presetPoints(DEFAULT_PRESETS[i % DEFAULT_PRESETS.length]), visible: true };
+  });
+  return out;
+}
+
+function cleanLight(l, i) {
+  const d = defaultLight(i);
+  const type = l?.type === 'point' ? 'point' : 'directional';
+  return {
+    type,
+    azimuth_deg: wrapDeg(finite(l?.azimuth_deg, d.azimuth_deg)),
+    elevation_deg: clamp(finite(l?.elevation_deg, d.elevation_deg), -90, 90),
+    distance: clamp(finite(l?.distance, d.distance), 0.1, 100),
+    color: color3(l?.color, d.color),
+    intensity: clamp(finite(l?.intensity, d.intensity), 0, 100),
+  };
+}
+
+const r4 = (x) => Math.round(x * 1e4) / 1e4;
+const r4v = (v) => v.map(r4);
+
+/**
+ * The scene JSON for the server. Hidden modalities are sent with zero opacity (explicit,
+ * so a partial-scene merge on the server cannot keep an old visible curve). `opts.pan`
+ * says whether the server takes `camera.target`; without it the pan offset is left out.
+ */
+export function buildScene(state, opts = {}) {
+  const c = state.camera;
+  const camera = {
+    azimuth_deg: r4(c.azimuth_deg),
+    elevation_deg: r4(c.elevation_deg),
+    distance: r4(c.distance),
+    fov_y_deg: r4(c.fov_y_deg),
+  };
+  if (opts.pan !== false && isPanned(c)) camera.target = r4v(c.target);
+  const lights = state.lights.map((l) => {
+    const o = {
+      type: l.type,
+      azimuth_deg: r4(l.azimuth_deg),
+      elevation_deg: r4(l.elevation_deg),
+      color: r4v(l.color),
+      intensity: r4(l.intensity),
+    };
+    if (l.type === 'point') o.distance = r4(l.distance);
+    return o;
+  });
+  const transfer_functions = {};
+  for (const [name, tf] of Object.entries(state.tfs)) {
+    transfer_functions[name] = { points: tf.visible === false ? hiddenPoints() : roundPoints(tf.points) };
+  }
+  const q = state.quality;
+  const quality = { step_voxels: r4(q.step_voxels) };
+  if (opts.fullQuality !== false) {
+    quality.layers = q.layers;
+    quality.entry_points = q.entry_points;
+    quality.light_oversampling = q.light_oversampling;
+  }
+  return {
+    camera,
+    lights,
+    transfer_functions,
+    ambient: r4(state.ambient),
+    background: r4v(state.background),
+    shading: { phase_g: r4(state.shading.phase_g), gradient_shading: r4(state.shading.gradient_shading) },
+    quality,
+  };
+}
+
+/**
+ * Applies a scene JSON (from a file, the URL or the server's defaults) to a state: every
+ * field is checked and clamped, missing fields keep the state's values. Returns a new state.
+ * Throws an Error with a readable message when `scene` is not a scene at all.
+ */
+export function applyScene(state, scene) {
+  if (!scene || typeof scene !== 'object' || Array.isArray(scene)) throw new Error('a scene must be a JSON object');
+  const s = structuredClone(state);
+  if (scene.camera && typeof scene.camera === 'object') {
+    const c = scene.camera;
+    s.camera = {
+      azimuth_deg: wrapDeg(finite(c.azimuth_deg, s.camera.azimuth_deg)),
+      elevation_deg: clamp(finite(c.elevation_deg, s.camera.elevation_deg), -LIMITS.elevation, LIMITS.elevation),
+      distance: clamp(finite(c.distance, s.camera.distance), LIMITS.minDistance, LIMITS.maxDistance),
+      fov_y_deg: clamp(finite(c.fov_y_deg, s.camera.fov_y_deg), 0, 120),
+      target:
+        Array.isArray(c.target) && c.target.length === 3 && c.target.every((x) => Number.isFinite(+x))
+          ? c.target.map(Number)
+          : [0, 0, 0],
+    };
+  }
+  if (Array.isArray(scene.lights)) s.lights = scene.lights.slice(0, 16).map(cleanLight);
+  if (scene.transfer_functions && typeof scene.transfer_functions === 'object') {
+    for (const [name, tf] of Object.entries(scene.transfer_functions)) {
+      const pts = normalizePoints(tf?.points);
+      if (pts.length === 0) continue;
+      const visible = tf.visible !== undefined ? Boolean(tf.visible) : !pts.every((p) => p[4] === 0);
+      s.tfs[name] = { points: withEndPoints(pts), visible };
+    }
+  }
+  if (scene.ambient !== undefined) s.ambient = clamp(finite(scene.ambient, s.ambient), 0, 1);
+  if (scene.background !== undefined) s.background = color3(scene.background, s.background);
+  if (scene.shading && typeof scene.shading === 'object') {
+    s.shading = {
+      phase_g: clamp(finite(scene.shading.phase_g, s.shading.phase_g), -0.99, 0.99),
+      gradient_shading: clamp(finite(scene.shading.gradient_shading, s.shading.gradient_shading), 0, 1),
+    };
+  }
+  if (scene.quality && typeof scene.quality === 'object') {
+    const q = scene.quality;
+    s.quality = {
+      step_voxels: clamp(finite(q.step_voxels, s.quality.step_voxels), 0.05, 4),
+      layers: LAYER_CHOICES.includes(+q.layers) ? +q.layers : s.quality.layers,
+      entry_points: ENTRY_POINT_MODES.includes(q.entry_points) ? q.entry_points : s.quality.entry_points,
+      light_oversampling: OVERSAMPLING_CHOICES.includes(+q.light_oversampling) ? +q.light_oversampling : s.quality.light_oversampling,
+    };
+  }
+  return s;
+}
+
+// ---- URL hash --------------------------------------------------------------------------
+// "#v=<volume>&a=<algorithm>&s=<base64url(JSON scene, with hidden TFs' real points)>&h=<hidden>"
+
+function toBase64Url(text) {
+  const bytes = new TextEncoder().encode(text);
+  let bin = '';
+  for (const b of bytes) bin += String.fromCharCode(b);
+  return btoa(bin).replace(/\+/g, '-').replace(/\//g, '_').replace(/=+$/, '');
+}
+
+function fromBase64Url(s) {
+  const b64 = s.replace(/-/g, '+').replace(/_/g, '/') + '==='.slice((s.length + 3) % 4);
+  const bin = atob(b64);
+  const bytes = Uint8Array.from(bin, (c) => c.charCodeAt(0));
+  return new TextDecoder().decode(bytes);
+}
+
+/** The URL hash (without '#') for a volume id and a state. */
+export function encodeHash(volume, state) {
+  const shown = { ...state, tfs: Object.fromEntries(Object.entries(state.tfs).map(([k, v]) => [k, { ...v, visible: true }])) };
+  const scene = buildScene(shown, { pan: true });
+  const hidden = Object.entries(state.tfs)
+    .filter(([, v]) => v.visible === false)
+    .map(([k]) => k);
+  const p = new URLSearchParams();
+  if (volume) p.set('v', volume);
+  p.set('a', state.algorithm);
+  p.set('s', toBase64Url(JSON.stringify(scene)));
+  if (hidden.length) p.set('h', hidden.join(','));
+  return p.toString();
+}
+
+/**
+ * Parses a URL hash: {volume, algorithm, scene, hidden} with any part null when missing or
+ * unreadable. Never throws.
+ */
+export function decodeHash(hash) {
+  const out = { volume: null, algorithm: null, scene: null, hidden: [] };
+  const p = new URLSearchParams(String(hash || '').replace(/^#/, ''));
+  if (p.get('v')) out.volume = p.get('v');
+  if (ALGORITHMS.includes(p.get('a'))) out.algorithm = p.get('a');
+  if (p.get('h')) out.hidden = p.get('h').split(',').filter(Boolean);
+  const s = p.get('s');
+  if (s) {
+    try {
+      const scene = JSON.parse(fromBase64Url(s));
+      if (scene && typeof scene === 'object' && !Array.isArray(scene)) out.scene = scene;
+    } catch {
+      // A damaged link: ignore the scene, keep the rest.
+    }
+  }
+  return out;
+}
+
+/** A state restored from a decoded hash on top of `base`. */
+export function stateFromHash(base, decoded) {
+  let s = structuredClone(base);
+  if (decoded.scene) s = applyScene(s, decoded.scene);
+  if (decoded.algorithm) s.algorithm = decoded.algorithm;
+  for (const name of decoded.hidden) if (s.tfs[name]) s.tfs[name].visible = false;
+  return s;
+}
+
+// ---- export / import -------------------------------------------------------------------
+
+/**
+ * The exported document: exactly a scene, so that `mmvi render --scene` and
+ * `POST /api/render` take it as is (the server refuses unknown fields). Hidden modalities
+ * are left out, which the scene defines as invisible.
+ */
+export function exportDocument(state) {
+  const scene = buildScene(state, { pan: true });
+  for (const [name, tf] of Object.entries(state.tfs)) if (tf.visible === false) delete scene.transfer_functions[name];
+  return scene;
+}
+
+/** Reads an imported scene into a state. Throws a readable Error when it is not a scene. */
+export function importDocument(state, doc) {
+  if (!doc || typeof doc !== 'object' || Array.isArray(doc)) throw new Error('the file is not a scene (expected a JSON object)');
+  const known = ['camera', 'lights', 'transfer_functions', 'ambient', 'background', 'shading', 'quality'];
+  if (!known.some((k) => k in doc)) throw new Error('the file has none of the scene fields (camera, lights, transfer_functions, …)');
+  const s = applyScene(state, doc);
+  if (doc.transfer_functions && typeof doc.transfer_functions === 'object') {
+    // As on the server: a modality the scene does not name is invisible.
+    for (const name of Object.keys(s.tfs)) if (!(name in doc.transfer_functions)) s.tfs[name].visible = false;
+  }
+  return s;
+}
+
+export function downloadJson(filename, obj) {
+  const blob = new Blob([JSON.stringify(obj, null, 2) + '\n'], { type: 'application/json' });
+  downloadBlob(filename, blob);
+}
+
+export function downloadBlob(filename, blob) {
+  const url = URL.createObjectURL(blob);
+  const a = document.createElement('a');
+  a.href = url;
+  a.download = filename;
+  document.body.appendChild(a);
+  a.click();
+  a.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 10_000);
+}
+
+export async function readJsonFile(file) {
+  const text = await file.text();
+  try {
+    return JSON.parse(text);
+  } catch (e) {
+    throw new Error(`${file.name} is not valid JSON: ${e.message}`);
+  }
+}

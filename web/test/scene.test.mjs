@@ -1,0 +1,116 @@
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import * as sc from '../js/scene.js';
+import { presetPoints } from '../js/tf.js';
+
+function sample() {
+  const s = sc.defaultState();
+  s.tfs = sc.tfsForModalities(['CT', 'MRI']);
+  s.lights.push({ type: 'point', azimuth_deg: 120, elevation_deg: 10, distance: 3, color: [1, 0.8, 0.6], intensity: 2 });
+  s.camera = { ...s.camera, azimuth_deg: -42.5, target: [0.1, 0, -0.2] };
+  s.tfs.MRI.visible = false;
+  s.algorithm = 'standard';
+  return s;
+}
+
+test('buildScene has the scene JSON shape of docs/scene.md', () => {
+  const scene = sc.buildScene(sample());
+  assert.deepEqual(Object.keys(scene).sort(), ['ambient', 'background', 'camera', 'lights', 'quality', 'shading', 'transfer_functions']);
+  assert.deepEqual(Object.keys(scene.camera).sort(), ['azimuth_deg', 'distance', 'elevation_deg', 'fov_y_deg', 'target']);
+  assert.equal(scene.lights.length, 2);
+  assert.equal(scene.lights[0].type, 'directional');
+  assert.ok(!('distance' in scene.lights[0]), 'a directional light has no distance');
+  assert.equal(scene.lights[1].distance, 3);
+  assert.ok(scene.transfer_functions.CT.points.length >= 2);
+  assert.ok(scene.transfer_functions.MRI.points.every((p) => p[4] === 0), 'hidden is sent transparent');
+  for (const p of scene.transfer_functions.CT.points) assert.equal(p.length, 5);
+  assert.equal(scene.quality.step_voxels, 0.5);
+  JSON.stringify(scene); // serializable
+});
+
+test('buildScene leaves the pan target out when not panned or when the server has no pan', () => {
+  const s = sample();
+  assert.ok(!('target' in sc.buildScene(s, { pan: false }).camera));
+  s.camera.target = [0, 0, 0];
+  assert.ok(!('target' in sc.buildScene(s).camera));
+});
+
+test('hash round trip restores the state, hidden modalities included', () => {
+  const s = sample();
+  const hash = sc.encodeHash('demo', s);
+  assert.ok(!hash.includes('{'), 'the scene is base64url, not raw JSON');
+  const decoded = sc.decodeHash('#' + hash);
+  assert.equal(decoded.volume, 'demo');
+  assert.equal(decoded.algorithm, 'standard');
+  assert.deepEqual(decoded.hidden, ['MRI']);
+  const base = sc.defaultState();
+  base.tfs = sc.tfsForModalities(['CT', 'MRI']);
+  const r = sc.stateFromHash(base, decoded);
+  assert.deepEqual(sc.buildScene(r), sc.buildScene(s));
+  assert.equal(r.algorithm, 'standard');
+  assert.equal(r.tfs.MRI.visible, false);
+  // The hidden modality's own curve survived (it is not the all-zero one).
+  assert.ok(r.tfs.MRI.points.some((p) => p[4] > 0));
+  // Unicode modality names survive base64url.
+  const u = sc.defaultState();
+  u.tfs = { 'Fluo-ä/β': { points: presetPoints('magma'), visible: true } };
+  const back = sc.stateFromHash(sc.defaultState(), sc.decodeHash(sc.encodeHash('x', u)));
+  assert.ok(back.tfs['Fluo-ä/β']);
+});
+
+test('decodeHash tolerates empty and damaged hashes', () => {
+  assert.deepEqual(sc.decodeHash(''), { volume: null, algorithm: null, scene: null, hidden: [] });
+  const d = sc.decodeHash('#v=demo&a=bogus&s=%%%not-base64');
+  assert.equal(d.volume, 'demo');
+  assert.equal(d.algorithm, null);
+  assert.equal(d.scene, null);
+});
+
+test('applyScene clamps and ignores bad values', () => {
+  const s = sc.applyScene(sc.defaultState(), {
+    camera: { azimuth_deg: 400, elevation_deg: 120, distance: -3, fov_y_deg: 'x' },
+    lights: [{ type: 'laser', azimuth_deg: NaN, color: [2, -1, 0.5], intensity: 1e9 }],
+    ambient: 7,
+    quality: { layers: 33, light_oversampling: 2, step_voxels: 0 },
+    transfer_functions: { CT: { points: [[0.5, 1, 1, 1, 0.5]] }, Bad: { points: 'no' } },
+  });
+  assert.equal(s.camera.azimuth_deg, 40);
+  assert.equal(s.camera.elevation_deg, 89.5);
+  assert.equal(s.camera.distance, 1.05);
+  assert.equal(s.camera.fov_y_deg, 30);
+  assert.equal(s.lights[0].type, 'directional');
+  assert.deepEqual(s.lights[0].color, [1, 0, 0.5]);
+  assert.equal(s.lights[0].intensity, 100);
+  assert.equal(s.ambient, 1);
+  assert.equal(s.quality.layers, 31);
+  assert.equal(s.quality.light_oversampling, 2);
+  assert.equal(s.quality.step_voxels, 0.05);
+  assert.equal(s.tfs.CT.points.length, 3, 'end points added');
+  assert.ok(!s.tfs.Bad);
+  assert.throws(() => sc.applyScene(sc.defaultState(), [1, 2]), /JSON object/);
+});
+
+test('export is a bare scene; import reads it back, modalities it omits become hidden', () => {
+  const s = sample();
+  const doc = sc.exportDocument(s);
+  assert.ok(!('MRI' in doc.transfer_functions));
+  assert.deepEqual(Object.keys(doc).sort(), ['ambient', 'background', 'camera', 'lights', 'quality', 'shading', 'transfer_functions']);
+  const base = sc.defaultState();
+  base.tfs = sc.tfsForModalities(['CT', 'MRI']);
+  const r = sc.importDocument(base, JSON.parse(JSON.stringify(doc)));
+  assert.equal(r.tfs.MRI.visible, false);
+  assert.deepEqual(sc.buildScene(r).camera, sc.buildScene(s).camera);
+  assert.deepEqual(sc.buildScene(r).lights, sc.buildScene(s).lights);
+  assert.throws(() => sc.importDocument(base, { hello: 1 }), /none of the scene fields/);
+  assert.throws(() => sc.importDocument(base, 'x'), /not a scene/);
+});
+
+test('tfsForModalities keeps existing curves and gives new modalities presets', () => {
+  const prev = { CT: { points: [[0, 1, 0, 0, 0], [1, 1, 0, 0, 1]], visible: false } };
+  const t = sc.tfsForModalities([{ name: 'CT' }, { name: 'PET' }], prev);
+  assert.deepEqual(t.CT.points, prev.CT.points);
+  assert.equal(t.CT.visible, false);
+  assert.ok(t.PET.points.length > 2 && t.PET.visible);
+  const sug = sc.tfsForModalities(['PET'], {}, { PET: { points: [[0.2, 1, 1, 1, 0.1]] } });
+  assert.equal(sug.PET.points.length, 3);
+});
