@@ -1,0 +1,123 @@
+// Frame statistics: fps, latency (scene sent -> frame shown), render/encode ms, bytes.
+//
+// `FrameStats` is pure (times are passed in) so the node tests can drive it; `StatsOverlay`
+// renders it into an element.
+
+export class FrameStats {
+  constructor(windowMs = 2000) {
+    this.windowMs = windowMs;
+    this.frames = []; // {t, bytes}
+    this.pendingSince = null;
+    this.latencyMs = null;
+    this.last = null;
+    this.server = {};
+    this.total = 0;
+  }
+
+  /** A scene (or resize, or still request) went out at time t. */
+  sent(t) {
+    if (this.pendingSince === null) this.pendingSince = t;
+  }
+
+  /** A frame arrived at time t. */
+  frame(t, header, bytes) {
+    this.frames.push({ t, bytes });
+    while (this.frames.length && this.frames[0].t < t - this.windowMs) this.frames.shift();
+    if (this.pendingSince !== null) {
+      this.latencyMs = t - this.pendingSince;
+      this.pendingSince = null;
+    }
+    this.last = { ...header, bytes };
+    this.total += 1;
+  }
+
+  /** A stats message from the server. */
+  serverStats(s) {
+    this.server = { ...s };
+  }
+
+  summary(now) {
+    const recent = this.frames.filter((f) => f.t >= now - this.windowMs);
+    let fps = 0;
+    if (recent.length >= 2) {
+      const span = recent[recent.length - 1].t - recent[0].t;
+      fps = span > 0 ? ((recent.length - 1) * 1000) / span : 0;
+      // No frame for a while: the stream is idle, not fast.
+      if (now - recent[recent.length - 1].t > 1000) fps = 0;
+    }
+    const l = this.last || {};
+    return {
+      fps,
+      latencyMs: this.latencyMs,
+      renderMs: Number.isFinite(l.render_ms) ? l.render_ms : null,
+      encodeMs: Number.isFinite(l.encode_ms) ? l.encode_ms : null,
+      bytes: Number.isFinite(l.bytes) ? l.bytes : null,
+      width: l.width ?? null,
+      height: l.height ?? null,
+      format: l.format ?? null,
+      still: Boolean(l.still),
+      frame: l.frame ?? null,
+      total: this.total,
+    };
+  }
+}
+
+export function formatBytes(n) {
+  if (n === null || n === undefined) return '–';
+  if (n < 1024) return `${n} B`;
+  if (n < 1024 * 1024) return `${(n / 1024).toFixed(1)} KiB`;
+  return `${(n / 1024 / 1024).toFixed(2)} MiB`;
+}
+
+const ms = (x) => (x === null || x === undefined ? '–' : `${x < 10 ? x.toFixed(1) : Math.round(x)} ms`);
+
+/** Rows shown in the overlay, as [label, text]. */
+export function overlayRows(s, server = {}) {
+  const rows = [
+    ['fps', s.fps ? s.fps.toFixed(s.fps < 10 ? 1 : 0) : '0'],
+    ['latency', ms(s.latencyMs)],
+    ['render', ms(s.renderMs)],
+    ['encode', ms(s.encodeMs)],
+    ['frame', formatBytes(s.bytes)],
+    ['size', s.width ? `${s.width}×${s.height} ${s.format || ''}${s.still ? ' · still' : ''}` : '–'],
+  ];
+  for (const k of ['adapter', 'algorithm', 'queue', 'sessions', 'dropped']) {
+    if (server[k] !== undefined) rows.push([k, String(server[k])]);
+  }
+  return rows;
+}
+
+export class StatsOverlay {
+  constructor(el, stats) {
+    this.el = el;
+    this.stats = stats;
+    this.timer = null;
+  }
+
+  start() {
+    const tick = () => {
+      this.render();
+      this.timer = setTimeout(tick, 500);
+    };
+    tick();
+  }
+
+  render() {
+    const rows = overlayRows(this.stats.summary(performance.now()), this.stats.server);
+    // Rebuild only the text so that the element stays cheap to update.
+    if (!this.cells || this.cells.length !== rows.length) {
+      this.el.replaceChildren();
+      this.cells = rows.map(([label]) => {
+        const dt = document.createElement('dt');
+        dt.textContent = label;
+        const dd = document.createElement('dd');
+        this.el.append(dt, dd);
+        return { dt, dd };
+      });
+    }
+    rows.forEach(([label, text], i) => {
+      this.cells[i].dt.textContent = label;
+      this.cells[i].dd.textContent = text;
+    });
+  }
+}

@@ -1,0 +1,172 @@
+// The wire protocol (docs/protocol.md): message builders, the binary frame format, and the
+// one place that reads the server's volume metadata. Everything that depends on field names
+// chosen by the service lives here, so that a change there is a change in one module.
+//
+// DOM-free: the node unit tests and the mock server import it.
+
+export const PROTOCOL_VERSION = 1;
+
+// ---- client -> server ----------------------------------------------------------------
+export const helloMsg = (volume, token) => {
+  const m = { type: 'hello', volume };
+  if (token) m.token = token;
+  return m;
+};
+export const sceneMsg = (scene, algorithm) => {
+  const m = { type: 'scene', scene };
+  if (algorithm) m.algorithm = algorithm;
+  return m;
+};
+export const resizeMsg = (width, height) => ({ type: 'resize', width, height });
+export const stillMsg = () => ({ type: 'still' });
+
+// ---- binary frames -------------------------------------------------------------------
+// u32 little-endian N, N bytes of JSON header, then the image bytes.
+
+/** Splits a binary frame message into {header, image (Uint8Array), mime}. Throws on junk. */
+export function parseFrame(buffer) {
+  const bytes = buffer instanceof Uint8Array ? buffer : new Uint8Array(buffer);
+  if (bytes.byteLength < 4) throw new Error('frame too short');
+  const view = new DataView(bytes.buffer, bytes.byteOffset, bytes.byteLength);
+  const n = view.getUint32(0, true);
+  if (n > bytes.byteLength - 4) throw new Error(`frame header length ${n} exceeds the message`);
+  const header = JSON.parse(new TextDecoder().decode(bytes.subarray(4, 4 + n)));
+  if (!header || typeof header !== 'object') throw new Error('frame header is not an object');
+  const image = bytes.subarray(4 + n);
+  const format = String(header.format || sniffFormat(image)).toLowerCase();
+  return { header: { ...header, format }, image, mime: format === 'png' ? 'image/png' : 'image/jpeg' };
+}
+
+/** Builds a binary frame (used by the mock server and the tests). */
+export function encodeFrame(header, image) {
+  const h = new TextEncoder().encode(JSON.stringify(header));
+  const out = new Uint8Array(4 + h.byteLength + image.byteLength);
+  new DataView(out.buffer).setUint32(0, h.byteLength, true);
+  out.set(h, 4);
+  out.set(image, 4 + h.byteLength);
+  return out;
+}
+
+/** "png" or "jpeg" from the magic bytes. */
+export function sniffFormat(image) {
+  if (image[0] === 0x89 && image[1] === 0x50 && image[2] === 0x4e && image[3] === 0x47) return 'png';
+  return 'jpeg';
+}
+
+// ---- server -> client text messages ------------------------------------------------------
+
+/** Parses a text message; returns an object with at least `type`. */
+export function parseMessage(text) {
+  let m;
+  try {
+    m = JSON.parse(text);
+  } catch {
+    return { type: 'invalid', text };
+  }
+  if (!m || typeof m !== 'object' || typeof m.type !== 'string') return { type: 'invalid', text };
+  return m;
+}
+
+/** Error codes (or words in them) that mean "a token is needed or the token is wrong". */
+const AUTH_WORDS = ['unauthorized', 'unauthenticated', 'auth', 'token', 'forbidden'];
+
+/** Whether an error message from the server asks for a (different) token. */
+export function isAuthError(m) {
+  const code = String(m?.code || '').toLowerCase();
+  return AUTH_WORDS.some((w) => code.includes(w));
+}
+
+/** WebSocket close codes after which reconnecting with the same token cannot help. */
+export const AUTH_CLOSE_CODES = new Set([1008, 4001, 4003, 4401, 4403]);
+
+/** A human-readable sentence for an error message from the server. */
+export function describeError(m) {
+  const code = m?.code ? String(m.code) : 'error';
+  const text = m?.message ? String(m.message) : 'The server reported an error.';
+  return { code, text };
+}
+
+// ---- volume metadata -----------------------------------------------------------------
+
+/** Histogram counts from the shapes a server might use: [..], {counts}, {bins}. */
+function histogramOf(h) {
+  if (!h) return null;
+  if (Array.isArray(h)) return { counts: h.map(Number) };
+  const counts = h.counts || h.bins || h.values;
+  if (!Array.isArray(counts)) return null;
+  const out = { counts: counts.map(Number) };
+  if (Array.isArray(h.range)) out.range = h.range.map(Number);
+  else if (Number.isFinite(h.min) && Number.isFinite(h.max)) out.range = [h.min, h.max];
+  return out;
+}
+
+function rangeOf(m) {
+  for (const k of ['raw_range', 'range', 'window', 'value_range']) {
+    const r = m[k];
+    if (Array.isArray(r) && r.length === 2 && r.every((x) => Number.isFinite(+x))) return r.map(Number);
+    if (r && Number.isFinite(+r.min) && Number.isFinite(+r.max)) return [+r.min, +r.max];
+  }
+  if (Number.isFinite(+m.min) && Number.isFinite(+m.max)) return [+m.min, +m.max];
+  return null;
+}
+
+/** One modality entry: {name, range, unit, labels, histogram}. */
+export function normalizeModality(m, i) {
+  if (typeof m === 'string') return { name: m, range: null, unit: '', labels: false, histogram: null };
+  const name = String(m?.name ?? m?.id ?? `modality ${i + 1}`);
+  return {
+    name,
+    range: rangeOf(m || {}),
+    unit: String(m?.unit ?? m?.units ?? ''),
+    labels: Boolean(m?.labels ?? m?.is_labels ?? m?.kind === 'labels'),
+    histogram: histogramOf(m?.histogram),
+  };
+}
+
+/**
+ * Volume metadata, from a `ready` message or `GET /api/volumes/{id}`:
+ * {id, name, modalities[], dims, algorithms[], defaultScene, histogramsFrom}.
+ */
+export function normalizeVolume(meta) {
+  const v = meta?.volume && typeof meta.volume === 'object' ? { ...meta, ...meta.volume } : meta || {};
+  const mods = Array.isArray(v.modalities) ? v.modalities : [];
+  const modalities = mods.map(normalizeModality);
+  // Histograms may come separately, keyed by modality name.
+  if (v.histograms && typeof v.histograms === 'object') {
+    for (const m of modalities) {
+      const h = Array.isArray(v.histograms) ? v.histograms[modalities.indexOf(m)] : v.histograms[m.name];
+      if (!m.histogram) m.histogram = histogramOf(h);
+    }
+  }
+  const id = String(v.id ?? (typeof v.volume === 'string' ? v.volume : undefined) ?? v.name ?? '');
+  const algorithms = Array.isArray(v.algorithms) ? v.algorithms.map(String) : null;
+  return {
+    id,
+    name: String(v.name ?? v.title ?? id),
+    modalities,
+    dims: Array.isArray(v.dims) ? v.dims : Array.isArray(v.shape) ? v.shape : null,
+    algorithms,
+    defaultAlgorithm: typeof v.algorithm === 'string' ? v.algorithm : typeof v.default_algorithm === 'string' ? v.default_algorithm : null,
+    defaultScene: v.scene && typeof v.scene === 'object' ? v.scene : v.default_scene && typeof v.default_scene === 'object' ? v.default_scene : null,
+    protocol: Number.isFinite(+v.protocol) ? +v.protocol : Number.isFinite(+v.version) ? +v.version : null,
+  };
+}
+
+/** `GET /api/volumes` as [{id, name, modalities: [names]}] from an array or {volumes: [...]}. */
+export function normalizeVolumeList(json) {
+  const list = Array.isArray(json) ? json : Array.isArray(json?.volumes) ? json.volumes : [];
+  return list.map((v) => {
+    if (typeof v === 'string') return { id: v, name: v, modalities: [] };
+    const n = normalizeVolume(v);
+    return { id: n.id, name: n.name, modalities: n.modalities.map((m) => m.name) };
+  });
+}
+
+/** Frame statistics from a `stats` message, whatever subset the server sends. */
+export function normalizeStats(m) {
+  const out = {};
+  for (const [k, v] of Object.entries(m || {})) {
+    if (k !== 'type' && (typeof v === 'number' || typeof v === 'string')) out[k] = v;
+  }
+  return out;
+}

@@ -1,0 +1,104 @@
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import * as p from '../js/protocol.js';
+import { backoffDelay, socketUrl } from '../js/connection.js';
+import { FrameStats, formatBytes, overlayRows } from '../js/overlay.js';
+
+test('frame encode/parse round trip', () => {
+  const png = Uint8Array.from([0x89, 0x50, 0x4e, 0x47, 1, 2, 3]);
+  const header = { frame: 7, format: 'png', width: 4, height: 2, render_ms: 1.5, encode_ms: 0.5, still: true };
+  const msg = p.encodeFrame(header, png);
+  const len = new DataView(msg.buffer).getUint32(0, true);
+  assert.equal(len, JSON.stringify(header).length);
+  const f = p.parseFrame(msg.buffer);
+  assert.deepEqual(f.header, header);
+  assert.deepEqual(Array.from(f.image), Array.from(png));
+  assert.equal(f.mime, 'image/png');
+  // A header without a format: sniffed from the bytes.
+  const j = p.parseFrame(p.encodeFrame({ frame: 1 }, Uint8Array.from([0xff, 0xd8, 0xff])));
+  assert.equal(j.mime, 'image/jpeg');
+  assert.equal(j.header.format, 'jpeg');
+});
+
+test('parseFrame rejects junk', () => {
+  assert.throws(() => p.parseFrame(new Uint8Array(2)), /too short/);
+  const bad = new Uint8Array(8);
+  new DataView(bad.buffer).setUint32(0, 100, true);
+  assert.throws(() => p.parseFrame(bad), /exceeds/);
+});
+
+test('messages', () => {
+  assert.deepEqual(p.helloMsg('demo', 't'), { type: 'hello', volume: 'demo', token: 't' });
+  assert.deepEqual(p.helloMsg('demo', null), { type: 'hello', volume: 'demo' });
+  assert.deepEqual(p.sceneMsg({}, 'deferred'), { type: 'scene', scene: {}, algorithm: 'deferred' });
+  assert.deepEqual(p.resizeMsg(3, 4), { type: 'resize', width: 3, height: 4 });
+  assert.deepEqual(p.stillMsg(), { type: 'still' });
+  assert.equal(p.parseMessage('nope').type, 'invalid');
+  assert.equal(p.parseMessage('{"a":1}').type, 'invalid');
+  assert.equal(p.parseMessage('{"type":"ready"}').type, 'ready');
+  assert.ok(p.isAuthError({ code: 'unauthorized' }));
+  assert.ok(p.isAuthError({ code: 'bad_token' }));
+  assert.ok(!p.isAuthError({ code: 'bad_scene' }));
+});
+
+test('normalizeVolume reads the shapes the service may send', () => {
+  const v = p.normalizeVolume({
+    type: 'ready',
+    volume: 'demo',
+    modalities: [
+      { name: 'CT', raw_range: [-1000, 3000], unit: 'HU', histogram: { counts: [1, 2, 3] } },
+      { name: 'labels', labels: true, range: { min: 0, max: 5 } },
+      'MRI',
+    ],
+    histograms: { labels: [4, 5] },
+    dims: [128, 128, 128],
+  });
+  assert.equal(v.id, 'demo');
+  assert.deepEqual(v.modalities.map((m) => m.name), ['CT', 'labels', 'MRI']);
+  assert.deepEqual(v.modalities[0].range, [-1000, 3000]);
+  assert.equal(v.modalities[0].unit, 'HU');
+  assert.deepEqual(v.modalities[0].histogram.counts, [1, 2, 3]);
+  assert.equal(v.modalities[1].labels, true);
+  assert.deepEqual(v.modalities[1].range, [0, 5]);
+  assert.deepEqual(v.modalities[1].histogram.counts, [4, 5]);
+  assert.deepEqual(v.dims, [128, 128, 128]);
+  const nested = p.normalizeVolume({ type: 'ready', volume: { id: 'x', name: 'X', modalities: [] } });
+  assert.equal(nested.id, 'x');
+  assert.equal(nested.name, 'X');
+});
+
+test('normalizeVolumeList takes an array or {volumes}', () => {
+  assert.deepEqual(p.normalizeVolumeList([{ id: 'a', modalities: [{ name: 'CT' }] }]), [{ id: 'a', name: 'a', modalities: ['CT'] }]);
+  assert.deepEqual(p.normalizeVolumeList({ volumes: ['b'] }), [{ id: 'b', name: 'b', modalities: [] }]);
+  assert.deepEqual(p.normalizeVolumeList(null), []);
+});
+
+test('backoff grows exponentially up to the cap', () => {
+  const fixed = { random: () => 0.5 };
+  assert.deepEqual([0, 1, 2, 3, 4, 5, 10].map((a) => backoffDelay(a, fixed)), [500, 1000, 2000, 4000, 8000, 10000, 10000]);
+  const lo = backoffDelay(3, { random: () => 0 });
+  const hi = backoffDelay(3, { random: () => 1 });
+  assert.ok(lo === 3200 && hi === 4800);
+});
+
+test('socketUrl sits next to the page', () => {
+  assert.equal(socketUrl(new URL('http://h:8080/')), 'ws://h:8080/ws');
+  assert.equal(socketUrl(new URL('https://h/viewer/index.html?x=1#y')), 'wss://h/viewer/ws');
+});
+
+test('frame stats: fps, latency, last frame', () => {
+  const s = new FrameStats(2000);
+  s.sent(1000);
+  s.sent(1010); // the first unanswered send counts
+  s.frame(1100, { width: 64, height: 32, format: 'jpeg', render_ms: 5, encode_ms: 2 }, 4096);
+  for (let i = 1; i <= 10; i++) s.frame(1100 + i * 50, { width: 64, height: 32, format: 'jpeg', render_ms: 5, encode_ms: 2 }, 4096);
+  const sum = s.summary(1600);
+  assert.equal(sum.latencyMs, 100);
+  assert.equal(Math.round(sum.fps), 20);
+  assert.equal(sum.bytes, 4096);
+  assert.equal(s.summary(5000).fps, 0, 'idle stream');
+  const rows = overlayRows(sum, { adapter: 'llvmpipe' });
+  assert.ok(rows.some(([k, v]) => k === 'frame' && v === '4.0 KiB'));
+  assert.ok(rows.some(([k]) => k === 'adapter'));
+  assert.equal(formatBytes(3 * 1024 * 1024), '3.00 MiB');
+});
