@@ -24,6 +24,16 @@ export function defaultCamera() {
   return { azimuth_deg: 30, elevation_deg: 20, distance: 2.5, fov_y_deg: 30, target: [0, 0, 0] };
 }
 
+/**
+ * The distance that shows a portrait view (aspect = width/height < 1) as wide as a landscape
+ * view at `distance` is high: at the target plane the half-width d·tan(fov/2)·aspect equals
+ * the landscape half-height. Landscape views keep `distance`.
+ */
+export function fitDistance(distance, aspect) {
+  if (!(aspect > 0) || aspect >= 1) return distance;
+  return Math.min(LIMITS.maxDistance, distance / aspect);
+}
+
 /** Wraps an angle in degrees to (-180, 180]. */
 export function wrapDeg(a) {
   let x = ((a + 180) % 360 + 360) % 360 - 180;

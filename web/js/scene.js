@@ -112,7 +112,7 @@ export function buildScene(state, opts = {}) {
     quality.entry_points = q.entry_points;
     quality.light_oversampling = q.light_oversampling;
   }
-  return {
+  const scene = {
     camera,
     lights,
     transfer_functions,
@@ -121,6 +121,10 @@ export function buildScene(state, opts = {}) {
     shading: { phase_g: r4(state.shading.phase_g), gradient_shading: r4(state.shading.gradient_shading) },
     quality,
   };
+  // No modalities known yet (metadata still loading): leave the transfer functions to the
+  // server's defaults, since an empty map would make every modality invisible.
+  if (Object.keys(transfer_functions).length === 0) delete scene.transfer_functions;
+  return scene;
 }
 
 /**

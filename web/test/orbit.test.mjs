@@ -144,3 +144,13 @@ test('pinch zooms by the change of span and pans by the midpoint', () => {
   assert.ok(o.isPanned(moved));
   assert.ok(!o.isPanned(o.applyPinch(cam(0, 0, 4, 90), a, { ...a, x: 60 }, 100, false)));
 });
+
+test('fitDistance moves back for portrait views so that the width fits', () => {
+  assert.equal(o.fitDistance(2.5, 1.6), 2.5);
+  close(o.fitDistance(2.5, 0.5), 5);
+  assert.equal(o.fitDistance(2.5, 0.01), o.LIMITS.maxDistance);
+  assert.equal(o.fitDistance(2.5, NaN), 2.5);
+  // At the target plane, the portrait half-width equals the landscape half-height.
+  const t = Math.tan((15 * Math.PI) / 180);
+  close(o.fitDistance(2.5, 0.6) * t * 0.6, 2.5 * t);
+});

@@ -114,3 +114,7 @@ test('tfsForModalities keeps existing curves and gives new modalities presets', 
   const sug = sc.tfsForModalities(['PET'], {}, { PET: { points: [[0.2, 1, 1, 1, 0.1]] } });
   assert.equal(sug.PET.points.length, 3);
 });
+
+test('buildScene leaves transfer_functions out while no modality is known', () => {
+  assert.ok(!('transfer_functions' in sc.buildScene(sc.defaultState())));
+});

@@ -1,0 +1,848 @@
+// The viewer: wires the connection, the view, the panels and the URL together.
+
+import { Connection, socketUrl } from './connection.js';
+import { drawLightMarkers, LightsPanel } from './lights.js';
+import { attachOrbit, defaultCamera, fitDistance, orbit, zoom } from './orbit.js';
+import { FrameStats, StatsOverlay } from './overlay.js';
+import { describeError, normalizeStats, normalizeVolume, normalizeVolumeList, resizeMsg, sceneMsg, stillMsg } from './protocol.js';
+import {
+  ALGORITHMS,
+  applyScene,
+  buildScene,
+  decodeHash,
+  defaultState,
+  downloadBlob,
+  downloadJson,
+  ENTRY_POINT_MODES,
+  encodeHash,
+  exportDocument,
+  importDocument,
+  LAYER_CHOICES,
+  OVERSAMPLING_CHOICES,
+  readJsonFile,
+  stateFromHash,
+  tfsForModalities,
+} from './scene.js';
+import { TFEditor } from './tf-editor.js';
+import { hexToLinear, linearToHex } from './tf.js';
+import { el, icon, rangeRow, selectRow, toast } from './ui.js';
+
+const $ = (id) => document.getElementById(id);
+
+/** Least time between two scene messages: the server renders the newest one anyway. */
+const MIN_SEND_INTERVAL_MS = 33;
+/** Back off while this much is still queued in the socket. */
+const MAX_BUFFERED_BYTES = 256 * 1024;
+/** The largest frame edge the viewer asks for (the server caps frames too). */
+const MAX_FRAME_EDGE = 4096;
+const STILL_TIMEOUT_MS = 60_000;
+const TOKEN_KEY = 'mmvi.token';
+
+const ALGORITHM_NOTES = {
+  deferred: 'Light-space deferred shading (the paper’s method): shadows from every light at interactive rates.',
+  standard: 'Plain multimodal ray casting: no shadows, the fastest.',
+  reference: 'Exact single scattering with a shadow ray per sample: ground truth, slow.',
+};
+
+// ---- application state -------------------------------------------------------------------
+const app = {
+  state: defaultState(),
+  volumeId: null,
+  volume: null, // normalized metadata of the open volume
+  volumes: [],
+  caps: { pan: true },
+  conn: null,
+  stats: new FrameStats(),
+  editors: new Map(),
+  lights: null,
+  showLights: false,
+  resolutionScale: 1,
+  frameCount: 0,
+  lastHeader: null,
+  lastFrameAt: 0,
+  hasFrame: false,
+  pendingHash: decodeHash(location.hash),
+  firstReady: true,
+  still: null,
+  writtenHash: null,
+};
+window.mmvi = app; // for the browser tests and for poking around from the console
+
+// ---- tokens ------------------------------------------------------------------------------
+function initialToken() {
+  const q = new URLSearchParams(location.search).get('token');
+  if (q) return q;
+  try {
+    return sessionStorage.getItem(TOKEN_KEY) || localStorage.getItem(TOKEN_KEY);
+  } catch {
+    return null;
+  }
+}
+
+function storeToken(token, remember) {
+  try {
+    sessionStorage.setItem(TOKEN_KEY, token);
+    if (remember) localStorage.setItem(TOKEN_KEY, token);
+    else localStorage.removeItem(TOKEN_KEY);
+  } catch {
+    // storage unavailable (private mode): the token lives for this page only
+  }
+}
+
+let token = initialToken();
+
+async function api(path) {
+  const headers = token ? { Authorization: `Bearer ${token}` } : {};
+  const r = await fetch(new URL(path, location.href), { headers });
+  if (!r.ok) {
+    let message = `${r.status} ${r.statusText}`;
+    try {
+      const j = await r.json();
+      message = j.message || j.error?.message || j.error || message;
+    } catch {
+      // not JSON
+    }
+    const e = new Error(message);
+    e.status = r.status;
+    throw e;
+  }
+  return r.json();
+}
+
+// ---- the view ------------------------------------------------------------------------------
+const canvas = $('frame');
+const ctx2d = canvas.getContext('2d');
+const viewport = $('viewport');
+let decodeSeq = 0;
+let drawnSeq = 0;
+
+async function showFrame(frame) {
+  const seq = ++decodeSeq;
+  let bitmap;
+  try {
+    bitmap = await createImageBitmap(new Blob([frame.image], { type: frame.mime }));
+  } catch (e) {
+    toast(`A ${frame.header.format} frame could not be decoded (${e.message}).`, { kind: 'error', key: 'decode' });
+    return;
+  }
+  if (seq < drawnSeq) {
+    bitmap.close();
+    return; // a newer frame is already on screen
+  }
+  drawnSeq = seq;
+  if (canvas.width !== bitmap.width || canvas.height !== bitmap.height) {
+    canvas.width = bitmap.width;
+    canvas.height = bitmap.height;
+  }
+  ctx2d.imageSmoothingQuality = 'high';
+  ctx2d.drawImage(bitmap, 0, 0);
+  bitmap.close();
+  app.frameCount += 1;
+  app.lastHeader = frame.header;
+  app.lastFrameAt = performance.now();
+  if (!app.hasFrame) {
+    app.hasFrame = true;
+    setCenter(null);
+  }
+  canvas.classList.remove('stale');
+}
+
+function setCenter(text, { error = false } = {}) {
+  const box = $('center-msg');
+  box.hidden = text === null;
+  box.classList.toggle('error', error);
+  if (text !== null) $('center-text').textContent = text;
+}
+
+/** The frame size to ask for: the view's device pixels times the resolution scale. */
+function wantedSize() {
+  const dpr = Math.min(window.devicePixelRatio || 1, 2);
+  let w = viewport.clientWidth * dpr * app.resolutionScale;
+  let h = viewport.clientHeight * dpr * app.resolutionScale;
+  const k = Math.min(1, MAX_FRAME_EDGE / Math.max(w, h, 1));
+  w = Math.max(16, Math.round(w * k));
+  h = Math.max(16, Math.round(h * k));
+  return { w, h };
+}
+
+const viewAspect = () => viewport.clientWidth / Math.max(1, viewport.clientHeight);
+
+let sentSize = null;
+function sendResize(force = false) {
+  const { w, h } = wantedSize();
+  if (!force && sentSize && sentSize.w === w && sentSize.h === h) return;
+  if (app.conn.send(resizeMsg(w, h))) {
+    sentSize = { w, h };
+    app.stats.sent(performance.now());
+  }
+}
+
+let resizeTimer = null;
+new ResizeObserver(() => {
+  drawMarkers();
+  clearTimeout(resizeTimer);
+  resizeTimer = setTimeout(() => sendResize(), 120);
+}).observe(viewport);
+
+// ---- sending the scene ------------------------------------------------------------------------
+let dirty = false;
+let sendQueued = false;
+let lastSend = 0;
+
+function scheduleSend() {
+  dirty = true;
+  if (sendQueued) return;
+  sendQueued = true;
+  const wait = Math.max(0, MIN_SEND_INTERVAL_MS - (performance.now() - lastSend));
+  setTimeout(() => requestAnimationFrame(flushScene), wait);
+}
+
+function flushScene() {
+  sendQueued = false;
+  if (!dirty) return;
+  if (app.conn.state !== 'ready') return; // sent in full on the next ready
+  if (app.conn.buffered > MAX_BUFFERED_BYTES) {
+    scheduleSend();
+    return;
+  }
+  const msg = sceneMsg(buildScene(app.state, { pan: app.caps.pan }), app.state.algorithm);
+  if (app.conn.send(msg)) {
+    dirty = false;
+    lastSend = performance.now();
+    app.stats.sent(lastSend);
+  }
+}
+
+/** Everything that changes the scene ends here. */
+function changed({ camera = false, lights = false } = {}) {
+  scheduleSend();
+  scheduleHash();
+  if (camera || lights) drawMarkers();
+  if (camera) app.lights?.drawGizmos();
+}
+
+// ---- URL hash ------------------------------------------------------------------------------
+let hashTimer = null;
+function scheduleHash() {
+  clearTimeout(hashTimer);
+  hashTimer = setTimeout(writeHash, 300);
+}
+
+function writeHash() {
+  if (!app.volumeId) return;
+  const h = encodeHash(app.volumeId, app.state);
+  app.writtenHash = h;
+  history.replaceState(null, '', `${location.pathname}${location.search}#${h}`);
+}
+
+window.addEventListener('hashchange', () => {
+  const h = location.hash.replace(/^#/, '');
+  if (h === app.writtenHash) return;
+  const d = decodeHash(h);
+  if (d.volume && d.volume !== app.volumeId) {
+    app.pendingHash = d;
+    openVolume(d.volume);
+    return;
+  }
+  app.state = stateFromHash(app.state, d);
+  syncPanels();
+  changed({ camera: true, lights: true });
+});
+
+// ---- volumes ---------------------------------------------------------------------------------
+async function loadVolumeList() {
+  try {
+    app.volumes = normalizeVolumeList(await api('api/volumes'));
+  } catch (e) {
+    app.volumes = [];
+    if (e.status !== 401 && e.status !== 403) toast(`The volume list could not be loaded: ${e.message}`, { kind: 'error', key: 'volumes' });
+  }
+  renderVolumeSelect();
+}
+
+function renderVolumeSelect() {
+  const select = $('volume-select');
+  const list = [...app.volumes];
+  if (app.volumeId && !list.some((v) => v.id === app.volumeId)) list.unshift({ id: app.volumeId, name: app.volumeId, modalities: [] });
+  select.replaceChildren(
+    ...list.map((v) =>
+      el('option', { value: v.id, title: v.modalities.length ? `${v.name}: ${v.modalities.join(', ')}` : v.name }, v.name),
+    ),
+  );
+  if (app.volumeId) select.value = app.volumeId;
+  select.disabled = list.length < 2;
+}
+
+$('volume-select').addEventListener('change', (e) => {
+  if (e.target.value && e.target.value !== app.volumeId) openVolume(e.target.value);
+});
+
+function openVolume(id) {
+  const switching = app.volumeId !== null && app.volumeId !== id;
+  app.volumeId = id;
+  renderVolumeSelect();
+  if (switching) {
+    app.volume = null;
+    canvas.classList.add('stale');
+    setCenter(`Loading ${id}…`);
+    app.hasFrame = false;
+  }
+  app.conn.open(id);
+}
+
+async function fetchDetails(id) {
+  try {
+    return normalizeVolume(await api(`api/volumes/${encodeURIComponent(id)}`));
+  } catch (e) {
+    toast(`Details of ${id} could not be loaded: ${e.message}`, { kind: 'error', key: 'details' });
+    return null;
+  }
+}
+
+/** Merges metadata from the REST details into what `ready` said. */
+function mergeVolume(a, b) {
+  if (!b) return a;
+  const byName = new Map(b.modalities.map((m) => [m.name, m]));
+  const modalities = (a.modalities.length ? a.modalities : b.modalities).map((m) => {
+    const o = byName.get(m.name) || {};
+    return { ...m, range: m.range || o.range || null, unit: m.unit || o.unit || '', histogram: m.histogram || o.histogram || null, labels: m.labels || o.labels || false };
+  });
+  return { ...b, ...a, modalities, algorithms: a.algorithms || b.algorithms, defaultScene: a.defaultScene || b.defaultScene };
+}
+
+async function onReady(msg) {
+  const id = app.volumeId;
+  let meta = normalizeVolume(msg);
+  if (!meta.id) meta.id = id;
+  const sameVolume = app.volume && app.volume.id === meta.id;
+  const needDetails = !meta.modalities.length || meta.modalities.some((m) => !m.histogram);
+
+  if (!sameVolume) {
+    if (needDetails) meta = mergeVolume(meta, await fetchDetails(id));
+    if (app.volumeId !== id) return; // switched again meanwhile
+    adoptVolume(meta);
+  } else if (needDetails && !app.volume.modalities.every((m) => m.histogram)) {
+    app.volume = mergeVolume(meta, await fetchDetails(id));
+  }
+  sendResize(true);
+  dirty = true;
+  flushScene();
+  if (!app.hasFrame) setCenter('Waiting for the first frame…');
+}
+
+function adoptVolume(meta) {
+  const first = app.firstReady;
+  app.firstReady = false;
+  app.volume = meta;
+  let s = structuredClone(app.state);
+  if (first && meta.defaultScene) {
+    try {
+      s = applyScene(s, meta.defaultScene);
+    } catch {
+      // a server default that is not a scene: ours stay
+    }
+  }
+  if (first) s.camera.distance = fitDistance(s.camera.distance, viewAspect());
+  const suggested = meta.defaultScene?.transfer_functions || {};
+  s.tfs = tfsForModalities(meta.modalities, {}, suggested);
+  const h = app.pendingHash;
+  if (h && (!h.volume || h.volume === meta.id)) s = stateFromHash(s, h);
+  app.pendingHash = null;
+  if (meta.algorithms && !meta.algorithms.includes(s.algorithm)) s.algorithm = meta.defaultAlgorithm && meta.algorithms.includes(meta.defaultAlgorithm) ? meta.defaultAlgorithm : meta.algorithms[0];
+  app.state = s;
+  buildEditors();
+  syncPanels();
+  drawMarkers();
+  scheduleHash();
+  document.title = `${meta.name || meta.id} — mmvi`;
+}
+
+// ---- transfer functions ------------------------------------------------------------------------
+function buildEditors() {
+  const list = $('tf-list');
+  list.replaceChildren();
+  app.editors.clear();
+  const mods = app.volume?.modalities || [];
+  if (!mods.length) {
+    list.append(el('p', { class: 'empty' }, 'This volume reported no modalities.'));
+    return;
+  }
+  for (const m of mods) {
+    const tf = app.state.tfs[m.name];
+    const ed = new TFEditor(
+      m,
+      tf,
+      (next) => {
+        app.state.tfs[m.name] = next;
+        changed();
+      },
+      { logScale: () => $('tf-log').checked },
+    );
+    app.editors.set(m.name, ed);
+    list.append(ed.root);
+    ed.draw();
+  }
+}
+
+$('tf-log').addEventListener('change', () => app.editors.forEach((e) => e.draw()));
+
+// ---- lights ----------------------------------------------------------------------------------
+app.lights = new LightsPanel(
+  $('light-list'),
+  () => app.state,
+  (lights) => {
+    app.state.lights = lights;
+    $('btn-add-light').disabled = lights.length >= 8;
+    changed({ lights: true });
+  },
+);
+$('btn-add-light').addEventListener('click', () => addLight());
+function addLight() {
+  if (!app.lights.add()) toast('At most 8 lights.', { key: 'lights' });
+}
+$('show-lights').addEventListener('change', (e) => {
+  app.showLights = e.target.checked;
+  drawMarkers();
+});
+
+function drawMarkers() {
+  drawLightMarkers($('markers'), app.state, app.showLights);
+}
+
+// ---- rendering and scene panels ----------------------------------------------------------------
+const rows = {};
+function buildPanels() {
+  const q = $('quality-rows');
+  rows.layers = selectRow({
+    label: 'Layers',
+    options: LAYER_CHOICES.map((n) => [n, `${n} visibility nodes`]),
+    value: app.state.quality.layers,
+    onchange: (v) => setQuality({ layers: +v }),
+  });
+  rows.step = rangeRow({
+    label: 'Step size',
+    min: 0.1,
+    max: 2,
+    step: 0.05,
+    value: app.state.quality.step_voxels,
+    format: (v) => `${v.toFixed(2)} vx`,
+    oninput: (v) => setQuality({ step_voxels: v }),
+  });
+  rows.oversampling = selectRow({
+    label: 'Light samples',
+    options: OVERSAMPLING_CHOICES.map((n) => [n, `${n}× oversampling`]),
+    value: app.state.quality.light_oversampling,
+    onchange: (v) => setQuality({ light_oversampling: +v }),
+  });
+  rows.entry = selectRow({
+    label: 'Light entry',
+    options: ENTRY_POINT_MODES.map((m) => [m, m === 'exact' ? 'exact (no light leaks)' : 'paper (fastest)']),
+    value: app.state.quality.entry_points,
+    onchange: (v) => setQuality({ entry_points: v }),
+  });
+  rows.scale = rangeRow({
+    label: 'Resolution',
+    min: 0.25,
+    max: 1.5,
+    step: 0.05,
+    value: app.resolutionScale,
+    format: (v) => `${Math.round(v * 100)} %`,
+    oninput: (v, o) => {
+      app.resolutionScale = v;
+      if (!o.interactive) sendResize();
+    },
+  });
+  q.append(rows.layers, rows.step, rows.oversampling, rows.entry, rows.scale);
+
+  const s = $('scene-rows');
+  rows.fov = rangeRow({
+    label: 'Field of view',
+    min: 0,
+    max: 70,
+    step: 1,
+    value: app.state.camera.fov_y_deg,
+    format: (v) => (v === 0 ? 'ortho' : `${v}°`),
+    oninput: (v) => {
+      app.state.camera = { ...app.state.camera, fov_y_deg: v };
+      changed({ camera: true });
+    },
+  });
+  rows.ambient = rangeRow({
+    label: 'Ambient',
+    min: 0,
+    max: 1,
+    step: 0.01,
+    value: app.state.ambient,
+    format: (v) => v.toFixed(2),
+    oninput: (v) => {
+      app.state.ambient = v;
+      changed();
+    },
+  });
+  rows.phase = rangeRow({
+    label: 'Phase g',
+    min: -0.9,
+    max: 0.9,
+    step: 0.01,
+    value: app.state.shading.phase_g,
+    format: (v) => v.toFixed(2),
+    oninput: (v) => {
+      app.state.shading = { ...app.state.shading, phase_g: v };
+      changed();
+    },
+  });
+  rows.gradient = rangeRow({
+    label: 'Gradient shading',
+    min: 0,
+    max: 1,
+    step: 0.01,
+    value: app.state.shading.gradient_shading,
+    format: (v) => v.toFixed(2),
+    oninput: (v) => {
+      app.state.shading = { ...app.state.shading, gradient_shading: v };
+      changed();
+    },
+  });
+  const bg = el('input', { type: 'color', value: linearToHex(app.state.background), 'aria-label': 'Background colour' });
+  bg.addEventListener('input', () => {
+    app.state.background = hexToLinear(bg.value);
+    changed();
+  });
+  rows.background = el('label', { class: 'row' }, el('span', { class: 'label' }, 'Background'), bg);
+  rows.background.set = (c) => (bg.value = linearToHex(c));
+  s.append(rows.fov, rows.ambient, rows.phase, rows.gradient, rows.background);
+
+  for (const input of document.querySelectorAll('input[name="algorithm"]')) {
+    input.addEventListener('change', () => setAlgorithm(input.value));
+  }
+}
+
+function setQuality(patch) {
+  app.state.quality = { ...app.state.quality, ...patch };
+  changed();
+}
+
+function setAlgorithm(a) {
+  if (!ALGORITHMS.includes(a)) return;
+  if (app.volume?.algorithms && !app.volume.algorithms.includes(a)) {
+    toast(`This server does not offer the ${a} renderer.`, { key: 'algorithm' });
+    return;
+  }
+  app.state.algorithm = a;
+  syncAlgorithm();
+  changed();
+}
+
+function syncAlgorithm() {
+  const a = app.state.algorithm;
+  for (const input of document.querySelectorAll('input[name="algorithm"]')) {
+    input.checked = input.value === a;
+    input.disabled = Boolean(app.volume?.algorithms && !app.volume.algorithms.includes(input.value));
+  }
+  $('algorithm-note').textContent = ALGORITHM_NOTES[a] || '';
+  const deferred = a === 'deferred';
+  for (const r of [rows.layers, rows.oversampling, rows.entry]) {
+    r.classList.toggle('disabled', !deferred);
+    r.input.disabled = !deferred;
+    r.title = deferred ? '' : 'Only the deferred renderer uses this';
+  }
+}
+
+/** Puts the state into every control (after a hash restore, an import, a new volume). */
+function syncPanels() {
+  const s = app.state;
+  rows.layers.set(s.quality.layers);
+  rows.step.set(s.quality.step_voxels);
+  rows.oversampling.set(s.quality.light_oversampling);
+  rows.entry.set(s.quality.entry_points);
+  rows.fov.set(s.camera.fov_y_deg);
+  rows.ambient.set(s.ambient);
+  rows.phase.set(s.shading.phase_g);
+  rows.gradient.set(s.shading.gradient_shading);
+  rows.background.set(s.background);
+  syncAlgorithm();
+  for (const [name, ed] of app.editors) if (s.tfs[name]) ed.setTF(s.tfs[name]);
+  app.lights.render();
+  $('btn-add-light').disabled = s.lights.length >= 8;
+}
+
+// ---- camera ----------------------------------------------------------------------------------
+function setCamera(cam) {
+  app.state.camera = cam;
+  changed({ camera: true });
+}
+
+attachOrbit(viewport, () => app.state.camera, setCamera, {
+  canPan: () => app.caps.pan,
+  onStart: () => viewport.classList.add('dragging'),
+  onEnd: () => viewport.classList.remove('dragging'),
+});
+
+function resetView() {
+  const d = app.volume?.defaultScene?.camera;
+  let cam = defaultCamera();
+  if (d) {
+    try {
+      cam = applyScene({ ...defaultState(), camera: cam }, { camera: d }).camera;
+    } catch {
+      // keep ours
+    }
+  }
+  cam.distance = fitDistance(cam.distance, viewAspect());
+  rows.fov.set(cam.fov_y_deg);
+  setCamera(cam);
+}
+
+// ---- screenshot ---------------------------------------------------------------------------------
+function screenshot() {
+  if (app.conn.state !== 'ready') {
+    toast('Not connected: the screenshot needs the server.', { kind: 'error', key: 'still' });
+    return;
+  }
+  if (app.still) return; // one at a time
+  flushScene();
+  if (!app.conn.send(stillMsg())) return;
+  app.stats.sent(performance.now());
+  const btn = $('btn-screenshot');
+  btn.classList.add('busy-btn');
+  $('busy').hidden = false;
+  app.still = {
+    timer: setTimeout(() => {
+      finishStill();
+      toast('The server sent no full-quality frame in time.', { kind: 'error', key: 'still' });
+    }, STILL_TIMEOUT_MS),
+  };
+}
+
+function finishStill() {
+  if (!app.still) return;
+  clearTimeout(app.still.timer);
+  app.still = null;
+  $('btn-screenshot').classList.remove('busy-btn');
+  $('busy').hidden = true;
+}
+
+async function saveStill(frame) {
+  finishStill();
+  const stamp = new Date().toISOString().replace(/[:]/g, '-').replace(/\..*/, '');
+  const name = `mmvi-${app.volumeId || 'view'}-${stamp}.png`;
+  let blob;
+  if (frame.header.format === 'png') {
+    blob = new Blob([frame.image], { type: 'image/png' });
+  } else {
+    // A JPEG still: re-encode as PNG so that the download is what it says it is.
+    const bmp = await createImageBitmap(new Blob([frame.image], { type: frame.mime }));
+    const c = document.createElement('canvas');
+    c.width = bmp.width;
+    c.height = bmp.height;
+    c.getContext('2d').drawImage(bmp, 0, 0);
+    blob = await new Promise((res) => c.toBlob(res, 'image/png'));
+  }
+  downloadBlob(name, blob);
+  toast(`${name} · ${frame.header.width}×${frame.header.height}`, { kind: 'ok', title: 'Screenshot saved', key: 'still', timeoutMs: 3500 });
+}
+
+// ---- connection -------------------------------------------------------------------------------
+let countdown = null;
+function showConnState(d) {
+  const box = $('conn');
+  box.dataset.state = d.state;
+  const text = $('conn-text');
+  const retry = $('btn-retry');
+  clearInterval(countdown);
+  retry.hidden = !(d.state === 'reconnecting' || d.state === 'auth');
+  const name = app.volumeId || '';
+  switch (d.state) {
+    case 'connecting':
+      text.textContent = 'Connecting…';
+      if (!app.hasFrame) setCenter('Connecting to the server…');
+      break;
+    case 'waiting':
+      text.textContent = `Opening ${name}…`;
+      break;
+    case 'ready':
+      text.textContent = `Live · ${name}`;
+      canvas.classList.remove('stale');
+      toastGone('conn');
+      break;
+    case 'reconnecting': {
+      const tick = () => {
+        const s = Math.max(0, Math.ceil((d.retryAt - Date.now()) / 1000));
+        text.textContent = `Offline · retry in ${s} s`;
+      };
+      tick();
+      countdown = setInterval(tick, 500);
+      canvas.classList.add('stale');
+      const why = d.reason ? ` (${d.reason})` : '';
+      if (!app.hasFrame) setCenter(`Cannot reach the server${why}. Retrying…`, { error: true });
+      else if (d.attempt === 1) toast(`The connection dropped${why}; reconnecting.`, { kind: 'error', key: 'conn', timeoutMs: 0 });
+      break;
+    }
+    case 'auth':
+      text.textContent = 'Token needed';
+      canvas.classList.add('stale');
+      setCenter('This server needs an access token.', { error: true });
+      askToken(d.reason);
+      break;
+    default:
+      text.textContent = 'Offline';
+  }
+}
+
+function toastGone(key) {
+  document.querySelector(`#toasts [data-key="${key}"]`)?.remove();
+}
+
+$('btn-retry').addEventListener('click', () => {
+  if (app.conn.state === 'auth') askToken();
+  else app.conn.retryNow();
+});
+
+function askToken(reason) {
+  const dlg = $('token-dialog');
+  if (dlg.open) return;
+  $('token-reason').textContent = token
+    ? `The server refused the token${reason ? `: ${reason}` : '.'} Enter another one.`
+    : `This server needs an access token${reason ? ` (${reason})` : ''}.`;
+  $('token-input').value = '';
+  dlg.showModal();
+}
+
+$('token-dialog').addEventListener('close', () => {
+  const dlg = $('token-dialog');
+  if (dlg.returnValue !== 'ok') return;
+  const t = $('token-input').value.trim();
+  if (!t) return;
+  token = t;
+  storeToken(t, $('token-remember').checked);
+  app.conn.setToken(t);
+  loadVolumeList();
+});
+
+function onServerError(m) {
+  const { code, text } = describeError(m);
+  // A server whose scene has no pan target: stop panning rather than failing every frame.
+  if (app.caps.pan && /target/.test(text) && app.state.camera.target?.some((x) => x !== 0)) {
+    app.caps.pan = false;
+    app.state.camera = { ...app.state.camera, target: [0, 0, 0] };
+    toast('This server does not support panning; the view is centred again.', { key: 'pan' });
+    changed({ camera: true });
+    return;
+  }
+  if (app.still && /still/i.test(code + text)) finishStill();
+  toast(text, { kind: 'error', title: code.replace(/_/g, ' '), key: `err-${code}`, timeoutMs: 9000 });
+}
+
+function connect() {
+  const conn = new Connection(socketUrl(location), { token });
+  app.conn = conn;
+  conn.addEventListener('state', (e) => showConnState(e.detail));
+  conn.addEventListener('ready', (e) => onReady(e.detail));
+  conn.addEventListener('frame', (e) => {
+    const f = e.detail;
+    app.stats.frame(performance.now(), f.header, f.bytes);
+    if (app.still && f.header.still) saveStill(f);
+    showFrame(f);
+  });
+  conn.addEventListener('stats', (e) => app.stats.serverStats(normalizeStats(e.detail)));
+  conn.addEventListener('error', (e) => onServerError(e.detail));
+}
+
+// ---- buttons, panel, help, keyboard ---------------------------------------------------------------
+function togglePanel(open) {
+  const closed = open === undefined ? !document.body.classList.contains('panel-closed') : !open;
+  document.body.classList.toggle('panel-closed', closed);
+  $('btn-panel').setAttribute('aria-expanded', String(!closed));
+  $('btn-panel').setAttribute('aria-pressed', String(!closed));
+}
+
+function toggleCheck(id) {
+  const box = $(id);
+  box.checked = !box.checked;
+  box.dispatchEvent(new Event('change'));
+}
+
+function initButtons() {
+  for (const b of document.querySelectorAll('[data-icon]')) b.prepend(icon(b.dataset.icon, b.classList.contains('btn') ? 14 : 18));
+  $('btn-reset').addEventListener('click', resetView);
+  $('btn-screenshot').addEventListener('click', screenshot);
+  $('btn-help').addEventListener('click', () => $('help-dialog').showModal());
+  $('btn-panel').addEventListener('click', () => togglePanel());
+  $('btn-share').addEventListener('click', async () => {
+    writeHash();
+    try {
+      await navigator.clipboard.writeText(location.href);
+      toast('A link to this view is on the clipboard.', { kind: 'ok', key: 'share', timeoutMs: 3000 });
+    } catch {
+      toast('Copy the address bar: it holds this view.', { key: 'share' });
+    }
+  });
+  $('btn-export').addEventListener('click', () => downloadJson(`mmvi-${app.volumeId || 'scene'}-scene.json`, exportDocument(app.state)));
+  $('btn-import').addEventListener('click', () => $('import-file').click());
+  $('import-file').addEventListener('change', async (e) => {
+    const file = e.target.files[0];
+    e.target.value = '';
+    if (!file) return;
+    try {
+      app.state = importDocument(app.state, await readJsonFile(file));
+      syncPanels();
+      changed({ camera: true, lights: true });
+      toast(`${file.name} loaded.`, { kind: 'ok', key: 'import', timeoutMs: 3000 });
+    } catch (err) {
+      toast(err.message, { kind: 'error', title: 'Import failed', key: 'import' });
+    }
+  });
+  $('show-stats').addEventListener('change', (e) => ($('stats').hidden = !e.target.checked));
+  // Phones start with the view alone, the controls and statistics one tap away.
+  const phone = matchMedia('(max-width: 760px)').matches;
+  togglePanel(!phone);
+  if (phone) toggleCheck('show-stats');
+}
+
+document.addEventListener('keydown', (e) => {
+  if (e.ctrlKey || e.metaKey || e.altKey) return;
+  const t = e.target;
+  if (t.closest?.('dialog') || ['INPUT', 'SELECT', 'TEXTAREA'].includes(t.tagName) || t.classList?.contains('tf-canvas')) return;
+  const step = e.shiftKey ? 15 : 5;
+  const cam = app.state.camera;
+  const keys = {
+    ArrowLeft: () => setCamera(orbit(cam, -step, 0, 1)),
+    ArrowRight: () => setCamera(orbit(cam, step, 0, 1)),
+    ArrowUp: () => setCamera(orbit(cam, 0, -step, 1)),
+    ArrowDown: () => setCamera(orbit(cam, 0, step, 1)),
+    '+': () => setCamera(zoom(cam, 0.9)),
+    '=': () => setCamera(zoom(cam, 0.9)),
+    '-': () => setCamera(zoom(cam, 1 / 0.9)),
+    _: () => setCamera(zoom(cam, 1 / 0.9)),
+    r: resetView,
+    s: screenshot,
+    a: addLight,
+    l: () => toggleCheck('show-lights'),
+    i: () => toggleCheck('show-stats'),
+    p: () => togglePanel(),
+    h: () => $('help-dialog').showModal(),
+    '?': () => $('help-dialog').showModal(),
+    1: () => setAlgorithm('deferred'),
+    2: () => setAlgorithm('standard'),
+    3: () => setAlgorithm('reference'),
+  };
+  const f = keys[e.key.length === 1 ? e.key.toLowerCase() : e.key] || keys[e.key];
+  if (f) {
+    f();
+    e.preventDefault();
+  }
+});
+
+// ---- start -------------------------------------------------------------------------------------
+buildPanels();
+initButtons();
+syncPanels();
+new StatsOverlay($('stats'), app.stats).start();
+connect();
+(async () => {
+  const wanted = app.pendingHash?.volume || new URLSearchParams(location.search).get('volume');
+  await loadVolumeList();
+  const ids = app.volumes.map((v) => v.id);
+  const id = wanted || (ids.includes('demo') ? 'demo' : ids[0]) || 'demo';
+  openVolume(id);
+})();
