@@ -1,0 +1,434 @@
+// A stand-in for `mmvi serve --demo` that speaks the viewer's protocol (docs/protocol.md) and
+// serves web/, so that the page can be developed and its browser test run without a GPU
+// build. Frames come from a tiny analytic "renderer" (three spheres with per-modality values,
+// classified by the scene's transfer functions, lit by its lights, with hard shadows): any
+// change to the camera, the lights or a transfer function changes the image.
+//
+//   node tests/browser/mock-server.mjs [--listen 127.0.0.1:8099] [--token SECRET]
+//
+// It prints "listening on http://HOST:PORT" once ready.
+
+import { readFile } from 'node:fs/promises';
+import http from 'node:http';
+import path from 'node:path';
+import { fileURLToPath } from 'node:url';
+import zlib from 'node:zlib';
+import { WebSocketServer } from 'ws';
+import { cameraBasis, dirFromAngles } from '../../web/js/orbit.js';
+import { encodeFrame } from '../../web/js/protocol.js';
+import { evaluate, linearToSrgb } from '../../web/js/tf.js';
+
+const here = path.dirname(fileURLToPath(import.meta.url));
+const WEB = path.resolve(here, '../../web');
+
+const args = process.argv.slice(2);
+const opt = (name, dflt) => {
+  const i = args.indexOf(name);
+  return i >= 0 ? args[i + 1] : dflt;
+};
+const [HOST, PORT] = opt('--listen', '127.0.0.1:8099').split(':');
+const TOKEN = opt('--token', null);
+
+// ---- the "volumes" -------------------------------------------------------------------------
+function histogram(seed, peaks) {
+  return Array.from({ length: 128 }, (_, i) => {
+    const v = i / 127;
+    let c = 40000 * Math.exp(-((v - 0.02) ** 2) / 0.0004) + 30 * (1 + Math.sin(seed + i));
+    for (const [m, s, a] of peaks) c += a * Math.exp(-((v - m) ** 2) / (2 * s * s));
+    return Math.round(c);
+  });
+}
+
+const VOLUMES = {
+  demo: {
+    id: 'demo',
+    name: 'demo phantom',
+    dims: [128, 128, 128],
+    modalities: [
+      { name: 'CT', unit: 'HU', raw_range: [-1000, 2000], histogram: { counts: histogram(1, [[0.3, 0.03, 900], [0.55, 0.02, 500], [0.8, 0.03, 1200]]) } },
+      { name: 'MRI', unit: '', raw_range: [0, 4095], histogram: { counts: histogram(2, [[0.3, 0.04, 700], [0.6, 0.03, 800], [0.9, 0.02, 400]]) } },
+    ],
+    spheres: [
+      { c: [0, 0, 0], r: 0.55, v: { CT: 0.8, MRI: 0.3 } },
+      { c: [0.45, 0.3, 0.25], r: 0.3, v: { CT: 0.3, MRI: 0.9 } },
+      { c: [-0.4, -0.35, -0.2], r: 0.28, v: { CT: 0.55, MRI: 0.6 } },
+    ],
+  },
+  cells: {
+    id: 'cells',
+    name: 'cells (2 channels)',
+    dims: [256, 256, 64],
+    modalities: [
+      { name: 'nuclei', unit: 'counts', raw_range: [0, 65535], histogram: { counts: histogram(3, [[0.7, 0.05, 600]]) } },
+      { name: 'membrane', unit: 'counts', raw_range: [0, 65535], histogram: { counts: histogram(4, [[0.45, 0.05, 900]]) } },
+    ],
+    spheres: [
+      { c: [-0.3, 0, 0], r: 0.35, v: { nuclei: 0.75, membrane: 0.2 } },
+      { c: [0.35, 0.1, 0.1], r: 0.4, v: { nuclei: 0.1, membrane: 0.5 } },
+    ],
+  },
+};
+
+const publicVolume = (v) => ({ id: v.id, name: v.name, dims: v.dims, modalities: v.modalities });
+const ALGORITHMS = ['deferred', 'standard', 'reference'];
+
+// ---- PNG ------------------------------------------------------------------------------------------
+const CRC = new Uint32Array(256).map((_, n) => {
+  let c = n;
+  for (let k = 0; k < 8; k++) c = c & 1 ? 0xedb88320 ^ (c >>> 1) : c >>> 1;
+  return c >>> 0;
+});
+function crc32(buf) {
+  let c = 0xffffffff;
+  for (const b of buf) c = CRC[(c ^ b) & 255] ^ (c >>> 8);
+  return (c ^ 0xffffffff) >>> 0;
+}
+function chunk(type, data) {
+  const out = Buffer.alloc(12 + data.length);
+  out.writeUInt32BE(data.length, 0);
+  out.write(type, 4, 'ascii');
+  data.copy(out, 8);
+  out.writeUInt32BE(crc32(out.subarray(4, 8 + data.length)), 8 + data.length);
+  return out;
+}
+export function encodePng(rgb, w, h) {
+  const raw = Buffer.alloc((w * 3 + 1) * h);
+  for (let y = 0; y < h; y++) {
+    raw[y * (w * 3 + 1)] = 0;
+    rgb.copy(raw, y * (w * 3 + 1) + 1, y * w * 3, (y + 1) * w * 3);
+  }
+  const ihdr = Buffer.alloc(13);
+  ihdr.writeUInt32BE(w, 0);
+  ihdr.writeUInt32BE(h, 4);
+  ihdr[8] = 8; // bit depth
+  ihdr[9] = 2; // RGB
+  return Buffer.concat([
+    Buffer.from([0x89, 0x50, 0x4e, 0x47, 0x0d, 0x0a, 0x1a, 0x0a]),
+    chunk('IHDR', ihdr),
+    chunk('IDAT', zlib.deflateSync(raw, { level: 1 })),
+    chunk('IEND', Buffer.alloc(0)),
+  ]);
+}
+
+// ---- the renderer -----------------------------------------------------------------------------
+function classify(volume, scene, sphere) {
+  let keep = 1;
+  let cr = 0;
+  let cg = 0;
+  let cb = 0;
+  let asum = 0;
+  for (const m of volume.modalities) {
+    const tf = scene.transfer_functions?.[m.name];
+    const pts = tf?.points || [[0, 0, 0, 0, 0], [1, 1, 1, 1, 0.3]];
+    const [r, g, b, a] = evaluate(pts, sphere.v[m.name] ?? 0);
+    keep *= 1 - a;
+    cr += a * r;
+    cg += a * g;
+    cb += a * b;
+    asum += a;
+  }
+  const alpha = 1 - keep;
+  return asum > 0 ? { alpha, color: [cr / asum, cg / asum, cb / asum] } : { alpha: 0, color: [0, 0, 0] };
+}
+
+function render(volume, scene, w, h) {
+  const cam = { ...scene.camera, target: scene.camera.target || [0, 0, 0] };
+  const { eye, forward: F, right: R, up: U } = cameraBasis(cam);
+  const fov = cam.fov_y_deg;
+  const tanH = Math.tan(((fov > 0 ? fov : 30) * Math.PI) / 360);
+  const aspect = w / h;
+  const bg = scene.background || [0, 0, 0];
+  const ambient = scene.ambient ?? 0.15;
+  const lights = (scene.lights || []).map((l) => {
+    const dir = dirFromAngles(l.azimuth_deg, l.elevation_deg);
+    const dist = l.distance || 3;
+    return { point: l.type === 'point', dir, pos: dir.map((x) => x * dist), k: l.intensity ?? 1, color: l.color || [1, 1, 1] };
+  });
+  const spheres = volume.spheres.map((s) => ({ ...s, ...classify(volume, scene, s) })).filter((s) => s.alpha > 0);
+  // Shadows only depend on the hit point and light: test the other spheres with this helper.
+  const occluded = (px, py, pz, lx, ly, lz, self) => {
+    let t = 1;
+    for (const q of spheres) {
+      if (q === self) continue;
+      const ox = px - q.c[0];
+      const oy = py - q.c[1];
+      const oz = pz - q.c[2];
+      const b = ox * lx + oy * ly + oz * lz;
+      const c = ox * ox + oy * oy + oz * oz - q.r * q.r;
+      const disc = b * b - c;
+      if (disc >= 0 && -b + Math.sqrt(disc) > 1e-4) t *= 1 - Math.min(0.85, q.alpha * 4);
+    }
+    return t;
+  };
+  const lut = new Uint8Array(4097);
+  for (let i = 0; i <= 4096; i++) lut[i] = Math.round(linearToSrgb(i / 4096) * 255);
+  const enc = (x) => lut[Math.max(0, Math.min(4096, Math.round(x * 4096)))];
+  const out = Buffer.alloc(w * h * 3);
+  for (let py = 0; py < h; py++) {
+    const sy = 1 - ((py + 0.5) / h) * 2;
+    for (let px = 0; px < w; px++) {
+      const sx = ((px + 0.5) / w) * 2 - 1;
+      let ox, oy, oz, dx, dy, dz;
+      if (fov > 0) {
+        ox = eye[0];
+        oy = eye[1];
+        oz = eye[2];
+        const a = sx * tanH * aspect;
+        const b = sy * tanH;
+        dx = F[0] + R[0] * a + U[0] * b;
+        dy = F[1] + R[1] * a + U[1] * b;
+        dz = F[2] + R[2] * a + U[2] * b;
+        const l = Math.hypot(dx, dy, dz);
+        dx /= l;
+        dy /= l;
+        dz /= l;
+      } else {
+        ox = eye[0] + R[0] * sx * aspect + U[0] * sy;
+        oy = eye[1] + R[1] * sx * aspect + U[1] * sy;
+        oz = eye[2] + R[2] * sx * aspect + U[2] * sy;
+        [dx, dy, dz] = F;
+      }
+      let best = null;
+      let bt = Infinity;
+      let bchord = 0;
+      for (const s of spheres) {
+        const cx = ox - s.c[0];
+        const cy = oy - s.c[1];
+        const cz = oz - s.c[2];
+        const b = cx * dx + cy * dy + cz * dz;
+        const c = cx * cx + cy * cy + cz * cz - s.r * s.r;
+        const disc = b * b - c;
+        if (disc < 0) continue;
+        const q = Math.sqrt(disc);
+        const t1 = -b + q;
+        if (t1 < 1e-4) continue;
+        const t0 = Math.max(-b - q, 0);
+        if (t0 < bt) {
+          bt = t0;
+          bchord = t1 - t0;
+          best = s;
+        }
+      }
+      let r = bg[0];
+      let g = bg[1];
+      let bl = bg[2];
+      if (best) {
+        const hx = ox + dx * bt;
+        const hy = oy + dy * bt;
+        const hz = oz + dz * bt;
+        const nx = (hx - best.c[0]) / best.r;
+        const ny = (hy - best.c[1]) / best.r;
+        const nz = (hz - best.c[2]) / best.r;
+        let lr = ambient;
+        let lg = ambient;
+        let lb = ambient;
+        for (const l of lights) {
+          let Lx = l.dir[0];
+          let Ly = l.dir[1];
+          let Lz = l.dir[2];
+          if (l.point) {
+            Lx = l.pos[0] - hx;
+            Ly = l.pos[1] - hy;
+            Lz = l.pos[2] - hz;
+            const ll = Math.hypot(Lx, Ly, Lz);
+            Lx /= ll;
+            Ly /= ll;
+            Lz /= ll;
+          }
+          const ndl = nx * Lx + ny * Ly + nz * Lz;
+          if (ndl <= 0) continue;
+          const k = ndl * l.k * occluded(hx, hy, hz, Lx, Ly, Lz, best);
+          lr += k * l.color[0];
+          lg += k * l.color[1];
+          lb += k * l.color[2];
+        }
+        const a = 1 - Math.pow(1 - Math.min(best.alpha, 0.999), bchord * 32);
+        r = a * best.color[0] * lr + (1 - a) * r;
+        g = a * best.color[1] * lg + (1 - a) * g;
+        bl = a * best.color[2] * lb + (1 - a) * bl;
+      }
+      const i = (py * w + px) * 3;
+      out[i] = enc(r);
+      out[i + 1] = enc(g);
+      out[i + 2] = enc(bl);
+    }
+  }
+  return out;
+}
+
+// ---- scenes -----------------------------------------------------------------------------------
+const DEFAULT_SCENE = {
+  camera: { azimuth_deg: 30, elevation_deg: 20, distance: 2.5, fov_y_deg: 30 },
+  lights: [{ type: 'directional', azimuth_deg: -40, elevation_deg: 50, color: [1, 1, 1], intensity: 1 }],
+  ambient: 0.15,
+  background: [0, 0, 0],
+  shading: { phase_g: 0.3, gradient_shading: 0.6 },
+  quality: { step_voxels: 0.5 },
+};
+
+/** Merges a partial scene: objects field by field, arrays and values replaced. */
+function merge(base, patch) {
+  if (!patch || typeof patch !== 'object' || Array.isArray(patch)) return patch;
+  const out = { ...(base && typeof base === 'object' && !Array.isArray(base) ? base : {}) };
+  for (const [k, v] of Object.entries(patch)) out[k] = k === 'transfer_functions' ? { ...(out[k] || {}), ...v } : merge(out[k], v);
+  return out;
+}
+
+function checkScene(scene) {
+  const bad = [];
+  const walk = (x, where) => {
+    if (typeof x === 'number' && !Number.isFinite(x)) bad.push(where);
+    else if (x && typeof x === 'object') for (const [k, v] of Object.entries(x)) walk(v, `${where}.${k}`);
+  };
+  walk(scene, 'scene');
+  if (bad.length) return `not a finite number: ${bad[0]}`;
+  const d = scene.camera?.distance;
+  if (d !== undefined && !(d > 0)) return 'scene.camera.distance must be > 0';
+  return null;
+}
+
+// ---- sessions -------------------------------------------------------------------------------------
+let sessions = 0;
+
+function session(ws) {
+  sessions += 1;
+  const s = { volume: null, scene: structuredClone(DEFAULT_SCENE), algorithm: 'deferred', w: 640, h: 400, frame: 0, dirty: false, still: false, idle: null, busy: false };
+  const send = (m) => ws.readyState === 1 && ws.send(JSON.stringify(m));
+  const error = (code, message) => send({ type: 'error', code, message });
+
+  function frame(still) {
+    const k = still ? 1 : 0.5;
+    const w = Math.max(8, Math.round(s.w * k));
+    const h = Math.max(8, Math.round(s.h * k));
+    const t0 = performance.now();
+    const rgb = render(s.volume, s.scene, w, h);
+    const t1 = performance.now();
+    const png = encodePng(rgb, w, h);
+    const t2 = performance.now();
+    s.frame += 1;
+    const header = { frame: s.frame, format: 'png', width: w, height: h, render_ms: +(t1 - t0).toFixed(2), encode_ms: +(t2 - t1).toFixed(2), still };
+    ws.send(encodeFrame(header, png));
+  }
+
+  // Newest scene wins: at most one frame in progress; a still follows 250 ms of quiet.
+  function pump() {
+    if (s.busy || !s.volume || ws.readyState !== 1) return;
+    if (!s.dirty && !s.still) return;
+    s.busy = true;
+    setImmediate(() => {
+      const still = s.still;
+      s.still = false;
+      s.dirty = false;
+      try {
+        frame(still);
+      } finally {
+        s.busy = false;
+      }
+      if (!still) {
+        clearTimeout(s.idle);
+        s.idle = setTimeout(() => {
+          s.still = true;
+          pump();
+        }, 250);
+      }
+      setTimeout(pump, 0);
+    });
+  }
+
+  const stats = setInterval(() => send({ type: 'stats', sessions, queue: s.dirty ? 1 : 0, adapter: 'mock (CPU)' }), 1000);
+
+  ws.on('message', (data, isBinary) => {
+    if (isBinary) return error('bad_message', 'binary messages are not part of the protocol');
+    let m;
+    try {
+      m = JSON.parse(data.toString());
+    } catch (e) {
+      return error('bad_json', `malformed JSON: ${e.message}`);
+    }
+    switch (m.type) {
+      case 'hello': {
+        if (TOKEN && m.token !== TOKEN) {
+          error('unauthorized', m.token ? 'the token is not valid' : 'this server needs a token');
+          return ws.close(4401, 'unauthorized');
+        }
+        const v = VOLUMES[m.volume];
+        if (!v) return error('unknown_volume', `no volume named ${JSON.stringify(m.volume)}`);
+        s.volume = v;
+        send({ type: 'ready', protocol: 1, volume: v.id, name: v.name, dims: v.dims, modalities: v.modalities.map(({ histogram, ...rest }) => rest), algorithms: ALGORITHMS });
+        s.dirty = true;
+        return pump();
+      }
+      case 'resize': {
+        const { width, height } = m;
+        if (!Number.isInteger(width) || !Number.isInteger(height) || width < 1 || height < 1) return error('bad_size', 'width and height must be positive integers');
+        if (width > 4096 || height > 4096) return error('frame_too_large', `${width}×${height} is larger than 4096×4096`);
+        s.w = width;
+        s.h = height;
+        s.dirty = true;
+        return pump();
+      }
+      case 'scene': {
+        const problem = checkScene(m.scene || {});
+        if (problem) return error('bad_scene', problem);
+        if (m.algorithm !== undefined && !ALGORITHMS.includes(m.algorithm)) return error('bad_algorithm', `unknown algorithm ${m.algorithm}`);
+        s.scene = merge(s.scene, m.scene || {});
+        if (m.algorithm) s.algorithm = m.algorithm;
+        s.dirty = true;
+        return pump();
+      }
+      case 'still':
+        s.still = true;
+        return pump();
+      default:
+        return error('unknown_type', `unknown message type ${JSON.stringify(m.type)}`);
+    }
+  });
+  ws.on('close', () => {
+    sessions -= 1;
+    clearInterval(stats);
+    clearTimeout(s.idle);
+  });
+}
+
+// ---- http -------------------------------------------------------------------------------------------
+const MIME = { '.html': 'text/html; charset=utf-8', '.js': 'text/javascript; charset=utf-8', '.css': 'text/css; charset=utf-8', '.json': 'application/json', '.png': 'image/png', '.svg': 'image/svg+xml' };
+
+function json(res, status, body) {
+  res.writeHead(status, { 'content-type': 'application/json' });
+  res.end(JSON.stringify(body));
+}
+
+const server = http.createServer(async (req, res) => {
+  const url = new URL(req.url, 'http://x');
+  const p = decodeURIComponent(url.pathname);
+  if (p.startsWith('/api/')) {
+    if (TOKEN && req.headers.authorization !== `Bearer ${TOKEN}`) return json(res, 401, { code: 'unauthorized', message: 'this server needs a token' });
+    if (p === '/api/health') return json(res, 200, { status: 'ok' });
+    if (p === '/api/volumes') return json(res, 200, { volumes: Object.values(VOLUMES).map((v) => ({ id: v.id, name: v.name, modalities: v.modalities.map((m) => ({ name: m.name })) })) });
+    const m = /^\/api\/volumes\/([^/]+)$/.exec(p);
+    if (m && VOLUMES[m[1]]) return json(res, 200, publicVolume(VOLUMES[m[1]]));
+    return json(res, 404, { code: 'not_found', message: `no such resource: ${p}` });
+  }
+  const file = path.resolve(WEB, '.' + (p === '/' ? '/index.html' : p));
+  if (!file.startsWith(WEB + path.sep)) return json(res, 404, { code: 'not_found', message: p });
+  try {
+    const body = await readFile(file);
+    res.writeHead(200, { 'content-type': MIME[path.extname(file)] || 'application/octet-stream', 'cache-control': 'no-store' });
+    res.end(body);
+  } catch {
+    json(res, 404, { code: 'not_found', message: p });
+  }
+});
+
+const wss = new WebSocketServer({ noServer: true, maxPayload: 1 << 20 });
+server.on('upgrade', (req, socket, head) => {
+  if (new URL(req.url, 'http://x').pathname !== '/ws') return socket.destroy();
+  wss.handleUpgrade(req, socket, head, (ws) => session(ws));
+});
+
+server.listen(+PORT, HOST, () => {
+  const a = server.address();
+  console.log(`listening on http://${a.address}:${a.port}`);
+});
+
+for (const sig of ['SIGINT', 'SIGTERM']) process.on(sig, () => server.close(() => process.exit(0)) && setTimeout(() => process.exit(0), 500));

@@ -1,0 +1,343 @@
+// End-to-end test of the web viewer in headless Chromium (Debian's chromium, driven by
+// playwright-core): the page loads from a running `mmvi serve --demo`, a frame appears, a drag
+// changes it, adding a light changes it, editing a transfer-function point changes it, the
+// screenshot button downloads a PNG, and a reload restores the view from the URL hash; at
+// 1280×800 and on a 390×844 phone (touch). Screenshots of every step go to
+// tests/artifacts/browser/ (git-ignored).
+//
+// Environment:
+//   MMVI_BIN              the mmvi binary (default target/debug/mmvi)
+//   MMVI_BROWSER_SERVER   "mmvi" (default), "mock" (tests/browser/mock-server.mjs), or a URL
+//                         of a server that is already running
+//   CHROMIUM              the browser (default /usr/bin/chromium)
+//   MMVI_BROWSER_TIMEOUT_MS  how long to wait for a frame (default 90000)
+
+import assert from 'node:assert/strict';
+import { spawn } from 'node:child_process';
+import fs from 'node:fs';
+import net from 'node:net';
+import path from 'node:path';
+import { after, before, describe, test } from 'node:test';
+import { fileURLToPath } from 'node:url';
+import { chromium } from 'playwright-core';
+
+const here = path.dirname(fileURLToPath(import.meta.url));
+const ROOT = path.resolve(here, '../..');
+const ART = path.join(ROOT, 'tests/artifacts/browser');
+const SERVER = process.env.MMVI_BROWSER_SERVER || 'mmvi';
+const BIN = path.resolve(ROOT, process.env.MMVI_BIN || 'target/debug/mmvi');
+const CHROMIUM = process.env.CHROMIUM || '/usr/bin/chromium';
+const WAIT_MS = +(process.env.MMVI_BROWSER_TIMEOUT_MS || 90_000);
+const STEP_TIMEOUT = { timeout: WAIT_MS * 3 };
+
+fs.mkdirSync(ART, { recursive: true });
+
+// ---- the server ----------------------------------------------------------------------------------
+function freePort() {
+  return new Promise((resolve, reject) => {
+    const s = net.createServer();
+    s.once('error', reject);
+    s.listen(0, '127.0.0.1', () => {
+      const { port } = s.address();
+      s.close(() => resolve(port));
+    });
+  });
+}
+
+async function waitForHttp(url, child, logFile, ms) {
+  const until = Date.now() + ms;
+  let exited = null;
+  child?.once('exit', (code, sig) => (exited = `exited with ${code ?? sig}`));
+  while (Date.now() < until) {
+    if (exited) break;
+    try {
+      const r = await fetch(url);
+      if (r.ok) return;
+    } catch {
+      // not yet listening
+    }
+    await new Promise((r) => setTimeout(r, 250));
+  }
+  const log = fs.existsSync(logFile) ? fs.readFileSync(logFile, 'utf8').slice(-3000) : '';
+  throw new Error(`the server at ${url} did not come up (${exited || 'timeout'}); its log:\n${log}`);
+}
+
+async function startServer() {
+  if (/^https?:\/\//.test(SERVER)) return { url: SERVER.replace(/\/?$/, '/'), stop: async () => {} };
+  const port = await freePort();
+  const logFile = path.join(ART, 'server.log');
+  const log = fs.openSync(logFile, 'w');
+  let cmd;
+  let args;
+  if (SERVER === 'mock') {
+    cmd = process.execPath;
+    args = [path.join(here, 'mock-server.mjs'), '--listen', `127.0.0.1:${port}`];
+  } else {
+    if (!fs.existsSync(BIN)) {
+      throw new Error(`${BIN} does not exist: build it with \`cargo build --bin mmvi\`, set MMVI_BIN, or run against the mock with MMVI_BROWSER_SERVER=mock`);
+    }
+    cmd = BIN;
+    args = ['serve', '--demo', '--listen', `127.0.0.1:${port}`];
+  }
+  const child = spawn(cmd, args, {
+    cwd: ROOT,
+    stdio: ['ignore', log, log],
+    env: { ...process.env, MMVI_ADAPTER: process.env.MMVI_ADAPTER || 'llvmpipe' },
+  });
+  const url = `http://127.0.0.1:${port}/`;
+  // The page itself is the readiness check: it is what the test needs.
+  await waitForHttp(url, child, logFile, 120_000);
+  return {
+    url,
+    stop: async () => {
+      if (child.exitCode !== null) return;
+      const gone = new Promise((r) => child.once('exit', r));
+      child.kill('SIGTERM');
+      const t = setTimeout(() => child.kill('SIGKILL'), 5000);
+      await gone;
+      clearTimeout(t);
+      fs.closeSync(log);
+    },
+  };
+}
+
+// ---- page helpers ---------------------------------------------------------------------------------
+/** The canvas scaled down to 96×64 RGB, for blank checks and comparisons. */
+const signature = (page) =>
+  page.evaluate(() => {
+    const src = document.getElementById('frame');
+    const c = document.createElement('canvas');
+    c.width = 96;
+    c.height = 64;
+    const g = c.getContext('2d');
+    g.drawImage(src, 0, 0, 96, 64);
+    const d = g.getImageData(0, 0, 96, 64).data;
+    const out = [];
+    for (let i = 0; i < d.length; i += 4) out.push(d[i], d[i + 1], d[i + 2]);
+    return out;
+  });
+
+/** Mean absolute difference per channel, 0..255. */
+const meanDiff = (a, b) => a.reduce((s, x, i) => s + Math.abs(x - b[i]), 0) / a.length;
+
+function notBlank(sig) {
+  const n = sig.length / 3;
+  const [r0, g0, b0] = sig;
+  let differ = 0;
+  let sum = 0;
+  let sum2 = 0;
+  for (let i = 0; i < n; i++) {
+    const r = sig[3 * i];
+    const g = sig[3 * i + 1];
+    const b = sig[3 * i + 2];
+    if (Math.abs(r - r0) + Math.abs(g - g0) + Math.abs(b - b0) > 24) differ++;
+    const l = 0.2126 * r + 0.7152 * g + 0.0722 * b;
+    sum += l;
+    sum2 += l * l;
+  }
+  const std = Math.sqrt(Math.max(0, sum2 / n - (sum / n) ** 2));
+  return { coverage: differ / n, std };
+}
+
+const frameCount = (page) => page.evaluate(() => window.mmvi.frameCount);
+
+/**
+ * Waits for a frame newer than `count` and then for the stream to settle: a full-quality
+ * still, or no new frame for a second. Returns the last frame's header.
+ */
+async function settled(page, count, what) {
+  try {
+    await page.waitForFunction((n) => window.mmvi.frameCount > n, count, { timeout: WAIT_MS, polling: 100 });
+    await page.waitForFunction(() => window.mmvi.lastHeader?.still || performance.now() - window.mmvi.lastFrameAt > 1000, null, {
+      timeout: WAIT_MS,
+      polling: 100,
+    });
+  } catch (e) {
+    const info = await page.evaluate(() => ({ frames: window.mmvi.frameCount, state: window.mmvi.conn?.state, toasts: [...document.querySelectorAll('.toast')].map((t) => t.textContent) }));
+    throw new Error(`no new settled frame ${what}: ${JSON.stringify(info)} (${e.message.split('\n')[0]})`);
+  }
+  // Let the last decode land on the canvas.
+  await page.waitForTimeout(150);
+  return page.evaluate(() => window.mmvi.lastHeader);
+}
+
+/** A drag with the mouse, or with one finger on a touch device (through CDP touch events). */
+async function drag(page, cdp, from, to, steps = 12) {
+  if (!cdp) {
+    await page.mouse.move(from.x, from.y);
+    await page.mouse.down();
+    for (let i = 1; i <= steps; i++) await page.mouse.move(from.x + ((to.x - from.x) * i) / steps, from.y + ((to.y - from.y) * i) / steps);
+    await page.mouse.up();
+    return;
+  }
+  const pt = (x, y) => [{ x: Math.round(x), y: Math.round(y), id: 1 }];
+  await cdp.send('Input.dispatchTouchEvent', { type: 'touchStart', touchPoints: pt(from.x, from.y) });
+  for (let i = 1; i <= steps; i++) {
+    await cdp.send('Input.dispatchTouchEvent', { type: 'touchMove', touchPoints: pt(from.x + ((to.x - from.x) * i) / steps, from.y + ((to.y - from.y) * i) / steps) });
+  }
+  await cdp.send('Input.dispatchTouchEvent', { type: 'touchEnd', touchPoints: [] });
+}
+
+async function tap(page, cdp, selector) {
+  if (!cdp) return page.click(selector);
+  return page.tap(selector);
+}
+
+function pngSize(buf) {
+  assert.deepEqual([...buf.subarray(0, 8)], [0x89, 0x50, 0x4e, 0x47, 0x0d, 0x0a, 0x1a, 0x0a], 'PNG signature');
+  assert.equal(buf.subarray(12, 16).toString('ascii'), 'IHDR');
+  return { width: buf.readUInt32BE(16), height: buf.readUInt32BE(20) };
+}
+
+// ---- the test -------------------------------------------------------------------------------------
+const VIEWPORTS = [
+  { name: 'desktop', context: { viewport: { width: 1280, height: 800 }, deviceScaleFactor: 1 } },
+  { name: 'phone', context: { viewport: { width: 390, height: 844 }, deviceScaleFactor: 3, isMobile: true, hasTouch: true } },
+];
+
+let server;
+let browser;
+
+before(async () => {
+  if (!fs.existsSync(CHROMIUM)) throw new Error(`${CHROMIUM} is missing: apt-get install chromium (tests/browser/run does)`);
+  server = await startServer();
+  // playwright-core gives every launch a fresh, temporary --user-data-dir.
+  browser = await chromium.launch({
+    executablePath: CHROMIUM,
+    headless: true,
+    args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking', '--disable-component-update', '--disable-sync'],
+  });
+});
+
+after(async () => {
+  await browser?.close();
+  await server?.stop();
+});
+
+for (const vp of VIEWPORTS) {
+  describe(`viewer at ${vp.context.viewport.width}×${vp.context.viewport.height} (${vp.name})`, () => {
+    let context;
+    let page;
+    let cdp = null;
+    const errors = [];
+    const shot = (step) => page.screenshot({ path: path.join(ART, `${vp.name}-${step}.png`) });
+    const openPanel = async () => {
+      if (await page.evaluate(() => document.body.classList.contains('panel-closed'))) {
+        await tap(page, cdp, '#btn-panel');
+        await page.waitForTimeout(350); // the sheet slides in
+      }
+    };
+    const closePanelOnPhone = async () => {
+      if (vp.name === 'phone' && !(await page.evaluate(() => document.body.classList.contains('panel-closed')))) {
+        await tap(page, cdp, '#btn-panel');
+        await page.waitForTimeout(350);
+      }
+    };
+
+    before(async () => {
+      context = await browser.newContext({ ...vp.context, acceptDownloads: true });
+      page = await context.newPage();
+      page.on('pageerror', (e) => errors.push(`pageerror: ${e.message}`));
+      page.on('console', (m) => m.type() === 'error' && errors.push(`console: ${m.text()}`));
+      if (vp.context.hasTouch) cdp = await context.newCDPSession(page);
+    });
+
+    after(async () => {
+      fs.writeFileSync(path.join(ART, `${vp.name}-console.log`), errors.join('\n') + '\n');
+      await context?.close();
+    });
+
+    test('the page loads and a frame appears', STEP_TIMEOUT, async () => {
+      await page.goto(server.url);
+      await settled(page, 0, 'after loading the page');
+      const sig = await signature(page);
+      const { coverage, std } = notBlank(sig);
+      await shot('1-first-frame');
+      assert.ok(coverage > 0.01 && std > 2, `the canvas looks blank (coverage ${coverage.toFixed(3)}, std ${std.toFixed(2)})`);
+      assert.equal(await page.evaluate(() => window.mmvi.conn.state), 'ready');
+      assert.ok(await page.locator('.tf-editor').count() >= 1, 'a transfer-function editor per modality');
+      assert.deepEqual(errors, [], 'no script errors');
+    });
+
+    test('a drag on the view changes the frame', STEP_TIMEOUT, async () => {
+      const before = await signature(page);
+      const az0 = await page.evaluate(() => window.mmvi.state.camera.azimuth_deg);
+      const n = await frameCount(page);
+      const box = await page.locator('#viewport').boundingBox();
+      const c = { x: box.x + box.width / 2, y: box.y + box.height / 2 };
+      await drag(page, cdp, { x: c.x - 60, y: c.y }, { x: c.x + 60, y: c.y + 25 });
+      await settled(page, n, 'after a drag');
+      await shot('2-after-drag');
+      const az1 = await page.evaluate(() => window.mmvi.state.camera.azimuth_deg);
+      assert.notEqual(az1, az0, 'the camera moved');
+      const d = meanDiff(before, await signature(page));
+      assert.ok(d > 0.5, `the frame did not change (mean difference ${d.toFixed(3)})`);
+    });
+
+    test('adding a light changes the frame', STEP_TIMEOUT, async () => {
+      const before = await signature(page);
+      const lights0 = await page.evaluate(() => window.mmvi.state.lights.length);
+      await openPanel();
+      const n = await frameCount(page);
+      await tap(page, cdp, '#btn-add-light');
+      await settled(page, n, 'after adding a light');
+      await shot('3-light-added');
+      assert.equal(await page.evaluate(() => window.mmvi.state.lights.length), lights0 + 1);
+      assert.equal(await page.locator('.light-card').count(), lights0 + 1);
+      const d = meanDiff(before, await signature(page));
+      assert.ok(d > 0.5, `the frame did not change (mean difference ${d.toFixed(3)})`);
+    });
+
+    test('editing a transfer-function point changes the frame', STEP_TIMEOUT, async () => {
+      await openPanel();
+      const editor = page.locator('.tf-editor').first();
+      await editor.scrollIntoViewIfNeeded();
+      await page.waitForTimeout(200);
+      const before = await signature(page);
+      const name = await editor.getAttribute('data-modality');
+      // The second interior point: drag it to full opacity.
+      const { from, to, alpha0 } = await page.evaluate((m) => {
+        const ed = window.mmvi.editors.get(m);
+        const i = Math.min(2, ed.points.length - 2);
+        const r = ed.canvas.getBoundingClientRect();
+        const p = ed.pointClientXY(i);
+        return { from: p, to: { x: p.x, y: r.top + 6 }, alpha0: ed.points[i][4] };
+      }, name);
+      const n = await frameCount(page);
+      await drag(page, cdp, from, to, 8);
+      await settled(page, n, 'after editing a transfer-function point');
+      await shot('4-tf-edited');
+      const alpha1 = await page.evaluate((m) => Math.max(...window.mmvi.state.tfs[m].points.map((p) => p[4])), name);
+      assert.ok(alpha1 > alpha0 + 0.3, `the point's opacity went up (${alpha0} -> ${alpha1})`);
+      const d = meanDiff(before, await signature(page));
+      assert.ok(d > 0.5, `the frame did not change (mean difference ${d.toFixed(3)})`);
+    });
+
+    test('the screenshot button downloads a full-quality PNG', STEP_TIMEOUT, async () => {
+      await closePanelOnPhone();
+      const [download] = await Promise.all([page.waitForEvent('download', { timeout: WAIT_MS }), tap(page, cdp, '#btn-screenshot')]);
+      const file = path.join(ART, `${vp.name}-5-screenshot-download.png`);
+      await download.saveAs(file);
+      assert.match(download.suggestedFilename(), /^mmvi-.*\.png$/);
+      const size = pngSize(fs.readFileSync(file));
+      assert.ok(size.width >= 16 && size.height >= 16, `a real image: ${JSON.stringify(size)}`);
+      const h = await page.evaluate(() => window.mmvi.lastHeader);
+      assert.ok(h.still, 'the download came from a still frame');
+      await shot('5-after-screenshot');
+    });
+
+    test('a reload restores the view from the URL hash', STEP_TIMEOUT, async () => {
+      await page.waitForTimeout(500); // the hash is written 300 ms after the last change
+      const before = await page.evaluate(() => ({ camera: window.mmvi.state.camera, lights: window.mmvi.state.lights.length, hash: location.hash }));
+      assert.match(before.hash, /s=/);
+      await page.reload();
+      await settled(page, 0, 'after reloading');
+      const afterState = await page.evaluate(() => ({ camera: window.mmvi.state.camera, lights: window.mmvi.state.lights.length }));
+      assert.ok(Math.abs(afterState.camera.azimuth_deg - before.camera.azimuth_deg) < 1e-3, 'azimuth restored');
+      assert.ok(Math.abs(afterState.camera.elevation_deg - before.camera.elevation_deg) < 1e-3, 'elevation restored');
+      assert.equal(afterState.lights, before.lights, 'lights restored');
+      await shot('6-after-reload');
+      assert.deepEqual(errors, [], 'no script errors');
+    });
+  });
+}
