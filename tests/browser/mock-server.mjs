@@ -45,8 +45,8 @@ const VOLUMES = {
     name: 'demo phantom',
     dims: [128, 128, 128],
     modalities: [
-      { name: 'CT', unit: 'HU', raw_range: [-1000, 2000], histogram: { counts: histogram(1, [[0.3, 0.03, 900], [0.55, 0.02, 500], [0.8, 0.03, 1200]]) } },
-      { name: 'MRI', unit: '', raw_range: [0, 4095], histogram: { counts: histogram(2, [[0.3, 0.04, 700], [0.6, 0.03, 800], [0.9, 0.02, 400]]) } },
+      { name: 'CT', unit: 'HU', labels: false, window: [-1000, 2000], value_range: [-1000, 2000], source_type: 'f32', histogram: { bins: 128, counts: histogram(1, [[0.3, 0.03, 900], [0.55, 0.02, 500], [0.8, 0.03, 1200]]) } },
+      { name: 'MRI', unit: null, labels: false, window: [0, 4095], value_range: [0, 4095], source_type: 'f32', histogram: { bins: 128, counts: histogram(2, [[0.3, 0.04, 700], [0.6, 0.03, 800], [0.9, 0.02, 400]]) } },
     ],
     spheres: [
       { c: [0, 0, 0], r: 0.55, v: { CT: 0.8, MRI: 0.3 } },
@@ -59,8 +59,8 @@ const VOLUMES = {
     name: 'cells (2 channels)',
     dims: [256, 256, 64],
     modalities: [
-      { name: 'nuclei', unit: 'counts', raw_range: [0, 65535], histogram: { counts: histogram(3, [[0.7, 0.05, 600]]) } },
-      { name: 'membrane', unit: 'counts', raw_range: [0, 65535], histogram: { counts: histogram(4, [[0.45, 0.05, 900]]) } },
+      { name: 'nuclei', unit: 'counts', labels: false, window: [0, 65535], value_range: [0, 65535], source_type: 'f32', histogram: { bins: 128, counts: histogram(3, [[0.7, 0.05, 600]]) } },
+      { name: 'membrane', unit: 'counts', labels: false, window: [0, 65535], value_range: [0, 65535], source_type: 'f32', histogram: { bins: 128, counts: histogram(4, [[0.45, 0.05, 900]]) } },
     ],
     spheres: [
       { c: [-0.3, 0, 0], r: 0.35, v: { nuclei: 0.75, membrane: 0.2 } },
@@ -69,7 +69,7 @@ const VOLUMES = {
   },
 };
 
-const publicVolume = (v) => ({ id: v.id, name: v.name, dims: v.dims, modalities: v.modalities });
+const publicVolume = (v) => ({ id: v.id, name: v.name, source: 'builtin', dims: v.dims, modalities: v.modalities });
 const ALGORITHMS = ['deferred', 'standard', 'reference'];
 
 // ---- PNG ------------------------------------------------------------------------------------------
@@ -257,13 +257,15 @@ function render(volume, scene, w, h) {
 }
 
 // ---- scenes -----------------------------------------------------------------------------------
+// The renderer's default scene (server/src/render/scene.rs), plus camera.target: the mock
+// pans, the real scene (so far) does not, and the viewer learns which from `ready.scene`.
 const DEFAULT_SCENE = {
-  camera: { azimuth_deg: 30, elevation_deg: 20, distance: 2.5, fov_y_deg: 30 },
-  lights: [{ type: 'directional', azimuth_deg: -40, elevation_deg: 50, color: [1, 1, 1], intensity: 1 }],
+  camera: { azimuth_deg: 30, elevation_deg: 20, distance: 4, fov_y_deg: 30, target: [0, 0, 0] },
+  lights: [{ type: 'directional', azimuth_deg: -40, elevation_deg: 50, distance: 3, color: [1, 1, 1], intensity: 1 }],
   ambient: 0.15,
   background: [0, 0, 0],
-  shading: { phase_g: 0.3, gradient_shading: 0.6 },
-  quality: { step_voxels: 0.5 },
+  shading: { phase_g: 0, gradient_shading: 0.5 },
+  quality: { step_voxels: 0.5, layers: 31, entry_points: 'exact', light_oversampling: 2 },
 };
 
 /** Merges a partial scene: objects field by field, arrays and values replaced. */
@@ -335,7 +337,7 @@ function session(ws) {
     });
   }
 
-  const stats = setInterval(() => send({ type: 'stats', sessions, queue: s.dirty ? 1 : 0, adapter: 'mock (CPU)' }), 1000);
+  const stats = setInterval(() => send({ type: 'stats', frame: s.frame, queue_depth: s.dirty ? 1 : 0, frames_sent: s.frame, frames_dropped: 0, renderer: { name: 'mock' } }), 1000);
 
   ws.on('message', (data, isBinary) => {
     if (isBinary) return error('bad_message', 'binary messages are not part of the protocol');
@@ -351,11 +353,35 @@ function session(ws) {
           error('unauthorized', m.token ? 'the token is not valid' : 'this server needs a token');
           return ws.close(4401, 'unauthorized');
         }
+        if (m.protocol !== undefined && m.protocol !== 1) {
+          error('unsupported_protocol', `this server speaks protocol 1, the client asked for ${m.protocol}`);
+          return ws.close(1002, 'unsupported protocol');
+        }
         const v = VOLUMES[m.volume];
-        if (!v) return error('unknown_volume', `no volume named ${JSON.stringify(m.volume)}`);
+        if (!v) return error('volume_not_found', `volume ${JSON.stringify(m.volume)} not found`);
+        if (Number.isInteger(m.width) && Number.isInteger(m.height) && m.width <= 4096 && m.height <= 4096) {
+          s.w = m.width;
+          s.h = m.height;
+        }
         s.volume = v;
-        send({ type: 'ready', protocol: 1, volume: v.id, name: v.name, dims: v.dims, modalities: v.modalities.map(({ histogram, ...rest }) => rest), algorithms: ALGORITHMS });
-        s.dirty = true;
+        s.scene = structuredClone(DEFAULT_SCENE);
+        // The shape of the service's ready (server/src/service/ws.rs).
+        send({
+          type: 'ready',
+          protocol: 1,
+          session: sessions,
+          volume: publicVolume(v),
+          scene: s.scene,
+          algorithm: s.algorithm,
+          algorithms: ALGORITHMS,
+          renderer: 'mock (CPU)',
+          width: s.w,
+          height: s.h,
+          still_delay_ms: 250,
+          interactive_scale: 0.5,
+          limits: { max_frame_edge: 4096, max_message_bytes: 65536, max_messages_per_sec: 120, message_burst: 240 },
+        });
+        s.still = true;
         return pump();
       }
       case 'resize': {
@@ -404,9 +430,10 @@ const server = http.createServer(async (req, res) => {
   if (p.startsWith('/api/')) {
     if (TOKEN && req.headers.authorization !== `Bearer ${TOKEN}`) return json(res, 401, { code: 'unauthorized', message: 'this server needs a token' });
     if (p === '/api/health') return json(res, 200, { status: 'ok' });
-    if (p === '/api/volumes') return json(res, 200, { volumes: Object.values(VOLUMES).map((v) => ({ id: v.id, name: v.name, modalities: v.modalities.map((m) => ({ name: m.name })) })) });
+    // The shapes of server/src/service/rest.rs.
+    if (p === '/api/volumes') return json(res, 200, { volumes: Object.values(VOLUMES).map((v) => ({ id: v.id, source: 'builtin', loaded: true, disk_bytes: 0, modalities: v.modalities.map((m) => m.name) })) });
     const m = /^\/api\/volumes\/([^/]+)$/.exec(p);
-    if (m && VOLUMES[m[1]]) return json(res, 200, publicVolume(VOLUMES[m[1]]));
+    if (m && VOLUMES[m[1]]) return json(res, 200, { ...publicVolume(VOLUMES[m[1]]), default_scene: DEFAULT_SCENE });
     return json(res, 404, { code: 'not_found', message: `no such resource: ${p}` });
   }
   const file = path.resolve(WEB, '.' + (p === '/' ? '/index.html' : p));

@@ -326,6 +326,46 @@ for (const vp of VIEWPORTS) {
       await shot('5-after-screenshot');
     });
 
+    test('a dropped connection reconnects and frames resume', STEP_TIMEOUT, async () => {
+      const n = await frameCount(page);
+      const states = await page.evaluate(async () => {
+        const seen = [];
+        const conn = window.mmvi.conn;
+        conn.addEventListener('state', (e) => seen.push(e.detail.state));
+        conn.ws.close(4000, 'test: dropped'); // as if the network dropped the socket
+        await new Promise((r) => setTimeout(r, 100));
+        return seen;
+      });
+      assert.equal(states[0], 'reconnecting', `states: ${states}`);
+      await page.waitForFunction(() => window.mmvi.conn.state === 'ready', null, { timeout: WAIT_MS });
+      // A drag after the reconnect still renders.
+      const box = await page.locator('#viewport').boundingBox();
+      await drag(page, cdp, { x: box.x + box.width / 2, y: box.y + box.height / 2 }, { x: box.x + box.width / 2 - 40, y: box.y + box.height / 2 });
+      await settled(page, n, 'after reconnecting');
+      await shot('6-after-reconnect');
+      assert.equal(await page.locator('#conn').getAttribute('data-state'), 'ready');
+    });
+
+    test('the volume picker switches volumes without reloading the page', STEP_TIMEOUT, async (t) => {
+      const ids = await page.evaluate(() => window.mmvi.volumes.map((v) => v.id));
+      if (ids.length < 2) return t.skip(`the server lists ${ids.length} volume(s)`);
+      const before = await page.evaluate(() => ({ id: window.mmvi.volumeId, marker: (window.__alive = Math.random()) }));
+      const other = ids.find((id) => id !== before.id);
+      const n = await frameCount(page);
+      await page.selectOption('#volume-select', other);
+      await page.waitForFunction((id) => window.mmvi.volume?.id === id, other, { timeout: WAIT_MS });
+      await settled(page, n, `after switching to ${other}`);
+      await shot('7-other-volume');
+      assert.equal(await page.evaluate(() => window.__alive), before.marker, 'the page was not reloaded');
+      const mods = await page.evaluate(() => [...window.mmvi.editors.keys()]);
+      assert.ok(mods.length >= 1, 'editors for the new volume');
+      // And back, so that the next step sees the first volume again.
+      const m = await frameCount(page);
+      await page.selectOption('#volume-select', before.id);
+      await page.waitForFunction((id) => window.mmvi.volume?.id === id, before.id, { timeout: WAIT_MS });
+      await settled(page, m, `after switching back to ${before.id}`);
+    });
+
     test('a reload restores the view from the URL hash', STEP_TIMEOUT, async () => {
       await page.waitForTimeout(500); // the hash is written 300 ms after the last change
       const before = await page.evaluate(() => ({ camera: window.mmvi.state.camera, lights: window.mmvi.state.lights.length, hash: location.hash }));
@@ -336,7 +376,7 @@ for (const vp of VIEWPORTS) {
       assert.ok(Math.abs(afterState.camera.azimuth_deg - before.camera.azimuth_deg) < 1e-3, 'azimuth restored');
       assert.ok(Math.abs(afterState.camera.elevation_deg - before.camera.elevation_deg) < 1e-3, 'elevation restored');
       assert.equal(afterState.lights, before.lights, 'lights restored');
-      await shot('6-after-reload');
+      await shot('8-after-reload');
       assert.deepEqual(errors, [], 'no script errors');
     });
   });

@@ -27,7 +27,7 @@ export function socketUrl(location, path = 'ws') {
 }
 
 export class Connection extends EventTarget {
-  constructor(url, { token = null, WebSocketImpl = globalThis.WebSocket } = {}) {
+  constructor(url, { token = null, WebSocketImpl = globalThis.WebSocket, helloSize = () => null } = {}) {
     super();
     this.url = url;
     this.token = token;
@@ -38,6 +38,7 @@ export class Connection extends EventTarget {
     this.retryTimer = null;
     this.WebSocketImpl = WebSocketImpl;
     this.gotReady = false;
+    this.helloSize = helloSize;
   }
 
   _setState(state, extra = {}) {
@@ -100,7 +101,7 @@ export class Connection extends EventTarget {
     this.authFailed = false;
     ws.onopen = () => {
       this._setState('waiting');
-      ws.send(JSON.stringify(helloMsg(this.volume, this.token)));
+      ws.send(JSON.stringify(helloMsg(this.volume, this.token, this.helloSize())));
     };
     ws.onmessage = (ev) => this._onMessage(ev);
     ws.onerror = () => {

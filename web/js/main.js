@@ -4,7 +4,7 @@ import { Connection, socketUrl } from './connection.js';
 import { drawLightMarkers, LightsPanel } from './lights.js';
 import { attachOrbit, defaultCamera, fitDistance, orbit, zoom } from './orbit.js';
 import { FrameStats, StatsOverlay } from './overlay.js';
-import { describeError, normalizeStats, normalizeVolume, normalizeVolumeList, resizeMsg, sceneMsg, stillMsg } from './protocol.js';
+import { describeError, isAuthError, normalizeStats, normalizeVolume, normalizeVolumeList, resizeMsg, sceneMsg, stillMsg } from './protocol.js';
 import {
   ALGORITHMS,
   applyScene,
@@ -31,9 +31,11 @@ const $ = (id) => document.getElementById(id);
 
 /** Least time between two scene messages: the server renders the newest one anyway. */
 const MIN_SEND_INTERVAL_MS = 33;
+/** Scene and resize messages as a share of the server's message rate limit. */
+const RATE_SHARE = 0.5;
 /** Back off while this much is still queued in the socket. */
 const MAX_BUFFERED_BYTES = 256 * 1024;
-/** The largest frame edge the viewer asks for (the server caps frames too). */
+/** The largest frame edge the viewer asks for unless the server names its own limit. */
 const MAX_FRAME_EDGE = 4096;
 const STILL_TIMEOUT_MS = 60_000;
 const TOKEN_KEY = 'mmvi.token';
@@ -50,7 +52,9 @@ const app = {
   volumeId: null,
   volume: null, // normalized metadata of the open volume
   volumes: [],
-  caps: { pan: true },
+  // What the server's scene takes: learned from the full scene in `ready` (pan needs
+  // camera.target; quality fields differ between renderers). null = not known, send all.
+  caps: { pan: true, qualityKeys: null },
   conn: null,
   stats: new FrameStats(),
   editors: new Map(),
@@ -159,7 +163,8 @@ function wantedSize() {
   const dpr = Math.min(window.devicePixelRatio || 1, 2);
   let w = viewport.clientWidth * dpr * app.resolutionScale;
   let h = viewport.clientHeight * dpr * app.resolutionScale;
-  const k = Math.min(1, MAX_FRAME_EDGE / Math.max(w, h, 1));
+  const edge = +app.volume?.limits?.max_frame_edge || MAX_FRAME_EDGE;
+  const k = Math.min(1, edge / Math.max(w, h, 1));
   w = Math.max(16, Math.round(w * k));
   h = Math.max(16, Math.round(h * k));
   return { w, h };
@@ -193,7 +198,9 @@ function scheduleSend() {
   dirty = true;
   if (sendQueued) return;
   sendQueued = true;
-  const wait = Math.max(0, MIN_SEND_INTERVAL_MS - (performance.now() - lastSend));
+  const rate = +app.volume?.limits?.max_messages_per_sec;
+  const interval = rate > 0 ? Math.max(MIN_SEND_INTERVAL_MS, 1000 / (rate * RATE_SHARE)) : MIN_SEND_INTERVAL_MS;
+  const wait = Math.max(0, interval - (performance.now() - lastSend));
   setTimeout(() => requestAnimationFrame(flushScene), wait);
 }
 
@@ -205,7 +212,7 @@ function flushScene() {
     scheduleSend();
     return;
   }
-  const msg = sceneMsg(buildScene(app.state, { pan: app.caps.pan }), app.state.algorithm);
+  const msg = sceneMsg(buildScene(app.state, { pan: app.caps.pan, qualityKeys: app.caps.qualityKeys }), app.state.algorithm);
   if (app.conn.send(msg)) {
     dirty = false;
     lastSend = performance.now();
@@ -310,10 +317,21 @@ function mergeVolume(a, b) {
   return { ...b, ...a, modalities, algorithms: a.algorithms || b.algorithms, defaultScene: a.defaultScene || b.defaultScene };
 }
 
+/** What the server's scene takes, from the full scene it sends in `ready`. */
+function learnCaps(schema) {
+  const cam = schema?.camera;
+  app.caps.pan = !cam || typeof cam !== 'object' || 'target' in cam;
+  const q = schema?.quality;
+  app.caps.qualityKeys = q && typeof q === 'object' ? new Set(Object.keys(q)) : null;
+  if (!app.caps.pan && app.state.camera.target?.some((x) => x !== 0)) app.state.camera = { ...app.state.camera, target: [0, 0, 0] };
+}
+
 async function onReady(msg) {
   const id = app.volumeId;
   let meta = normalizeVolume(msg);
   if (!meta.id) meta.id = id;
+  learnCaps(meta.defaultScene);
+  if (meta.renderer) app.stats.server.renderer = meta.renderer;
   const sameVolume = app.volume && app.volume.id === meta.id;
   const needDetails = !meta.modalities.length || meta.modalities.some((m) => !m.histogram);
 
@@ -324,7 +342,7 @@ async function onReady(msg) {
   } else if (needDetails && !app.volume.modalities.every((m) => m.histogram)) {
     app.volume = mergeVolume(meta, await fetchDetails(id));
   }
-  sendResize(true);
+  sendResize();
   dirty = true;
   flushScene();
   if (!app.hasFrame) setCenter('Waiting for the first frame…');
@@ -430,7 +448,7 @@ function buildPanels() {
   });
   rows.oversampling = selectRow({
     label: 'Light samples',
-    options: OVERSAMPLING_CHOICES.map((n) => [n, `${n}× oversampling`]),
+    options: OVERSAMPLING_CHOICES.map((n) => [n, `${n}× light resolution`]),
     value: app.state.quality.light_oversampling,
     onchange: (v) => setQuality({ light_oversampling: +v }),
   });
@@ -541,10 +559,13 @@ function syncAlgorithm() {
   }
   $('algorithm-note').textContent = ALGORITHM_NOTES[a] || '';
   const deferred = a === 'deferred';
-  for (const r of [rows.layers, rows.oversampling, rows.entry]) {
-    r.classList.toggle('disabled', !deferred);
-    r.input.disabled = !deferred;
-    r.title = deferred ? '' : 'Only the deferred renderer uses this';
+  const known = app.caps.qualityKeys;
+  for (const [r, key] of [[rows.layers, 'layers'], [rows.oversampling, 'light_oversampling'], [rows.entry, 'entry_points'], [rows.step, 'step_voxels']]) {
+    const offered = !known || known.has(key);
+    const used = offered && (key === 'step_voxels' || deferred);
+    r.classList.toggle('disabled', !used);
+    r.input.disabled = !used;
+    r.title = !offered ? 'This server’s renderer has no such setting' : used ? '' : 'Only the deferred renderer uses this';
   }
 }
 
@@ -730,11 +751,25 @@ function onServerError(m) {
     return;
   }
   if (app.still && /still/i.test(code + text)) finishStill();
+  if (app.conn.state === 'waiting' && !isAuthError(m)) {
+    // hello was refused (an unknown volume, say): say so where the frame would be.
+    setCenter(`${app.volumeId}: ${text}`, { error: true });
+    canvas.classList.add('stale');
+    const other = app.volumes.find((v) => v.id !== app.volumeId);
+    if (other && code.includes('not_found')) toast(`Pick another volume above (for example ${other.id}).`, { key: 'pick' });
+  }
   toast(text, { kind: 'error', title: code.replace(/_/g, ' '), key: `err-${code}`, timeoutMs: 9000 });
 }
 
 function connect() {
-  const conn = new Connection(socketUrl(location), { token });
+  const conn = new Connection(socketUrl(location), {
+    token,
+    helloSize: () => {
+      const { w, h } = wantedSize();
+      sentSize = { w, h };
+      return { width: w, height: h };
+    },
+  });
   app.conn = conn;
   conn.addEventListener('state', (e) => showConnState(e.detail));
   conn.addEventListener('ready', (e) => onReady(e.detail));

@@ -33,7 +33,7 @@ export class FrameStats {
 
   /** A stats message from the server. */
   serverStats(s) {
-    this.server = { ...s };
+    this.server = { ...this.server, ...s };
   }
 
   summary(now) {
@@ -81,8 +81,12 @@ export function overlayRows(s, server = {}) {
     ['frame', formatBytes(s.bytes)],
     ['size', s.width ? `${s.width}×${s.height} ${s.format || ''}${s.still ? ' · still' : ''}` : '–'],
   ];
-  for (const k of ['adapter', 'algorithm', 'queue', 'sessions', 'dropped']) {
-    if (server[k] !== undefined) rows.push([k, String(server[k])]);
+  const names = { renderer: 'renderer', adapter: 'adapter', queue_depth: 'queue', queue: 'queue', queue_ms: 'queued', frames_dropped: 'dropped', sessions: 'sessions' };
+  const seen = new Set();
+  for (const [k, label] of Object.entries(names)) {
+    if (server[k] === undefined || seen.has(label)) continue;
+    seen.add(label);
+    rows.push([label, k === 'queue_ms' ? ms(+server[k]) : String(server[k])]);
   }
   return rows;
 }

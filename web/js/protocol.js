@@ -7,9 +7,14 @@
 export const PROTOCOL_VERSION = 1;
 
 // ---- client -> server ----------------------------------------------------------------
-export const helloMsg = (volume, token) => {
-  const m = { type: 'hello', volume };
+/** `hello`; `size` ({width, height}) lets the first frame come at the right size. */
+export const helloMsg = (volume, token, size = null) => {
+  const m = { type: 'hello', protocol: PROTOCOL_VERSION, volume };
   if (token) m.token = token;
+  if (size) {
+    m.width = size.width;
+    m.height = size.height;
+  }
   return m;
 };
 export const sceneMsg = (scene, algorithm) => {
@@ -100,8 +105,10 @@ function histogramOf(h) {
   return out;
 }
 
+// `window` first: it is what normalized 0 and 1 mean in real units (value_range is the data's
+// own min/max, which may be wider).
 function rangeOf(m) {
-  for (const k of ['raw_range', 'range', 'window', 'value_range']) {
+  for (const k of ['window', 'raw_range', 'range', 'value_range']) {
     const r = m[k];
     if (Array.isArray(r) && r.length === 2 && r.every((x) => Number.isFinite(+x))) return r.map(Number);
     if (r && Number.isFinite(+r.min) && Number.isFinite(+r.max)) return [+r.min, +r.max];
@@ -125,7 +132,11 @@ export function normalizeModality(m, i) {
 
 /**
  * Volume metadata, from a `ready` message or `GET /api/volumes/{id}`:
- * {id, name, modalities[], dims, algorithms[], defaultScene, histogramsFrom}.
+ * {id, name, modalities[], dims, algorithms[], defaultAlgorithm, defaultScene, protocol,
+ *  renderer, limits}. The service's `ready` is {protocol, volume: {id, name, modalities:
+ * [{name, unit, labels, window, value_range, histogram: {bins, counts}}], ...}, scene,
+ * algorithm, algorithms, renderer, limits, ...}; `GET /api/volumes/{id}` is the volume object
+ * with `default_scene`.
  */
 export function normalizeVolume(meta) {
   const v = meta?.volume && typeof meta.volume === 'object' ? { ...meta, ...meta.volume } : meta || {};
@@ -148,7 +159,9 @@ export function normalizeVolume(meta) {
     algorithms,
     defaultAlgorithm: typeof v.algorithm === 'string' ? v.algorithm : typeof v.default_algorithm === 'string' ? v.default_algorithm : null,
     defaultScene: v.scene && typeof v.scene === 'object' ? v.scene : v.default_scene && typeof v.default_scene === 'object' ? v.default_scene : null,
-    protocol: Number.isFinite(+v.protocol) ? +v.protocol : Number.isFinite(+v.version) ? +v.version : null,
+    protocol: Number.isFinite(+v.protocol) ? +v.protocol : null,
+    renderer: typeof v.renderer === 'string' ? v.renderer : null,
+    limits: v.limits && typeof v.limits === 'object' ? { ...v.limits } : {},
   };
 }
 

@@ -11,7 +11,7 @@ import { hiddenPoints, normalizePoints, presetPoints, roundPoints, withEndPoints
 
 export const ALGORITHMS = ['deferred', 'standard', 'reference'];
 export const LAYER_CHOICES = [7, 15, 31, 63];
-export const OVERSAMPLING_CHOICES = [1, 2, 4];
+export const OVERSAMPLING_CHOICES = [0.5, 1, 2, 4];
 export const ENTRY_POINT_MODES = ['exact', 'paper'];
 /** Colour maps given to a volume's modalities in order, when the server suggests none. */
 export const DEFAULT_PRESETS = ['bone', 'hot', 'viridis', 'magma', 'cividis', 'inferno'];
@@ -67,9 +67,9 @@ function cleanLight(l, i) {
     type,
     azimuth_deg: wrapDeg(finite(l?.azimuth_deg, d.azimuth_deg)),
     elevation_deg: clamp(finite(l?.elevation_deg, d.elevation_deg), -90, 90),
-    distance: clamp(finite(l?.distance, d.distance), 0.1, 100),
+    distance: clamp(finite(l?.distance, d.distance), 0.05, 1000),
     color: color3(l?.color, d.color),
-    intensity: clamp(finite(l?.intensity, d.intensity), 0, 100),
+    intensity: clamp(finite(l?.intensity, d.intensity), 0, 1000),
   };
 }
 
@@ -105,12 +105,12 @@ export function buildScene(state, opts = {}) {
   for (const [name, tf] of Object.entries(state.tfs)) {
     transfer_functions[name] = { points: tf.visible === false ? hiddenPoints() : roundPoints(tf.points) };
   }
+  // `opts.qualityKeys`: the quality fields the server's scene has (a server refuses unknown
+  // fields); without it, all of them.
   const q = state.quality;
-  const quality = { step_voxels: r4(q.step_voxels) };
-  if (opts.fullQuality !== false) {
-    quality.layers = q.layers;
-    quality.entry_points = q.entry_points;
-    quality.light_oversampling = q.light_oversampling;
+  const quality = {};
+  for (const k of ['step_voxels', 'layers', 'entry_points', 'light_oversampling']) {
+    if (!opts.qualityKeys || opts.qualityKeys.has(k)) quality[k] = typeof q[k] === 'number' ? r4(q[k]) : q[k];
   }
   const scene = {
     camera,
@@ -157,7 +157,7 @@ export function applyScene(state, scene) {
       s.tfs[name] = { points: withEndPoints(pts), visible };
     }
   }
-  if (scene.ambient !== undefined) s.ambient = clamp(finite(scene.ambient, s.ambient), 0, 1);
+  if (scene.ambient !== undefined) s.ambient = clamp(finite(scene.ambient, s.ambient), 0, 10);
   if (scene.background !== undefined) s.background = color3(scene.background, s.background);
   if (scene.shading && typeof scene.shading === 'object') {
     s.shading = {

@@ -32,6 +32,7 @@ const PAD_X = 7;
 const PAD_TOP = 8;
 const PAD_BOTTOM = 6;
 const GRID_ALPHAS = [0.01, 0.05, 0.1, 0.25, 0.5, 1];
+const LABELLED_ALPHAS = new Set([0.01, 0.1, 0.5]);
 
 const css = (rgb, a = 1) => {
   const [r, g, b] = rgb.map((c) => Math.round(linearToSrgb(c) * 255));
@@ -355,8 +356,10 @@ export class TFEditor {
       ctx.moveTo(PAD_X, y);
       ctx.lineTo(w - PAD_X, y);
       ctx.stroke();
-      ctx.fillStyle = 'rgba(200,210,225,0.45)';
-      ctx.fillText(String(a), PAD_X + 2, y - 2);
+      if (LABELLED_ALPHAS.has(a)) {
+        ctx.fillStyle = 'rgba(200,210,225,0.5)';
+        ctx.fillText(String(a), PAD_X + 2, y - 2);
+      }
     }
     ctx.textAlign = 'left';
 

@@ -265,9 +265,9 @@ export function applyColormap(points, name) {
 
 /**
  * A fresh transfer function: colour map `name` with an opacity ramp that is 0 up to `low`
- * and rises to `peak` at value 1.
+ * and rises to `peak` at value 1 (the defaults are the server's default opacity ramp).
  */
-export function presetPoints(name = 'grey', { low = 0.25, peak = 0.35 } = {}) {
+export function presetPoints(name = 'grey', { low = 0.1, peak = 0.1 } = {}) {
   const ramp = [
     [0, 0, 0, 0, 0],
     [low, 0, 0, 0, 0],

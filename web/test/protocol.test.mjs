@@ -28,8 +28,9 @@ test('parseFrame rejects junk', () => {
 });
 
 test('messages', () => {
-  assert.deepEqual(p.helloMsg('demo', 't'), { type: 'hello', volume: 'demo', token: 't' });
-  assert.deepEqual(p.helloMsg('demo', null), { type: 'hello', volume: 'demo' });
+  assert.deepEqual(p.helloMsg('demo', 't'), { type: 'hello', protocol: 1, volume: 'demo', token: 't' });
+  assert.deepEqual(p.helloMsg('demo', null), { type: 'hello', protocol: 1, volume: 'demo' });
+  assert.deepEqual(p.helloMsg('demo', null, { width: 640, height: 480 }), { type: 'hello', protocol: 1, volume: 'demo', width: 640, height: 480 });
   assert.deepEqual(p.sceneMsg({}, 'deferred'), { type: 'scene', scene: {}, algorithm: 'deferred' });
   assert.deepEqual(p.resizeMsg(3, 4), { type: 'resize', width: 3, height: 4 });
   assert.deepEqual(p.stillMsg(), { type: 'still' });
@@ -67,6 +68,51 @@ test('normalizeVolume reads the shapes the service may send', () => {
   assert.equal(nested.name, 'X');
 });
 
+test('normalizeVolume reads the service ready message (server/src/service/ws.rs)', () => {
+  const ready = {
+    type: 'ready',
+    protocol: 1,
+    session: 3,
+    volume: {
+      id: 'demo',
+      name: 'demo head phantom',
+      source: 'builtin',
+      dims: [128, 128, 128],
+      modalities: [
+        { name: 'CT', unit: 'HU', labels: false, window: [-1000, 2000], value_range: [-1024, 3071], source_type: 'i16', histogram: { bins: 4, counts: [9, 3, 2, 1] } },
+        { name: 'labels', unit: null, labels: true, window: [0, 4], value_range: [0, 4], source_type: 'u8', histogram: { bins: 2, counts: [5, 1] } },
+      ],
+    },
+    scene: { camera: { azimuth_deg: 30, elevation_deg: 20, distance: 4, fov_y_deg: 30 }, quality: { step_voxels: 0.5, layers: 31 } },
+    algorithm: 'standard',
+    algorithms: ['standard', 'reference'],
+    renderer: 'llvmpipe (Vulkan)',
+    limits: { max_frame_edge: 2048, max_messages_per_sec: 60 },
+  };
+  const v = p.normalizeVolume(ready);
+  assert.equal(v.id, 'demo');
+  assert.equal(v.name, 'demo head phantom');
+  assert.deepEqual(v.modalities[0].range, [-1000, 2000], 'the window, not the data range');
+  assert.equal(v.modalities[0].unit, 'HU');
+  assert.equal(v.modalities[1].unit, '');
+  assert.equal(v.modalities[1].labels, true);
+  assert.deepEqual(v.modalities[0].histogram.counts, [9, 3, 2, 1]);
+  assert.deepEqual(v.algorithms, ['standard', 'reference']);
+  assert.equal(v.defaultAlgorithm, 'standard');
+  assert.equal(v.defaultScene.camera.distance, 4);
+  assert.equal(v.renderer, 'llvmpipe (Vulkan)');
+  assert.equal(v.limits.max_frame_edge, 2048);
+  assert.equal(v.protocol, 1);
+  // GET /api/volumes/{id}: the volume object with default_scene.
+  const rest = p.normalizeVolume({ ...ready.volume, default_scene: { ambient: 0.2 } });
+  assert.equal(rest.defaultScene.ambient, 0.2);
+  // GET /api/volumes: {volumes: [{id, source, loaded, disk_bytes, modalities: [names] | null}]}
+  assert.deepEqual(p.normalizeVolumeList({ volumes: [{ id: 'demo', source: 'builtin', loaded: true, disk_bytes: 0, modalities: ['CT', 'MRI'] }, { id: 'x', modalities: null }] }), [
+    { id: 'demo', name: 'demo', modalities: ['CT', 'MRI'] },
+    { id: 'x', name: 'x', modalities: [] },
+  ]);
+});
+
 test('normalizeVolumeList takes an array or {volumes}', () => {
   assert.deepEqual(p.normalizeVolumeList([{ id: 'a', modalities: [{ name: 'CT' }] }]), [{ id: 'a', name: 'a', modalities: ['CT'] }]);
   assert.deepEqual(p.normalizeVolumeList({ volumes: ['b'] }), [{ id: 'b', name: 'b', modalities: [] }]);
@@ -100,5 +146,7 @@ test('frame stats: fps, latency, last frame', () => {
   const rows = overlayRows(sum, { adapter: 'llvmpipe' });
   assert.ok(rows.some(([k, v]) => k === 'frame' && v === '4.0 KiB'));
   assert.ok(rows.some(([k]) => k === 'adapter'));
+  const r2 = overlayRows(sum, { queue_depth: 2, queue: 5, frames_dropped: 1, queue_ms: 3.25 });
+  assert.deepEqual(r2.slice(6), [['queue', '2'], ['queued', '3.3 ms'], ['dropped', '1']]);
   assert.equal(formatBytes(3 * 1024 * 1024), '3.00 MiB');
 });

@@ -25,6 +25,9 @@ test('buildScene has the scene JSON shape of docs/scene.md', () => {
   assert.ok(scene.transfer_functions.MRI.points.every((p) => p[4] === 0), 'hidden is sent transparent');
   for (const p of scene.transfer_functions.CT.points) assert.equal(p.length, 5);
   assert.equal(scene.quality.step_voxels, 0.5);
+  assert.deepEqual(Object.keys(scene.quality).sort(), ['entry_points', 'layers', 'light_oversampling', 'step_voxels']);
+  const only = sc.buildScene(sample(), { qualityKeys: new Set(['step_voxels']) });
+  assert.deepEqual(only.quality, { step_voxels: 0.5 }, 'only the fields the server knows');
   JSON.stringify(scene); // serializable
 });
 
@@ -80,8 +83,8 @@ test('applyScene clamps and ignores bad values', () => {
   assert.equal(s.camera.fov_y_deg, 30);
   assert.equal(s.lights[0].type, 'directional');
   assert.deepEqual(s.lights[0].color, [1, 0, 0.5]);
-  assert.equal(s.lights[0].intensity, 100);
-  assert.equal(s.ambient, 1);
+  assert.equal(s.lights[0].intensity, 1e3);
+  assert.equal(s.ambient, 7);
   assert.equal(s.quality.layers, 31);
   assert.equal(s.quality.light_oversampling, 2);
   assert.equal(s.quality.step_voxels, 0.05);
