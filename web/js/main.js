@@ -320,10 +320,18 @@ function mergeVolume(a, b) {
 /** What the server's scene takes, from the full scene it sends in `ready`. */
 function learnCaps(schema) {
   const cam = schema?.camera;
-  app.caps.pan = !cam || typeof cam !== 'object' || 'target' in cam;
+  setPanCap(!cam || typeof cam !== 'object' || 'target' in cam);
   const q = schema?.quality;
   app.caps.qualityKeys = q && typeof q === 'object' ? new Set(Object.keys(q)) : null;
   if (!app.caps.pan && app.state.camera.target?.some((x) => x !== 0)) app.state.camera = { ...app.state.camera, target: [0, 0, 0] };
+}
+
+function setPanCap(on) {
+  app.caps.pan = on;
+  for (const e of document.querySelectorAll('[data-needs="pan"]')) {
+    e.classList.toggle('unavailable', !on);
+    e.title = on ? '' : 'This server’s scene has no pan target yet';
+  }
 }
 
 async function onReady(msg) {
@@ -744,17 +752,21 @@ function onServerError(m) {
   const { code, text } = describeError(m);
   // A server whose scene has no pan target: stop panning rather than failing every frame.
   if (app.caps.pan && /target/.test(text) && app.state.camera.target?.some((x) => x !== 0)) {
-    app.caps.pan = false;
+    setPanCap(false);
     app.state.camera = { ...app.state.camera, target: [0, 0, 0] };
     toast('This server does not support panning; the view is centred again.', { key: 'pan' });
     changed({ camera: true });
     return;
   }
   if (app.still && /still/i.test(code + text)) finishStill();
-  if (app.conn.state === 'waiting' && !isAuthError(m)) {
+  // A refused token before the session is ready: the token dialog says it.
+  if (isAuthError(m) && app.conn.state !== 'ready') return;
+  if (app.conn.state === 'waiting') {
     // hello was refused (an unknown volume, say): say so where the frame would be.
     setCenter(`${app.volumeId}: ${text}`, { error: true });
     canvas.classList.add('stale');
+    $('conn').dataset.state = 'offline';
+    $('conn-text').textContent = `${app.volumeId} not opened`;
     const other = app.volumes.find((v) => v.id !== app.volumeId);
     if (other && code.includes('not_found')) toast(`Pick another volume above (for example ${other.id}).`, { key: 'pick' });
   }
