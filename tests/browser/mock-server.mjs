@@ -294,11 +294,11 @@ let sessions = 0;
 
 function session(ws) {
   sessions += 1;
-  const s = { volume: null, scene: structuredClone(DEFAULT_SCENE), algorithm: 'deferred', w: 640, h: 400, frame: 0, dirty: false, still: false, idle: null, busy: false };
+  const s = { seq: 0, volume: null, scene: structuredClone(DEFAULT_SCENE), algorithm: 'deferred', w: 640, h: 400, frame: 0, dirty: false, still: false, idle: null, busy: false };
   const send = (m) => ws.readyState === 1 && ws.send(JSON.stringify(m));
   const error = (code, message) => send({ type: 'error', code, message });
 
-  function frame(still) {
+  function frame(still, seq) {
     const k = still ? 1 : 0.5;
     const w = Math.max(8, Math.round(s.w * k));
     const h = Math.max(8, Math.round(s.h * k));
@@ -308,7 +308,7 @@ function session(ws) {
     const png = encodePng(rgb, w, h);
     const t2 = performance.now();
     s.frame += 1;
-    const header = { frame: s.frame, format: 'png', width: w, height: h, render_ms: +(t1 - t0).toFixed(2), encode_ms: +(t2 - t1).toFixed(2), still };
+    const header = { frame: s.frame, format: 'png', width: w, height: h, render_ms: +(t1 - t0).toFixed(2), encode_ms: +(t2 - t1).toFixed(2), still, scene_seq: seq };
     ws.send(encodeFrame(header, png));
   }
 
@@ -322,7 +322,7 @@ function session(ws) {
       s.still = false;
       s.dirty = false;
       try {
-        frame(still);
+        frame(still, s.seq);
       } finally {
         s.busy = false;
       }
@@ -364,6 +364,7 @@ function session(ws) {
           s.h = m.height;
         }
         s.volume = v;
+        s.seq = 1;
         s.scene = structuredClone(DEFAULT_SCENE);
         // The shape of the service's ready (server/src/service/ws.rs).
         send({
@@ -390,6 +391,7 @@ function session(ws) {
         if (width > 4096 || height > 4096) return error('frame_too_large', `${width}×${height} is larger than 4096×4096`);
         s.w = width;
         s.h = height;
+        s.seq += 1;
         s.dirty = true;
         return pump();
       }
@@ -399,6 +401,7 @@ function session(ws) {
         if (m.algorithm !== undefined && !ALGORITHMS.includes(m.algorithm)) return error('bad_algorithm', `unknown algorithm ${m.algorithm}`);
         s.scene = merge(s.scene, m.scene || {});
         if (m.algorithm) s.algorithm = m.algorithm;
+        s.seq += 1;
         s.dirty = true;
         return pump();
       }

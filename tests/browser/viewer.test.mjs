@@ -142,18 +142,32 @@ function notBlank(sig) {
 const frameCount = (page) => page.evaluate(() => window.mmvi.frameCount);
 
 /**
- * Waits for a frame newer than `count` and then for the stream to settle: a full-quality
- * still, or no new frame for a second. Returns the last frame's header.
+ * Waits for a frame newer than `count` that shows everything the page has sent: a still whose
+ * `scene_seq` (the server's scene version) is at least the page's last sent version, with
+ * nothing left to send. A server without `scene_seq`: a still, or no new frame for 1.5 s.
+ * Returns the last frame's header.
  */
 async function settled(page, count, what) {
   try {
-    await page.waitForFunction((n) => window.mmvi.frameCount > n, count, { timeout: WAIT_MS, polling: 100 });
-    await page.waitForFunction(() => window.mmvi.lastHeader?.still || performance.now() - window.mmvi.lastFrameAt > 1000, null, {
-      timeout: WAIT_MS,
-      polling: 100,
-    });
+    await page.waitForFunction(
+      (n) => {
+        const m = window.mmvi;
+        const h = m.lastHeader;
+        if (m.frameCount <= n || !h || m.sendPending() || m.conn.state !== 'ready') return false;
+        if (Number.isFinite(h.scene_seq)) return h.still && h.scene_seq >= m.sentSeq;
+        return h.still || performance.now() - m.lastFrameAt > 1500;
+      },
+      count,
+      { timeout: WAIT_MS, polling: 100 },
+    );
   } catch (e) {
-    const info = await page.evaluate(() => ({ frames: window.mmvi.frameCount, state: window.mmvi.conn?.state, toasts: [...document.querySelectorAll('.toast')].map((t) => t.textContent) }));
+    const info = await page.evaluate(() => ({
+      frames: window.mmvi.frameCount,
+      last: window.mmvi.lastHeader,
+      sentSeq: window.mmvi.sentSeq,
+      state: window.mmvi.conn?.state,
+      toasts: [...document.querySelectorAll('.toast')].map((t) => t.textContent),
+    }));
     throw new Error(`no new settled frame ${what}: ${JSON.stringify(info)} (${e.message.split('\n')[0]})`);
   }
   // Let the last decode land on the canvas.
@@ -328,16 +342,15 @@ for (const vp of VIEWPORTS) {
 
     test('a dropped connection reconnects and frames resume', STEP_TIMEOUT, async () => {
       const n = await frameCount(page);
-      const states = await page.evaluate(async () => {
-        const seen = [];
+      await page.evaluate(() => {
+        window.__states = [];
         const conn = window.mmvi.conn;
-        conn.addEventListener('state', (e) => seen.push(e.detail.state));
+        conn.addEventListener('state', (e) => window.__states.push(e.detail.state));
         conn.ws.close(4000, 'test: dropped'); // as if the network dropped the socket
-        await new Promise((r) => setTimeout(r, 100));
-        return seen;
       });
+      await page.waitForFunction(() => window.__states.includes('ready'), null, { timeout: WAIT_MS });
+      const states = await page.evaluate(() => window.__states);
       assert.equal(states[0], 'reconnecting', `states: ${states}`);
-      await page.waitForFunction(() => window.mmvi.conn.state === 'ready', null, { timeout: WAIT_MS });
       // A drag after the reconnect still renders.
       const box = await page.locator('#viewport').boundingBox();
       await drag(page, cdp, { x: box.x + box.width / 2, y: box.y + box.height / 2 }, { x: box.x + box.width / 2 - 40, y: box.y + box.height / 2 });

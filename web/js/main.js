@@ -62,6 +62,10 @@ const app = {
   showLights: false,
   resolutionScale: 1,
   frameCount: 0,
+  // The server numbers scene versions: hello is 1, then every scene and resize message it
+  // accepts (frame header `scene_seq`). sentSeq is the version of the last one sent, so a
+  // frame with scene_seq >= sentSeq shows everything sent so far.
+  sentSeq: 0,
   lastHeader: null,
   lastFrameAt: 0,
   hasFrame: false,
@@ -178,7 +182,7 @@ function sendResize(force = false) {
   if (!force && sentSize && sentSize.w === w && sentSize.h === h) return;
   if (app.conn.send(resizeMsg(w, h))) {
     sentSize = { w, h };
-    app.stats.sent(performance.now());
+    app.stats.sent(performance.now(), ++app.sentSeq);
   }
 }
 
@@ -204,6 +208,9 @@ function scheduleSend() {
   setTimeout(() => requestAnimationFrame(flushScene), wait);
 }
 
+/** Whether a scene change is still waiting to be sent. */
+app.sendPending = () => dirty || sendQueued;
+
 function flushScene() {
   sendQueued = false;
   if (!dirty) return;
@@ -216,7 +223,7 @@ function flushScene() {
   if (app.conn.send(msg)) {
     dirty = false;
     lastSend = performance.now();
-    app.stats.sent(lastSend);
+    app.stats.sent(lastSend, ++app.sentSeq);
   }
 }
 
@@ -336,6 +343,8 @@ function setPanCap(on) {
 
 async function onReady(msg) {
   const id = app.volumeId;
+  app.sentSeq = 1;
+  app.stats.reset();
   let meta = normalizeVolume(msg);
   if (!meta.id) meta.id = id;
   learnCaps(meta.defaultScene);
@@ -631,7 +640,7 @@ function screenshot() {
   if (app.still) return; // one at a time
   flushScene();
   if (!app.conn.send(stillMsg())) return;
-  app.stats.sent(performance.now());
+  app.stats.sent(performance.now(), null);
   const btn = $('btn-screenshot');
   btn.classList.add('busy-btn');
   $('busy').hidden = false;

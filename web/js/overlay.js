@@ -8,22 +8,45 @@ export class FrameStats {
     this.windowMs = windowMs;
     this.frames = []; // {t, bytes}
     this.pendingSince = null;
+    this.sendTimes = new Map(); // scene_seq -> time sent
+    this.shownSeq = 0;
     this.latencyMs = null;
     this.last = null;
     this.server = {};
     this.total = 0;
   }
 
-  /** A scene (or resize, or still request) went out at time t. */
-  sent(t) {
+  /** A new session: scene versions start again. */
+  reset() {
+    this.sendTimes.clear();
+    this.shownSeq = 0;
+    this.pendingSince = null;
+  }
+
+  /**
+   * A scene or resize message went out at time t as scene version `seq` (null for a still
+   * request, which makes no new version).
+   */
+  sent(t, seq = null) {
     if (this.pendingSince === null) this.pendingSince = t;
+    if (seq !== null) {
+      this.sendTimes.set(seq, t);
+      if (this.sendTimes.size > 256) this.sendTimes.delete(this.sendTimes.keys().next().value);
+    }
   }
 
   /** A frame arrived at time t. */
   frame(t, header, bytes) {
     this.frames.push({ t, bytes });
     while (this.frames.length && this.frames[0].t < t - this.windowMs) this.frames.shift();
-    if (this.pendingSince !== null) {
+    const seq = header?.scene_seq;
+    if (Number.isFinite(seq)) {
+      // Latency of the newest scene version this frame shows, the first time one shows it.
+      if (seq > this.shownSeq && this.sendTimes.has(seq)) this.latencyMs = t - this.sendTimes.get(seq);
+      if (seq > this.shownSeq) this.shownSeq = seq;
+      for (const k of this.sendTimes.keys()) if (k <= seq) this.sendTimes.delete(k);
+      this.pendingSince = null;
+    } else if (this.pendingSince !== null) {
       this.latencyMs = t - this.pendingSince;
       this.pendingSince = null;
     }

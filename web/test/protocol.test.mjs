@@ -132,6 +132,22 @@ test('socketUrl sits next to the page', () => {
   assert.equal(socketUrl(new URL('https://h/viewer/index.html?x=1#y')), 'wss://h/viewer/ws');
 });
 
+test('frame stats: latency by scene version when frames carry scene_seq', () => {
+  const s = new FrameStats();
+  s.sent(100, 2);
+  s.sent(130, 3);
+  s.frame(150, { scene_seq: 2 }, 10);
+  assert.equal(s.summary(150).latencyMs, 50);
+  s.frame(170, { scene_seq: 2 }, 10); // the same version again (a still): no new latency
+  assert.equal(s.summary(170).latencyMs, 50);
+  s.frame(200, { scene_seq: 3 }, 10);
+  assert.equal(s.summary(200).latencyMs, 70);
+  s.reset();
+  s.sent(300, 2);
+  s.frame(340, { scene_seq: 2 }, 10);
+  assert.equal(s.summary(340).latencyMs, 40);
+});
+
 test('frame stats: fps, latency, last frame', () => {
   const s = new FrameStats(2000);
   s.sent(1000);
