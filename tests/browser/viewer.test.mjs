@@ -302,6 +302,22 @@ for (const vp of VIEWPORTS) {
       assert.ok(d > 0.5, `the frame did not change (mean difference ${d.toFixed(3)})`);
     });
 
+    test('dragging on a light\'s gizmo turns the light', STEP_TIMEOUT, async () => {
+      await openPanel();
+      const gizmo = page.locator('.light-card').last().locator('.gizmo');
+      await gizmo.scrollIntoViewIfNeeded();
+      const before = await page.evaluate(() => window.mmvi.state.lights.at(-1));
+      const box = await gizmo.boundingBox();
+      const n = await frameCount(page);
+      // From the upper right of the sphere to its lower left.
+      await drag(page, cdp, { x: box.x + box.width * 0.7, y: box.y + box.height * 0.3 }, { x: box.x + box.width * 0.25, y: box.y + box.height * 0.75 }, 6);
+      await settled(page, n, 'after turning a light');
+      const afterLight = await page.evaluate(() => window.mmvi.state.lights.at(-1));
+      const moved = Math.abs(afterLight.azimuth_deg - before.azimuth_deg) + Math.abs(afterLight.elevation_deg - before.elevation_deg);
+      assert.ok(moved > 10, `the light turned (${JSON.stringify(before)} -> ${JSON.stringify(afterLight)})`);
+      await shot('3b-light-turned');
+    });
+
     test('editing a transfer-function point changes the frame', STEP_TIMEOUT, async () => {
       await openPanel();
       const editor = page.locator('.tf-editor').first();
@@ -377,6 +393,46 @@ for (const vp of VIEWPORTS) {
       await page.selectOption('#volume-select', before.id);
       await page.waitForFunction((id) => window.mmvi.volume?.id === id, before.id, { timeout: WAIT_MS });
       await settled(page, m, `after switching back to ${before.id}`);
+    });
+
+    test('keyboard: arrows orbit, R resets the view', STEP_TIMEOUT, async (t) => {
+      if (vp.name === 'phone') return t.skip('no keyboard on the phone');
+      await page.locator('#viewport').click({ position: { x: 5, y: 5 } }).catch(() => {});
+      const az0 = await page.evaluate(() => window.mmvi.state.camera.azimuth_deg);
+      await page.keyboard.press('ArrowRight');
+      const az1 = await page.evaluate(() => window.mmvi.state.camera.azimuth_deg);
+      // Like a drag to the right: the volume turns right, the camera's azimuth goes down.
+      const turned = (((az0 - az1) % 360) + 360) % 360;
+      assert.ok(Math.abs(turned - 5) < 1e-6, `ArrowRight orbits by 5° (${az0} -> ${az1})`);
+      await page.keyboard.press('r');
+      const reset = await page.evaluate(() => window.mmvi.state.camera);
+      const def = await page.evaluate(() => window.mmvi.volume.defaultScene?.camera?.azimuth_deg ?? 30);
+      assert.equal(reset.azimuth_deg, def, 'R resets to the default view');
+      const n = await frameCount(page);
+      await settled(page, n, 'after the keyboard');
+    });
+
+    test('a scene exported as JSON imports back', STEP_TIMEOUT, async (t) => {
+      if (vp.name === 'phone') return t.skip('the desktop run covers export/import');
+      await page.locator('#card-scene summary').click();
+      const [download] = await Promise.all([page.waitForEvent('download', { timeout: WAIT_MS }), page.click('#btn-export')]);
+      const file = path.join(ART, `${vp.name}-scene-export.json`);
+      await download.saveAs(file);
+      const scene = JSON.parse(fs.readFileSync(file, 'utf8'));
+      assert.ok(scene.camera && Array.isArray(scene.lights) && scene.transfer_functions, 'a scene');
+      // Change the view, then import the file: the view comes back.
+      await page.keyboard.press('ArrowLeft');
+      await page.keyboard.press('ArrowLeft');
+      const n = await frameCount(page);
+      await page.setInputFiles('#import-file', file);
+      await settled(page, n, 'after importing');
+      const cam = await page.evaluate(() => window.mmvi.state.camera);
+      assert.ok(Math.abs(cam.azimuth_deg - scene.camera.azimuth_deg) < 1e-3, 'camera restored from the file');
+      assert.equal(await page.evaluate(() => window.mmvi.state.lights.length), scene.lights.length);
+      // A file that is not a scene: a readable error, the view unchanged.
+      await page.setInputFiles('#import-file', { name: 'notes.json', mimeType: 'application/json', buffer: Buffer.from('{"hello": 1}') });
+      await page.locator('.toast-error', { hasText: 'none of the scene fields' }).waitFor({ timeout: 5000 });
+      await shot('7b-import-error');
     });
 
     test('a reload restores the view from the URL hash', STEP_TIMEOUT, async () => {
