@@ -1,0 +1,358 @@
+//! What the render thread needs from a renderer, as a small trait, and a deterministic CPU
+//! backend for fast tests of scheduling, protocol, auth and limits.
+//!
+//! The render thread (`render_thread.rs`) owns one [`RenderBackend`]; everything else in the
+//! service talks to it only through the thread. Scenes travel as JSON values: the
+//! [`SceneModel`] of the backend (shared, `Sync`) says what the default scene of a volume is,
+//! how a partial scene merges into the current one, and whether a scene is valid, so that
+//! sessions can reject bad input before it reaches the render thread.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use image::RgbaImage;
+use serde_json::Value;
+
+use super::volumes::{VolumeData, VolumeKey, VolumeMeta};
+
+/// What a backend can do; reported by `/api/health` and in the WebSocket `ready` message.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct BackendInfo {
+    /// Renderer and adapter, e.g. `wgpu: llvmpipe (LLVM 15.0.6, 256 bits) (Vulkan)`.
+    pub name: String,
+    /// Algorithm names accepted by [`RenderBackend::render`].
+    pub algorithms: Vec<String>,
+    /// The best one available: used when a client names none.
+    pub default_algorithm: String,
+}
+
+/// One rendered frame: RGBA8, sRGB, plus the renderer's counters (samples, rays, splats).
+#[derive(Debug)]
+pub struct RenderOutput {
+    pub image: RgbaImage,
+    pub stats: Value,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum BackendError {
+    #[error("invalid scene: {0}")]
+    InvalidScene(String),
+    #[error("unknown algorithm `{0}`")]
+    UnknownAlgorithm(String),
+    #[error("volume {0:?} is not resident on the GPU")]
+    NotResident(VolumeKey),
+    #[error("GPU: {0}")]
+    Gpu(String),
+    #[error("the renderer panicked: {0}")]
+    Panicked(String),
+}
+
+/// Invalid scene input, with the JSON path of the offending field.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{field}: {message}")]
+pub struct SceneError {
+    pub field: String,
+    pub message: String,
+}
+
+impl SceneError {
+    pub fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
+        SceneError { field: field.into(), message: message.into() }
+    }
+}
+
+/// The scene vocabulary of a backend. Shared by all sessions (`Sync`), used off the render
+/// thread.
+pub trait SceneModel: Send + Sync {
+    /// The scene a session starts with for `volume`: a camera that frames it, one light,
+    /// a transfer function per modality.
+    fn default_scene(&self, volume: &VolumeMeta) -> Value;
+
+    /// Merges a partial scene into `base` (default: RFC 7396 JSON merge patch: objects merge
+    /// key by key, anything else replaces, `null` removes).
+    fn merge(&self, base: &Value, patch: &Value) -> Value {
+        let mut out = base.clone();
+        merge_patch(&mut out, patch);
+        out
+    }
+
+    /// Checks a full scene: types, finite numbers, ranges. Returns it normalized (the form
+    /// the renderer and `/api/render` see).
+    fn validate(&self, scene: &Value, volume: &VolumeMeta) -> Result<Value, SceneError>;
+}
+
+/// A renderer the render thread can drive. Implementations own their GPU state; the thread
+/// calls them one at a time.
+pub trait RenderBackend: Send {
+    fn info(&self) -> BackendInfo;
+
+    fn scene_model(&self) -> Arc<dyn SceneModel>;
+
+    /// GPU bytes that uploading `volume` would take (for eviction before the upload).
+    fn estimate_upload_bytes(&self, volume: &VolumeData) -> u64;
+
+    /// Makes `volume` resident under `volume.key`; returns the GPU bytes it takes.
+    fn upload(&mut self, volume: &VolumeData) -> Result<u64, BackendError>;
+
+    /// Frees a resident volume.
+    fn evict(&mut self, key: VolumeKey);
+
+    /// Renders a resident volume. `scene` has passed [`SceneModel::validate`].
+    fn render(
+        &mut self,
+        key: VolumeKey,
+        scene: &Value,
+        algorithm: &str,
+        width: u32,
+        height: u32,
+    ) -> Result<RenderOutput, BackendError>;
+
+    /// All GPU memory the backend holds (volumes, per-frame buffers), for `/metrics`.
+    fn gpu_bytes(&self) -> u64;
+}
+
+/// Builds the backend on the render thread (GPU contexts like to be created where they live).
+pub type BackendFactory = Box<dyn FnOnce() -> Result<Box<dyn RenderBackend>, BackendError> + Send>;
+
+/// The renderer `mmvi serve` uses. Until the GPU renderer (issue #3) is built in, this is the
+/// CPU test backend, and the server says so in its log and in `/api/health`.
+pub fn default_factory() -> BackendFactory {
+    tracing::warn!("the GPU renderer is not built in yet: serving the deterministic CPU test pattern");
+    TestBackend::factory(Duration::ZERO)
+}
+
+/// RFC 7396 JSON merge patch.
+pub fn merge_patch(target: &mut Value, patch: &Value) {
+    match patch {
+        Value::Object(p) => {
+            if !target.is_object() {
+                *target = Value::Object(Default::default());
+            }
+            let t = target.as_object_mut().expect("made an object above");
+            for (k, v) in p {
+                if v.is_null() {
+                    t.remove(k);
+                } else {
+                    merge_patch(t.entry(k.clone()).or_insert(Value::Null), v);
+                }
+            }
+        }
+        other => *target = other.clone(),
+    }
+}
+
+/// FNV-1a, 64 bits: a stable hash (std's hasher may change between releases).
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+// --- the CPU test backend -------------------------------------------------------------------
+
+/// A deterministic CPU backend: the picture is a pattern whose colours are a hash of the
+/// volume's content, the scene (canonical JSON) and the algorithm, so equal inputs give equal
+/// pixels and any change gives different ones. It takes `delay` per frame to stand in for
+/// render time. It exists so that scheduling, protocol, auth and limits can be tested without
+/// a GPU; `mmvi serve` uses the real renderer.
+pub struct TestBackend {
+    delay: Duration,
+    resident: std::collections::HashMap<VolumeKey, (u64, u64)>, // key -> (content hash, bytes)
+}
+
+impl TestBackend {
+    pub fn new(delay: Duration) -> TestBackend {
+        TestBackend { delay, resident: Default::default() }
+    }
+
+    pub fn factory(delay: Duration) -> BackendFactory {
+        Box::new(move || Ok(Box::new(TestBackend::new(delay)) as Box<dyn RenderBackend>))
+    }
+}
+
+impl RenderBackend for TestBackend {
+    fn info(&self) -> BackendInfo {
+        BackendInfo {
+            name: "cpu-test (deterministic pattern, no GPU)".into(),
+            algorithms: vec!["deferred".into(), "standard".into(), "reference".into()],
+            default_algorithm: "deferred".into(),
+        }
+    }
+
+    fn scene_model(&self) -> Arc<dyn SceneModel> {
+        Arc::new(JsonSceneModel)
+    }
+
+    fn estimate_upload_bytes(&self, volume: &VolumeData) -> u64 {
+        volume.meta.voxels * volume.meta.modalities.len().max(1) as u64 * 2
+    }
+
+    fn upload(&mut self, volume: &VolumeData) -> Result<u64, BackendError> {
+        let bytes = self.estimate_upload_bytes(volume);
+        self.resident.insert(volume.key, (volume.content_hash, bytes));
+        Ok(bytes)
+    }
+
+    fn evict(&mut self, key: VolumeKey) {
+        self.resident.remove(&key);
+    }
+
+    fn render(
+        &mut self,
+        key: VolumeKey,
+        scene: &Value,
+        algorithm: &str,
+        width: u32,
+        height: u32,
+    ) -> Result<RenderOutput, BackendError> {
+        let (content, _) = *self.resident.get(&key).ok_or(BackendError::NotResident(key))?;
+        if !self.info().algorithms.iter().any(|a| a == algorithm) {
+            return Err(BackendError::UnknownAlgorithm(algorithm.into()));
+        }
+        std::thread::sleep(self.delay);
+        let text = serde_json::to_string(scene).map_err(|e| BackendError::InvalidScene(e.to_string()))?;
+        let h =
+            fnv1a(text.as_bytes()) ^ content.rotate_left(17) ^ fnv1a(algorithm.as_bytes()).rotate_left(33);
+        let b = h.to_le_bytes();
+        let image = RgbaImage::from_fn(width, height, |x, y| {
+            // Smooth gradients (JPEG-friendly) offset by the hash, plus a coarse checker.
+            let u = (x as u64 * 255 / width.max(1) as u64) as u8;
+            let v = (y as u64 * 255 / height.max(1) as u64) as u8;
+            let check = if ((x / 32) + (y / 32)) % 2 == 0 { b[6] / 4 } else { 0 };
+            image::Rgba([u.wrapping_add(b[0]), v.wrapping_add(b[1]), b[2].wrapping_add(check), 255])
+        });
+        let stats = serde_json::json!({ "backend": "cpu-test", "pixels": width as u64 * height as u64 });
+        Ok(RenderOutput { image, stats })
+    }
+
+    fn gpu_bytes(&self) -> u64 {
+        self.resident.values().map(|(_, b)| b).sum()
+    }
+}
+
+/// The scene vocabulary of the test backend: a camera, lights, transfer functions and a
+/// background, validated for types, finite numbers and ranges. The real renderer brings its
+/// own model (`crate::render`'s Scene).
+pub struct JsonSceneModel;
+
+fn num(v: &Value, field: &str, lo: f64, hi: f64) -> Result<f64, SceneError> {
+    let x = v.as_f64().ok_or_else(|| SceneError::new(field, "must be a number"))?;
+    if !x.is_finite() || x < lo || x > hi {
+        return Err(SceneError::new(field, format!("{x} is outside [{lo}, {hi}]")));
+    }
+    Ok(x)
+}
+
+fn vec3(v: &Value, field: &str, lo: f64, hi: f64) -> Result<[f64; 3], SceneError> {
+    let a =
+        v.as_array().filter(|a| a.len() == 3).ok_or_else(|| SceneError::new(field, "must be [x, y, z]"))?;
+    Ok([
+        num(&a[0], &format!("{field}[0]"), lo, hi)?,
+        num(&a[1], &format!("{field}[1]"), lo, hi)?,
+        num(&a[2], &format!("{field}[2]"), lo, hi)?,
+    ])
+}
+
+impl SceneModel for JsonSceneModel {
+    fn default_scene(&self, volume: &VolumeMeta) -> Value {
+        let (lo, hi) = (volume.bounds_min, volume.bounds_max);
+        let c: Vec<f64> = (0..3).map(|a| 0.5 * (lo[a] + hi[a])).collect();
+        let r = (0..3).map(|a| (hi[a] - lo[a]).powi(2)).sum::<f64>().sqrt().max(1e-3);
+        let tfs: Vec<Value> = volume
+            .modalities
+            .iter()
+            .map(|m| serde_json::json!({ "modality": m.name, "points": [[0.0, 0.0, 0.0, 0.0, 0.0], [1.0, 1.0, 1.0, 1.0, 0.5]] }))
+            .collect();
+        serde_json::json!({
+            "camera": { "eye": [c[0], c[1] - 2.0 * r, c[2]], "target": c, "up": [0.0, 0.0, 1.0], "fov_deg": 40.0 },
+            "lights": [ { "kind": "directional", "direction": [-1.0, 1.0, -1.0], "color": [1.0, 1.0, 1.0], "intensity": 1.0 } ],
+            "transfer_functions": tfs,
+            "background": [0.0, 0.0, 0.0],
+        })
+    }
+
+    fn validate(&self, scene: &Value, volume: &VolumeMeta) -> Result<Value, SceneError> {
+        let o = scene.as_object().ok_or_else(|| SceneError::new("scene", "must be an object"))?;
+        for k in o.keys() {
+            if !["camera", "lights", "transfer_functions", "background", "quality"].contains(&k.as_str()) {
+                return Err(SceneError::new(k, "unknown field"));
+            }
+        }
+        let cam = o.get("camera").ok_or_else(|| SceneError::new("camera", "missing"))?;
+        let eye = vec3(&cam["eye"], "camera.eye", -1e6, 1e6)?;
+        let target = vec3(&cam["target"], "camera.target", -1e6, 1e6)?;
+        vec3(&cam["up"], "camera.up", -1e6, 1e6)?;
+        num(&cam["fov_deg"], "camera.fov_deg", 1.0, 179.0)?;
+        if eye.iter().zip(&target).all(|(a, b)| a == b) {
+            return Err(SceneError::new("camera.eye", "equals camera.target"));
+        }
+        let lights = o
+            .get("lights")
+            .and_then(|l| l.as_array())
+            .ok_or_else(|| SceneError::new("lights", "must be a list"))?;
+        if lights.len() > 16 {
+            return Err(SceneError::new("lights", format!("{} lights, at most 16", lights.len())));
+        }
+        for (i, l) in lights.iter().enumerate() {
+            let f = |n: &str| format!("lights[{i}].{n}");
+            match l["kind"].as_str() {
+                Some("directional") => {
+                    vec3(&l["direction"], &f("direction"), -1e6, 1e6)?;
+                }
+                Some("point") => {
+                    vec3(&l["position"], &f("position"), -1e6, 1e6)?;
+                }
+                _ => return Err(SceneError::new(f("kind"), "must be \"directional\" or \"point\"")),
+            }
+            vec3(&l["color"], &f("color"), 0.0, 1e3)?;
+            num(&l["intensity"], &f("intensity"), 0.0, 1e4)?;
+        }
+        if let Some(tfs) = o.get("transfer_functions") {
+            let tfs =
+                tfs.as_array().ok_or_else(|| SceneError::new("transfer_functions", "must be a list"))?;
+            for (i, tf) in tfs.iter().enumerate() {
+                let name = tf["modality"].as_str().unwrap_or_default();
+                if !volume.modalities.iter().any(|m| m.name == name) {
+                    return Err(SceneError::new(
+                        format!("transfer_functions[{i}].modality"),
+                        format!("no modality `{name}`"),
+                    ));
+                }
+                let pts = tf["points"].as_array().ok_or_else(|| {
+                    SceneError::new(format!("transfer_functions[{i}].points"), "must be a list")
+                })?;
+                for (j, p) in pts.iter().enumerate() {
+                    let field = format!("transfer_functions[{i}].points[{j}]");
+                    let a = p
+                        .as_array()
+                        .filter(|a| a.len() == 5)
+                        .ok_or_else(|| SceneError::new(&field, "must be [x, r, g, b, a]"))?;
+                    for (k, v) in a.iter().enumerate() {
+                        num(v, &format!("{field}[{k}]"), 0.0, 1.0)?;
+                    }
+                }
+            }
+        }
+        if let Some(bg) = o.get("background") {
+            vec3(bg, "background", 0.0, 1.0)?;
+        }
+        Ok(scene.clone())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use serde_json::json;
+
+    use super::*;
+
+    #[test]
+    fn merge_patch_follows_rfc7396() {
+        let mut t = json!({"a": {"b": 1, "c": 2}, "l": [1, 2], "x": 1});
+        merge_patch(&mut t, &json!({"a": {"b": 5, "c": null}, "l": [3], "n": {"m": 1}}));
+        assert_eq!(t, json!({"a": {"b": 5}, "l": [3], "x": 1, "n": {"m": 1}}));
+    }
+}

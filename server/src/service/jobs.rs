@@ -1,0 +1,559 @@
+//! Upload jobs: uploaded files become a volume in the data directory, with progress, cancel
+//! and a result, and nothing half-written left behind.
+//!
+//! Every job works in its own temporary folder inside the data directory
+//! (`DATA/.tmp-job-ID/`: same file system, so the final step is an atomic rename, and hidden,
+//! so the registry never lists it). The upload handler streams the files into
+//! `.tmp-job-ID/input/`; the [`Pipeline`] turns them into an artifact in the folder (a `.mmvi`
+//! file, or a volume folder); the artifact is then moved into the data directory in one step
+//! that never replaces an existing volume (`link` for a file, `rename` for a folder), and the
+//! directory is synced. The temporary folder is removed when the job ends, however it ends
+//! (the [`WorkDir`] guard), and stale ones from a crash are removed at startup.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use serde::Serialize;
+
+use super::auth::{Principal, Role};
+use super::error::ApiError;
+use super::metrics::{self, Metrics};
+use super::volumes::Registry;
+
+pub const WORK_DIR_PREFIX: &str = ".tmp-job-";
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum JobState {
+    Queued,
+    Running,
+    Succeeded,
+    Failed,
+    Cancelled,
+}
+
+impl JobState {
+    pub fn finished(self) -> bool {
+        matches!(self, JobState::Succeeded | JobState::Failed | JobState::Cancelled)
+    }
+}
+
+/// What `GET /api/jobs/{id}` returns.
+#[derive(Clone, Debug, Serialize)]
+pub struct JobStatus {
+    pub id: String,
+    /// The volume the job creates.
+    pub volume: String,
+    pub owner: String,
+    pub state: JobState,
+    /// What it is doing (`queued`, `reading`, `resampling`, `clustering`, `installing`, ...).
+    pub stage: String,
+    /// 0 to 1.
+    pub progress: f64,
+    pub error: Option<String>,
+    pub created_unix_ms: u64,
+    pub finished_unix_ms: Option<u64>,
+}
+
+pub struct Job {
+    status: Mutex<JobStatus>,
+    cancel: AtomicBool,
+    cancel_notify: tokio::sync::Notify,
+}
+
+impl Job {
+    pub fn status(&self) -> JobStatus {
+        self.status.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+
+    fn update(&self, f: impl FnOnce(&mut JobStatus)) {
+        f(&mut self.status.lock().unwrap_or_else(|p| p.into_inner()))
+    }
+
+    pub fn cancel(&self) {
+        self.cancel.store(true, Ordering::SeqCst);
+        self.cancel_notify.notify_waiters();
+    }
+
+    pub fn is_cancelled(&self) -> bool {
+        self.cancel.load(Ordering::SeqCst)
+    }
+}
+
+/// What a pipeline sees of its job: progress reports and the cancel flag.
+pub struct JobCtx {
+    job: Arc<Job>,
+}
+
+impl JobCtx {
+    /// Reports progress; returns `Err(Cancelled)` when the job was cancelled, which the
+    /// pipeline should pass on with `?`.
+    pub fn progress(&self, stage: &str, fraction: f64) -> Result<(), JobError> {
+        self.job.update(|s| {
+            s.stage = stage.to_string();
+            s.progress = fraction.clamp(0.0, 1.0);
+        });
+        if self.job.is_cancelled() { Err(JobError::Cancelled) } else { Ok(()) }
+    }
+
+    pub fn is_cancelled(&self) -> bool {
+        self.job.is_cancelled()
+    }
+}
+
+/// The uploaded files of one job.
+#[derive(Clone, Debug)]
+pub struct UploadInput {
+    /// The volume id to create.
+    pub id: String,
+    /// The folder that holds the uploaded files (and `manifest.toml`, if one was sent).
+    pub dir: PathBuf,
+    pub manifest: Option<PathBuf>,
+    pub files: Vec<PathBuf>,
+}
+
+/// The pipeline's product: a file or folder inside the job's work folder, and the name it
+/// takes in the data directory (`ID.mmvi`, or `ID` for a volume folder).
+#[derive(Clone, Debug)]
+pub struct Artifact {
+    pub path: PathBuf,
+    pub install_name: String,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum JobError {
+    #[error("cancelled")]
+    Cancelled,
+    /// The upload is bad (corrupt, truncated, inconsistent).
+    #[error("{0}")]
+    Input(String),
+    #[error("{0}")]
+    Failed(String),
+}
+
+/// Turns uploaded files into a volume artifact. Runs on a blocking thread.
+pub trait Pipeline: Send + Sync {
+    fn run(&self, input: &UploadInput, work_dir: &Path, ctx: &JobCtx) -> Result<Artifact, JobError>;
+}
+
+/// The temporary folder of one job; removed on drop.
+pub struct WorkDir {
+    path: PathBuf,
+}
+
+impl WorkDir {
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub fn input_dir(&self) -> PathBuf {
+        self.path.join("input")
+    }
+}
+
+impl Drop for WorkDir {
+    fn drop(&mut self) {
+        if self.path.exists()
+            && let Err(e) = std::fs::remove_dir_all(&self.path)
+        {
+            tracing::warn!("removing {}: {e}", self.path.display());
+        }
+    }
+}
+
+fn now_ms() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_millis() as u64).unwrap_or(0)
+}
+
+pub struct Jobs {
+    data_dir: Option<PathBuf>,
+    registry: Arc<Registry>,
+    pipeline: Arc<dyn Pipeline>,
+    metrics: Arc<Metrics>,
+    jobs: Mutex<BTreeMap<String, Arc<Job>>>,
+    next: AtomicU64,
+    permits: Arc<tokio::sync::Semaphore>,
+    tasks: Mutex<Vec<tokio::task::JoinHandle<()>>>,
+    shutting_down: AtomicBool,
+    /// Volume ids with an upload in progress (so two uploads cannot race for one id).
+    reserved: Mutex<std::collections::BTreeSet<String>>,
+}
+
+/// Finished jobs kept for `GET /api/jobs/{id}`.
+const KEEP_FINISHED: usize = 256;
+
+impl Jobs {
+    pub fn new(
+        registry: Arc<Registry>,
+        pipeline: Arc<dyn Pipeline>,
+        metrics: Arc<Metrics>,
+        max_concurrent: usize,
+    ) -> Jobs {
+        let data_dir = registry.data_dir().map(Path::to_path_buf);
+        if let Some(d) = &data_dir {
+            clean_stale(d);
+        }
+        Jobs {
+            data_dir,
+            registry,
+            pipeline,
+            metrics,
+            jobs: Mutex::new(BTreeMap::new()),
+            next: AtomicU64::new(1),
+            permits: Arc::new(tokio::sync::Semaphore::new(max_concurrent.max(1))),
+            tasks: Mutex::new(Vec::new()),
+            shutting_down: AtomicBool::new(false),
+            reserved: Mutex::new(Default::default()),
+        }
+    }
+
+    /// Makes the work folder of a new job. Errors: no data directory, shutting down.
+    pub fn begin(&self) -> Result<(String, WorkDir), ApiError> {
+        let dir = self.data_dir.as_deref().ok_or_else(|| {
+            ApiError::Unavailable("uploads need a data directory (start the server with --data-dir)".into())
+        })?;
+        if self.shutting_down.load(Ordering::SeqCst) {
+            return Err(ApiError::Unavailable("the server is shutting down".into()));
+        }
+        let n = self.next.fetch_add(1, Ordering::Relaxed);
+        let job_id = format!("job-{n}-{:x}", now_ms() & 0xff_ffff);
+        let path = dir.join(format!("{WORK_DIR_PREFIX}{job_id}"));
+        std::fs::create_dir_all(path.join("input"))
+            .map_err(|e| ApiError::Internal(format!("creating {}: {e}", path.display())))?;
+        Ok((job_id, WorkDir { path }))
+    }
+
+    /// Reserves a volume id for a job: refused when the volume exists or another upload
+    /// holds the id.
+    pub fn reserve(&self, volume_id: &str) -> Result<Reservation<'_>, ApiError> {
+        if self.registry.exists(volume_id) {
+            return Err(ApiError::Conflict(format!("volume `{volume_id}` already exists")));
+        }
+        let mut r = self.reserved.lock().unwrap_or_else(|p| p.into_inner());
+        if !r.insert(volume_id.to_string()) {
+            return Err(ApiError::Conflict(format!("volume `{volume_id}` is being uploaded already")));
+        }
+        Ok(Reservation { jobs: self, id: volume_id.to_string() })
+    }
+
+    /// Starts the job on the uploaded input.
+    pub fn start(
+        self: &Arc<Self>,
+        job_id: String,
+        owner: &Principal,
+        input: UploadInput,
+        work: WorkDir,
+        reservation: Reservation<'_>,
+    ) -> JobStatus {
+        reservation.keep();
+        let status = JobStatus {
+            id: job_id.clone(),
+            volume: input.id.clone(),
+            owner: owner.name.clone(),
+            state: JobState::Queued,
+            stage: "queued".into(),
+            progress: 0.0,
+            error: None,
+            created_unix_ms: now_ms(),
+            finished_unix_ms: None,
+        };
+        let job = Arc::new(Job {
+            status: Mutex::new(status.clone()),
+            cancel: AtomicBool::new(false),
+            cancel_notify: tokio::sync::Notify::new(),
+        });
+        {
+            let mut jobs = self.jobs.lock().unwrap_or_else(|p| p.into_inner());
+            jobs.insert(job_id.clone(), job.clone());
+            // Forget the oldest finished jobs beyond the limit.
+            let finished: Vec<String> =
+                jobs.iter().filter(|(_, j)| j.status().state.finished()).map(|(k, _)| k.clone()).collect();
+            for k in finished.iter().take(finished.len().saturating_sub(KEEP_FINISHED)) {
+                jobs.remove(k);
+            }
+        }
+        let this = self.clone();
+        let task = tokio::spawn(async move { this.run(job, input, work).await });
+        let mut tasks = self.tasks.lock().unwrap_or_else(|p| p.into_inner());
+        tasks.retain(|t| !t.is_finished());
+        tasks.push(task);
+        status
+    }
+
+    async fn run(self: Arc<Self>, job: Arc<Job>, input: UploadInput, work: WorkDir) {
+        let volume_id = input.id.clone();
+        let outcome = async {
+            let _permit = tokio::select! {
+                p = self.permits.clone().acquire_owned() => p.map_err(|_| JobError::Cancelled)?,
+                _ = job.cancel_notify.notified() => return Err(JobError::Cancelled),
+            };
+            if job.is_cancelled() {
+                return Err(JobError::Cancelled);
+            }
+            job.update(|s| {
+                s.state = JobState::Running;
+                s.stage = "starting".into();
+            });
+            metrics::inc(&self.metrics.jobs_running);
+            let pipeline = self.pipeline.clone();
+            let ctx = JobCtx { job: job.clone() };
+            let data_dir = self.data_dir.clone().expect("jobs exist only with a data directory");
+            let work_path = work.path().to_path_buf();
+            let r = tokio::task::spawn_blocking(move || {
+                let artifact = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    pipeline.run(&input, &work_path, &ctx)
+                }))
+                .unwrap_or_else(|p| {
+                    let msg = p
+                        .downcast_ref::<&str>()
+                        .map(|s| s.to_string())
+                        .or_else(|| p.downcast_ref::<String>().cloned())
+                        .unwrap_or_else(|| "unknown panic".into());
+                    Err(JobError::Failed(format!("the pipeline panicked: {msg}")))
+                })?;
+                ctx.progress("installing", 0.99)?;
+                install(&artifact, &data_dir)
+            })
+            .await
+            .unwrap_or_else(|e| Err(JobError::Failed(format!("job task failed: {e}"))));
+            self.metrics.jobs_running.fetch_sub(1, Ordering::Relaxed);
+            r
+        }
+        .await;
+        drop(work); // remove the work folder before reporting the outcome
+        self.reserved.lock().unwrap_or_else(|p| p.into_inner()).remove(&volume_id);
+        let (state, error) = match outcome {
+            Ok(()) => {
+                self.registry.rescan();
+                metrics::inc(&self.metrics.jobs_succeeded_total);
+                tracing::info!(volume = volume_id, "upload job succeeded");
+                (JobState::Succeeded, None)
+            }
+            Err(JobError::Cancelled) => {
+                metrics::inc(&self.metrics.jobs_cancelled_total);
+                tracing::info!(volume = volume_id, "upload job cancelled");
+                (JobState::Cancelled, Some("cancelled".to_string()))
+            }
+            Err(e) => {
+                metrics::inc(&self.metrics.jobs_failed_total);
+                tracing::warn!(volume = volume_id, "upload job failed: {e}");
+                (JobState::Failed, Some(e.to_string()))
+            }
+        };
+        job.update(|s| {
+            s.state = state;
+            s.stage = match state {
+                JobState::Succeeded => "done".into(),
+                _ => s.stage.clone(),
+            };
+            if state == JobState::Succeeded {
+                s.progress = 1.0;
+            }
+            s.error = error;
+            s.finished_unix_ms = Some(now_ms());
+        });
+    }
+
+    /// A job's status, for its owner or an admin.
+    pub fn get(&self, id: &str, who: &Principal) -> Result<JobStatus, ApiError> {
+        let job = self.jobs.lock().unwrap_or_else(|p| p.into_inner()).get(id).cloned();
+        let st = job.ok_or_else(|| ApiError::not_found("job", id))?.status();
+        if st.owner != who.name && who.role < Role::Admin {
+            return Err(ApiError::not_found("job", id));
+        }
+        Ok(st)
+    }
+
+    /// Cancels a job (its owner or an admin). A finished job stays as it is.
+    pub fn cancel(&self, id: &str, who: &Principal) -> Result<JobStatus, ApiError> {
+        self.get(id, who)?;
+        let job = self.jobs.lock().unwrap_or_else(|p| p.into_inner()).get(id).cloned();
+        let job = job.ok_or_else(|| ApiError::not_found("job", id))?;
+        if !job.status().state.finished() {
+            job.cancel();
+        }
+        Ok(job.status())
+    }
+
+    /// Refuses new jobs, lets running ones finish for `grace`, cancels the rest and waits for
+    /// them to clean up (at most `grace` again).
+    pub async fn shutdown(&self, grace: Duration) {
+        self.shutting_down.store(true, Ordering::SeqCst);
+        let all: Vec<Arc<Job>> =
+            self.jobs.lock().unwrap_or_else(|p| p.into_inner()).values().cloned().collect();
+        for j in &all {
+            if j.status().state == JobState::Queued {
+                j.cancel();
+            }
+        }
+        let tasks: Vec<_> = std::mem::take(&mut *self.tasks.lock().unwrap_or_else(|p| p.into_inner()));
+        if tasks.is_empty() {
+            return;
+        }
+        tracing::info!("waiting up to {} s for {} upload job(s)", grace.as_secs(), tasks.len());
+        let mut wait = Box::pin(futures_util::future::join_all(tasks));
+        if tokio::time::timeout(grace, &mut wait).await.is_err() {
+            tracing::info!("cancelling the upload jobs still running");
+            for j in &all {
+                j.cancel();
+            }
+            if tokio::time::timeout(grace.max(Duration::from_secs(1)), &mut wait).await.is_err() {
+                tracing::warn!("upload jobs did not stop; their work folders are removed at next start");
+            }
+        }
+    }
+}
+
+/// Holds a volume id for an upload until the job starts (or the upload fails).
+pub struct Reservation<'a> {
+    jobs: &'a Jobs,
+    id: String,
+}
+
+impl Reservation<'_> {
+    /// The job owns the reservation now (released when it ends).
+    fn keep(self) {
+        std::mem::forget(self);
+    }
+}
+
+impl Drop for Reservation<'_> {
+    fn drop(&mut self) {
+        self.jobs.reserved.lock().unwrap_or_else(|p| p.into_inner()).remove(&self.id);
+    }
+}
+
+/// Moves the artifact into the data directory without ever replacing an existing volume.
+fn install(artifact: &Artifact, data_dir: &Path) -> Result<(), JobError> {
+    let target = data_dir.join(&artifact.install_name);
+    let io = |what: &str, e: std::io::Error| JobError::Failed(format!("{what} {}: {e}", target.display()));
+    if target.exists() {
+        return Err(JobError::Failed(format!("{} exists already", target.display())));
+    }
+    if artifact.path.is_dir() {
+        std::fs::rename(&artifact.path, &target).map_err(|e| io("installing", e))?;
+    } else {
+        // link() fails when the target exists: no window where an existing file is replaced.
+        std::fs::hard_link(&artifact.path, &target).map_err(|e| io("installing", e))?;
+        let _ = std::fs::remove_file(&artifact.path);
+    }
+    if let Ok(d) = std::fs::File::open(data_dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+/// Removes work folders and half-deleted volumes left by a crash.
+fn clean_stale(dir: &Path) {
+    let Ok(rd) = std::fs::read_dir(dir) else { return };
+    for e in rd.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.starts_with(WORK_DIR_PREFIX) || name.starts_with(".deleting-") {
+            tracing::info!("removing stale {}", e.path().display());
+            let p = e.path();
+            let _ = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };
+        }
+    }
+}
+
+/// Checks that an uploaded file name is a plain, safe name: returned as is, or None.
+pub fn safe_file_name(name: &str) -> Option<String> {
+    let base = name.rsplit(['/', '\\']).next().unwrap_or("");
+    let ok = (1..=128).contains(&base.len())
+        && !base.starts_with('.')
+        && base.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'));
+    (ok && base == name).then(|| base.to_string())
+}
+
+/// Checks that a manifest only names files that were uploaded beside it (no absolute paths,
+/// no `..`): every string under a key `file`, `files`, `path` or `data_file`.
+pub fn check_manifest_paths(text: &str, uploaded: &[String]) -> Result<(), String> {
+    let value: toml::Value = toml::from_str(text).map_err(|e| format!("manifest is not valid TOML: {e}"))?;
+    fn walk(v: &toml::Value, key: &str, uploaded: &[String], out: &mut Result<(), String>) {
+        match v {
+            toml::Value::Table(t) => t.iter().for_each(|(k, v)| walk(v, k, uploaded, out)),
+            toml::Value::Array(a) => a.iter().for_each(|v| walk(v, key, uploaded, out)),
+            toml::Value::String(s)
+                if matches!(key, "file" | "files" | "path" | "data_file")
+                    && out.is_ok()
+                    && !uploaded.iter().any(|u| u == s) =>
+            {
+                *out = Err(format!("manifest names `{s}`, which is not one of the uploaded files"));
+            }
+            _ => {}
+        }
+    }
+    let mut out = Ok(());
+    walk(&value, "", uploaded, &mut out);
+    out
+}
+
+/// The pipeline used until the transform (issue #6) is built in: reads the uploaded files
+/// with the volume readers (through the manifest when there is one), resamples them onto the
+/// reference grid to prove they make a volume, and installs the upload as a volume folder
+/// `ID/` with its `manifest.toml`.
+pub struct ImportPipeline {
+    pub max_voxels: u64,
+}
+
+impl Pipeline for ImportPipeline {
+    fn run(&self, input: &UploadInput, _work_dir: &Path, ctx: &JobCtx) -> Result<Artifact, JobError> {
+        use crate::volume::{manifest, resample};
+        ctx.progress("reading", 0.05)?;
+        let manifest = input.manifest.as_ref().ok_or_else(|| {
+            JobError::Input("a manifest is required (a form field `manifest` naming the files)".into())
+        })?;
+        let mv =
+            manifest::load_manifest(manifest, self.max_voxels).map_err(|e| JobError::Input(e.to_string()))?;
+        ctx.progress("resampling", 0.5)?;
+        resample::to_reference(&mv, self.max_voxels).map_err(|e| JobError::Input(e.to_string()))?;
+        ctx.progress("installing", 0.95)?;
+        let folder = input.dir.clone();
+        if input.manifest.as_deref() != Some(folder.join("manifest.toml").as_path()) {
+            return Err(JobError::Failed("the manifest must be the upload folder's manifest.toml".into()));
+        }
+        Ok(Artifact { path: folder, install_name: input.id.clone() })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn file_names() {
+        assert_eq!(safe_file_name("ch2.nii.gz").as_deref(), Some("ch2.nii.gz"));
+        for bad in ["", "../x", "/etc/passwd", "a/b", ".hidden", "a b", "x\\y", "é.nii"] {
+            assert_eq!(safe_file_name(bad), None, "{bad}");
+        }
+    }
+
+    #[test]
+    fn manifest_paths_must_be_uploaded_files() {
+        let up = vec!["a.nii".to_string()];
+        assert!(check_manifest_paths("[[modality]]\nfile = \"a.nii\"\n", &up).is_ok());
+        assert!(check_manifest_paths("[[modality]]\nfile = \"/etc/passwd\"\n", &up).is_err());
+        assert!(check_manifest_paths("[[modality]]\nfile = \"../a.nii\"\n", &up).is_err());
+        assert!(check_manifest_paths("not toml [", &up).is_err());
+    }
+
+    #[test]
+    fn install_never_replaces() {
+        let d = tempfile::tempdir().unwrap();
+        let work = d.path().join(".tmp-job-x");
+        std::fs::create_dir(&work).unwrap();
+        std::fs::write(work.join("v.mmvi"), b"new").unwrap();
+        std::fs::write(d.path().join("v.mmvi"), b"old").unwrap();
+        let a = Artifact { path: work.join("v.mmvi"), install_name: "v.mmvi".into() };
+        assert!(install(&a, d.path()).is_err());
+        assert_eq!(std::fs::read(d.path().join("v.mmvi")).unwrap(), b"old");
+        std::fs::remove_file(d.path().join("v.mmvi")).unwrap();
+        install(&a, d.path()).unwrap();
+        assert_eq!(std::fs::read(d.path().join("v.mmvi")).unwrap(), b"new");
+        clean_stale(d.path());
+        assert!(!work.exists());
+    }
+}

@@ -1,0 +1,385 @@
+//! REST handlers (documented in `docs/api.md` and `/api/openapi.json`). Bodies are parsed
+//! here, not by axum's extractors, so that every bad request gets the service's JSON error.
+
+use std::sync::Arc;
+
+use axum::Json;
+use axum::body::Bytes;
+use axum::extract::rejection::BytesRejection;
+use axum::extract::{Multipart, Path, State};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, Uri, header};
+use axum::response::{IntoResponse, Response};
+use serde_json::{Value, json};
+use tokio::io::AsyncWriteExt;
+
+use super::AppState;
+use super::auth::{Principal, Role};
+use super::backend::SceneModel;
+use super::encode::{self, Format};
+use super::error::{ApiError, ApiResult};
+use super::jobs::{UploadInput, check_manifest_paths, safe_file_name};
+use super::metrics;
+use super::volumes::{VolumeMeta, valid_id};
+
+fn principal(state: &AppState, headers: &HeaderMap, uri: &Uri) -> ApiResult<Principal> {
+    state.auth.authenticate_request(headers, uri.query())
+}
+
+/// Parses a JSON body (already limited in size by `DefaultBodyLimit`).
+pub fn parse_json(body: Result<Bytes, BytesRejection>, limit: usize) -> ApiResult<Value> {
+    let body = body.map_err(|r| {
+        if r.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            ApiError::PayloadTooLarge { limit }
+        } else {
+            ApiError::BadRequest(format!("reading the body: {}", r.body_text()))
+        }
+    })?;
+    serde_json::from_slice(&body).map_err(|e| ApiError::BadRequest(format!("malformed JSON: {e}")))
+}
+
+/// A frame size from two JSON values: integers in 1..=max_edge.
+pub fn frame_size(w: &Value, h: &Value, max_edge: u32) -> ApiResult<(u32, u32)> {
+    let dim = |v: &Value, field: &str| -> ApiResult<u64> {
+        match v {
+            Value::Number(n) => match n.as_u64() {
+                Some(x) if x >= 1 => Ok(x),
+                _ => Err(ApiError::invalid(field, format!("{n} is not a positive integer"))),
+            },
+            Value::Null => Err(ApiError::invalid(field, "missing")),
+            _ => Err(ApiError::invalid(field, "must be a positive integer")),
+        }
+    };
+    let (w, h) = (dim(w, "width")?, dim(h, "height")?);
+    if w > max_edge as u64 || h > max_edge as u64 {
+        return Err(ApiError::FrameTooLarge { width: w, height: h, max_edge });
+    }
+    Ok((w as u32, h as u32))
+}
+
+/// `base` (or the volume's default scene) with `patch` merged in, validated.
+pub fn prepare_scene(
+    model: &dyn SceneModel,
+    meta: &VolumeMeta,
+    base: Option<&Value>,
+    patch: Option<&Value>,
+) -> ApiResult<Value> {
+    let base = match base {
+        Some(b) => b.clone(),
+        None => model.default_scene(meta),
+    };
+    let merged = match patch {
+        Some(p) if !p.is_null() => {
+            if !p.is_object() {
+                return Err(ApiError::invalid("scene", "must be an object"));
+            }
+            model.merge(&base, p)
+        }
+        _ => base,
+    };
+    model.validate(&merged, meta).map_err(|e| ApiError::invalid(format!("scene.{}", e.field), e.message))
+}
+
+/// An algorithm name: given and known, or the backend's default.
+pub fn algorithm(state: &AppState, v: Option<&Value>) -> ApiResult<String> {
+    let info = state.render.info();
+    match v {
+        None | Some(Value::Null) => Ok(info.default_algorithm.clone()),
+        Some(Value::String(s)) if info.algorithms.iter().any(|a| a == s) => Ok(s.clone()),
+        Some(other) => Err(ApiError::invalid(
+            "algorithm",
+            format!("{other} is not one of {}", info.algorithms.join(", ")),
+        )),
+    }
+}
+
+pub async fn health(State(state): State<AppState>) -> Response {
+    let info = state.render.info();
+    let status = if state.is_shutting_down() { "shutting_down" } else { "ok" };
+    let body = json!({
+        "status": status,
+        "version": env!("CARGO_PKG_VERSION"),
+        "renderer": info.name,
+        "algorithms": info.algorithms,
+        "default_algorithm": info.default_algorithm,
+        "sessions": state.sessions.load(std::sync::atomic::Ordering::Relaxed),
+        "max_sessions": state.config.max_sessions,
+        "render_queue_depth": state.render.queue_depth(),
+        "auth": state.auth.enabled(),
+        "uploads": state.config.data_dir.is_some(),
+        "uptime_secs": state.started.elapsed().as_secs(),
+        "protocol": super::ws::PROTOCOL_VERSION,
+    });
+    let code = if state.is_shutting_down() { StatusCode::SERVICE_UNAVAILABLE } else { StatusCode::OK };
+    (code, Json(body)).into_response()
+}
+
+pub async fn metrics(State(state): State<AppState>) -> Response {
+    metrics::set(&state.metrics.sessions, state.sessions.load(std::sync::atomic::Ordering::Relaxed) as u64);
+    (
+        [(header::CONTENT_TYPE, HeaderValue::from_static("text/plain; version=0.0.4; charset=utf-8"))],
+        state.metrics.render(),
+    )
+        .into_response()
+}
+
+pub async fn list_volumes(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    uri: Uri,
+) -> ApiResult<Json<Value>> {
+    let who = principal(&state, &headers, &uri)?;
+    let reg = state.registry.clone();
+    let list = tokio::task::spawn_blocking(move || reg.list())
+        .await
+        .map_err(|e| ApiError::Internal(e.to_string()))?;
+    let list: Vec<_> = list.into_iter().filter(|v| who.can_access(&v.id)).collect();
+    Ok(Json(json!({ "volumes": list })))
+}
+
+pub async fn get_volume(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    uri: Uri,
+) -> ApiResult<Json<Value>> {
+    let who = principal(&state, &headers, &uri)?;
+    who.require_volume(&id)?;
+    let v = state.registry.get(&id).await?;
+    let mut meta = serde_json::to_value(&*v.meta).map_err(|e| ApiError::Internal(e.to_string()))?;
+    meta["default_scene"] = state.render.scene_model().default_scene(&v.meta);
+    Ok(Json(meta))
+}
+
+pub async fn delete_volume(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    uri: Uri,
+) -> ApiResult<Json<Value>> {
+    let who = principal(&state, &headers, &uri)?;
+    who.require(Role::Admin)?;
+    who.require_volume(&id)?;
+    if !valid_id(&id) || !state.registry.exists(&id) {
+        return Err(ApiError::not_found("volume", id));
+    }
+    if let Some(key) = state.registry.delete(&id)? {
+        state.render.evict(key);
+    }
+    tracing::info!(volume = id, by = who.name, "volume deleted");
+    Ok(Json(json!({ "deleted": id })))
+}
+
+pub async fn get_job(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    uri: Uri,
+) -> ApiResult<Json<Value>> {
+    let who = principal(&state, &headers, &uri)?;
+    Ok(Json(json!(state.jobs.get(&id, &who)?)))
+}
+
+pub async fn cancel_job(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    uri: Uri,
+) -> ApiResult<Json<Value>> {
+    let who = principal(&state, &headers, &uri)?;
+    who.require(Role::Editor)?;
+    Ok(Json(json!(state.jobs.cancel(&id, &who)?)))
+}
+
+pub async fn method_not_allowed() -> ApiError {
+    ApiError::BadRequest("method not allowed on this path".into())
+}
+
+/// `POST /api/render`: scene in, image out.
+pub async fn render(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    uri: Uri,
+    body: Result<Bytes, BytesRejection>,
+) -> ApiResult<Response> {
+    let who = principal(&state, &headers, &uri)?;
+    let req = parse_json(body, state.config.max_body_bytes)?;
+    let req = req.as_object().ok_or_else(|| ApiError::BadRequest("the body must be a JSON object".into()))?;
+    for k in req.keys() {
+        if !["volume", "scene", "algorithm", "width", "height", "format", "quality"].contains(&k.as_str()) {
+            return Err(ApiError::invalid(k, "unknown field"));
+        }
+    }
+    let id = req
+        .get("volume")
+        .and_then(Value::as_str)
+        .ok_or_else(|| ApiError::invalid("volume", "missing (a volume id string)"))?;
+    who.require_volume(id)?;
+    let (width, height) = frame_size(
+        req.get("width").unwrap_or(&Value::Null),
+        req.get("height").unwrap_or(&Value::Null),
+        state.config.max_frame_edge,
+    )?;
+    let format = match req.get("format") {
+        None | Some(Value::Null) => Format::Png,
+        Some(Value::String(s)) if s == "png" => Format::Png,
+        Some(Value::String(s)) if s == "jpeg" || s == "jpg" => Format::Jpeg,
+        Some(other) => {
+            return Err(ApiError::invalid("format", format!("{other} is not \"png\" or \"jpeg\"")));
+        }
+    };
+    let quality = match req.get("quality") {
+        None | Some(Value::Null) => 90,
+        Some(v) => match v.as_u64() {
+            Some(q @ 1..=100) => q as u8,
+            _ => return Err(ApiError::invalid("quality", format!("{v} is not an integer in 1..=100"))),
+        },
+    };
+    let algorithm = algorithm(&state, req.get("algorithm"))?;
+    let volume = state.registry.get(id).await?;
+    let scene = prepare_scene(&**state.render.scene_model(), &volume.meta, None, req.get("scene"))?;
+    let done = state
+        .render
+        .render_once(volume, Arc::new(scene), algorithm.clone(), width, height, state.config.max_render_queue)
+        .await?;
+    let out = done.result.map_err(|e| ApiError::Render(e.to_string()))?;
+    let (bytes, encode_time) =
+        tokio::task::spawn_blocking(move || encode::encode(&out.image, format, quality))
+            .await
+            .map_err(|e| ApiError::Internal(e.to_string()))?
+            .map_err(|e| ApiError::Internal(e.to_string()))?;
+    metrics::inc(&state.metrics.frames_rest_total);
+    match format {
+        Format::Jpeg => state.metrics.encode_jpeg_seconds.observe(encode_time),
+        Format::Png => state.metrics.encode_png_seconds.observe(encode_time),
+    }
+    let ms = |d: std::time::Duration| format!("{:.3}", d.as_secs_f64() * 1e3);
+    let mut resp = (StatusCode::OK, bytes).into_response();
+    let h = resp.headers_mut();
+    h.insert(header::CONTENT_TYPE, HeaderValue::from_static(format.mime()));
+    h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    for (name, value) in [
+        ("x-mmvi-render-ms", ms(done.render_time)),
+        ("x-mmvi-encode-ms", ms(encode_time)),
+        ("x-mmvi-queue-ms", ms(done.queue_time)),
+        ("x-mmvi-algorithm", algorithm),
+    ] {
+        if let Ok(v) = HeaderValue::from_str(&value) {
+            h.insert(name, v);
+        }
+    }
+    Ok(resp)
+}
+
+fn multipart_error(e: axum::extract::multipart::MultipartError, limit: usize) -> ApiError {
+    if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+        ApiError::PayloadTooLarge { limit }
+    } else {
+        ApiError::BadRequest(format!("upload: {}", e.body_text()))
+    }
+}
+
+/// Largest manifest accepted.
+const MAX_MANIFEST_BYTES: usize = 1 << 20;
+
+/// `POST /api/volumes`: a multipart form with `id` (the new volume's id), `manifest` (TOML,
+/// as text or a file) and the files the manifest names (any other field name, each with a
+/// file name). Streams the files into a job's work folder and starts the job: 202 with the
+/// job's status.
+pub async fn upload(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    uri: Uri,
+    multipart: Result<Multipart, axum::extract::multipart::MultipartRejection>,
+) -> ApiResult<Response> {
+    let who = principal(&state, &headers, &uri)?;
+    who.require(Role::Editor)?;
+    let mut multipart = multipart.map_err(|r| ApiError::BadRequest(format!("upload: {}", r.body_text())))?;
+    let limit = state.config.max_upload_bytes;
+    let (job_id, work) = state.jobs.begin()?;
+    let input_dir = work.input_dir();
+    let mut id: Option<String> = None;
+    let mut manifest: Option<String> = None;
+    let mut files: Vec<String> = Vec::new();
+    while let Some(mut field) = multipart.next_field().await.map_err(|e| multipart_error(e, limit))? {
+        let name = field.name().unwrap_or_default().to_string();
+        match name.as_str() {
+            "id" => {
+                let t = field.text().await.map_err(|e| multipart_error(e, limit))?;
+                id = Some(t.trim().to_string());
+            }
+            "manifest" => {
+                let b = field.bytes().await.map_err(|e| multipart_error(e, limit))?;
+                if b.len() > MAX_MANIFEST_BYTES {
+                    return Err(ApiError::invalid(
+                        "manifest",
+                        format!("larger than {MAX_MANIFEST_BYTES} bytes"),
+                    ));
+                }
+                let t = String::from_utf8(b.to_vec())
+                    .map_err(|_| ApiError::invalid("manifest", "not UTF-8 text"))?;
+                manifest = Some(t);
+            }
+            _ => {
+                let Some(fname) = field.file_name().map(str::to_string) else {
+                    return Err(ApiError::invalid(name, "unknown form field (files need a file name)"));
+                };
+                let safe = safe_file_name(&fname).ok_or_else(|| {
+                    ApiError::invalid(
+                        "file",
+                        format!("`{fname}`: file names are plain names of A-Z a-z 0-9 _ - ."),
+                    )
+                })?;
+                if safe == "manifest.toml" || files.contains(&safe) {
+                    return Err(ApiError::invalid("file", format!("`{safe}` appears twice or is reserved")));
+                }
+                let path = input_dir.join(&safe);
+                let mut f = tokio::fs::File::create(&path)
+                    .await
+                    .map_err(|e| ApiError::Internal(format!("creating {}: {e}", path.display())))?;
+                while let Some(chunk) = field.chunk().await.map_err(|e| multipart_error(e, limit))? {
+                    f.write_all(&chunk)
+                        .await
+                        .map_err(|e| ApiError::Internal(format!("writing upload: {e}")))?;
+                }
+                f.sync_all().await.map_err(|e| ApiError::Internal(format!("writing upload: {e}")))?;
+                files.push(safe);
+            }
+        }
+    }
+    let id = id.ok_or_else(|| ApiError::invalid("id", "missing (the new volume's id)"))?;
+    if !valid_id(&id) {
+        return Err(ApiError::invalid(
+            "id",
+            format!("`{id}`: 1-64 characters of A-Z a-z 0-9 _ - ., starting with a letter or digit"),
+        ));
+    }
+    if files.is_empty() {
+        return Err(ApiError::invalid("files", "no files uploaded"));
+    }
+    let manifest_path = match &manifest {
+        Some(text) => {
+            check_manifest_paths(text, &files).map_err(|m| ApiError::invalid("manifest", m))?;
+            let p = input_dir.join("manifest.toml");
+            tokio::fs::write(&p, text)
+                .await
+                .map_err(|e| ApiError::Internal(format!("writing manifest: {e}")))?;
+            Some(p)
+        }
+        None => None,
+    };
+    let reservation = state.jobs.reserve(&id)?;
+    let input = UploadInput {
+        id: id.clone(),
+        dir: input_dir.clone(),
+        manifest: manifest_path,
+        files: files.iter().map(|f| input_dir.join(f)).collect(),
+    };
+    let status = state.jobs.start(job_id.clone(), &who, input, work, reservation);
+    tracing::info!(job = job_id, volume = id, by = who.name, files = files.len(), "upload job started");
+    let url = format!("/api/jobs/{job_id}");
+    let mut resp = (StatusCode::ACCEPTED, Json(json!({ "job": status, "url": url }))).into_response();
+    if let Ok(v) = HeaderValue::from_str(&url) {
+        resp.headers_mut().insert(header::LOCATION, v);
+    }
+    Ok(resp)
+}
