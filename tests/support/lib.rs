@@ -39,3 +39,5 @@ pub fn artifacts_dir(sub: &str) -> PathBuf {
     std::fs::create_dir_all(&d).expect("create tests/artifacts");
     d
 }
+
+pub mod service;

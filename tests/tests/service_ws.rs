@@ -1,0 +1,336 @@
+//! The WebSocket protocol over real sockets: frames, camera changes, bursts, stills against
+//! REST renders, concurrent sessions, a client that never reads, limits and shutdown.
+//!
+//! These run on the CPU test backend (deterministic pattern, a few ms per frame), which
+//! exercises scheduling and protocol without a GPU.
+
+use std::time::{Duration, Instant};
+
+use futures_util::SinkExt;
+use mmvi::service::backend::merge_patch;
+use mmvi_tests::service::*;
+use serde_json::{Value, json};
+use tokio_tungstenite::tungstenite::Message;
+
+fn camera(eye_x: f64) -> Value {
+    json!({ "camera": { "eye": [eye_x, -40.0, 8.0] } })
+}
+
+async fn rest_png(
+    addr: std::net::SocketAddr,
+    scene: &Value,
+    algorithm: &str,
+    w: u32,
+    h: u32,
+) -> image::RgbaImage {
+    let r = post_json(
+        addr,
+        "/api/render",
+        None,
+        &json!({ "volume": "demo", "scene": scene, "algorithm": algorithm, "width": w, "height": h, "format": "png" }),
+    )
+    .await;
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(r.header("content-type"), Some("image/png"));
+    image::load_from_memory(&r.body).expect("PNG").to_rgba8()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_ws_hello_frame_then_camera_change_gives_a_different_frame() {
+    let srv = TestServer::start_test_backend(test_config(), Duration::from_millis(2)).await;
+    let mut c = WsClient::connect(&srv.ws_url()).await;
+    let ready = c.hello(json!({ "type": "hello", "volume": "demo", "width": 64, "height": 48 })).await;
+    assert_eq!(ready["protocol"], 1);
+    assert_eq!(ready["volume"]["id"], "demo");
+    assert_eq!(ready["volume"]["modalities"].as_array().unwrap().len(), 2);
+    assert_eq!(ready["volume"]["modalities"][0]["histogram"]["counts"].as_array().unwrap().len(), 256);
+    assert!(ready["scene"]["camera"].is_object());
+    let first = c.next_frame().await;
+    assert!(first.still(), "the first frame after hello is a still: {}", first.header);
+    assert_eq!(first.header["format"], "png");
+    let img1 = first.decode();
+    assert_eq!((img1.width(), img1.height()), (64, 48));
+    for k in ["frame", "format", "width", "height", "render_ms", "encode_ms", "still"] {
+        assert!(first.header.get(k).is_some(), "header has {k}: {}", first.header);
+    }
+
+    c.send(&json!({ "type": "scene", "scene": camera(30.0) })).await;
+    let frames = c.frames_until_still(2).await;
+    let interactive = &frames[0];
+    assert!(!interactive.still(), "an update first yields an interactive frame");
+    assert_eq!(interactive.header["format"], "jpeg");
+    let small = interactive.decode();
+    assert_eq!((small.width(), small.height()), (32, 24), "interactive frames at half resolution");
+    let last = frames.last().unwrap();
+    let img2 = last.decode();
+    assert_eq!((img2.width(), img2.height()), (64, 48));
+    assert_ne!(img1, img2, "a camera change changes the picture");
+    assert!(last.header["frame"].as_u64() > first.header["frame"].as_u64());
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_ws_burst_of_50_updates_yields_few_frames_and_the_last_matches_the_last_scene() {
+    let srv = TestServer::start_test_backend(test_config(), Duration::from_millis(20)).await;
+    let mut c = WsClient::connect(&srv.ws_url()).await;
+    let ready = c.hello(json!({ "type": "hello", "volume": "demo", "width": 96, "height": 64 })).await;
+    c.next_frame().await;
+    let mut expected = ready["scene"].clone();
+    for i in 0..50 {
+        let patch = camera(-20.0 + i as f64);
+        merge_patch(&mut expected, &patch);
+        c.send(&json!({ "type": "scene", "scene": patch })).await;
+    }
+    // hello was scene version 1; the 50 updates make it 51.
+    let frames = c.frames_until_still(51).await;
+    assert!(frames.len() < 15, "50 updates gave {} frames; they should coalesce", frames.len());
+    let last = frames.last().unwrap();
+    assert_eq!(last.scene_seq(), 51);
+    let want = rest_png(srv.addr, &expected, "deferred", 96, 64).await;
+    assert_eq!(last.decode(), want, "the last frame shows the last scene");
+    // Nothing else is on its way: no further frames without new input.
+    match c.next_within(Duration::from_millis(400)).await {
+        None | Some(Event::Text(_)) => {}
+        Some(e) => panic!("unexpected message after the still: {e:?}"),
+    }
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_ws_still_is_lossless_and_equals_rest_render() {
+    let mut cfg = test_config();
+    cfg.still_delay_ms = 60_000; // only the explicit `still` makes a still
+    let srv = TestServer::start_test_backend(cfg, Duration::from_millis(2)).await;
+    let mut c = WsClient::connect(&srv.ws_url()).await;
+    let ready = c
+        .hello(
+            json!({ "type": "hello", "volume": "demo", "width": 80, "height": 60, "algorithm": "standard" }),
+        )
+        .await;
+    c.next_frame().await;
+    let patch = json!({ "camera": { "fov_deg": 30.0 }, "background": [0.1, 0.2, 0.3] });
+    c.send(&json!({ "type": "scene", "scene": patch })).await;
+    let f = c.next_frame().await;
+    assert!(!f.still());
+    c.send(&json!({ "type": "still" })).await;
+    let still = c.frames_until_still(2).await.pop().unwrap();
+    assert_eq!(still.header["format"], "png");
+    let mut scene = ready["scene"].clone();
+    merge_patch(&mut scene, &patch);
+    let rest = rest_png(srv.addr, &scene, "standard", 80, 60).await;
+    assert_eq!(still.decode(), rest, "still == POST /api/render of the same scene");
+    let m = get(srv.addr, "/metrics", None).await.text();
+    assert!(m.contains("mmvi_frames_total{kind=\"still\"} 2"), "{m}");
+    assert!(m.contains("mmvi_frames_total{kind=\"rest\"} 1"), "{m}");
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_ws_eight_concurrent_sessions_all_receive_frames() {
+    let srv = TestServer::start_test_backend(test_config(), Duration::from_millis(5)).await;
+    let url = srv.ws_url();
+    let tasks: Vec<_> = (0..8)
+        .map(|i| {
+            let url = url.clone();
+            tokio::spawn(async move {
+                let mut c = WsClient::connect(&url).await;
+                c.hello(json!({ "type": "hello", "volume": "demo", "width": 48, "height": 48 })).await;
+                let first = c.next_frame().await.decode();
+                c.send(&json!({ "type": "scene", "scene": camera(i as f64 * 3.0 - 10.0) })).await;
+                let last = c.frames_until_still(2).await.pop().unwrap().decode();
+                (first, last)
+            })
+        })
+        .collect();
+    for t in tasks {
+        let (first, last) =
+            tokio::time::timeout(WAIT, t).await.expect("session in time").expect("session task");
+        assert_eq!(first.width(), 48);
+        assert_eq!(last.width(), 48);
+    }
+    let m = get(srv.addr, "/metrics", None).await.text();
+    assert!(m.contains("mmvi_sessions_total 8"), "{m}");
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_ws_a_client_that_never_reads_does_not_stall_the_others() {
+    let srv = TestServer::start_test_backend(test_config(), Duration::from_millis(3)).await;
+    // The slow client: hello at a large size, then a stream of updates, never reading.
+    let (mut slow, _) = tokio_tungstenite::connect_async(srv.ws_url()).await.unwrap();
+    let hello = json!({ "type": "hello", "volume": "demo", "width": 1024, "height": 1024 });
+    slow.send(Message::Text(hello.to_string().into())).await.unwrap();
+    let spam = tokio::spawn(async move {
+        for i in 0..400 {
+            let m = json!({ "type": "scene", "scene": camera((i % 40) as f64) });
+            if slow.send(Message::Text(m.to_string().into())).await.is_err() {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        slow // keep the socket open, unread
+    });
+    // Two well-behaved clients keep getting their frames, promptly, while it spams.
+    let mut worst = Duration::ZERO;
+    let mut clients = Vec::new();
+    for _ in 0..2 {
+        let mut c = WsClient::connect(&srv.ws_url()).await;
+        c.hello(json!({ "type": "hello", "volume": "demo", "width": 64, "height": 64 })).await;
+        c.next_frame().await;
+        clients.push(c);
+    }
+    for round in 0..10u64 {
+        for c in clients.iter_mut() {
+            let t0 = Instant::now();
+            c.send(&json!({ "type": "scene", "scene": camera(round as f64) })).await;
+            c.send(&json!({ "type": "still" })).await;
+            c.frames_until_still(round + 2).await;
+            worst = worst.max(t0.elapsed());
+        }
+    }
+    assert!(worst < Duration::from_secs(5), "a still took {worst:?} while another client did not read");
+    // The render queue never piles up behind the slow client.
+    assert!(srv.state().render.queue_depth() <= 3);
+    let slow = tokio::time::timeout(WAIT, spam).await.unwrap().unwrap();
+    drop(slow);
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_ws_bad_input_gets_error_messages_and_the_session_stays_alive() {
+    let mut cfg = test_config();
+    cfg.max_message_bytes = 4096;
+    let srv = TestServer::start_test_backend(cfg, Duration::from_millis(1)).await;
+    let mut c = WsClient::connect(&srv.ws_url()).await;
+
+    // Before hello.
+    c.send(&json!({ "type": "scene", "scene": {} })).await;
+    assert_eq!(c.expect_error().await["code"], "hello_required");
+    // A missing volume: error, session alive, hello again works.
+    c.send(&json!({ "type": "hello", "volume": "nope" })).await;
+    assert_eq!(c.expect_error().await["code"], "volume_not_found");
+    c.send(&json!({ "type": "hello", "volume": "../etc/passwd" })).await;
+    assert_eq!(c.expect_error().await["code"], "volume_not_found");
+    c.send(&json!({ "type": "hello", "volume": "demo", "width": 100000, "height": 100000 })).await;
+    assert_eq!(c.expect_error().await["code"], "frame_too_large");
+    c.hello(json!({ "type": "hello", "volume": "demo", "width": 32, "height": 32 })).await;
+    c.next_frame().await;
+
+    let cases: Vec<(&str, String)> = vec![
+        ("bad_json", "{not json".into()),
+        ("bad_json", r#"{"type":"scene","scene":{"camera":{"fov_deg":NaN}}}"#.into()),
+        ("bad_json", r#"{"type":"scene","scene":{"camera":{"fov_deg":1e999}}}"#.into()),
+        ("bad_request", r#"[1,2,3]"#.into()),
+        ("bad_request", r#"{"kind":"scene"}"#.into()),
+        ("unknown_type", r#"{"type":"teleport"}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{"camera":{"fov_deg":500}}}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{"camera":{"fov_deg":null}}}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{"camera":{"eye":"here"}}}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{"lights":[{"kind":"laser"}]}}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{"lights":[{"kind":"point","position":[0,0,0],"color":[1,1,1],"intensity":-1}]}}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{"warp":9}}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":7}"#.into()),
+        ("invalid", r#"{"type":"scene"}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{},"algorithm":"magic"}"#.into()),
+        ("frame_too_large", r#"{"type":"resize","width":100000,"height":100000}"#.into()),
+        ("invalid", r#"{"type":"resize","width":0,"height":10}"#.into()),
+        ("invalid", r#"{"type":"resize","width":-5,"height":10}"#.into()),
+        ("invalid", r#"{"type":"resize","width":10.5,"height":10}"#.into()),
+        ("invalid", r#"{"type":"resize","width":"wide","height":10}"#.into()),
+        ("invalid", r#"{"type":"resize"}"#.into()),
+        ("message_too_large", format!(r#"{{"type":"scene","scene":{{"pad":"{}"}}}}"#, "x".repeat(5000))),
+    ];
+    for (code, text) in &cases {
+        c.send_text(text).await;
+        let e = c.expect_error().await;
+        assert_eq!(e["code"], *code, "for {}: {e}", &text[..text.len().min(80)]);
+        assert!(e["message"].as_str().is_some_and(|m| !m.is_empty()));
+    }
+    c.ws.send(Message::Binary(vec![1, 2, 3].into())).await.unwrap();
+    assert_eq!(c.expect_error().await["code"], "unexpected_binary");
+
+    // Still alive, and the scene was not changed by any of the bad messages.
+    c.send(&json!({ "type": "still" })).await;
+    let f = c.frames_until_still(1).await.pop().unwrap();
+    assert_eq!(f.scene_seq(), 1, "no bad message changed the scene");
+    assert_eq!((f.decode().width(), f.decode().height()), (32, 32));
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_ws_rate_limit_drops_messages_with_an_error_and_keeps_the_session() {
+    let mut cfg = test_config();
+    cfg.max_messages_per_sec = 5.0;
+    cfg.message_burst = 10;
+    let srv = TestServer::start_test_backend(cfg, Duration::from_millis(1)).await;
+    let mut c = WsClient::connect(&srv.ws_url()).await;
+    c.hello(json!({ "type": "hello", "volume": "demo", "width": 16, "height": 16 })).await;
+    for i in 0..30 {
+        c.send(&json!({ "type": "scene", "scene": camera(i as f64) })).await;
+    }
+    assert_eq!(c.expect_error().await["code"], "rate_limited");
+    tokio::time::sleep(Duration::from_millis(1200)).await;
+    c.send(&json!({ "type": "still" })).await;
+    let f = c.frames_until_still(2).await.pop().unwrap();
+    assert!(f.scene_seq() < 31, "some updates were dropped: seq {}", f.scene_seq());
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_ws_session_limit_is_503_and_shutdown_closes_sessions() {
+    let mut cfg = test_config();
+    cfg.max_sessions = 2;
+    let srv = TestServer::start_test_backend(cfg, Duration::from_millis(1)).await;
+    let mut a = WsClient::connect(&srv.ws_url()).await;
+    let mut b = WsClient::connect(&srv.ws_url()).await;
+    a.hello(json!({ "type": "hello", "volume": "demo", "width": 16, "height": 16 })).await;
+    b.hello(json!({ "type": "hello", "volume": "demo", "width": 16, "height": 16 })).await;
+    match tokio_tungstenite::connect_async(srv.ws_url()).await {
+        Err(tokio_tungstenite::tungstenite::Error::Http(resp)) => {
+            assert_eq!(resp.status().as_u16(), 503);
+            let body: Value = serde_json::from_slice(resp.body().as_deref().unwrap_or_default()).unwrap();
+            assert_eq!(body["error"]["code"], "overloaded");
+        }
+        other => panic!("third session should be refused with 503, got {other:?}"),
+    }
+    // Closing one frees a place.
+    a.ws.close(None).await.unwrap();
+    drop(a);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut c = loop {
+        match tokio_tungstenite::connect_async(srv.ws_url()).await {
+            Ok((ws, _)) => break WsClient { ws },
+            Err(_) if Instant::now() < deadline => tokio::time::sleep(Duration::from_millis(50)).await,
+            Err(e) => panic!("a place should have freed up: {e}"),
+        }
+    };
+    c.hello(json!({ "type": "hello", "volume": "demo", "width": 16, "height": 16 })).await;
+    // Shutdown tells open sessions with a close frame (1001 going away).
+    let shutdown = tokio::spawn(srv.shutdown());
+    let mut codes = Vec::new();
+    for client in [&mut b, &mut c] {
+        loop {
+            if let Event::Closed(code) = client.next().await {
+                codes.push(code);
+                break;
+            }
+        }
+    }
+    assert!(codes.iter().all(|c| *c == Some(1001)), "{codes:?}");
+    tokio::time::timeout(WAIT, shutdown).await.unwrap().unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_ws_unknown_protocol_version_is_refused() {
+    let srv = TestServer::start_test_backend(test_config(), Duration::from_millis(1)).await;
+    let mut c = WsClient::connect(&srv.ws_url()).await;
+    c.send(&json!({ "type": "hello", "volume": "demo", "protocol": 99 })).await;
+    assert_eq!(c.expect_error().await["code"], "unsupported_protocol");
+    loop {
+        if let Event::Closed(code) = c.next().await {
+            assert_eq!(code, Some(1002));
+            break;
+        }
+    }
+    srv.shutdown().await;
+}
