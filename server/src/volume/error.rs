@@ -36,6 +36,14 @@ pub enum VolumeError {
     Manifest { path: PathBuf, message: String },
     #[error("{message}")]
     Invalid { message: String },
+    /// An error of one modality of a manifest: names the manifest, the entry and its file.
+    #[error("{}: modality `{modality}`: {source}", path.display())]
+    InManifest {
+        path: PathBuf,
+        modality: String,
+        #[source]
+        source: Box<VolumeError>,
+    },
 }
 
 impl VolumeError {

@@ -1,11 +1,365 @@
 //! The TOML manifest that makes one multimodal data set out of files.
+//!
+//! ```toml
+//! name = "colin27"
+//!
+//! [[modality]]
+//! name = "T1"
+//! path = "ch2.nii.gz"          # relative to the manifest
+//! window = [0.0, 200.0]        # optional, raw units
+//!
+//! [[modality]]
+//! name = "atlas"
+//! path = "aal.nii.gz"
+//! labels = true
+//!
+//! [[modality]]
+//! name = "scan"
+//! path = "scan.bin"            # raw voxels described inline (no sidecar needed)
+//! dims = [64, 64, 32]
+//! type = "u16"
+//! endian = "little"
+//! spacing = [0.5, 0.5, 1.0]    # also for TIFF stacks
+//! origin = [0.0, 0.0, 0.0]
+//! ```
 
-use std::path::Path;
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
 
-use super::{MultiVolume, Result};
+use serde::{Deserialize, Serialize};
+
+use super::raw::RawSpec;
+use super::read::{check_spacing, check_window, file_stem, write_atomic};
+use super::{MultiVolume, ReadOptions, Result, VolumeError};
+
+/// Largest manifest we read.
+const MAX_MANIFEST_BYTES: u64 = 1 << 20;
+
+/// One modality of a manifest, as [`write_manifest`] writes it (and [`parse_manifest`] reads
+/// it, together with any inline raw description).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ManifestEntry {
+    pub name: String,
+    /// The file, relative to the manifest (or absolute).
+    pub path: PathBuf,
+    pub labels: bool,
+    /// Explicit window in raw units.
+    pub window: Option<[f64; 2]>,
+    /// Spacing in mm for files that carry none (TIFF, raw).
+    pub spacing: Option<[f64; 3]>,
+}
+
+/// A parsed and checked manifest (files not yet read).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Manifest {
+    pub name: String,
+    pub modalities: Vec<ManifestModality>,
+}
+
+/// One entry of a parsed manifest.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ManifestModality {
+    pub entry: ManifestEntry,
+    /// The file's path resolved against the manifest's folder.
+    pub resolved_path: PathBuf,
+    /// Raw description given inline (`dims`, `type`, `endian`, `origin` and `spacing`).
+    pub raw: Option<RawSpec>,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+struct ManifestToml {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    name: Option<String>,
+    #[serde(default)]
+    modality: Vec<EntryToml>,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+struct EntryToml {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    name: Option<String>,
+    path: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    window: Option<[f64; 2]>,
+    #[serde(default, skip_serializing_if = "is_false")]
+    labels: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    spacing: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    dims: Option<[u64; 3]>,
+    #[serde(default, rename = "type", skip_serializing_if = "Option::is_none")]
+    voxel_type: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    endian: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    origin: Option<[f64; 3]>,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
+}
+
+fn manifest_err(path: &Path, message: impl Into<String>) -> VolumeError {
+    VolumeError::Manifest { path: path.to_path_buf(), message: message.into() }
+}
+
+/// Parses and checks manifest `text`; `path` is the manifest (for messages and to resolve the
+/// files' paths). Does not read the files.
+pub fn parse_manifest(path: &Path, text: &str) -> Result<Manifest> {
+    let doc: ManifestToml =
+        toml::from_str(text).map_err(|e| manifest_err(path, e.to_string().trim_end().to_string()))?;
+    if doc.modality.is_empty() {
+        return Err(manifest_err(path, "no modalities: add at least one [[modality]] with a `path`"));
+    }
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let name = doc.name.clone().unwrap_or_else(|| file_stem(path));
+    let mut seen = HashSet::new();
+    let mut modalities = Vec::new();
+    for (i, e) in doc.modality.into_iter().enumerate() {
+        let at = |field: &str| format!("modality[{i}].{field}");
+        if e.path.trim().is_empty() {
+            return Err(VolumeError::field(path, at("path"), "empty"));
+        }
+        let rel = PathBuf::from(&e.path);
+        let mod_name = match e.name {
+            Some(n) if n.trim().is_empty() => return Err(VolumeError::field(path, at("name"), "empty")),
+            Some(n) => n,
+            None => file_stem(&rel),
+        };
+        if !seen.insert(mod_name.clone()) {
+            return Err(VolumeError::field(
+                path,
+                at("name"),
+                format!("duplicate modality name `{mod_name}`"),
+            ));
+        }
+        if let Some(w) = e.window {
+            check_window(path, &at("window"), w)?;
+        }
+        if let Some(s) = e.spacing {
+            check_spacing(path, &at("spacing"), s)?;
+        }
+        let raw = if e.dims.is_some() || e.voxel_type.is_some() || e.endian.is_some() || e.origin.is_some() {
+            let dims = e.dims.ok_or_else(|| {
+                VolumeError::field(path, at("dims"), "missing: inline raw fields need `dims` and `type`")
+            })?;
+            let ty = e.voxel_type.ok_or_else(|| {
+                VolumeError::field(path, at("type"), "missing: inline raw fields need `dims` and `type`")
+            })?;
+            Some(RawSpec {
+                dims,
+                voxel_type: ty,
+                endian: e.endian.unwrap_or_else(|| "little".into()),
+                spacing: e.spacing,
+                origin: e.origin,
+                ..RawSpec::default()
+            })
+        } else {
+            None
+        };
+        let resolved_path = if rel.is_absolute() { rel.clone() } else { dir.join(&rel) };
+        modalities.push(ManifestModality {
+            entry: ManifestEntry {
+                name: mod_name,
+                path: rel,
+                labels: e.labels,
+                window: e.window,
+                spacing: e.spacing,
+            },
+            resolved_path,
+            raw,
+        });
+    }
+    Ok(Manifest { name, modalities })
+}
 
 /// Reads the manifest at `path` and every file it names (paths relative to the manifest).
+/// `max_voxels_per_file` is the budget of each file, checked before its voxels are read.
 pub fn load_manifest(path: &Path, max_voxels_per_file: u64) -> Result<MultiVolume> {
-    let _ = (path, max_voxels_per_file);
-    unimplemented!("load_manifest: owned by the readers work")
+    let text = read_text(path)?;
+    let manifest = parse_manifest(path, &text)?;
+    let mut modalities = Vec::with_capacity(manifest.modalities.len());
+    for m in &manifest.modalities {
+        let opts = ReadOptions {
+            name: Some(m.entry.name.clone()),
+            spacing: m.entry.spacing,
+            window: m.entry.window,
+            labels: m.entry.labels,
+            raw: m.raw.clone(),
+            max_voxels: Some(max_voxels_per_file),
+        };
+        let wrap = |source: VolumeError| VolumeError::InManifest {
+            path: path.to_path_buf(),
+            modality: m.entry.name.clone(),
+            source: Box::new(source),
+        };
+        if !m.resolved_path.exists() {
+            return Err(wrap(VolumeError::NotFound { path: m.resolved_path.clone() }));
+        }
+        modalities.push(super::read_file(&m.resolved_path, &opts).map_err(wrap)?);
+    }
+    Ok(MultiVolume { name: manifest.name, modalities })
+}
+
+fn read_text(path: &Path) -> Result<String> {
+    use std::io::Read;
+    let f = std::fs::File::open(path).map_err(|e| VolumeError::io(path, e))?;
+    let mut text = String::new();
+    f.take(MAX_MANIFEST_BYTES + 1).read_to_string(&mut text).map_err(|e| match e.kind() {
+        std::io::ErrorKind::InvalidData => manifest_err(path, "not UTF-8 text"),
+        _ => VolumeError::io(path, e),
+    })?;
+    if text.len() as u64 > MAX_MANIFEST_BYTES {
+        return Err(manifest_err(path, format!("larger than {MAX_MANIFEST_BYTES} bytes")));
+    }
+    Ok(text)
+}
+
+/// Writes a manifest named `name` with `entries` to `path`, atomically (temporary file in the
+/// same folder, sync, rename). Entry paths are written as given (make them relative to the
+/// manifest's folder). The same checks as reading apply: at least one entry, unique non-empty
+/// names, windows min < max, positive spacings.
+pub fn write_manifest(path: &Path, name: &str, entries: &[ManifestEntry]) -> Result<()> {
+    let doc = ManifestToml {
+        name: Some(name.to_string()),
+        modality: entries
+            .iter()
+            .map(|e| EntryToml {
+                name: Some(e.name.clone()),
+                path: e.path.to_string_lossy().replace('\\', "/"),
+                window: e.window,
+                labels: e.labels,
+                spacing: e.spacing,
+                dims: None,
+                voxel_type: None,
+                endian: None,
+                origin: None,
+            })
+            .collect(),
+    };
+    let text = toml::to_string(&doc).map_err(|e| manifest_err(path, e.to_string()))?;
+    // Refuse to write what we would refuse to read.
+    let parsed = parse_manifest(path, &text)?;
+    if parsed.modalities.iter().zip(entries).any(|(p, e)| p.entry.name != e.name) {
+        return Err(manifest_err(path, "entry names do not survive TOML"));
+    }
+    write_atomic(path, |w| w.write_all(text.as_bytes()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const GOOD: &str = r#"
+name = "colin27"
+[[modality]]
+name = "T1"
+path = "ch2.nii.gz"
+window = [0.0, 200.0]
+[[modality]]
+name = "atlas"
+path = "sub/aal.nii.gz"
+labels = true
+[[modality]]
+path = "/abs/scan.bin"
+dims = [4, 5, 6]
+type = "u16"
+spacing = [1.0, 2.0, 3.0]
+"#;
+
+    #[test]
+    fn manifest_parses_entries() {
+        let m = parse_manifest(Path::new("/data/set/m.toml"), GOOD).unwrap();
+        assert_eq!(m.name, "colin27");
+        assert_eq!(m.modalities.len(), 3);
+        assert_eq!(m.modalities[0].entry.window, Some([0.0, 200.0]));
+        assert_eq!(m.modalities[1].resolved_path, Path::new("/data/set/sub/aal.nii.gz"));
+        assert!(m.modalities[1].entry.labels);
+        let raw = m.modalities[2].raw.as_ref().unwrap();
+        assert_eq!(raw.dims, [4, 5, 6]);
+        assert_eq!(raw.spacing, Some([1.0, 2.0, 3.0]));
+        assert_eq!(m.modalities[2].entry.name, "scan");
+        assert_eq!(m.modalities[2].resolved_path, Path::new("/abs/scan.bin"));
+    }
+
+    #[test]
+    fn manifest_errors_name_manifest_and_field() {
+        let p = Path::new("/x/m.toml");
+        let msg = |t: &str| parse_manifest(p, t).unwrap_err().to_string();
+        assert!(msg("").contains("no modalities"));
+        assert!(msg("name = \"a\"").contains("/x/m.toml"));
+        let e = msg("[[modality]]\nname='a'\npath='a.nii'\n[[modality]]\nname='a'\npath='b.nii'\n");
+        assert!(e.contains("modality[1].name") && e.contains("duplicate"), "{e}");
+        let e = msg("[[modality]]\npath='a.nii'\nwindow=[5.0, 3.0]\n");
+        assert!(e.contains("modality[0].window") && e.contains("min 5"), "{e}");
+        let e = msg("[[modality]]\npath='a.nii'\nwindow=[nan, 3.0]\n");
+        assert!(e.contains("modality[0].window"), "{e}");
+        let e = msg("[[modality]]\npath='a.nii'\ncolour='red'\n");
+        assert!(e.contains("colour"), "{e}");
+        let e = msg("[[modality]]\npath='a.raw'\ntype='u8'\n");
+        assert!(e.contains("modality[0].dims"), "{e}");
+    }
+
+    #[test]
+    fn manifest_write_then_parse() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.toml");
+        let entries = vec![
+            ManifestEntry {
+                name: "CT \"bone\"".into(),
+                path: "ct.nrrd".into(),
+                window: Some([-100.0, 900.5]),
+                ..Default::default()
+            },
+            ManifestEntry {
+                name: "mask".into(),
+                path: "m/mask.nrrd".into(),
+                labels: true,
+                spacing: Some([0.5, 0.5, 2.0]),
+                ..Default::default()
+            },
+        ];
+        write_manifest(&p, "phantom", &entries).unwrap();
+        let m = parse_manifest(&p, &std::fs::read_to_string(&p).unwrap()).unwrap();
+        assert_eq!(m.name, "phantom");
+        let got: Vec<ManifestEntry> = m.modalities.into_iter().map(|x| x.entry).collect();
+        assert_eq!(got, entries);
+        let e = write_manifest(&p, "x", &[]).unwrap_err().to_string();
+        assert!(e.contains("no modalities"), "{e}");
+        let dup = [entries[0].clone(), entries[0].clone()];
+        assert!(write_manifest(&p, "x", &dup).unwrap_err().to_string().contains("duplicate"));
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+        #[test]
+        fn manifest_parser_never_panics_on_random_text(s in "\\PC{0,300}") {
+            let _ = parse_manifest(Path::new("r.toml"), &s);
+        }
+
+        #[test]
+        fn manifest_parser_never_panics_on_mutations(ops in proptest::collection::vec((any::<usize>(), any::<u8>(), 32u8..127), 1..16)) {
+            let mut b = GOOD.as_bytes().to_vec();
+            for (pos, op, v) in ops {
+                if b.is_empty() { break; }
+                let i = pos % b.len();
+                match op % 3 {
+                    0 => b[i] = v,
+                    1 => { b.remove(i); }
+                    _ => b.insert(i, v),
+                }
+            }
+            let t = String::from_utf8_lossy(&b);
+            if let Ok(m) = parse_manifest(Path::new("m.toml"), &t) {
+                prop_assert!(!m.modalities.is_empty());
+                for x in &m.modalities {
+                    if let Some(w) = x.entry.window { prop_assert!(w[0] < w[1]); }
+                }
+            }
+        }
+    }
 }

@@ -222,6 +222,9 @@ pub struct Modality {
     pub window: Option<[f64; 2]>,
     /// The file it came from, for messages.
     pub source: Option<PathBuf>,
+    /// What the reader had to assume because the file does not say (e.g. "spacing not
+    /// stored in the file: assumed 1 mm"); `mmvi info` can show these next to the numbers.
+    pub notes: Vec<String>,
 }
 
 impl Modality {
@@ -247,6 +250,7 @@ impl Modality {
             labels: false,
             window: None,
             source: None,
+            notes: Vec::new(),
         };
         m.update_range();
         m
