@@ -36,6 +36,13 @@ pub enum VolumeError {
     Manifest { path: PathBuf, message: String },
     #[error("{message}")]
     Invalid { message: String },
+    /// A modality that cannot be placed on or resampled into the reference grid (empty dims,
+    /// voxel count not matching the dims, a non-finite affine, a bad window).
+    #[error("modality `{name}`{}: {message}", .path.as_ref().map(|p| format!(" ({})", p.display())).unwrap_or_default())]
+    Modality { name: String, path: Option<PathBuf>, message: String },
+    /// A reference-grid voxel budget outside `1..=limit`.
+    #[error("voxel budget of {max_voxels} voxels is out of range: it must be between 1 and {limit}")]
+    Budget { max_voxels: u64, limit: u64 },
 }
 
 impl VolumeError {
@@ -45,6 +52,11 @@ impl VolumeError {
 
     pub fn format(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
         VolumeError::Format { path: path.into(), message: message.into() }
+    }
+
+    /// An error about one modality, naming it and the file it came from.
+    pub fn modality(m: &super::Modality, message: impl Into<String>) -> Self {
+        VolumeError::Modality { name: m.name.clone(), path: m.source.clone(), message: message.into() }
     }
 
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {

@@ -5,6 +5,7 @@ pub mod error;
 pub mod manifest;
 pub mod model;
 pub mod nifti;
+pub mod normalize;
 pub mod nrrd;
 pub mod phantom;
 pub mod raw;

@@ -111,6 +111,7 @@ impl Voxels {
 
     /// The stored value at linear index `i`, as f64 (before any slope/intercept).
     #[inline]
+    #[allow(clippy::unnecessary_cast)] // the macro casts every voxel type, f64 included
     pub fn get_f64(&self, i: usize) -> f64 {
         each_voxels!(self, d => d[i] as f64)
     }
@@ -172,6 +173,7 @@ impl Voxels {
 
     /// Minimum and maximum of the finite stored values (NaN and infinities are ignored);
     /// `None` when there is no finite value.
+    #[allow(clippy::unnecessary_cast)] // the macro casts every voxel type, f64 included
     pub fn finite_range(&self) -> Option<(f64, f64)> {
         use rayon::prelude::*;
         let fold = |acc: Option<(f64, f64)>, v: f64| {
