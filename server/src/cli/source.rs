@@ -41,10 +41,7 @@ impl SourceArgs {
         if self.files.is_empty() {
             bail!("no data: give --demo, --manifest M or one or more volume files");
         }
-        let spacing = match &self.spacing {
-            Some(s) => Some([s[0], s[1], s[2]]),
-            None => None,
-        };
+        let spacing = self.spacing.as_ref().map(|s| [s[0], s[1], s[2]]);
         let mut modalities = Vec::new();
         for f in &self.files {
             let opts = ReadOptions { spacing, max_voxels: Some(self.max_voxels), ..Default::default() };
