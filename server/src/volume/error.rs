@@ -44,9 +44,10 @@ pub enum VolumeError {
     #[error("voxel budget of {max_voxels} voxels is out of range: it must be between 1 and {limit}")]
     Budget { max_voxels: u64, limit: u64 },
     /// An error of one modality of a manifest: names the manifest, the entry and its file.
-    #[error("{}: modality `{modality}`: {source}", path.display())]
+    #[error("{}: modality[{index}] `{modality}`: {source}", path.display())]
     InManifest {
         path: PathBuf,
+        index: usize,
         modality: String,
         #[source]
         source: Box<VolumeError>,

@@ -181,7 +181,7 @@ pub fn load_manifest(path: &Path, max_voxels_per_file: u64) -> Result<MultiVolum
     let text = read_text(path)?;
     let manifest = parse_manifest(path, &text)?;
     let mut modalities = Vec::with_capacity(manifest.modalities.len());
-    for m in &manifest.modalities {
+    for (index, m) in manifest.modalities.iter().enumerate() {
         let opts = ReadOptions {
             name: Some(m.entry.name.clone()),
             spacing: m.entry.spacing,
@@ -192,6 +192,7 @@ pub fn load_manifest(path: &Path, max_voxels_per_file: u64) -> Result<MultiVolum
         };
         let wrap = |source: VolumeError| VolumeError::InManifest {
             path: path.to_path_buf(),
+            index,
             modality: m.entry.name.clone(),
             source: Box::new(source),
         };

@@ -211,7 +211,8 @@ pub fn parse_header(path: &Path, text: &str) -> Result<NrrdHeader> {
             }
             continue;
         }
-        let Some((key, value)) = line.split_once(": ") else {
+        // The spec wants ": "; accept a bare ":" too (some writers omit the space).
+        let Some((key, value)) = line.split_once(": ").or_else(|| line.split_once(':')) else {
             return Err(VolumeError::format(
                 path,
                 format!("header line `{}` is not `field: value`", truncate(line)),
@@ -242,7 +243,7 @@ pub fn parse_header(path: &Path, text: &str) -> Result<NrrdHeader> {
                     other => {
                         return Err(VolumeError::UnknownEncoding {
                             path: path.to_path_buf(),
-                            name: format!("{} (mmvi reads raw and gzip)", truncate(other)),
+                            name: truncate(other),
                         });
                     }
                 })

@@ -218,7 +218,11 @@ fn data_path_of_sidecar(json: &Path, spec: &RawSpec) -> Result<PathBuf> {
     if with_raw.is_file() {
         return Ok(with_raw);
     }
-    Err(VolumeError::NotFound { path: direct })
+    Err(VolumeError::field(
+        json,
+        "file",
+        format!("missing, and neither {} nor {} exists", direct.display(), with_raw.display()),
+    ))
 }
 
 /// The sidecar of raw file `raw`: `scan.raw.json`, else `scan.json`.
