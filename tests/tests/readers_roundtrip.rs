@@ -187,9 +187,9 @@ fn nrrd_detached_nhdr_with_line_and_byte_skip() {
     let mut data = b"some text line\nanother\nXYZW".to_vec();
     data.extend(vals.iter().flat_map(|x| x.to_le_bytes()));
     std::fs::create_dir(dir.path().join("d")).unwrap();
-    std::fs::write(dir.path().join("d/vol.raw"), &data).unwrap();
+    std::fs::write(dir.path().join("d/vol data.raw"), &data).unwrap();
     let hdr = "NRRD0004\ntype: ushort\ndimension: 3\nsizes: 5 4 3\nspacings: 0.5 0.5 2\nendian: little\n\
-               encoding: raw\nline skip: 2\nbyte skip: 4\ndata file: d/vol.raw\n";
+               encoding: raw\nline skip: 2\nbyte skip: 4\ndata file: d/vol data.raw\n";
     let p = dir.path().join("vol.nhdr");
     std::fs::write(&p, hdr).unwrap();
     let r = read_file(&p, &ReadOptions::default()).unwrap();

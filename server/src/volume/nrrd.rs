@@ -451,7 +451,9 @@ pub fn read_nrrd(path: &Path, opts: &ReadOptions) -> Result<Modality> {
     let (data_path, start) = match &h.data_file {
         Some(f) => {
             let lower = f.to_ascii_lowercase();
-            if lower == "list" || f.contains('%') || f.split_whitespace().count() > 1 {
+            // `LIST` and the `name%03d.raw 1 10 1` form name several files; a plain name
+            // (spaces allowed) names one.
+            if lower == "list" || lower.starts_with("list ") || f.contains('%') {
                 return Err(VolumeError::field(path, "data file", "several data files are not supported"));
             }
             let p = PathBuf::from(f);
