@@ -139,25 +139,31 @@ function notBlank(sig) {
   return { coverage: differ / n, std };
 }
 
-const frameCount = (page) => page.evaluate(() => window.mmvi.frameCount);
+/** Where the page is before an action: frames shown and server errors seen so far. */
+const mark = (page) => page.evaluate(() => ({ frames: window.mmvi.frameCount, errors: window.mmvi.errors.length }));
+/** The mark of a freshly loaded page. */
+const FRESH = { frames: 0, errors: 0 };
 
 /**
- * Waits for a frame newer than `count` that shows everything the page has sent: a still whose
+ * Waits for a frame newer than the mark `since` that shows everything the page has sent: a still whose
  * `scene_seq` (the server's scene version) is at least the page's last sent version, with
  * nothing left to send. A server without `scene_seq`: a still, or no new frame for 1.5 s.
  * Returns the last frame's header.
  */
-async function settled(page, count, what) {
+async function settled(page, since, what) {
+  let outcome;
   try {
-    await page.waitForFunction(
-      (n) => {
+    outcome = await page.waitForFunction(
+      ([n, e0]) => {
         const m = window.mmvi;
+        // A server error (a refused scene, say) will not turn into a frame: stop waiting.
+        if (m.errors.length > e0) return m.errors.at(-1);
         const h = m.lastHeader;
         if (m.frameCount <= n || !h || m.sendPending() || m.conn.state !== 'ready') return false;
         if (Number.isFinite(h.scene_seq)) return h.still && h.scene_seq >= m.sentSeq;
         return h.still || performance.now() - m.lastFrameAt > 1500;
       },
-      count,
+      [since.frames, since.errors],
       { timeout: WAIT_MS, polling: 100 },
     );
   } catch (e) {
@@ -170,6 +176,8 @@ async function settled(page, count, what) {
     }));
     throw new Error(`no new settled frame ${what}: ${JSON.stringify(info)} (${e.message.split('\n')[0]})`);
   }
+  const value = await outcome.jsonValue();
+  if (value && typeof value === 'object') throw new Error(`the server answered ${what} with an error: ${value.code}: ${value.message}`);
   // Let the last decode land on the canvas.
   await page.waitForTimeout(150);
   return page.evaluate(() => window.mmvi.lastHeader);
@@ -263,7 +271,7 @@ for (const vp of VIEWPORTS) {
 
     test('the page loads and a frame appears', STEP_TIMEOUT, async () => {
       await page.goto(server.url);
-      await settled(page, 0, 'after loading the page');
+      await settled(page, FRESH, 'after loading the page');
       const sig = await signature(page);
       const { coverage, std } = notBlank(sig);
       await shot('1-first-frame');
@@ -276,7 +284,7 @@ for (const vp of VIEWPORTS) {
     test('a drag on the view changes the frame', STEP_TIMEOUT, async () => {
       const before = await signature(page);
       const az0 = await page.evaluate(() => window.mmvi.state.camera.azimuth_deg);
-      const n = await frameCount(page);
+      const n = await mark(page);
       const box = await page.locator('#viewport').boundingBox();
       const c = { x: box.x + box.width / 2, y: box.y + box.height / 2 };
       await drag(page, cdp, { x: c.x - 60, y: c.y }, { x: c.x + 60, y: c.y + 25 });
@@ -292,7 +300,7 @@ for (const vp of VIEWPORTS) {
       const before = await signature(page);
       const lights0 = await page.evaluate(() => window.mmvi.state.lights.length);
       await openPanel();
-      const n = await frameCount(page);
+      const n = await mark(page);
       await tap(page, cdp, '#btn-add-light');
       await settled(page, n, 'after adding a light');
       await shot('3-light-added');
@@ -308,7 +316,7 @@ for (const vp of VIEWPORTS) {
       await gizmo.scrollIntoViewIfNeeded();
       const before = await page.evaluate(() => window.mmvi.state.lights.at(-1));
       const box = await gizmo.boundingBox();
-      const n = await frameCount(page);
+      const n = await mark(page);
       // From the upper right of the sphere to its lower left.
       await drag(page, cdp, { x: box.x + box.width * 0.7, y: box.y + box.height * 0.3 }, { x: box.x + box.width * 0.25, y: box.y + box.height * 0.75 }, 6);
       await settled(page, n, 'after turning a light');
@@ -333,7 +341,7 @@ for (const vp of VIEWPORTS) {
         const p = ed.pointClientXY(i);
         return { from: p, to: { x: p.x, y: r.top + 6 }, alpha0: ed.points[i][4] };
       }, name);
-      const n = await frameCount(page);
+      const n = await mark(page);
       await drag(page, cdp, from, to, 8);
       await settled(page, n, 'after editing a transfer-function point');
       await shot('4-tf-edited');
@@ -357,7 +365,7 @@ for (const vp of VIEWPORTS) {
     });
 
     test('a dropped connection reconnects and frames resume', STEP_TIMEOUT, async () => {
-      const n = await frameCount(page);
+      const n = await mark(page);
       await page.evaluate(() => {
         window.__states = [];
         const conn = window.mmvi.conn;
@@ -380,7 +388,7 @@ for (const vp of VIEWPORTS) {
       if (ids.length < 2) return t.skip(`the server lists ${ids.length} volume(s)`);
       const before = await page.evaluate(() => ({ id: window.mmvi.volumeId, marker: (window.__alive = Math.random()) }));
       const other = ids.find((id) => id !== before.id);
-      const n = await frameCount(page);
+      const n = await mark(page);
       await page.selectOption('#volume-select', other);
       await page.waitForFunction((id) => window.mmvi.volume?.id === id, other, { timeout: WAIT_MS });
       await settled(page, n, `after switching to ${other}`);
@@ -389,7 +397,7 @@ for (const vp of VIEWPORTS) {
       const mods = await page.evaluate(() => [...window.mmvi.editors.keys()]);
       assert.ok(mods.length >= 1, 'editors for the new volume');
       // And back, so that the next step sees the first volume again.
-      const m = await frameCount(page);
+      const m = await mark(page);
       await page.selectOption('#volume-select', before.id);
       await page.waitForFunction((id) => window.mmvi.volume?.id === id, before.id, { timeout: WAIT_MS });
       await settled(page, m, `after switching back to ${before.id}`);
@@ -399,6 +407,7 @@ for (const vp of VIEWPORTS) {
       if (vp.name === 'phone') return t.skip('no keyboard on the phone');
       await page.locator('#viewport').click({ position: { x: 5, y: 5 } }).catch(() => {});
       const az0 = await page.evaluate(() => window.mmvi.state.camera.azimuth_deg);
+      const n = await mark(page);
       await page.keyboard.press('ArrowRight');
       const az1 = await page.evaluate(() => window.mmvi.state.camera.azimuth_deg);
       // Like a drag to the right: the volume turns right, the camera's azimuth goes down.
@@ -408,7 +417,6 @@ for (const vp of VIEWPORTS) {
       const reset = await page.evaluate(() => window.mmvi.state.camera);
       const def = await page.evaluate(() => window.mmvi.volume.defaultScene?.camera?.azimuth_deg ?? 30);
       assert.equal(reset.azimuth_deg, def, 'R resets to the default view');
-      const n = await frameCount(page);
       await settled(page, n, 'after the keyboard');
     });
 
@@ -423,7 +431,7 @@ for (const vp of VIEWPORTS) {
       // Change the view, then import the file: the view comes back.
       await page.keyboard.press('ArrowLeft');
       await page.keyboard.press('ArrowLeft');
-      const n = await frameCount(page);
+      const n = await mark(page);
       await page.setInputFiles('#import-file', file);
       await settled(page, n, 'after importing');
       const cam = await page.evaluate(() => window.mmvi.state.camera);
@@ -440,7 +448,7 @@ for (const vp of VIEWPORTS) {
       const before = await page.evaluate(() => ({ camera: window.mmvi.state.camera, lights: window.mmvi.state.lights.length, hash: location.hash }));
       assert.match(before.hash, /s=/);
       await page.reload();
-      await settled(page, 0, 'after reloading');
+      await settled(page, FRESH, 'after reloading');
       const afterState = await page.evaluate(() => ({ camera: window.mmvi.state.camera, lights: window.mmvi.state.lights.length }));
       assert.ok(Math.abs(afterState.camera.azimuth_deg - before.camera.azimuth_deg) < 1e-3, 'azimuth restored');
       assert.ok(Math.abs(afterState.camera.elevation_deg - before.camera.elevation_deg) < 1e-3, 'elevation restored');

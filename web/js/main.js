@@ -66,6 +66,7 @@ const app = {
   // accepts (frame header `scene_seq`). sentSeq is the version of the last one sent, so a
   // frame with scene_seq >= sentSeq shows everything sent so far.
   sentSeq: 0,
+  errors: [], // error messages from the server, newest last (for the tests and the console)
   lastHeader: null,
   lastFrameAt: 0,
   hasFrame: false,
@@ -759,6 +760,8 @@ $('token-dialog').addEventListener('close', () => {
 
 function onServerError(m) {
   const { code, text } = describeError(m);
+  app.errors.push({ code, message: text, at: performance.now() });
+  if (app.errors.length > 50) app.errors.shift();
   // A server whose scene has no pan target: stop panning rather than failing every frame.
   if (app.caps.pan && /target/.test(text) && app.state.camera.target?.some((x) => x !== 0)) {
     setPanCap(false);
