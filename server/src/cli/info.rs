@@ -50,7 +50,7 @@ pub fn run(args: InfoArgs) -> anyhow::Result<()> {
                 })).collect::<Vec<_>>(),
             });
         }
-        println!("{}", serde_json::to_string_pretty(&out)?);
+        println!("{}", serde_json::to_string(&out)?);
     } else {
         print_table(&volume, &grid, args.source.max_voxels);
         if let Some(r) = &resampled {
