@@ -1,11 +1,14 @@
 //! `mmvi demo`: the procedural phantom; `--export DIR` writes it as NRRD files plus a manifest.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use anyhow::Context;
 use clap::Args;
 
-use crate::volume::phantom;
+use crate::volume::manifest::{ManifestEntry, write_manifest};
+use crate::volume::nrrd::write_nrrd;
+use crate::volume::{MultiVolume, phantom};
 
 #[derive(Debug, Args)]
 pub struct DemoArgs {
@@ -22,10 +25,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     let volume = phantom::phantom(args.demo_size as usize);
     let build_s = t.elapsed().as_secs_f64();
     if let Some(dir) = &args.export {
-        anyhow::bail!(
-            "{}: exporting needs the NRRD writer of the readers work (not merged yet)",
-            dir.display()
-        );
+        return export(&volume, dir);
     }
     println!(
         "phantom {n}³ voxels, 1 mm isotropic, centred at the origin, built in {build_s:.3} s:",
@@ -42,5 +42,29 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         );
     }
     println!("write it as NRRD files plus a manifest with `mmvi demo --export DIR`");
+    Ok(())
+}
+
+/// Writes each modality as `DIR/<name>.nrrd` and `DIR/manifest.toml` naming them (relative
+/// paths, labels flagged), so `mmvi info --manifest DIR/manifest.toml` reads the phantom back.
+fn export(volume: &MultiVolume, dir: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create the folder", dir.display()))?;
+    let mut entries = Vec::with_capacity(volume.modalities.len());
+    for m in &volume.modalities {
+        let file = format!("{}.nrrd", m.name);
+        let path = dir.join(&file);
+        write_nrrd(&path, m).with_context(|| format!("writing modality `{}`", m.name))?;
+        println!("wrote {}", path.display());
+        entries.push(ManifestEntry {
+            name: m.name.clone(),
+            path: PathBuf::from(file),
+            labels: m.labels,
+            window: m.window,
+            spacing: None,
+        });
+    }
+    let manifest = dir.join("manifest.toml");
+    write_manifest(&manifest, &volume.name, &entries).context("writing the manifest")?;
+    println!("wrote {}", manifest.display());
     Ok(())
 }

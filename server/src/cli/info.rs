@@ -149,6 +149,7 @@ pub fn modality_json(m: &Modality) -> Value {
         "scl_inter": m.scale_inter,
         "window": m.window,
         "path": m.source.as_ref().map(|p| p.display().to_string()),
+        "notes": m.notes,
     })
 }
 
@@ -165,9 +166,14 @@ pub fn grid_json(g: &ReferenceGrid, max_voxels: u64) -> Value {
     })
 }
 
-/// Shortest exact form of a number (`0.78125`, `-1000`).
+/// A number for people: rounded to 9 decimals, then in its shortest form, so a file's
+/// `0.78124999999999989` reads `0.78125` (JSON keeps the exact value).
 fn fmt_num(v: f64) -> String {
-    if v == 0.0 { "0".into() } else { format!("{v}") }
+    if !v.is_finite() {
+        return format!("{v}");
+    }
+    let r: f64 = format!("{v:.9}").parse().unwrap_or(v);
+    if r == 0.0 { "0".into() } else { format!("{r}") }
 }
 
 fn fmt3(v: [f64; 3], sep: &str) -> String {
@@ -225,6 +231,11 @@ fn print_table(volume: &MultiVolume, grid: &ReferenceGrid, max_voxels: u64) {
     line(header.map(String::from).to_vec());
     for r in rows {
         line(r.to_vec());
+    }
+    for m in &volume.modalities {
+        for note in &m.notes {
+            println!("  note: {}: {note}", m.name);
+        }
     }
     let (lo, hi) = grid.world_bounds();
     println!(
