@@ -49,7 +49,6 @@ fn rows(v: &Value) -> [[f64; 4]; 4] {
 }
 
 /// The shared data set (`../shared/data` beside the repository); fails clearly when missing.
-#[allow(dead_code)]
 fn shared_data(name: &str) -> PathBuf {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data").join(name);
     assert!(
@@ -137,4 +136,202 @@ fn demo_prints_a_summary() {
 fn bad_invocations_exit_with_2_and_say_why() {
     fails_with(&["info"], &["no data", "--demo"]);
     fails_with(&["info", "--demo", "--max-voxels", "0"], &["voxel budget of 0"]);
+}
+
+/// Row-major affine from a diagonal and an origin.
+fn diag(d: [f64; 3], o: [f64; 3]) -> [[f64; 4]; 4] {
+    [[d[0], 0.0, 0.0, o[0]], [0.0, d[1], 0.0, o[1]], [0.0, 0.0, d[2], o[2]], [0.0, 0.0, 0.0, 1.0]]
+}
+
+#[track_caller]
+fn close(what: &str, got: f64, want: f64) {
+    assert!((got - want).abs() <= 1e-9 * want.abs().max(1.0), "{what}: {got}, README says {want}");
+}
+
+struct Expect {
+    file: &'static str,
+    dims: [u64; 3],
+    spacing: [f64; 3],
+    dtype: &'static str,
+    range: [f64; 2],
+    space: &'static str,
+    file_affine: [[f64; 4]; 4],
+    ras_affine: [[f64; 4]; 4],
+}
+
+/// `../shared/data/README.md`, table by table.
+fn readme() -> Vec<Expect> {
+    let colin = diag([1.0; 3], [-90.0, -125.0, -71.0]);
+    let lps = diag([0.78125, -0.78125, 6.5], [-99.609375, 99.609375, -78.0]);
+    let ras = diag([-0.78125, 0.78125, 6.5], [99.609375, -99.609375, -78.0]);
+    let tif = diag([1.0; 3], [0.0; 3]);
+    let e = |file, dims, spacing, dtype, range, space, file_affine, ras_affine| Expect {
+        file,
+        dims,
+        spacing,
+        dtype,
+        range,
+        space,
+        file_affine,
+        ras_affine,
+    };
+    vec![
+        e("ch2.nii.gz", [181, 217, 181], [1.0; 3], "u8", [0.0, 254.0], "RAS", colin, colin),
+        e("ch2bet.nii.gz", [181, 217, 181], [1.0; 3], "u8", [0.0, 133.0], "RAS", colin, colin),
+        e("aal.nii.gz", [181, 217, 181], [1.0; 3], "u8", [0.0, 116.0], "RAS", colin, colin),
+        e(
+            "brain1_image.nrrd",
+            [256, 256, 25],
+            [0.78125, 0.78125, 6.5],
+            "i16",
+            [0.0, 3057.0],
+            "left-posterior-superior",
+            lps,
+            ras,
+        ),
+        e(
+            "brain1_label.nrrd",
+            [256, 256, 25],
+            [0.78125, 0.78125, 6.5],
+            "i32",
+            [0.0, 1.0],
+            "left-posterior-superior",
+            lps,
+            ras,
+        ),
+        e("nuclei.tif", [256, 256, 60], [1.0; 3], "u16", [0.0, 65535.0], "RAS", tif, tif),
+        e("nuclei_label.tif", [256, 256, 60], [1.0; 3], "u32", [0.0, 20.0], "RAS", tif, tif),
+    ]
+}
+
+#[test]
+fn info_json_reports_each_shared_file_as_the_data_readme_says() {
+    for x in readme() {
+        let path = shared_data(x.file);
+        let v = ok_json(&["info", "--json", path.to_str().expect("utf-8 path")]);
+        let mods = v["modalities"].as_array().expect("modalities");
+        assert_eq!(mods.len(), 1, "{}", x.file);
+        let m = &mods[0];
+        assert_eq!(m["dims"], serde_json::json!(x.dims), "{}: dims (x, y, z)", x.file);
+        assert_eq!(m["dtype"], x.dtype, "{}", x.file);
+        close(&format!("{} min", x.file), f(&m["min"]), x.range[0]);
+        close(&format!("{} max", x.file), f(&m["max"]), x.range[1]);
+        let s = f3(&m["spacing"]);
+        for (a, (got, want)) in s.iter().zip(x.spacing).enumerate() {
+            close(&format!("{} spacing[{a}]", x.file), *got, want);
+        }
+        assert_eq!(m["space"], x.space, "{}", x.file);
+        let (w, r) = (rows(&m["world_from_voxel"]), rows(&m["ras_from_voxel"]));
+        for i in 0..4 {
+            for j in 0..4 {
+                close(&format!("{} world_from_voxel[{i}][{j}]", x.file), w[i][j], x.file_affine[i][j]);
+                close(&format!("{} ras_from_voxel[{i}][{j}]", x.file), r[i][j], x.ras_affine[i][j]);
+            }
+        }
+        // One file: the reference grid is its own grid at its finest spacing.
+        let g = &v["reference_grid"];
+        let gs = f3(&g["spacing"]);
+        let finest = x.spacing.iter().copied().fold(f64::INFINITY, f64::min);
+        for got in gs {
+            close(&format!("{} grid spacing", x.file), got, finest);
+        }
+    }
+}
+
+#[test]
+fn info_table_of_a_shared_file() {
+    let p = shared_data("brain1_image.nrrd");
+    let out = mmvi(&["info", p.to_str().expect("utf-8")]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let s = String::from_utf8_lossy(&out.stdout);
+    for want in [
+        "brain1_image",
+        "256 × 256 × 25",
+        "0.78125 × 0.78125 × 6.5",
+        "i16",
+        "3057",
+        "left-posterior-superior",
+        "[-100, 100]",
+    ] {
+        assert!(s.contains(want), "table lacks {want:?}:\n{s}");
+    }
+}
+
+#[test]
+fn info_of_a_manifest_of_two_grids_covers_both() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let manifest = dir.path().join("two.toml");
+    let text = format!(
+        "name = \"two\"\n[[modality]]\nname = \"T1\"\npath = {:?}\n[[modality]]\nname = \"lesion\"\npath = {:?}\n",
+        shared_data("ch2.nii.gz"),
+        shared_data("brain1_image.nrrd")
+    );
+    std::fs::write(&manifest, text).expect("write manifest");
+    let v = ok_json(&["info", "--json", "--manifest", manifest.to_str().expect("utf-8")]);
+    let g = &v["reference_grid"];
+    close("grid spacing", f3(&g["spacing"])[0], 0.78125);
+    let (lo, hi) = (f3(&g["world_bounds"]["min"]), f3(&g["world_bounds"]["max"]));
+    // Union of ch2 [-90.5, 90.5] × [-125.5, 91.5] × [-71.5, 109.5] and brain1
+    // [-100, 100] × [-100, 100] × [-81.25, 81.25].
+    let (ulo, uhi) = ([-100.0, -125.5, -81.25], [100.0, 91.5f64.max(100.0), 109.5]);
+    for a in 0..3 {
+        assert!(lo[a] <= ulo[a] + 1e-9 && hi[a] >= uhi[a] - 1e-9, "axis {a}: grid [{}, {}]", lo[a], hi[a]);
+        assert!(
+            ulo[a] - lo[a] < 0.78125 && hi[a] - uhi[a] < 0.78125,
+            "axis {a}: grid [{}, {}]",
+            lo[a],
+            hi[a]
+        );
+    }
+}
+
+#[test]
+fn bad_inputs_exit_with_2_and_name_the_file() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let missing = dir.path().join("nothing-here.nii.gz");
+    fails_with(&["info", missing.to_str().expect("utf-8")], &["nothing-here.nii.gz", "not found"]);
+
+    let empty = dir.path().join("empty.toml");
+    std::fs::write(&empty, "name = \"empty\"\n").expect("write");
+    fails_with(&["info", "--manifest", empty.to_str().expect("utf-8")], &["empty.toml", "no modalities"]);
+
+    // ch2 without gzip, cut after the header and a few slices.
+    let mut nii = Vec::new();
+    std::io::Read::read_to_end(
+        &mut flate2::read::GzDecoder::new(std::fs::File::open(shared_data("ch2.nii.gz")).expect("open ch2")),
+        &mut nii,
+    )
+    .expect("gunzip ch2");
+    let cut = dir.path().join("cut.nii");
+    std::fs::write(&cut, &nii[..352 + 100_000]).expect("write");
+    fails_with(&["info", "--json", cut.to_str().expect("utf-8")], &["cut.nii", "truncated"]);
+
+    let odd = dir.path().join("volume.xyz");
+    std::fs::write(&odd, "hello").expect("write");
+    fails_with(&["info", odd.to_str().expect("utf-8")], &["volume.xyz", "unsupported"]);
+}
+
+#[test]
+fn demo_export_reads_back_through_the_manifest() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out_dir = dir.path().join("phantom");
+    let out = mmvi(&["demo", "--demo-size", "20", "--export", out_dir.to_str().expect("utf-8")]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for f in ["CT.nrrd", "MRI.nrrd", "vessels.nrrd", "labels.nrrd", "manifest.toml"] {
+        assert!(out_dir.join(f).is_file(), "{f} not written");
+    }
+    let back =
+        ok_json(&["info", "--json", "--manifest", out_dir.join("manifest.toml").to_str().expect("utf-8")]);
+    let demo = ok_json(&["info", "--json", "--demo", "--demo-size", "20"]);
+    let (a, b) = (back["modalities"].as_array().expect("mods"), demo["modalities"].as_array().expect("mods"));
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(b) {
+        for key in
+            ["name", "dims", "spacing", "dtype", "min", "max", "ras_from_voxel", "labels", "world_bounds"]
+        {
+            assert_eq!(x[key], y[key], "{key} of {} differs after export", y["name"]);
+        }
+    }
+    assert_eq!(back["reference_grid"], demo["reference_grid"]);
+    assert_eq!(back["name"], "phantom");
 }
