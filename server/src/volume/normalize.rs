@@ -5,9 +5,11 @@
 //! - Label volumes use `[min(0, smallest label), largest label]`, so `t * max` gives the label
 //!   back.
 //! - Otherwise the 0.5th and 99.5th percentiles of the modality's own finite voxels (every
-//!   voxel of the file, background included; nearest rank). They are found by repeated
-//!   histogram refinement over the stored values, never by sorting the volume: each pass is one
-//!   parallel sweep, and the last one sorts at most [`SELECT_LIMIT`] values.
+//!   voxel of the file, background included; nearest rank). They are never found by sorting
+//!   the volume: 8- and 16-bit types take one parallel pass of an exact counting histogram;
+//!   wider types take repeated histogram refinement over the stored values (each round one
+//!   parallel sweep that narrows the candidates to one bin), the last round selecting among at
+//!   most [`SELECT_LIMIT`] values.
 //! - A window that comes out degenerate (a volume that is constant, or one that is 0 in more
 //!   than 99.5 % of its voxels such as a thin vessel tree) widens to the full value range; a
 //!   constant volume `c` gets `[min(0, c), max(0, c)]` (so zero stays zero and any other
@@ -77,10 +79,13 @@ pub fn percentile_window(m: &Modality, lo_pct: f64, hi_pct: f64) -> Option<[f64;
 pub fn stored_quantile(v: &Voxels, q: f64) -> Option<f64> {
     let q = if q.is_nan() { 0.5 } else { q.clamp(0.0, 1.0) };
     match v {
-        Voxels::U8(d) => quantile_slice(d, q),
-        Voxels::I8(d) => quantile_slice(d, q),
-        Voxels::U16(d) => quantile_slice(d, q),
-        Voxels::I16(d) => quantile_slice(d, q),
+        // Up to 16 bits: one pass of an exact counting histogram.
+        Voxels::U8(d) => quantile_counting(d, q, 256, |v| v as usize, |b| b as f64),
+        Voxels::I8(d) => quantile_counting(d, q, 256, |v| (v as i32 + 128) as usize, |b| b as f64 - 128.0),
+        Voxels::U16(d) => quantile_counting(d, q, 65536, |v| v as usize, |b| b as f64),
+        Voxels::I16(d) => {
+            quantile_counting(d, q, 65536, |v| (v as i32 + 32768) as usize, |b| b as f64 - 32768.0)
+        }
         Voxels::U32(d) => quantile_slice(d, q),
         Voxels::I32(d) => quantile_slice(d, q),
         Voxels::F32(d) => quantile_slice(d, q),
@@ -105,6 +110,45 @@ macro_rules! impl_sample {
     )*};
 }
 impl_sample!(u8, i8, u16, i16, u32, i32, f32, f64);
+
+fn quantile_counting<T: Sample>(
+    d: &[T],
+    q: f64,
+    bins: usize,
+    bin: impl Fn(T) -> usize + Sync,
+    value: impl Fn(usize) -> f64,
+) -> Option<f64> {
+    if d.is_empty() {
+        return None;
+    }
+    let hist = d
+        .par_chunks(CHUNK)
+        .fold(
+            || vec![0usize; bins],
+            |mut h, c| {
+                for &v in c {
+                    h[bin(v)] += 1;
+                }
+                h
+            },
+        )
+        .reduce(
+            || vec![0usize; bins],
+            |mut a, b| {
+                a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+                a
+            },
+        );
+    let rank = ((q * (d.len() - 1) as f64).round() as usize).min(d.len() - 1);
+    let mut below = 0;
+    for (b, &n) in hist.iter().enumerate() {
+        below += n;
+        if below > rank {
+            return Some(value(b));
+        }
+    }
+    None
+}
 
 fn quantile_slice<T: Sample>(d: &[T], q: f64) -> Option<f64> {
     // Pass 1: count, min and max of the finite values.
@@ -240,6 +284,9 @@ mod tests {
         let mut s = 7u64;
         let n = 300_000; // above SELECT_LIMIT, so the histogram refinement runs
         let u16s: Vec<u16> = (0..n).map(|_| (lcg(&mut s) % 5000) as u16).collect();
+        let u8s: Vec<u8> = (0..n).map(|_| (lcg(&mut s) % 256) as u8).collect();
+        let i8s: Vec<i8> = (0..n).map(|_| (lcg(&mut s) % 256) as u8 as i8).collect();
+        let u32s: Vec<u32> = (0..n).map(|_| lcg(&mut s) as u32).collect();
         let i16s: Vec<i16> = (0..n).map(|_| (lcg(&mut s) % 3000) as i16 - 1000).collect();
         let f32s: Vec<f32> = (0..n).map(|_| (lcg(&mut s) as f32 / 1e6).powi(3) - 10.0).collect();
         let mut f64s: Vec<f64> = (0..n).map(|_| lcg(&mut s) as f64 * 1e-3).collect();
@@ -251,6 +298,18 @@ mod tests {
             assert_eq!(
                 stored_quantile(&Voxels::U16(u16s.clone()), q),
                 Some(want(u16s.iter().map(|&v| v as f64).collect()))
+            );
+            assert_eq!(
+                stored_quantile(&Voxels::U8(u8s.clone()), q),
+                Some(want(u8s.iter().map(|&v| v as f64).collect()))
+            );
+            assert_eq!(
+                stored_quantile(&Voxels::I8(i8s.clone()), q),
+                Some(want(i8s.iter().map(|&v| v as f64).collect()))
+            );
+            assert_eq!(
+                stored_quantile(&Voxels::U32(u32s.clone()), q),
+                Some(want(u32s.iter().map(|&v| v as f64).collect()))
             );
             assert_eq!(
                 stored_quantile(&Voxels::I16(i16s.clone()), q),

@@ -301,9 +301,30 @@ fn nearest<T: Sample>(d: &[T], dims: [usize; 3], q: DVec3) -> Option<f64> {
     if !(inside(q.x, dims[0]) && inside(q.y, dims[1]) && inside(q.z, dims[2])) {
         return None;
     }
-    let idx = |v: f64, n: usize| (v.round().max(0.0) as usize).min(n - 1);
+    // Inside means q ≥ -½, so the cast truncates a non-negative number: round half up.
+    let idx = |v: f64, n: usize| (((v + 0.5).max(0.0)) as usize).min(n - 1);
     let (i, j, k) = (idx(q.x, dims[0]), idx(q.y, dims[1]), idx(q.z, dims[2]));
     Some(d[i + dims[0] * (j + dims[1] * k)].f64())
+}
+
+/// Lower voxel index, whether there is an upper neighbour, and the weight of the upper one,
+/// for a coordinate clamped to the edge voxels' centres (the outer half voxel repeats the edge
+/// value). A coordinate within rounding of a voxel centre snaps to it, so coinciding grids
+/// copy. Casts instead of `floor`/`round`: they are library calls on baseline x86-64.
+#[inline(always)]
+fn split(v: f64, n: usize) -> (usize, usize, f64) {
+    let v = v.clamp(0.0, (n - 1) as f64);
+    let mut i0 = v as usize;
+    let mut t = v - i0 as f64;
+    if t < 1e-9 {
+        t = 0.0;
+    } else if t > 1.0 - 1e-9 {
+        i0 += 1;
+        t = 0.0;
+    }
+    let i0 = i0.min(n - 1);
+    let step = usize::from(i0 + 1 < n && t > 0.0);
+    (i0, step, t)
 }
 
 #[inline(always)]
@@ -311,29 +332,18 @@ fn trilinear<T: Sample>(d: &[T], dims: [usize; 3], q: DVec3) -> Option<f64> {
     if !(inside(q.x, dims[0]) && inside(q.y, dims[1]) && inside(q.z, dims[2])) {
         return None;
     }
-    // Clamp to the edge voxels' centres: the outer half voxel repeats the edge value. A
-    // coordinate within rounding of a voxel centre snaps to it, so coinciding grids copy.
-    let split = |v: f64, n: usize| {
-        let r = v.round();
-        let v = if (v - r).abs() < 1e-9 { r } else { v };
-        let v = v.clamp(0.0, (n - 1) as f64);
-        let i0 = (v.floor() as usize).min(n - 1);
-        let i1 = (i0 + 1).min(n - 1);
-        (i0, i1, v - i0 as f64)
-    };
-    let (x0, x1, fx) = split(q.x, dims[0]);
-    let (y0, y1, fy) = split(q.y, dims[1]);
-    let (z0, z1, fz) = split(q.z, dims[2]);
-    let (sx, sxy) = (dims[0], dims[0] * dims[1]);
-    let at = |x: usize, y: usize, z: usize| d[x + sx * y + sxy * z].f64();
-    let lerp = |a: f64, b: f64, t: f64| if t == 0.0 { a } else { a + (b - a) * t };
-    let c00 = lerp(at(x0, y0, z0), at(x1, y0, z0), fx);
-    let c10 = lerp(at(x0, y1, z0), at(x1, y1, z0), fx);
-    let c01 = lerp(at(x0, y0, z1), at(x1, y0, z1), fx);
-    let c11 = lerp(at(x0, y1, z1), at(x1, y1, z1), fx);
-    let c0 = lerp(c00, c10, fy);
-    let c1 = lerp(c01, c11, fy);
-    Some(lerp(c0, c1, fz))
+    let (x0, sx, fx) = split(q.x, dims[0]);
+    let (y0, sy, fy) = split(q.y, dims[1]);
+    let (z0, sz, fz) = split(q.z, dims[2]);
+    let (row, slice) = (dims[0], dims[0] * dims[1]);
+    let base = x0 + row * y0 + slice * z0;
+    let (ox, oy, oz) = (sx, sy * row, sz * slice);
+    let at = |o: usize| d[base + o].f64();
+    let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
+    // A zero weight takes one fetch instead of two (and keeps coinciding grids exact).
+    let line = |o: usize| if ox == 0 { at(o) } else { lerp(at(o), at(o + ox), fx) };
+    let plane = |o: usize| if oy == 0 { line(o) } else { lerp(line(o), line(o + oy), fy) };
+    Some(if oz == 0 { plane(0) } else { lerp(plane(0), plane(oz), fz) })
 }
 
 #[cfg(test)]
