@@ -1,10 +1,340 @@
-//! `mmvi transform`.
+//! `mmvi transform`: stage 1, from modalities to a `.mmvi` file.
 
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
 use clap::Args;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use serde_json::json;
+
+use super::source::SourceArgs;
+use crate::transform::{
+    self, Algorithm, ClusterTarget, Progress, TransformOptions, WeightOptions, WeightScheme, synthetic,
+    weights,
+};
 
 #[derive(Debug, Args)]
-pub struct TransformArgs {}
+pub struct TransformArgs {
+    #[command(flatten)]
+    pub source: Box<SourceArgs>,
+    /// Instead of reading data, generate a synthetic Hurricane-like set of WxHxD voxels and
+    /// 3 modalities (cloud, precip, terrain); for benchmarks.
+    #[arg(long, value_name = "WxHxD", conflicts_with_all = ["demo", "manifest", "files"])]
+    pub synthetic: Option<String>,
+    /// Number of clusters K (default 4096 unless --target-error is given).
+    #[arg(short = 'k', long = "clusters", value_name = "K", conflicts_with = "target_error")]
+    pub clusters: Option<usize>,
+    /// Grow K until the mean weighted absolute error is below E (normalized units).
+    #[arg(long, value_name = "E")]
+    pub target_error: Option<f64>,
+    /// Weight schemes: none, occlusion, boundary or occlusion,boundary (their product).
+    #[arg(long, default_value = "none", value_parser = parse_scheme)]
+    pub weights: WeightScheme,
+    /// Per-modality factors, e.g. `T1=2,CT=0.5` (by modality name).
+    #[arg(long, value_name = "NAME=F,...")]
+    pub user_weights: Option<String>,
+    /// Half-side of the occlusion neighbourhood cube, in voxels.
+    #[arg(long, default_value_t = weights::DEFAULT_OCCLUSION_RADIUS)]
+    pub occlusion_radius: usize,
+    /// Half-width δ of the occlusion intensity window (normalized units).
+    #[arg(long, default_value_t = weights::DEFAULT_OCCLUSION_DELTA)]
+    pub occlusion_delta: f32,
+    /// Floor of the occlusion × boundary weight.
+    #[arg(long, default_value_t = weights::DEFAULT_MIN_WEIGHT)]
+    pub min_weight: f32,
+    /// Seed (split tie-breaking, plain-Lloyd seeding, synthetic data).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Lloyd iterations after seeding, at most.
+    #[arg(long, default_value_t = 50)]
+    pub max_iterations: usize,
+    /// Bits per modality of the merge grid.
+    #[arg(long, default_value_t = transform::quantize::DEFAULT_QUANT_BITS)]
+    pub quant_bits: u32,
+    /// Do not store the per-voxel error volume.
+    #[arg(long)]
+    pub no_error_volume: bool,
+    /// Benchmark baseline: plain Lloyd on every voxel, brute-force assignment (slow).
+    #[arg(long)]
+    pub plain_lloyd: bool,
+    /// Output file (.mmvi).
+    #[arg(short = 'o', long, value_name = "OUT.mmvi")]
+    pub output: PathBuf,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
 
-pub fn run(_args: TransformArgs) -> anyhow::Result<()> {
-    anyhow::bail!("`mmvi transform` is not implemented yet")
+fn parse_scheme(s: &str) -> Result<WeightScheme, String> {
+    s.parse().map_err(|e: transform::TransformError| e.to_string())
+}
+
+/// Progress bars on stderr, one per phase; hidden when stderr is not a terminal.
+struct Bars {
+    current: Mutex<Option<ProgressBar>>,
+    visible: bool,
+}
+
+impl Bars {
+    fn new() -> Bars {
+        Bars { current: Mutex::new(None), visible: std::io::stderr().is_terminal() }
+    }
+
+    fn start(&self, phase: &str, total: u64) {
+        let bar = if total > 0 { ProgressBar::new(total) } else { ProgressBar::new_spinner() };
+        bar.set_draw_target(if self.visible {
+            ProgressDrawTarget::stderr()
+        } else {
+            ProgressDrawTarget::hidden()
+        });
+        let style = if total > 0 {
+            ProgressStyle::with_template("{prefix:>9.bold} [{bar:30}] {pos}/{len} {elapsed} {msg}")
+        } else {
+            ProgressStyle::with_template("{prefix:>9.bold} {spinner} {elapsed} {msg}")
+        };
+        if let Ok(style) = style {
+            bar.set_style(style.progress_chars("=> "));
+        }
+        bar.set_prefix(phase.to_string());
+        bar.enable_steady_tick(Duration::from_millis(120));
+        if let Ok(mut c) = self.current.lock() {
+            if let Some(old) = c.take() {
+                old.finish();
+            }
+            *c = Some(bar);
+        }
+    }
+
+    fn with(&self, f: impl FnOnce(&ProgressBar)) {
+        if let Ok(c) = self.current.lock()
+            && let Some(b) = c.as_ref()
+        {
+            f(b);
+        }
+    }
+
+    fn finish(&self) {
+        if let Ok(mut c) = self.current.lock()
+            && let Some(b) = c.take()
+        {
+            b.finish();
+        }
+    }
+}
+
+impl Progress for Bars {
+    fn begin(&self, phase: &str, total: u64) {
+        self.start(phase, total);
+    }
+
+    fn advance(&self, steps: u64) {
+        self.with(|b| b.inc(steps));
+    }
+
+    fn message(&self, message: &str) {
+        self.with(|b| b.set_message(message.to_string()));
+    }
+
+    fn end(&self) {
+        self.finish();
+    }
+}
+
+pub fn run(args: TransformArgs) -> anyhow::Result<()> {
+    let t_total = Instant::now();
+    let bars = Bars::new();
+    let target = match (args.clusters, args.target_error) {
+        (Some(k), None) => ClusterTarget::Clusters(k),
+        (None, Some(e)) => ClusterTarget::Error(e),
+        (None, None) => ClusterTarget::Clusters(4096),
+        (Some(_), Some(_)) => bail!("give either -k or --target-error, not both"),
+    };
+    let user = match &args.user_weights {
+        Some(s) => transform::weights::parse_user_weights(s)?,
+        None => Vec::new(),
+    };
+    let options = TransformOptions {
+        target,
+        weights: WeightOptions {
+            scheme: args.weights,
+            occlusion_radius: args.occlusion_radius,
+            occlusion_delta: args.occlusion_delta,
+            min_weight: args.min_weight,
+            user,
+            ..WeightOptions::default()
+        },
+        seed: args.seed,
+        max_iterations: args.max_iterations,
+        quant_bits: args.quant_bits,
+        error_volume: !args.no_error_volume,
+        algorithm: if args.plain_lloyd { Algorithm::PlainLloyd } else { Algorithm::Fast },
+        ..TransformOptions::default()
+    };
+    options.validate()?;
+
+    let t = Instant::now();
+    bars.start("load", 0);
+    let volume = match &args.synthetic {
+        Some(d) => {
+            let dims = synthetic::parse_dims(d)
+                .with_context(|| format!("--synthetic {d}: expected WxHxD, e.g. 500x500x100"))?;
+            let voxels = dims.iter().try_fold(1u64, |a, &d| a.checked_mul(d as u64));
+            if voxels.is_none_or(|v| v > args.source.max_voxels) {
+                bail!("--synthetic {d}: more voxels than --max-voxels {}", args.source.max_voxels);
+            }
+            synthetic::hurricane(dims, args.seed)
+        }
+        None => args.source.load_resampled()?,
+    };
+    bars.finish();
+    let load_s = t.elapsed().as_secs_f64();
+
+    let (clustered, report) = transform::transform(&volume, &options, &bars).context("transform")?;
+
+    let t = Instant::now();
+    bars.start("write", 0);
+    clustered.save(&args.output).with_context(|| format!("writing {}", args.output.display()))?;
+    bars.finish();
+    let write_s = t.elapsed().as_secs_f64();
+    let file_bytes =
+        std::fs::metadata(&args.output).with_context(|| format!("{}", args.output.display()))?.len();
+    let original = volume.resampled_bytes_u16();
+    let ratio = original as f64 / file_bytes.max(1) as f64;
+    let s = &report.seconds;
+    let total_s = t_total.elapsed().as_secs_f64();
+
+    if args.json {
+        let out = json!({
+            "output": args.output,
+            "clusters": report.clusters,
+            "nae": report.nae,
+            "weighted_nae": report.weighted_nae,
+            "compression_ratio": ratio,
+            "seconds": {
+                "load": load_s, "weights": s.weights, "merge": s.merge, "cluster": s.cluster,
+                "finalize": s.finalize, "write": write_s, "total": total_s,
+            },
+            "target": report.target,
+            "algorithm": report.algorithm,
+            "weights": options.weights.scheme.to_string(),
+            "voxels": report.voxels,
+            "dims": volume.grid.dims,
+            "modalities": report.modalities,
+            "distinct_vectors": report.distinct_vectors,
+            "quant_bits": report.quant_bits,
+            "iterations": report.iterations,
+            "split_rounds": report.split_rounds,
+            "voxels_per_cluster": report.voxels_per_cluster,
+            "per_modality": report.per_modality,
+            "original_bytes": original,
+            "file_bytes": file_bytes,
+            "searches": report.searches,
+            "skipped": report.skipped,
+            "threads": rayon::current_num_threads(),
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    let names: Vec<&str> = volume.channels.iter().map(|c| c.name.as_str()).collect();
+    let [x, y, z] = volume.grid.dims;
+    println!(
+        "{}: {} modalities ({}) on {x}×{y}×{z} = {} voxels",
+        volume.name,
+        names.len(),
+        names.join(", "),
+        report.voxels
+    );
+    println!("weights: {}", describe_weights(&options.weights));
+    if report.algorithm == Algorithm::PlainLloyd {
+        println!("algorithm: plain Lloyd (every voxel, brute force)");
+    } else {
+        println!("distinct vectors: {} ({} bits per modality)", report.distinct_vectors, report.quant_bits);
+    }
+    println!(
+        "clusters: {} ({:.1} voxels per cluster), {} iterations, {} split rounds",
+        report.clusters, report.voxels_per_cluster, report.iterations, report.split_rounds
+    );
+    let per: Vec<String> = report.per_modality.iter().map(|m| format!("{} {:.5}", m.name, m.nae)).collect();
+    println!("NAE: {:.5} ({}), weighted NAE: {:.5}", report.nae, per.join(", "), report.weighted_nae);
+    println!("compression: {ratio:.2}× ({} → {})", human(original), human(file_bytes));
+    println!(
+        "seconds: load {load_s:.2}, weights {:.2}, merge {:.2}, cluster {:.2}, finalize {:.2}, write {write_s:.2}, total {total_s:.2}",
+        s.weights, s.merge, s.cluster, s.finalize
+    );
+    println!("wrote {}", args.output.display());
+    Ok(())
+}
+
+fn describe_weights(w: &WeightOptions) -> String {
+    let mut s = w.scheme.to_string();
+    if w.scheme.occlusion {
+        s += &format!(" (occlusion r = {} voxels, δ = {})", w.occlusion_radius, w.occlusion_delta);
+    }
+    if !w.scheme.is_none() {
+        s += &format!(", floor {}", w.min_weight);
+    }
+    if !w.user.is_empty() {
+        let u: Vec<String> = w.user.iter().map(|(n, f)| format!("{n}={f}")).collect();
+        s += &format!(", user {}", u.join(","));
+    }
+    s
+}
+
+fn human(bytes: u64) -> String {
+    let b = bytes as f64;
+    if b >= 1e9 {
+        format!("{:.2} GB", b / 1e9)
+    } else if b >= 1e6 {
+        format!("{:.1} MB", b / 1e6)
+    } else if b >= 1e3 {
+        format!("{:.1} kB", b / 1e3)
+    } else {
+        format!("{bytes} B")
+    }
+}
+
+/// `mmvi info FILE.mmvi [--json]`: the header of a transformed file (for the info command).
+pub fn print_mmvi_info(path: &Path, as_json: bool) -> anyhow::Result<()> {
+    let info = transform::describe(path).with_context(|| format!("reading {}", path.display()))?;
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&info)?);
+        return Ok(());
+    }
+    let h = &info.header;
+    let [x, y, z] = h.grid.dims;
+    println!("{}: .mmvi version {}, {} bytes", path.display(), info.format_version, info.file_bytes);
+    println!("  name: {}", h.name);
+    println!(
+        "  grid: {x}×{y}×{z} ({} voxels), spacing {:?}, origin {:?}",
+        info.voxels, h.grid.spacing, h.grid.origin
+    );
+    println!("  clusters: {} ({}-bit IDs)", h.clusters, h.id_bytes * 8);
+    for m in &h.modalities {
+        println!(
+            "  modality {}: window [{}, {}], range [{}, {}]{}{}, source {}",
+            m.name,
+            m.window[0],
+            m.window[1],
+            m.value_range[0],
+            m.value_range[1],
+            m.unit.as_ref().map(|u| format!(" {u}")).unwrap_or_default(),
+            if m.labels { ", labels" } else { "" },
+            m.source_type.name()
+        );
+    }
+    match h.error_scale {
+        Some(s) => println!("  error volume: yes (scale {s})"),
+        None => println!("  error volume: no"),
+    }
+    println!("  compression ratio: {:.2}×", info.compression_ratio);
+    for s in &info.sections {
+        println!("  section {:?}: {} bytes at {}", s.tag, s.length, s.offset);
+    }
+    if !h.provenance.is_null() {
+        println!("  provenance: {}", h.provenance);
+    }
+    Ok(())
 }

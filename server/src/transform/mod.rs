@@ -1,1 +1,490 @@
-//! See the issue that builds this module.
+//! Stage 1: the illumination-aware transform (paper §4 and §5.1, DESIGN.md §3).
+//!
+//! [`transform`] turns a [`ResampledVolume`] (n normalized modalities on the reference grid)
+//! into a [`ClusteredVolume`]: one cluster ID per voxel plus a table of K intensity vectors,
+//! chosen by weighted k-means so that what illumination makes visible keeps its precision.
+//!
+//! - [`weights`]: occlusion, boundary and user weights per voxel and modality;
+//! - [`quantize`]: quantize vectors and merge equal ones into weighted points;
+//! - [`kmeans`]: weighted k-means (split seeding, k-d tree, Hamerly bounds) and the plain
+//!   Lloyd baseline;
+//! - [`clustered`]: the output type, table packing for the GPU, decoding;
+//! - [`file`]: the `.mmvi` file (layout in `docs/mmvi-format.md`);
+//! - [`synthetic`]: procedural volumes for benchmarks and tests.
+
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::volume::ResampledVolume;
+
+pub mod clustered;
+pub mod file;
+pub mod kdtree;
+pub mod kmeans;
+pub mod quantize;
+pub mod synthetic;
+pub mod weights;
+
+pub use clustered::{ClusterIds, ClusterTable, ClusteredVolume, ErrorVolume, ModalityInfo, TableTexture};
+pub use file::{FileError, MmviInfo, describe};
+pub use kmeans::{ClusterTarget, KMeansOptions};
+pub use weights::{WeightOptions, WeightScheme, Weights};
+
+/// Most modalities a transform accepts (the k-d tree keeps per-axis state on the stack, and
+/// a quantized vector must fit 64 bits).
+pub const MAX_MODALITIES: usize = 16;
+
+/// Errors of the transform (file errors are [`FileError`]).
+#[derive(Debug, thiserror::Error)]
+pub enum TransformError {
+    #[error("the volume has no modalities")]
+    NoModalities,
+    #[error("the volume has {count} modalities; at most {limit} are supported")]
+    TooManyModalities { count: usize, limit: usize },
+    #[error("the reference grid has no voxels (dims {dims:?})")]
+    EmptyGrid { dims: [usize; 3] },
+    #[error("{voxels} voxels exceed the limit of {limit}")]
+    TooManyVoxels { voxels: u64, limit: u64 },
+    #[error("modality `{name}` has {len} values but the grid has {expected} voxels")]
+    ChannelLength { name: String, len: usize, expected: usize },
+    #[error("modality `{name}` has a non-finite intensity at voxel {voxel}")]
+    NonFinite { name: String, voxel: usize },
+    #[error("no modality named `{name}` (the modalities are: {available})")]
+    UnknownModality { name: String, available: String },
+    #[error("invalid {name} `{value}`: {reason}")]
+    InvalidParameter { name: &'static str, value: String, reason: String },
+    #[error("a cluster row needs {texels_per_row} texels but the texture may be only {max_width} wide")]
+    TableTooWide { texels_per_row: usize, max_width: u32 },
+}
+
+/// Progress of a long computation, phase by phase (the CLI draws bars, the service reports
+/// job progress). All methods have empty defaults.
+pub trait Progress: Sync {
+    /// A phase starts; `total` steps (0 = unknown).
+    fn begin(&self, _phase: &str, _total: u64) {}
+    fn advance(&self, _steps: u64) {}
+    /// A status line within the phase.
+    fn message(&self, _message: &str) {}
+    fn end(&self) {}
+}
+
+/// Reports nothing.
+pub struct NoProgress;
+
+impl Progress for NoProgress {}
+
+/// Which clustering algorithm.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algorithm {
+    /// Merged points, split seeding, k-d tree + Hamerly bounds (the default).
+    #[default]
+    Fast,
+    /// The benchmark baseline: Lloyd on every voxel, brute force, Forgy seeding.
+    PlainLloyd,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TransformOptions {
+    pub target: ClusterTarget,
+    pub weights: WeightOptions,
+    pub seed: u64,
+    /// Lloyd iterations after seeding, at most.
+    pub max_iterations: usize,
+    /// Relative objective improvement below which Lloyd stops.
+    pub tolerance: f64,
+    /// Bits per modality of the merge grid (fewer with many modalities, see
+    /// [`quantize::effective_bits`]).
+    pub quant_bits: u32,
+    /// Store the per-voxel error volume.
+    pub error_volume: bool,
+    pub algorithm: Algorithm,
+}
+
+impl Default for TransformOptions {
+    fn default() -> Self {
+        TransformOptions {
+            target: ClusterTarget::Clusters(4096),
+            weights: WeightOptions::default(),
+            seed: 0,
+            max_iterations: 50,
+            tolerance: 1e-4,
+            quant_bits: quantize::DEFAULT_QUANT_BITS,
+            error_volume: true,
+            algorithm: Algorithm::Fast,
+        }
+    }
+}
+
+impl TransformOptions {
+    pub fn validate(&self) -> Result<(), TransformError> {
+        self.weights.validate()?;
+        match self.target {
+            ClusterTarget::Clusters(0) => {
+                return Err(TransformError::InvalidParameter {
+                    name: "k",
+                    value: "0".into(),
+                    reason: "at least one cluster".into(),
+                });
+            }
+            ClusterTarget::Error(e) if !(e.is_finite() && e > 0.0) => {
+                return Err(TransformError::InvalidParameter {
+                    name: "target-error",
+                    value: e.to_string(),
+                    reason: "must be a positive number".into(),
+                });
+            }
+            _ => {}
+        }
+        if !(1..=16).contains(&self.quant_bits) {
+            return Err(TransformError::InvalidParameter {
+                name: "quant-bits",
+                value: self.quant_bits.to_string(),
+                reason: "must be 1..=16".into(),
+            });
+        }
+        if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
+            return Err(TransformError::InvalidParameter {
+                name: "tolerance",
+                value: self.tolerance.to_string(),
+                reason: "must be a non-negative number".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Error figures of one modality.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ModalityError {
+    pub name: String,
+    /// Mean `|original − clustered|` over voxels.
+    pub nae: f64,
+    /// `Σ w |original − clustered| / Σ w` over voxels.
+    pub weighted_nae: f64,
+}
+
+/// Normalized absolute errors of a clustering against its original.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ErrorReport {
+    /// Mean `|original − clustered|` over voxels and modalities.
+    pub nae: f64,
+    /// `Σ w |original − clustered| / Σ w` over voxels and modalities.
+    pub weighted_nae: f64,
+    pub modalities: Vec<ModalityError>,
+    /// Largest per-voxel RMS error over modalities.
+    pub max_voxel_rms: f64,
+}
+
+/// Seconds per phase.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct PhaseSeconds {
+    pub weights: f64,
+    pub merge: f64,
+    pub cluster: f64,
+    pub finalize: f64,
+}
+
+/// What a transform did.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TransformReport {
+    pub clusters: usize,
+    pub target: ClusterTarget,
+    pub algorithm: Algorithm,
+    pub voxels: usize,
+    pub modalities: usize,
+    /// Distinct quantized vectors (merged points); equal to `voxels` for plain Lloyd.
+    pub distinct_vectors: usize,
+    pub quant_bits: u32,
+    pub iterations: usize,
+    pub split_rounds: usize,
+    pub voxels_per_cluster: f64,
+    pub nae: f64,
+    pub weighted_nae: f64,
+    pub per_modality: Vec<ModalityError>,
+    /// Tree searches, and point visits that the bounds made unnecessary.
+    pub searches: u64,
+    pub skipped: u64,
+    pub seconds: PhaseSeconds,
+}
+
+fn validate_volume(volume: &ResampledVolume) -> Result<(), TransformError> {
+    let n = volume.channels.len();
+    if n == 0 {
+        return Err(TransformError::NoModalities);
+    }
+    if n > MAX_MODALITIES {
+        return Err(TransformError::TooManyModalities { count: n, limit: MAX_MODALITIES });
+    }
+    let dims = volume.grid.dims;
+    let voxels = dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
+    let voxels = match voxels {
+        Some(0) => return Err(TransformError::EmptyGrid { dims }),
+        Some(v) if v <= u32::MAX as usize => v,
+        _ => {
+            let v = dims.iter().map(|&d| d as u64).fold(1u64, u64::saturating_mul);
+            return Err(TransformError::TooManyVoxels { voxels: v, limit: u32::MAX as u64 });
+        }
+    };
+    for c in &volume.channels {
+        if c.data.len() != voxels {
+            return Err(TransformError::ChannelLength {
+                name: c.name.clone(),
+                len: c.data.len(),
+                expected: voxels,
+            });
+        }
+        if let Some(v) = c.data.par_iter().position_first(|x| !x.is_finite()) {
+            return Err(TransformError::NonFinite { name: c.name.clone(), voxel: v });
+        }
+    }
+    Ok(())
+}
+
+/// Stage 1: weights, merge, cluster, and the clustered volume with its error report.
+pub fn transform(
+    volume: &ResampledVolume,
+    options: &TransformOptions,
+    progress: &dyn Progress,
+) -> Result<(ClusteredVolume, TransformReport), TransformError> {
+    options.validate()?;
+    validate_volume(volume)?;
+    let n = volume.channels.len();
+    let voxels = volume.grid.voxel_count();
+    let mut seconds = PhaseSeconds::default();
+
+    let t = Instant::now();
+    let steps = n as u64 * (options.weights.scheme.occlusion as u64 + options.weights.scheme.boundary as u64);
+    progress.begin("weights", steps);
+    let weights = weights::compute_weights(volume, &options.weights, &|| progress.advance(1))?;
+    progress.end();
+    seconds.weights = t.elapsed().as_secs_f64();
+
+    let labels: Vec<bool> = volume.channels.iter().map(|c| c.labels).collect();
+    let (centres, ids, distinct, bits, iterations, rounds, searches, skipped) = match options.algorithm {
+        Algorithm::Fast => {
+            let t = Instant::now();
+            progress.begin("merge", 0);
+            let merged = quantize::merge(volume, &weights, options.quant_bits)?;
+            progress.end();
+            seconds.merge = t.elapsed().as_secs_f64();
+            progress.message(&format!("{} distinct vectors", merged.points.len()));
+
+            let t = Instant::now();
+            let kopts = KMeansOptions {
+                target: options.target,
+                max_iterations: options.max_iterations,
+                tolerance: options.tolerance,
+                seed: options.seed,
+                labels,
+                ..KMeansOptions::default()
+            };
+            let result = kmeans::weighted_kmeans(&merged.points, &kopts, progress);
+            seconds.cluster = t.elapsed().as_secs_f64();
+            let ids: Vec<u32> =
+                merged.point_of_voxel.par_iter().map(|&p| result.assignment[p as usize]).collect();
+            (
+                result.centres,
+                ids,
+                merged.points.len(),
+                merged.bits,
+                result.iterations,
+                result.split_rounds,
+                result.searches,
+                result.skipped,
+            )
+        }
+        Algorithm::PlainLloyd => {
+            let t = Instant::now();
+            let k = match options.target {
+                ClusterTarget::Clusters(k) => k,
+                ClusterTarget::Error(_) => {
+                    return Err(TransformError::InvalidParameter {
+                        name: "target-error",
+                        value: "with --plain-lloyd".into(),
+                        reason: "the plain Lloyd baseline needs -k".into(),
+                    });
+                }
+            };
+            let r = kmeans::plain_lloyd(
+                volume,
+                &weights,
+                k,
+                options.seed,
+                options.max_iterations,
+                options.tolerance,
+                progress,
+            );
+            seconds.cluster = t.elapsed().as_secs_f64();
+            let (centres, ids) = compact(r.centres, r.ids, n);
+            (centres, ids, voxels, 0, r.iterations, 0, 0, 0)
+        }
+    };
+
+    let t = Instant::now();
+    progress.begin("finalize", 0);
+    let k = centres.len() / n;
+    let table =
+        ClusterTable { modalities: n, rows: centres.iter().map(|&c| clustered::to_unorm16(c)).collect() };
+    let errors = error_report(volume, &table, &ids, &weights);
+    let error = options.error_volume.then(|| error_volume(volume, &table, &ids, errors.max_voxel_rms as f32));
+    let report = TransformReport {
+        clusters: k,
+        target: options.target,
+        algorithm: options.algorithm,
+        voxels,
+        modalities: n,
+        distinct_vectors: distinct,
+        quant_bits: bits,
+        iterations,
+        split_rounds: rounds,
+        voxels_per_cluster: voxels as f64 / k.max(1) as f64,
+        nae: errors.nae,
+        weighted_nae: errors.weighted_nae,
+        per_modality: errors.modalities.clone(),
+        searches,
+        skipped,
+        seconds: PhaseSeconds::default(),
+    };
+    let provenance = serde_json::json!({
+        "generator": format!("mmvi {}", env!("CARGO_PKG_VERSION")),
+        "algorithm": options.algorithm,
+        "target": options.target,
+        "weights": options.weights.scheme.to_string(),
+        "occlusion_radius": options.weights.occlusion_radius,
+        "occlusion_delta": options.weights.occlusion_delta,
+        "boundary_percentile": options.weights.boundary_percentile,
+        "min_weight": options.weights.min_weight,
+        "user_weights": options.weights.user.iter().map(|(n, w)| (n.clone(), serde_json::json!(w))).collect::<serde_json::Map<_, _>>(),
+        "seed": options.seed,
+        "quant_bits": bits,
+        "distinct_vectors": distinct,
+        "iterations": iterations,
+        "nae": errors.nae,
+        "weighted_nae": errors.weighted_nae,
+    });
+    let clustered = ClusteredVolume {
+        name: volume.name.clone(),
+        grid: volume.grid.clone(),
+        modalities: volume.channels.iter().map(ModalityInfo::of_channel).collect(),
+        ids: ClusterIds::from_u32(ids, k as u64),
+        table,
+        error,
+        provenance,
+    };
+    progress.end();
+    seconds.finalize = t.elapsed().as_secs_f64();
+    Ok((clustered, TransformReport { seconds, ..report }))
+}
+
+/// Drops clusters without voxels and renumbers in order.
+fn compact(centres: Vec<f32>, ids: Vec<u32>, n: usize) -> (Vec<f32>, Vec<u32>) {
+    let k = centres.len() / n;
+    let mut used = vec![false; k];
+    for &i in &ids {
+        used[i as usize] = true;
+    }
+    let mut remap = vec![0u32; k];
+    let mut out = Vec::new();
+    for c in 0..k {
+        if used[c] {
+            remap[c] = (out.len() / n) as u32;
+            out.extend_from_slice(&centres[c * n..(c + 1) * n]);
+        }
+    }
+    let ids = ids.into_par_iter().map(|i| remap[i as usize]).collect();
+    (out, ids)
+}
+
+const VOXEL_CHUNK: usize = 1 << 16;
+
+/// NAE (unweighted and weighted, overall and per modality) of the table values `table[ids]`
+/// against `volume`. Sums are taken per fixed chunk and added in order (deterministic).
+pub fn error_report(
+    volume: &ResampledVolume,
+    table: &ClusterTable,
+    ids: &[u32],
+    weights: &Weights,
+) -> ErrorReport {
+    let n = volume.channels.len();
+    let voxels = ids.len();
+    struct Partial {
+        abs: Vec<f64>,
+        wabs: Vec<f64>,
+        w: Vec<f64>,
+        max_rms: f32,
+    }
+    let parts: Vec<Partial> = ids
+        .par_chunks(VOXEL_CHUNK)
+        .enumerate()
+        .map(|(ci, chunk)| {
+            let (mut abs, mut wabs, mut w) = (vec![0f64; n], vec![0f64; n], vec![0f64; n]);
+            let mut max_rms = 0f32;
+            for (j, &id) in chunk.iter().enumerate() {
+                let v = ci * VOXEL_CHUNK + j;
+                let row = table.row(id as usize);
+                let mut sq = 0f32;
+                for i in 0..n {
+                    let e = (volume.channels[i].data[v] - clustered::unorm16(row[i])).abs();
+                    let wi = weights.get(i, v);
+                    abs[i] += e as f64;
+                    wabs[i] += (wi * e) as f64;
+                    w[i] += wi as f64;
+                    sq += e * e;
+                }
+                max_rms = max_rms.max((sq / n as f32).sqrt());
+            }
+            Partial { abs, wabs, w, max_rms }
+        })
+        .collect();
+    let (mut abs, mut wabs, mut w) = (vec![0f64; n], vec![0f64; n], vec![0f64; n]);
+    let mut max_rms = 0f32;
+    for part in parts {
+        for i in 0..n {
+            abs[i] += part.abs[i];
+            wabs[i] += part.wabs[i];
+            w[i] += part.w[i];
+        }
+        max_rms = max_rms.max(part.max_rms);
+    }
+    let div = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
+    ErrorReport {
+        nae: div(abs.iter().sum(), (voxels * n) as f64),
+        weighted_nae: div(wabs.iter().sum(), w.iter().sum()),
+        modalities: (0..n)
+            .map(|i| ModalityError {
+                name: volume.channels[i].name.clone(),
+                nae: div(abs[i], voxels as f64),
+                weighted_nae: div(wabs[i], w[i]),
+            })
+            .collect(),
+        max_voxel_rms: max_rms as f64,
+    }
+}
+
+/// The per-voxel RMS error, quantized to u8 over `[0, scale]`.
+fn error_volume(volume: &ResampledVolume, table: &ClusterTable, ids: &[u32], scale: f32) -> ErrorVolume {
+    let n = volume.channels.len();
+    let data = (0..ids.len())
+        .into_par_iter()
+        .map(|v| {
+            if scale <= 0.0 {
+                return 0;
+            }
+            let row = table.row(ids[v] as usize);
+            let sq: f32 = (0..n)
+                .map(|i| {
+                    let e = volume.channels[i].data[v] - clustered::unorm16(row[i]);
+                    e * e
+                })
+                .sum();
+            ((sq / n as f32).sqrt() / scale * 255.0).round().clamp(0.0, 255.0) as u8
+        })
+        .collect();
+    ErrorVolume { scale, data }
+}
+
+#[cfg(test)]
+mod tests;

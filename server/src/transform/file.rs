@@ -1,0 +1,728 @@
+//! The `.mmvi` file: a clustered volume on disk. The layout is documented byte by byte in
+//! `docs/mmvi-format.md`; in short:
+//!
+//! ```text
+//! magic "MMVI\r\n\x1a\n" | version u32 | header length u32 | header JSON | pad to 8
+//! section*: tag [u8; 4] | reserved u32 = 0 | length u64 | payload | pad to 8
+//! trailer: CRC-32 (IEEE) u32 of every byte before the trailer | "IVMM"
+//! ```
+//!
+//! All integers little-endian. Sections: `IDS ` (voxels × id_bytes), `TABL` (K × n u16),
+//! optional `ERRV` (voxels × u8). Writing goes to a temporary file in the target folder that
+//! is flushed, fsynced and renamed over the final name, so a failure never leaves a partial
+//! file there. Loading checks magic, version, every length against the bytes present and the
+//! header, the checksum, the header's fields and that every ID is below K; it allocates
+//! nothing whose size was not checked against the file first.
+
+use std::fs::File;
+use std::io::{self, BufWriter, Read, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::volume::ReferenceGrid;
+use crate::volume::model::mat4_rows;
+
+use super::MAX_MODALITIES;
+use super::clustered::{
+    ClusterIds, ClusterTable, ClusteredVolume, ErrorVolume, MAX_U16_CLUSTERS, ModalityInfo,
+};
+
+/// The first eight bytes of every `.mmvi` file.
+pub const MAGIC: [u8; 8] = *b"MMVI\r\n\x1a\n";
+/// The last four bytes.
+pub const END_MAGIC: [u8; 4] = *b"IVMM";
+/// The format version this build writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+/// Largest header accepted.
+pub const MAX_HEADER_BYTES: u32 = 16 << 20;
+/// Largest file `load` reads into memory.
+pub const MAX_FILE_BYTES: u64 = 64 << 30;
+
+pub const TAG_IDS: [u8; 4] = *b"IDS ";
+pub const TAG_TABLE: [u8; 4] = *b"TABL";
+pub const TAG_ERROR: [u8; 4] = *b"ERRV";
+
+const PREAMBLE: usize = 16;
+const SECTION_HEAD: usize = 16;
+const TRAILER: usize = 8;
+
+#[derive(Debug, thiserror::Error)]
+pub enum FileError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: io::Error,
+    },
+    #[error("not a .mmvi file: the first bytes are {found:02x?}, expected {MAGIC:02x?}")]
+    BadMagic { found: Vec<u8> },
+    #[error("unsupported .mmvi format version {found} (this build reads version {FORMAT_VERSION})")]
+    UnsupportedVersion { found: u32 },
+    #[error("truncated .mmvi file: {what} needs {need} bytes at offset {offset} but the file has {len}")]
+    Truncated { what: &'static str, offset: u64, need: u64, len: u64 },
+    #[error("the header is {len} bytes; at most {MAX_HEADER_BYTES} are allowed")]
+    HeaderTooLarge { len: u64 },
+    #[error("the file is {len} bytes; at most {limit} are read")]
+    FileTooLarge { len: u64, limit: u64 },
+    #[error("bad trailer: the file does not end with \"IVMM\" (truncated or not a .mmvi file)")]
+    BadTrailer,
+    #[error("checksum mismatch: stored CRC-32 {stored:08x}, computed {computed:08x} (the file is corrupt)")]
+    Checksum { stored: u32, computed: u32 },
+    #[error("the header is not valid JSON for format version 1: {0}")]
+    HeaderJson(#[from] serde_json::Error),
+    #[error("header field `{field}`: {reason}")]
+    HeaderField { field: &'static str, reason: String },
+    #[error("section `{tag}` at offset {offset}: {reason}")]
+    Section { tag: String, offset: u64, reason: String },
+    #[error("section `{tag}` is missing")]
+    MissingSection { tag: &'static str },
+    #[error("voxel {voxel} has cluster ID {id}, but there are only {clusters} clusters")]
+    IdOutOfRange { voxel: usize, id: u32, clusters: u64 },
+    #[error("cannot save: {0}")]
+    Invalid(String),
+}
+
+fn io_err(path: &Path) -> impl FnOnce(io::Error) -> FileError + '_ {
+    move |source| FileError::Io { path: path.to_path_buf(), source }
+}
+
+/// The JSON header (format version 1). Unknown fields are ignored on reading.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Header {
+    pub name: String,
+    pub grid: ReferenceGrid,
+    /// The reference grid's affine, row-major (4 rows of 4); redundant with `grid`, which
+    /// wins, and checked against it.
+    pub world_from_voxel: [[f64; 4]; 4],
+    pub clusters: u64,
+    /// 2 when `clusters` ≤ 65 536, else 4.
+    pub id_bytes: u32,
+    /// Modalities in table-column order.
+    pub modalities: Vec<ModalityInfo>,
+    /// Present iff the `ERRV` section is: error = byte / 255 × scale.
+    pub error_scale: Option<f32>,
+    #[serde(default)]
+    pub provenance: serde_json::Value,
+}
+
+impl Header {
+    fn of(v: &ClusteredVolume) -> Header {
+        let k = v.clusters() as u64;
+        Header {
+            name: v.name.clone(),
+            grid: v.grid.clone(),
+            world_from_voxel: mat4_rows(&v.world_from_voxel()),
+            clusters: k,
+            id_bytes: v.ids.bytes_per_id() as u32,
+            modalities: v.modalities.clone(),
+            error_scale: v.error.as_ref().map(|e| e.scale),
+            provenance: v.provenance.clone(),
+        }
+    }
+
+    /// Checks every field; returns the voxel count.
+    pub fn validate(&self) -> Result<usize, FileError> {
+        let bad = |field: &'static str, reason: String| Err(FileError::HeaderField { field, reason });
+        let dims = self.grid.dims;
+        let voxels = dims.iter().try_fold(1u64, |a, &d| a.checked_mul(d as u64));
+        let voxels = match voxels {
+            Some(v) if v >= 1 && v <= u32::MAX as u64 && dims.iter().all(|&d| d >= 1) => v as usize,
+            _ => {
+                return bad("grid.dims", format!("{dims:?}: every axis ≥ 1 and at most {} voxels", u32::MAX));
+            }
+        };
+        if !self.grid.spacing.iter().all(|s| s.is_finite() && *s > 0.0) {
+            return bad("grid.spacing", format!("{:?}: must be positive and finite", self.grid.spacing));
+        }
+        if !self.grid.origin.iter().all(|s| s.is_finite()) {
+            return bad("grid.origin", format!("{:?}: must be finite", self.grid.origin));
+        }
+        let expect = mat4_rows(&self.grid.world_from_voxel());
+        let stated = self.world_from_voxel.iter().flatten();
+        if !stated
+            .zip(expect.iter().flatten())
+            .all(|(a, b)| a.is_finite() && (a - b).abs() <= 1e-9 * (1.0 + b.abs()))
+        {
+            return bad("world_from_voxel", "does not match grid.origin and grid.spacing".into());
+        }
+        let n = self.modalities.len();
+        if n == 0 || n > MAX_MODALITIES {
+            return bad("modalities", format!("{n} modalities; 1 to {MAX_MODALITIES} are allowed"));
+        }
+        for (i, m) in self.modalities.iter().enumerate() {
+            if m.name.is_empty() {
+                return bad("modalities.name", format!("modality {i} has an empty name"));
+            }
+            if self.modalities[..i].iter().any(|o| o.name == m.name) {
+                return bad("modalities.name", format!("`{}` appears twice", m.name));
+            }
+            if !m.window.iter().chain(&m.value_range).all(|v| v.is_finite()) {
+                return bad(
+                    "modalities.window",
+                    format!("`{}`: window and value_range must be finite", m.name),
+                );
+            }
+        }
+        if self.clusters == 0 || self.clusters > voxels as u64 {
+            return bad("clusters", format!("{}: must be 1 to the voxel count {voxels}", self.clusters));
+        }
+        let want = if self.clusters <= MAX_U16_CLUSTERS { 2 } else { 4 };
+        if self.id_bytes != want {
+            return bad(
+                "id_bytes",
+                format!("{} for {} clusters; expected {want}", self.id_bytes, self.clusters),
+            );
+        }
+        if let Some(s) = self.error_scale
+            && !(s.is_finite() && s >= 0.0)
+        {
+            return bad("error_scale", format!("{s}: must be finite and ≥ 0"));
+        }
+        Ok(voxels)
+    }
+}
+
+/// Computes the CRC of everything but the trailer and writes it there (for tools and tests
+/// that patch a file on purpose). Does nothing to buffers shorter than a trailer.
+pub fn reseal(bytes: &mut [u8]) {
+    if bytes.len() < TRAILER {
+        return;
+    }
+    let body = bytes.len() - TRAILER;
+    let crc = crc32fast::hash(&bytes[..body]);
+    bytes[body..body + 4].copy_from_slice(&crc.to_le_bytes());
+}
+
+struct CrcWriter<'a> {
+    inner: &'a mut dyn Write,
+    hasher: crc32fast::Hasher,
+    written: u64,
+}
+
+impl Write for CrcWriter<'_> {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.hasher.update(&buf[..n]);
+        self.written += n as u64;
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+fn pad(w: &mut CrcWriter<'_>) -> io::Result<()> {
+    let p = (8 - (w.written % 8) as usize) % 8;
+    w.write_all(&[0u8; 8][..p])
+}
+
+fn section(
+    w: &mut CrcWriter<'_>,
+    tag: [u8; 4],
+    len: u64,
+    body: &dyn Fn(&mut CrcWriter<'_>) -> io::Result<()>,
+) -> io::Result<()> {
+    w.write_all(&tag)?;
+    w.write_all(&0u32.to_le_bytes())?;
+    w.write_all(&len.to_le_bytes())?;
+    let before = w.written;
+    body(w)?;
+    debug_assert_eq!(w.written - before, len);
+    pad(w)
+}
+
+impl ClusteredVolume {
+    /// Checks the invariants the file format needs (what [`ClusteredVolume::load`] checks).
+    pub fn check(&self) -> Result<(), FileError> {
+        let header = Header::of(self);
+        let voxels = header.validate()?;
+        if self.ids.len() != voxels {
+            return Err(FileError::Invalid(format!("{} IDs for {voxels} voxels", self.ids.len())));
+        }
+        if self.table.modalities != self.modalities.len()
+            || !self.table.rows.len().is_multiple_of(self.table.modalities.max(1))
+        {
+            return Err(FileError::Invalid("the table's columns do not match the modalities".into()));
+        }
+        if let Some(e) = &self.error
+            && e.data.len() != voxels
+        {
+            return Err(FileError::Invalid(format!("{} error values for {voxels} voxels", e.data.len())));
+        }
+        check_ids(&self.ids, header.clusters)
+    }
+
+    /// Writes the file format to `w` (no temporary file; see [`ClusteredVolume::save`]).
+    pub fn write_to(&self, w: &mut dyn Write) -> Result<(), FileError> {
+        self.check()?;
+        let header = serde_json::to_vec(&Header::of(self))?;
+        if header.len() > MAX_HEADER_BYTES as usize {
+            return Err(FileError::HeaderTooLarge { len: header.len() as u64 });
+        }
+        let e = |source| FileError::Io { path: PathBuf::from("<stream>"), source };
+        self.encode(&header, w).map_err(e)
+    }
+
+    fn encode(&self, header: &[u8], out: &mut dyn Write) -> io::Result<()> {
+        let mut w = CrcWriter { inner: out, hasher: crc32fast::Hasher::new(), written: 0 };
+        w.write_all(&MAGIC)?;
+        w.write_all(&FORMAT_VERSION.to_le_bytes())?;
+        w.write_all(&(header.len() as u32).to_le_bytes())?;
+        w.write_all(header)?;
+        pad(&mut w)?;
+        let ids_len = (self.ids.len() * self.ids.bytes_per_id()) as u64;
+        section(&mut w, TAG_IDS, ids_len, &|w| match &self.ids {
+            ClusterIds::U16(v) => write_le(w, v, |x| x.to_le_bytes()),
+            ClusterIds::U32(v) => write_le(w, v, |x| x.to_le_bytes()),
+        })?;
+        section(&mut w, TAG_TABLE, self.table.rows.len() as u64 * 2, &|w| {
+            write_le(w, &self.table.rows, |x| x.to_le_bytes())
+        })?;
+        if let Some(e) = &self.error {
+            section(&mut w, TAG_ERROR, e.data.len() as u64, &|w| w.write_all(&e.data))?;
+        }
+        let crc = w.hasher.clone().finalize();
+        w.inner.write_all(&crc.to_le_bytes())?;
+        w.inner.write_all(&END_MAGIC)?;
+        w.inner.flush()
+    }
+
+    /// The whole file in memory.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, FileError> {
+        let mut v = Vec::new();
+        self.write_to(&mut v)?;
+        Ok(v)
+    }
+
+    /// Writes `path` atomically (temporary file in the same folder, fsync, rename).
+    pub fn save(&self, path: &Path) -> Result<(), FileError> {
+        self.check()?;
+        let header = serde_json::to_vec(&Header::of(self))?;
+        if header.len() > MAX_HEADER_BYTES as usize {
+            return Err(FileError::HeaderTooLarge { len: header.len() as u64 });
+        }
+        write_atomic(path, |w| self.encode(&header, w))
+    }
+
+    /// Reads and validates `path`.
+    pub fn load(path: &Path) -> Result<ClusteredVolume, FileError> {
+        let mut f = File::open(path).map_err(io_err(path))?;
+        let len = f.metadata().map_err(io_err(path))?.len();
+        if len > MAX_FILE_BYTES {
+            return Err(FileError::FileTooLarge { len, limit: MAX_FILE_BYTES });
+        }
+        let mut bytes = Vec::with_capacity(len as usize);
+        f.read_to_end(&mut bytes).map_err(io_err(path))?;
+        ClusteredVolume::from_bytes(&bytes)
+    }
+
+    /// Parses and validates a whole file held in memory.
+    pub fn from_bytes(bytes: &[u8]) -> Result<ClusteredVolume, FileError> {
+        let (header, body_start) = parse_preamble(bytes, bytes.len() as u64)?;
+        let len = bytes.len() as u64;
+        if bytes.len() < body_start + TRAILER {
+            return Err(FileError::Truncated {
+                what: "the trailer",
+                offset: body_start as u64,
+                need: TRAILER as u64,
+                len,
+            });
+        }
+        let body = bytes.len() - TRAILER;
+        if bytes[body + 4..] != END_MAGIC {
+            return Err(FileError::BadTrailer);
+        }
+        let stored = u32::from_le_bytes(bytes[body..body + 4].try_into().expect("4 bytes"));
+        let computed = crc32fast::hash(&bytes[..body]);
+        if stored != computed {
+            return Err(FileError::Checksum { stored, computed });
+        }
+        let header: Header = serde_json::from_slice(header)?;
+        let voxels = header.validate()?;
+        let n = header.modalities.len();
+        let k = header.clusters;
+        let ids_len = voxels as u64 * header.id_bytes as u64;
+        let table_len = k * n as u64 * 2;
+
+        let (mut ids, mut table, mut error) = (None, None, None);
+        let mut at = body_start;
+        while at < body {
+            if body - at < SECTION_HEAD {
+                return Err(FileError::Truncated {
+                    what: "a section header",
+                    offset: at as u64,
+                    need: SECTION_HEAD as u64,
+                    len: (body - at) as u64,
+                });
+            }
+            let tag: [u8; 4] = bytes[at..at + 4].try_into().expect("4 bytes");
+            let tag_s = String::from_utf8_lossy(&tag).into_owned();
+            let sec_err =
+                |reason: String| FileError::Section { tag: tag_s.clone(), offset: at as u64, reason };
+            let reserved = u32::from_le_bytes(bytes[at + 4..at + 8].try_into().expect("4 bytes"));
+            let slen = u64::from_le_bytes(bytes[at + 8..at + 16].try_into().expect("8 bytes"));
+            if reserved != 0 {
+                return Err(sec_err(format!("reserved field is {reserved}, expected 0")));
+            }
+            let start = at + SECTION_HEAD;
+            let padded = slen.checked_add(7).map(|l| l / 8 * 8);
+            match padded {
+                Some(p) if p <= (body - start) as u64 => {}
+                _ => return Err(sec_err(format!("declares {slen} bytes but only {} remain", body - start))),
+            }
+            let payload = &bytes[start..start + slen as usize];
+            let expect = |want: u64, what: &str| {
+                if slen != want {
+                    Err(sec_err(format!("{slen} bytes, expected {want} ({what})")))
+                } else {
+                    Ok(())
+                }
+            };
+            let dup = |seen: bool| if seen { Err(sec_err("appears twice".into())) } else { Ok(()) };
+            match tag {
+                TAG_IDS => {
+                    dup(ids.is_some())?;
+                    expect(ids_len, &format!("{voxels} voxels × {} bytes", header.id_bytes))?;
+                    ids = Some(if header.id_bytes == 2 {
+                        ClusterIds::U16(
+                            payload.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect(),
+                        )
+                    } else {
+                        ClusterIds::U32(
+                            payload
+                                .chunks_exact(4)
+                                .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                                .collect(),
+                        )
+                    });
+                }
+                TAG_TABLE => {
+                    dup(table.is_some())?;
+                    expect(table_len, &format!("{k} clusters × {n} modalities × 2 bytes"))?;
+                    table = Some(ClusterTable {
+                        modalities: n,
+                        rows: payload.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect(),
+                    });
+                }
+                TAG_ERROR => {
+                    dup(error.is_some())?;
+                    let Some(scale) = header.error_scale else {
+                        return Err(sec_err("present but the header has no error_scale".into()));
+                    };
+                    expect(voxels as u64, &format!("{voxels} voxels × 1 byte"))?;
+                    error = Some(ErrorVolume { scale, data: payload.to_vec() });
+                }
+                // Sections of later minor revisions: skipped.
+                _ => {}
+            }
+            if bytes[start + slen as usize..start + padded.expect("checked") as usize].iter().any(|&b| b != 0)
+            {
+                return Err(sec_err("nonzero padding".into()));
+            }
+            at = start + padded.expect("checked") as usize;
+        }
+        let ids = ids.ok_or(FileError::MissingSection { tag: "IDS " })?;
+        let table = table.ok_or(FileError::MissingSection { tag: "TABL" })?;
+        if header.error_scale.is_some() && error.is_none() {
+            return Err(FileError::MissingSection { tag: "ERRV" });
+        }
+        check_ids(&ids, k)?;
+        Ok(ClusteredVolume {
+            name: header.name,
+            grid: header.grid,
+            modalities: header.modalities,
+            ids,
+            table,
+            error,
+            provenance: header.provenance,
+        })
+    }
+}
+
+fn check_ids(ids: &ClusterIds, k: u64) -> Result<(), FileError> {
+    let bad = match ids {
+        ClusterIds::U16(v) => v.par_iter().position_first(|&i| i as u64 >= k),
+        ClusterIds::U32(v) => v.par_iter().position_first(|&i| i as u64 >= k),
+    };
+    match bad {
+        Some(voxel) => Err(FileError::IdOutOfRange { voxel, id: ids.get(voxel), clusters: k }),
+        None => Ok(()),
+    }
+}
+
+fn write_le<T: Copy, const N: usize>(
+    w: &mut CrcWriter<'_>,
+    v: &[T],
+    f: impl Fn(T) -> [u8; N],
+) -> io::Result<()> {
+    let mut buf = Vec::with_capacity(N * 8192);
+    for chunk in v.chunks(8192) {
+        buf.clear();
+        for &x in chunk {
+            buf.extend_from_slice(&f(x));
+        }
+        w.write_all(&buf)?;
+    }
+    Ok(())
+}
+
+/// Magic, version and header length; returns the header bytes and where the sections start.
+/// `file_len` is the length of the whole file (`bytes` may be only its beginning).
+fn parse_preamble(bytes: &[u8], file_len: u64) -> Result<(&[u8], usize), FileError> {
+    if bytes.len() < 8 || bytes[..8] != MAGIC {
+        return Err(FileError::BadMagic { found: bytes[..bytes.len().min(8)].to_vec() });
+    }
+    if bytes.len() < PREAMBLE {
+        return Err(FileError::Truncated {
+            what: "the preamble",
+            offset: 0,
+            need: PREAMBLE as u64,
+            len: file_len,
+        });
+    }
+    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+    if version != FORMAT_VERSION {
+        return Err(FileError::UnsupportedVersion { found: version });
+    }
+    let hlen = u32::from_le_bytes(bytes[12..16].try_into().expect("4 bytes"));
+    if hlen > MAX_HEADER_BYTES {
+        return Err(FileError::HeaderTooLarge { len: hlen as u64 });
+    }
+    let end = PREAMBLE + hlen as usize;
+    if (bytes.len() as u64) < end as u64 {
+        return Err(FileError::Truncated {
+            what: "the header",
+            offset: PREAMBLE as u64,
+            need: hlen as u64,
+            len: file_len,
+        });
+    }
+    Ok((&bytes[PREAMBLE..end], end.div_ceil(8) * 8))
+}
+
+/// One section as [`describe`] lists it.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SectionInfo {
+    pub tag: String,
+    pub offset: u64,
+    pub length: u64,
+}
+
+/// What `mmvi info FILE.mmvi` shows: the header and the section table, read without loading
+/// the sections (the checksum is not verified; [`ClusteredVolume::load`] does that).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct MmviInfo {
+    pub path: PathBuf,
+    pub format_version: u32,
+    pub file_bytes: u64,
+    #[serde(flatten)]
+    pub header: Header,
+    pub voxels: u64,
+    /// Resampled bytes at u16 per modality and voxel ÷ file bytes.
+    pub compression_ratio: f64,
+    pub sections: Vec<SectionInfo>,
+}
+
+/// Reads only the preamble, the header and the section heads of `path`.
+pub fn describe(path: &Path) -> Result<MmviInfo, FileError> {
+    let mut f = File::open(path).map_err(io_err(path))?;
+    let len = f.metadata().map_err(io_err(path))?.len();
+    let mut pre = [0u8; PREAMBLE];
+    let got = read_up_to(&mut f, &mut pre).map_err(io_err(path))?;
+    parse_preamble(&pre[..got], len)?;
+    let hlen = u32::from_le_bytes(pre[12..16].try_into().expect("4 bytes")) as u64;
+    if PREAMBLE as u64 + hlen > len {
+        return Err(FileError::Truncated { what: "the header", offset: PREAMBLE as u64, need: hlen, len });
+    }
+    let mut hbytes = vec![0u8; hlen as usize];
+    f.read_exact(&mut hbytes).map_err(io_err(path))?;
+    let header: Header = serde_json::from_slice(&hbytes)?;
+    let voxels = header.validate()? as u64;
+    let mut sections = Vec::new();
+    let mut at = (PREAMBLE as u64 + hlen).div_ceil(8) * 8;
+    let body = len.saturating_sub(TRAILER as u64);
+    while at + SECTION_HEAD as u64 <= body {
+        let mut head = [0u8; SECTION_HEAD];
+        f.seek(SeekFrom::Start(at)).map_err(io_err(path))?;
+        f.read_exact(&mut head).map_err(io_err(path))?;
+        let slen = u64::from_le_bytes(head[8..16].try_into().expect("8 bytes"));
+        let tag = String::from_utf8_lossy(&head[..4]).into_owned();
+        let next =
+            slen.checked_add(7).map(|l| l / 8 * 8).and_then(|p| p.checked_add(at + SECTION_HEAD as u64));
+        match next {
+            Some(next) if next <= body => {
+                sections.push(SectionInfo { tag, offset: at + SECTION_HEAD as u64, length: slen });
+                at = next;
+            }
+            _ => {
+                return Err(FileError::Section {
+                    tag,
+                    offset: at,
+                    reason: format!("declares {slen} bytes, past the end of the file"),
+                });
+            }
+        }
+    }
+    let original = voxels * header.modalities.len() as u64 * 2;
+    Ok(MmviInfo {
+        path: path.to_path_buf(),
+        format_version: FORMAT_VERSION,
+        file_bytes: len,
+        compression_ratio: original as f64 / len.max(1) as f64,
+        header,
+        voxels,
+        sections,
+    })
+}
+
+fn read_up_to(f: &mut File, buf: &mut [u8]) -> io::Result<usize> {
+    let mut got = 0;
+    while got < buf.len() {
+        match f.read(&mut buf[got..])? {
+            0 => break,
+            n => got += n,
+        }
+    }
+    Ok(got)
+}
+
+/// Writes `path` through `write`, atomically: into a temporary file in the same folder,
+/// flushed and fsynced, then renamed over `path` (and the folder fsynced). When `write` fails
+/// the temporary file is removed and `path` is untouched.
+pub fn write_atomic<F>(path: &Path, write: F) -> Result<(), FileError>
+where
+    F: FnOnce(&mut dyn Write) -> io::Result<()>,
+{
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
+    let mut tmp = tempfile::Builder::new()
+        .prefix(&format!(".{name}."))
+        .suffix(".tmp")
+        .tempfile_in(&dir)
+        .map_err(io_err(&dir))?;
+    {
+        let mut w = BufWriter::with_capacity(1 << 20, tmp.as_file_mut());
+        write(&mut w).map_err(io_err(path))?;
+        w.flush().map_err(io_err(path))?;
+    }
+    tmp.as_file().sync_all().map_err(io_err(path))?;
+    tmp.persist(path).map_err(|e| FileError::Io { path: path.to_path_buf(), source: e.error })?;
+    if let Ok(d) = File::open(&dir) {
+        // Makes the rename durable; not every platform can fsync a folder.
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::volume::VoxelType;
+
+    fn sample(k: usize, wide: bool) -> ClusteredVolume {
+        let dims = [5, 4, 3];
+        let voxels = 60;
+        let ids: Vec<u32> = (0..voxels).map(|v| (v % k) as u32).collect();
+        ClusteredVolume {
+            name: "sample".into(),
+            grid: ReferenceGrid { dims, spacing: [1.0, 2.0, 0.5], origin: [-3.0, 4.0, 1.0] },
+            modalities: (0..2)
+                .map(|i| ModalityInfo {
+                    name: format!("m{i}"),
+                    window: [0.0, 100.0],
+                    value_range: [-5.0, 200.0],
+                    unit: Some("HU".into()),
+                    labels: i == 1,
+                    source_type: VoxelType::I16,
+                })
+                .collect(),
+            ids: if wide {
+                ClusterIds::U32(ids)
+            } else {
+                ClusterIds::U16(ids.iter().map(|&i| i as u16).collect())
+            },
+            table: ClusterTable {
+                modalities: 2,
+                rows: (0..k * 2).map(|i| (i * 1000 % 65536) as u16).collect(),
+            },
+            error: Some(ErrorVolume { scale: 0.25, data: (0..voxels).map(|v| v as u8).collect() }),
+            provenance: serde_json::json!({"seed": 1}),
+        }
+    }
+
+    #[test]
+    fn round_trips() {
+        let v = sample(7, false);
+        let bytes = v.to_bytes().unwrap();
+        assert_eq!(bytes.len() % 8, 0);
+        assert_eq!(ClusteredVolume::from_bytes(&bytes).unwrap(), v);
+        let mut nerr = v.clone();
+        nerr.error = None;
+        assert_eq!(ClusteredVolume::from_bytes(&nerr.to_bytes().unwrap()).unwrap(), nerr);
+    }
+
+    #[test]
+    fn an_id_out_of_range_is_refused_even_with_a_good_checksum() {
+        let v = sample(7, false);
+        let mut bytes = v.to_bytes().unwrap();
+        // First ID: right after the padded header and the 16-byte section head.
+        let hlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+        let ids_at = (16 + hlen).div_ceil(8) * 8 + 16;
+        bytes[ids_at + 2 * 3..ids_at + 2 * 3 + 2].copy_from_slice(&7u16.to_le_bytes());
+        reseal(&mut bytes);
+        let e = ClusteredVolume::from_bytes(&bytes).unwrap_err();
+        assert!(matches!(e, FileError::IdOutOfRange { voxel: 3, id: 7, clusters: 7 }), "{e}");
+        assert!(e.to_string().contains("cluster ID 7"));
+    }
+
+    #[test]
+    fn header_inconsistencies_are_refused() {
+        let v = sample(7, false);
+        let bytes = v.to_bytes().unwrap();
+        let hlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+        let header = std::str::from_utf8(&bytes[16..16 + hlen]).unwrap().to_string();
+        for (from, to, needle) in [
+            ("\"clusters\":7", "\"clusters\":9", "TABL"),
+            ("\"id_bytes\":2", "\"id_bytes\":4", "id_bytes"),
+            ("\"dims\":[5,4,3]", "\"dims\":[5,4,0]", "grid.dims"),
+            ("\"name\":\"m1\"", "\"name\":\"m0\"", "appears twice"),
+        ] {
+            assert!(header.contains(from), "{from} in {header}");
+            let h2 = header.replace(from, to);
+            // Rebuild with the new header (same length keeps offsets; pad otherwise).
+            let mut out = Vec::new();
+            out.extend_from_slice(&bytes[..12]);
+            out.extend_from_slice(&(h2.len() as u32).to_le_bytes());
+            out.extend_from_slice(h2.as_bytes());
+            while out.len() % 8 != 0 {
+                out.push(0);
+            }
+            out.extend_from_slice(&bytes[(16 + hlen).div_ceil(8) * 8..]);
+            reseal(&mut out);
+            let e = ClusteredVolume::from_bytes(&out).unwrap_err().to_string();
+            assert!(e.contains(needle), "{from} → {to}: {e}");
+        }
+    }
+
+    #[test]
+    fn u32_ids_round_trip() {
+        // Wide IDs need more than 65 536 clusters; fake the header's consistency with a big grid.
+        let k = 70_000;
+        let voxels = 70_000;
+        let v = ClusteredVolume {
+            grid: ReferenceGrid { dims: [voxels, 1, 1], spacing: [1.0; 3], origin: [0.0; 3] },
+            ids: ClusterIds::U32((0..voxels as u32).rev().collect()),
+            table: ClusterTable { modalities: 2, rows: vec![3; k * 2] },
+            error: None,
+            ..sample(7, true)
+        };
+        let bytes = v.to_bytes().unwrap();
+        assert_eq!(ClusteredVolume::from_bytes(&bytes).unwrap(), v);
+    }
+}
