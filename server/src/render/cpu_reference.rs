@@ -1,0 +1,332 @@
+//! The CPU twin of the GPU passes (rayon, one pixel per task): the same integral with the
+//! same numbers — u16 voxels, baked transfer functions, the frame uniform — in the same
+//! order of operations as the WGSL in `shaders/`. It is the oracle the GPU `reference` and
+//! `standard` are tested against; use it at tiny sizes only (no empty-space skipping).
+
+use std::time::Instant;
+
+use glam::Vec3;
+use rayon::prelude::*;
+
+use super::output::srgb8;
+use super::scene::{MAX_LIGHTS, Scene};
+use super::uniforms::{
+    FrameUniform, LightUniform, SHADOW_TERMINATION, TF_SIZE, VIEW_TERMINATION, VolumeUniform,
+};
+use super::volume_gpu::{BakedTransferFunctions, check_volume, quantize};
+use super::{Algorithm, Frame, RenderError, RenderStats, Result, check_size};
+use crate::volume::ResampledVolume;
+
+/// Mirrors `safe_inverse` (shaders/lib/ray.wgsl).
+pub fn safe_inverse(d: Vec3) -> Vec3 {
+    const EPS: f32 = 1e-12;
+    let f = |x: f32| {
+        if x.abs() < EPS { if x >= 0.0 { 1.0 / EPS } else { -1.0 / EPS } } else { 1.0 / x }
+    };
+    Vec3::new(f(d.x), f(d.y), f(d.z))
+}
+
+/// Mirrors `intersect_box` (shaders/lib/ray.wgsl): (t_near, t_far).
+pub fn intersect_box(origin: Vec3, inv_dir: Vec3, lo: Vec3, hi: Vec3) -> (f32, f32) {
+    let t0 = (lo - origin) * inv_dir;
+    let t1 = (hi - origin) * inv_dir;
+    let tmin = t0.min(t1);
+    let tmax = t0.max(t1);
+    (tmin.x.max(tmin.y).max(tmin.z), tmax.x.min(tmax.y).min(tmax.z))
+}
+
+/// Mirrors `segment_steps` (shaders/lib/ray.wgsl): (samples, piece length).
+pub fn segment_steps(len: f32, dt: f32) -> (u32, f32) {
+    let n = (len / dt - 1e-4).ceil().max(1.0);
+    (n as u32, len / n)
+}
+
+/// Mirrors `tf_lookup` (shaders/lib/tf.wgsl).
+pub fn tf_lookup(table: &[[f32; 4]], m: usize, x: f32) -> [f32; 4] {
+    let n = TF_SIZE as usize;
+    let f = x.clamp(0.0, 1.0) * (n - 1) as f32;
+    let i = (f as usize).min(n - 2);
+    let w = f - i as f32;
+    let a = table[m * n + i];
+    let b = table[m * n + i + 1];
+    std::array::from_fn(|c| a[c] * (1.0 - w) + b[c] * w)
+}
+
+/// Mirrors `correct_alpha` (shaders/lib/fusion.wgsl).
+pub fn correct_alpha(alpha: f32, exponent: f32) -> f32 {
+    let t = 1.0 - alpha;
+    if t <= 0.0 { 1.0 } else { 1.0 - t.powf(exponent) }
+}
+
+/// Mirrors `hg_normalized` (shaders/lib/shading.wgsl).
+pub fn hg_normalized(g: f32, cos_theta: f32) -> f32 {
+    let d = (1.0 + g * g - 2.0 * g * cos_theta).max(1e-6);
+    (1.0 - g * g) / (d * d.sqrt())
+}
+
+/// Mirrors `gradient_weight` (shaders/lib/shading.wgsl).
+pub fn gradient_weight(grad_len: f32, alpha: f32, ds_ref: f32, gradient_shading: f32) -> f32 {
+    gradient_shading * (grad_len * ds_ref / alpha.max(1e-6)).clamp(0.0, 1.0)
+}
+
+/// Mirrors `light_shading` (shaders/lib/shading.wgsl).
+pub fn light_shading(normal: Vec3, w: f32, to_light: Vec3, view_dir: Vec3, g: f32) -> f32 {
+    let phase = hg_normalized(g, to_light.dot(view_dir));
+    let surface = normal.dot(to_light).max(0.0);
+    phase * (1.0 - w) + surface * w
+}
+
+/// Mirrors `headlight_shading` (shaders/lib/shading.wgsl).
+pub fn headlight_shading(normal: Vec3, w: f32, view_dir: Vec3) -> f32 {
+    (1.0 - w) + normal.dot(view_dir).abs() * w
+}
+
+/// Mirrors `normal_from_gradient` (shaders/lib/shading.wgsl).
+pub fn normal_from_gradient(grad: Vec3) -> Vec3 {
+    let l = grad.length();
+    if l <= 0.0 { Vec3::ZERO } else { -grad / l }
+}
+
+/// Mirrors `light_sample` (shaders/lib/light.wgsl): (to_light, t_max, radiance).
+pub fn light_sample(light: &LightUniform, p: Vec3, ds_ref: f32) -> (Vec3, f32, Vec3) {
+    let v = Vec3::new(light.vector[0], light.vector[1], light.vector[2]);
+    let rad = Vec3::new(light.radiance[0], light.radiance[1], light.radiance[2]);
+    if light.vector[3] < 0.5 {
+        return (v, 1e30, rad);
+    }
+    let to = v - p;
+    let r2 = to.dot(to).max(0.25 * ds_ref * ds_ref);
+    let r = r2.sqrt();
+    (to / r, r, rad * (light.radiance[3] / r2))
+}
+
+fn v3(a: [f32; 4]) -> Vec3 {
+    Vec3::new(a[0], a[1], a[2])
+}
+
+/// The sampled volume: u16 voxels and baked transfer functions, as on the GPU.
+struct Field<'a> {
+    vol: &'a VolumeUniform,
+    channels: &'a [Vec<u16>],
+    tfs: &'a BakedTransferFunctions,
+    mask: u32,
+}
+
+impl Field<'_> {
+    fn voxel_of(&self, p: Vec3) -> Vec3 {
+        (p - v3(self.vol.origin)) / v3(self.vol.spacing)
+    }
+
+    /// Mirrors `trilinear` (shaders/lib/raw_volume.wgsl).
+    fn trilinear(&self, m: usize, pv: Vec3) -> f32 {
+        let d = self.vol.dims;
+        let top = [d[0] - 1, d[1] - 1, d[2] - 1];
+        let topf = Vec3::new(top[0] as f32, top[1] as f32, top[2] as f32);
+        let p = pv.clamp(Vec3::ZERO, topf);
+        let i0 = [
+            (p.x.floor() as u32).min(top[0]),
+            (p.y.floor() as u32).min(top[1]),
+            (p.z.floor() as u32).min(top[2]),
+        ];
+        let i1 = [(i0[0] + 1).min(top[0]), (i0[1] + 1).min(top[1]), (i0[2] + 1).min(top[2])];
+        let f = p - Vec3::new(i0[0] as f32, i0[1] as f32, i0[2] as f32);
+        let ch = &self.channels[m];
+        let at = |x: u32, y: u32, z: u32| ch[(x + d[0] * (y + d[1] * z)) as usize] as f32;
+        let (a, b) = (i0, i1);
+        let c000 = at(a[0], a[1], a[2]);
+        let c100 = at(b[0], a[1], a[2]);
+        let c010 = at(a[0], b[1], a[2]);
+        let c110 = at(b[0], b[1], a[2]);
+        let c001 = at(a[0], a[1], b[2]);
+        let c101 = at(b[0], a[1], b[2]);
+        let c011 = at(a[0], b[1], b[2]);
+        let c111 = at(b[0], b[1], b[2]);
+        let c00 = c000 + (c100 - c000) * f.x;
+        let c10 = c010 + (c110 - c010) * f.x;
+        let c01 = c001 + (c101 - c001) * f.x;
+        let c11 = c011 + (c111 - c011) * f.x;
+        let c0 = c00 + (c10 - c00) * f.y;
+        let c1 = c01 + (c11 - c01) * f.y;
+        (c0 + (c1 - c0) * f.z) * (1.0 / 65535.0)
+    }
+
+    /// Mirrors `classify` + fusion (shaders/lib/raw_volume.wgsl, fusion.wgsl): (rgb, alpha).
+    fn classify(&self, pv: Vec3) -> (Vec3, f32) {
+        let mut transmit = 1.0f32;
+        let mut weighted = Vec3::ZERO;
+        let mut weight = 0.0f32;
+        for m in 0..self.vol.dims[3] as usize {
+            if (self.mask >> m) & 1 != 0 {
+                let c = tf_lookup(&self.tfs.table, m, self.trilinear(m, pv));
+                transmit *= 1.0 - c[3];
+                weighted += c[3] * Vec3::new(c[0], c[1], c[2]);
+                weight += c[3];
+            }
+        }
+        if weight <= 0.0 { (Vec3::ZERO, 0.0) } else { (weighted / weight, 1.0 - transmit) }
+    }
+
+    /// Mirrors `alpha_gradient` (shaders/lib/raw_volume.wgsl).
+    fn alpha_gradient(&self, pv: Vec3) -> Vec3 {
+        let a = |o: Vec3| self.classify(pv + o).1 - self.classify(pv - o).1;
+        let g = Vec3::new(a(Vec3::X), a(Vec3::Y), a(Vec3::Z));
+        g / (2.0 * v3(self.vol.spacing))
+    }
+
+    /// Mirrors `shadow_transmittance` (shaders/lib/raw_volume.wgsl), without skipping.
+    fn shadow_transmittance(&self, p: Vec3, dir: Vec3, t_max: f32, step_voxels: f32) -> (f32, u64) {
+        let ds_ref = self.vol.spacing[3];
+        let (_, far) = intersect_box(p, safe_inverse(dir), v3(self.vol.box_min), v3(self.vol.box_max));
+        let t_end = far.min(t_max);
+        if t_end <= 0.0 {
+            return (1.0, 0);
+        }
+        let (n, ds) = segment_steps(t_end, step_voxels * ds_ref);
+        let exponent = ds / ds_ref;
+        let dv = dir / v3(self.vol.spacing);
+        let pv0 = self.voxel_of(p);
+        let mut trans = 1.0f32;
+        let mut samples = 0u64;
+        let mut k = 0u32;
+        while k < n && trans >= SHADOW_TERMINATION {
+            let t = (k as f32 + 0.5) * ds;
+            let a = self.classify(pv0 + dv * t).1;
+            samples += 1;
+            if a > 0.0 {
+                trans *= 1.0 - correct_alpha(a, exponent);
+            }
+            k += 1;
+        }
+        (trans, samples)
+    }
+}
+
+struct Pixel {
+    rgb: Vec3,
+    trans: f32,
+    samples: u64,
+    shadow_samples: u64,
+}
+
+fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y: u32) -> Pixel {
+    let (origin, dir) = frame.camera_ray(x, y);
+    let vol = field.vol;
+    let mut px = Pixel { rgb: Vec3::ZERO, trans: 1.0, samples: 0, shadow_samples: 0 };
+    let (near, far) = intersect_box(origin, safe_inverse(dir), v3(vol.box_min), v3(vol.box_max));
+    let t0 = near.max(0.0);
+    if far <= t0 {
+        return px;
+    }
+    let ds_ref = vol.spacing[3];
+    let step_voxels = frame.params[0];
+    let (n, ds) = segment_steps(far - t0, step_voxels * ds_ref);
+    let exponent = ds / ds_ref;
+    let dv = dir / v3(vol.spacing);
+    let pv0 = field.voxel_of(origin + dir * t0);
+    let gradient_shading = frame.params[2];
+    let n_lights = (frame.size[2] as usize).min(MAX_LIGHTS);
+    let mut k = 0u32;
+    while k < n && px.trans >= VIEW_TERMINATION {
+        let t = (k as f32 + 0.5) * ds;
+        let pv = pv0 + dv * t;
+        px.samples += 1;
+        let (c, alpha) = field.classify(pv);
+        if alpha > 0.0 {
+            let a = correct_alpha(alpha, exponent);
+            if reference {
+                let mut light = Vec3::splat(frame.background[3]);
+                if n_lights > 0 {
+                    let p = origin + dir * (t0 + t);
+                    let mut normal = Vec3::ZERO;
+                    let mut w = 0.0;
+                    if gradient_shading > 0.0 {
+                        let grad = field.alpha_gradient(pv);
+                        w = gradient_weight(grad.length(), alpha, ds_ref, gradient_shading);
+                        normal = normal_from_gradient(grad);
+                    }
+                    for l in &frame.lights[..n_lights] {
+                        let (to_light, t_max, radiance) = light_sample(l, p, ds_ref);
+                        let (tl, s) = field.shadow_transmittance(p, to_light, t_max, step_voxels);
+                        px.shadow_samples += s;
+                        light += radiance * (tl * light_shading(normal, w, to_light, dir, frame.params[1]));
+                    }
+                }
+                px.rgb += (px.trans * a) * c * light;
+            } else {
+                let mut shade = 1.0;
+                if gradient_shading > 0.0 {
+                    let grad = field.alpha_gradient(pv);
+                    let w = gradient_weight(grad.length(), alpha, ds_ref, gradient_shading);
+                    shade = headlight_shading(normal_from_gradient(grad), w, dir);
+                }
+                px.rgb += (px.trans * a * shade) * c;
+            }
+            px.trans *= 1.0 - a;
+        }
+        k += 1;
+    }
+    px
+}
+
+/// Renders `scene` on the CPU with the math of the GPU `standard` or `reference` pass.
+/// The frame holds the linear image too. Meant for tiny sizes (tests, oracles).
+pub fn render_cpu(
+    volume: &ResampledVolume,
+    scene: &Scene,
+    algorithm: Algorithm,
+    width: u32,
+    height: u32,
+) -> Result<Frame> {
+    let start = Instant::now();
+    check_size(width, height)?;
+    check_volume(volume)?;
+    scene.validate()?;
+    let reference = match algorithm {
+        Algorithm::Standard => false,
+        Algorithm::Reference => true,
+        Algorithm::Deferred => return Err(RenderError::NotAvailable { algorithm }),
+    };
+    let names: Vec<String> = volume.channels.iter().map(|c| c.name.clone()).collect();
+    let tfs = scene.resolve_transfer_functions(&names)?;
+    let baked = BakedTransferFunctions::bake(&tfs);
+    let channels: Vec<Vec<u16>> =
+        volume.channels.iter().map(|c| c.data.par_iter().map(|&v| quantize(v)).collect()).collect();
+    let vol = VolumeUniform::new(&volume.grid, channels.len());
+    let mut frame = FrameUniform::new(scene, &volume.grid, width, height);
+    frame.misc[2] = baked.visible_mask;
+    let field = Field { vol: &vol, channels: &channels, tfs: &baked, mask: baked.visible_mask };
+    let bg = v3(frame.background);
+    let pixels: Vec<Pixel> = (0..width * height)
+        .into_par_iter()
+        .map(|i| march(&field, &frame, reference, i % width, i / width))
+        .collect();
+    let mut rgba8 = Vec::with_capacity(pixels.len() * 4);
+    let mut linear = Vec::with_capacity(pixels.len() * 4);
+    let (mut samples, mut shadow_samples) = (0u64, 0u64);
+    for p in &pixels {
+        let c = p.rgb + p.trans * bg;
+        rgba8.extend_from_slice(&srgb8([c.x, c.y, c.z]));
+        linear.extend_from_slice(&[c.x, c.y, c.z, 1.0 - p.trans]);
+        samples += p.samples;
+        shadow_samples += p.shadow_samples;
+    }
+    Ok(Frame {
+        width,
+        height,
+        rgba8,
+        linear: Some(linear),
+        stats: RenderStats {
+            algorithm,
+            width,
+            height,
+            adapter: "cpu (rayon)".into(),
+            render_ms: start.elapsed().as_secs_f64() * 1e3,
+            samples: samples + shadow_samples,
+            view_samples: samples,
+            shadow_samples,
+            lights: scene.lights.len() as u32,
+            volume_gpu_bytes: 0,
+            frame_gpu_bytes: 0,
+        },
+    })
+}

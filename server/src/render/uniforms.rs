@@ -1,0 +1,181 @@
+//! Structs shared with WGSL (`shaders/lib/common.wgsl`) and the geometry that fills them:
+//! camera rays, light positions, the volume box. The CPU reference reads the very same
+//! structs, so both sides start from identical numbers.
+
+use bytemuck::{Pod, Zeroable};
+use glam::Vec3;
+
+use super::scene::{LightKind, MAX_LIGHTS, Scene};
+use crate::volume::ReferenceGrid;
+
+/// Edge length of an occupancy brick in voxels.
+pub const BRICK_SIZE: u32 = 8;
+/// Entries per baked transfer function.
+pub const TF_SIZE: u32 = 1024;
+/// Modalities the raw-volume shaders bind (one 3D texture each).
+pub const MAX_MODALITIES: usize = 8;
+/// A view ray stops when its transmittance falls below this.
+pub const VIEW_TERMINATION: f32 = 1e-3;
+/// A shadow ray stops when its transmittance falls below this.
+pub const SHADOW_TERMINATION: f32 = 1e-3;
+
+/// Frame flag: write the linear RGBA buffer too.
+pub const FLAG_KEEP_LINEAR: u32 = 1;
+
+/// Mirrors WGSL `struct VolumeInfo` (shaders/lib/common.wgsl).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct VolumeUniform {
+    /// Voxel dims (x, y, z) and the number of modalities (w).
+    pub dims: [u32; 4],
+    /// Brick grid dims (x, y, z) and the brick edge in voxels (w).
+    pub bricks: [u32; 4],
+    /// World spacing (x, y, z) and the reference step Δs_ref = finest spacing (w).
+    pub spacing: [f32; 4],
+    /// World position of voxel (0, 0, 0)'s centre.
+    pub origin: [f32; 4],
+    /// World box (voxel centres ± half a voxel).
+    pub box_min: [f32; 4],
+    pub box_max: [f32; 4],
+}
+const _: () = assert!(std::mem::size_of::<VolumeUniform>() == 96);
+
+/// Mirrors WGSL `struct LightInfo` (shaders/lib/common.wgsl).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct LightUniform {
+    /// Directional (w = 0): unit vector from the centre towards the light.
+    /// Point (w = 1): world position of the light.
+    pub vector: [f32; 4],
+    /// Linear RGB × intensity; w = squared distance from the point light to the volume
+    /// centre (the falloff is normalized so that the centre receives `intensity`).
+    pub radiance: [f32; 4],
+}
+const _: () = assert!(std::mem::size_of::<LightUniform>() == 32);
+
+/// Mirrors WGSL `struct FrameInfo` (shaders/lib/common.wgsl).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct FrameUniform {
+    /// Camera position (xyz); w = 1 perspective, 0 orthographic.
+    pub eye: [f32; 4],
+    /// Unit view direction (xyz).
+    pub forward: [f32; 4],
+    /// Unit screen right (xyz); w = half the view width (tan(fov/2)·aspect, or world units
+    /// when orthographic).
+    pub right: [f32; 4],
+    /// Unit screen up (xyz); w = half the view height.
+    pub up: [f32; 4],
+    /// Linear background RGB; w = ambient.
+    pub background: [f32; 4],
+    /// width, height, number of lights, flags (`FLAG_*`).
+    pub size: [u32; 4],
+    /// step_voxels, phase_g, gradient_shading, unused.
+    pub params: [f32; 4],
+    /// First row of this dispatch, rows in it, mask of visible modalities (bit i = modality
+    /// i has a transfer function with some opacity), unused.
+    pub misc: [u32; 4],
+    pub lights: [LightUniform; MAX_LIGHTS],
+}
+const _: () = assert!(std::mem::size_of::<FrameUniform>() == 128 + 32 * MAX_LIGHTS);
+
+/// Unit vector of (azimuth, elevation): azimuth from +x towards +y, elevation towards +z.
+pub fn direction(azimuth_deg: f32, elevation_deg: f32) -> Vec3 {
+    let (a, e) = (azimuth_deg.to_radians(), elevation_deg.to_radians());
+    Vec3::new(e.cos() * a.cos(), e.cos() * a.sin(), e.sin())
+}
+
+/// The world box of the grid, its centre and bounding-sphere radius.
+pub fn bounds(grid: &ReferenceGrid) -> (Vec3, Vec3, Vec3, f32) {
+    let (lo, hi) = grid.world_bounds();
+    let lo = Vec3::new(lo[0] as f32, lo[1] as f32, lo[2] as f32);
+    let hi = Vec3::new(hi[0] as f32, hi[1] as f32, hi[2] as f32);
+    let centre = 0.5 * (lo + hi);
+    let radius = 0.5 * (hi - lo).length();
+    (lo, hi, centre, radius)
+}
+
+impl VolumeUniform {
+    pub fn new(grid: &ReferenceGrid, modalities: usize) -> VolumeUniform {
+        let (lo, hi, _, _) = bounds(grid);
+        let d = grid.dims;
+        let b = |n: usize| (n as u32).div_ceil(BRICK_SIZE);
+        VolumeUniform {
+            dims: [d[0] as u32, d[1] as u32, d[2] as u32, modalities as u32],
+            bricks: [b(d[0]), b(d[1]), b(d[2]), BRICK_SIZE],
+            spacing: [
+                grid.spacing[0] as f32,
+                grid.spacing[1] as f32,
+                grid.spacing[2] as f32,
+                grid.finest_spacing() as f32,
+            ],
+            origin: [grid.origin[0] as f32, grid.origin[1] as f32, grid.origin[2] as f32, 0.0],
+            box_min: [lo.x, lo.y, lo.z, 0.0],
+            box_max: [hi.x, hi.y, hi.z, 0.0],
+        }
+    }
+}
+
+impl FrameUniform {
+    /// Camera, lights and parameters of `scene` for an image of `width` × `height` over `grid`.
+    pub fn new(scene: &Scene, grid: &ReferenceGrid, width: u32, height: u32) -> FrameUniform {
+        let (_, _, centre, radius) = bounds(grid);
+        let cam = &scene.camera;
+        let az = cam.azimuth_deg.to_radians();
+        let dir = direction(cam.azimuth_deg, cam.elevation_deg);
+        let eye = centre + dir * (cam.distance * radius);
+        let forward = -dir;
+        // d(dir)/d(azimuth), normalized: well defined at the poles too.
+        let right = Vec3::new(-az.sin(), az.cos(), 0.0);
+        let up = right.cross(forward).normalize();
+        let aspect = width as f32 / height as f32;
+        let perspective = cam.fov_y_deg > 0.0;
+        let half_h = if perspective { (0.5 * cam.fov_y_deg.to_radians()).tan() } else { radius };
+        let mut lights = [LightUniform::zeroed(); MAX_LIGHTS];
+        for (dst, l) in lights.iter_mut().zip(&scene.lights) {
+            let d = direction(l.azimuth_deg, l.elevation_deg);
+            let rgb = Vec3::from(l.color) * l.intensity;
+            *dst = match l.kind {
+                LightKind::Directional => {
+                    LightUniform { vector: [d.x, d.y, d.z, 0.0], radiance: [rgb.x, rgb.y, rgb.z, 0.0] }
+                }
+                LightKind::Point => {
+                    let dist = l.distance * radius;
+                    let p = centre + d * dist;
+                    LightUniform {
+                        vector: [p.x, p.y, p.z, 1.0],
+                        radiance: [rgb.x, rgb.y, rgb.z, dist * dist],
+                    }
+                }
+            };
+        }
+        let bg = scene.background;
+        FrameUniform {
+            eye: [eye.x, eye.y, eye.z, if perspective { 1.0 } else { 0.0 }],
+            forward: [forward.x, forward.y, forward.z, 0.0],
+            right: [right.x, right.y, right.z, half_h * aspect],
+            up: [up.x, up.y, up.z, half_h],
+            background: [bg[0], bg[1], bg[2], scene.ambient],
+            size: [width, height, scene.lights.len().min(MAX_LIGHTS) as u32, 0],
+            params: [scene.quality.step_voxels, scene.shading.phase_g, scene.shading.gradient_shading, 0.0],
+            misc: [0, height, u32::MAX, 0],
+            lights,
+        }
+    }
+
+    /// The ray through the centre of pixel (x, y) (row 0 at the top): origin and unit direction.
+    /// Mirrors WGSL `camera_ray` (shaders/lib/ray.wgsl).
+    pub fn camera_ray(&self, x: u32, y: u32) -> (Vec3, Vec3) {
+        let v = |a: [f32; 4]| Vec3::new(a[0], a[1], a[2]);
+        let (w, h) = (self.size[0] as f32, self.size[1] as f32);
+        let sx = ((x as f32 + 0.5) / w) * 2.0 - 1.0;
+        let sy = 1.0 - ((y as f32 + 0.5) / h) * 2.0;
+        let (eye, fwd, right, up) = (v(self.eye), v(self.forward), v(self.right), v(self.up));
+        let (hw, hh) = (self.right[3], self.up[3]);
+        if self.eye[3] > 0.5 {
+            (eye, (fwd + right * (sx * hw) + up * (sy * hh)).normalize())
+        } else {
+            (eye + right * (sx * hw) + up * (sy * hh), fwd)
+        }
+    }
+}

@@ -1,0 +1,386 @@
+//! GPU tests of the renderer core (issue #3), on the CPU adapter (lavapipe) by default:
+//! GPU vs CPU oracle, physics checks (slab transmittance, shadow geometry, coloured lights),
+//! errors. Every test name starts with `gpu_` (nextest runs them two at a time).
+
+use glam::Vec3;
+use mmvi::render::output::nae_rgba8;
+use mmvi::render::scene::{LightKind, TransferFunction};
+use mmvi::render::uniforms::{FrameUniform, bounds, direction};
+use mmvi::render::{
+    Algorithm, Frame, GpuContext, GpuOptions, RenderError, Renderer, Scene, render_cpu, test_scenes,
+};
+use mmvi::volume::ResampledVolume;
+use serde_json::json;
+
+fn context() -> GpuContext {
+    match GpuContext::with_options(&GpuOptions::for_tests()) {
+        Ok(c) => c,
+        Err(e) => panic!("no GPU context for the tests: {e}"),
+    }
+}
+
+fn scene(v: serde_json::Value) -> Scene {
+    Scene::from_value(&v).unwrap_or_else(|e| panic!("bad test scene: {e}"))
+}
+
+fn render(r: &mut Renderer, v: &ResampledVolume, s: &Scene, a: Algorithm, w: u32, h: u32) -> Frame {
+    let handle = r.upload("test", v).unwrap();
+    let f = r.render_linear(&handle, s, a, w, h).unwrap_or_else(|e| panic!("render failed: {e}"));
+    r.release(&handle);
+    f
+}
+
+/// Pixel of a world point in an orthographic view.
+fn project_ortho(frame: &FrameUniform, p: Vec3) -> (f32, f32) {
+    let v = |a: [f32; 4]| Vec3::new(a[0], a[1], a[2]);
+    let d = p - v(frame.eye);
+    let sx = d.dot(v(frame.right)) / frame.right[3];
+    let sy = d.dot(v(frame.up)) / frame.up[3];
+    let (w, h) = (frame.size[0] as f32, frame.size[1] as f32);
+    ((sx + 1.0) * 0.5 * w - 0.5, (1.0 - sy) * 0.5 * h - 0.5)
+}
+
+/// Mean linear RGB over pixels within `radius` of (cx, cy).
+fn disk_mean(f: &Frame, cx: f32, cy: f32, radius: f32) -> Vec3 {
+    let mut sum = Vec3::ZERO;
+    let mut n = 0;
+    for y in 0..f.height {
+        for x in 0..f.width {
+            if (x as f32 - cx).powi(2) + (y as f32 - cy).powi(2) <= radius * radius {
+                let p = f.linear_at(x, y).unwrap();
+                sum += Vec3::new(p[0], p[1], p[2]);
+                n += 1;
+            }
+        }
+    }
+    assert!(n > 0, "empty disk at ({cx}, {cy})");
+    sum / n as f32
+}
+
+#[test]
+fn gpu_reference_matches_cpu_reference() {
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let v = test_scenes::mini_phantom(32);
+    let s = scene(json!({
+        "camera": {"azimuth_deg": 35, "elevation_deg": 25, "distance": 3.2, "fov_y_deg": 40},
+        "lights": [
+            {"type": "directional", "azimuth_deg": -40, "elevation_deg": 50, "intensity": 1.0},
+            {"type": "point", "azimuth_deg": 120, "elevation_deg": 10, "distance": 2.0, "color": [1.0, 0.7, 0.4], "intensity": 1.5}
+        ],
+        "transfer_functions": {
+            "shell": {"points": [[0.0, 0.9, 0.85, 0.8, 0.0], [0.3, 0.9, 0.85, 0.8, 0.0], [0.9, 1.0, 0.95, 0.9, 0.5]]},
+            "tissue": {"points": [[0.0, 0.8, 0.3, 0.2, 0.0], [0.2, 0.8, 0.3, 0.2, 0.0], [1.0, 0.9, 0.5, 0.3, 0.15]]},
+            "vessel": {"points": [[0.0, 0.2, 0.4, 1.0, 0.0], [0.5, 0.2, 0.4, 1.0, 0.3], [1.0, 0.3, 0.5, 1.0, 0.8]]}
+        },
+        "ambient": 0.1, "background": [0.05, 0.05, 0.1],
+        "shading": {"phase_g": 0.3, "gradient_shading": 0.6},
+        "quality": {"step_voxels": 1.0}
+    }));
+    let gpu = render(&mut r, &v, &s, Algorithm::Reference, 64, 64);
+    let cpu = render_cpu(&v, &s, Algorithm::Reference, 64, 64).unwrap();
+    let nae = nae_rgba8(&gpu.rgba8, &cpu.rgba8).unwrap();
+    eprintln!(
+        "reference GPU vs CPU: NAE {nae:.6}; GPU {} samples ({} shadow), CPU {} (no skipping)",
+        gpu.stats.samples, gpu.stats.shadow_samples, cpu.stats.samples
+    );
+    assert!(nae <= 0.005, "NAE {nae}");
+    // Not a blank image: the phantom covers a good part of it, and lit parts are bright.
+    let lit = gpu.rgba8.chunks(4).filter(|p| p[0] > 60).count();
+    assert!(lit > 200, "only {lit} bright pixels");
+    assert!(gpu.stats.shadow_samples > 0 && gpu.stats.view_samples > 0);
+}
+
+#[test]
+fn gpu_standard_matches_cpu_standard() {
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let v = test_scenes::mini_phantom(32);
+    let s = scene(json!({
+        "camera": {"azimuth_deg": -60, "elevation_deg": 10, "distance": 3.0, "fov_y_deg": 0},
+        "shading": {"gradient_shading": 0.7},
+        "background": [0.2, 0.2, 0.2]
+    }));
+    let gpu = render(&mut r, &v, &s, Algorithm::Standard, 64, 48);
+    let cpu = render_cpu(&v, &s, Algorithm::Standard, 64, 48).unwrap();
+    let nae = nae_rgba8(&gpu.rgba8, &cpu.rgba8).unwrap();
+    eprintln!(
+        "standard GPU vs CPU: NAE {nae:.6}; samples GPU {} CPU {}",
+        gpu.stats.samples, cpu.stats.samples
+    );
+    assert!(nae <= 0.003, "NAE {nae}");
+    // Empty-space skipping: fewer samples classified on the GPU than the CPU (which skips nothing).
+    assert!(
+        gpu.stats.view_samples < cpu.stats.view_samples,
+        "{} vs {}",
+        gpu.stats.view_samples,
+        cpu.stats.view_samples
+    );
+}
+
+#[test]
+fn gpu_slab_transmittance_matches_exp_minus_sigma_l() {
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let alpha: f32 = 0.04;
+    for (dims_z, spacing_z) in [(6usize, 1.0f64), (20, 1.0), (33, 2.0)] {
+        let v = test_scenes::uniform_block([8, 8, dims_z], [1.0, 1.0, spacing_z], 1.0);
+        let handle = r.upload("slab", &v).unwrap();
+        for step in [0.25f32, 0.5, 1.0, 1.7, 3.0] {
+            let s = scene(json!({
+                "camera": {"azimuth_deg": 0, "elevation_deg": 90, "distance": 3, "fov_y_deg": 0},
+                "lights": [],
+                "transfer_functions": {"density": {"points": [[0.0, 0, 0, 0, alpha]]}},
+                "ambient": 0, "background": [1, 1, 1],
+                "quality": {"step_voxels": step}
+            }));
+            for a in [Algorithm::Standard, Algorithm::Reference] {
+                let f = r.render_linear(&handle, &s, a, 16, 16).unwrap();
+                let got = f.linear_at(8, 8).unwrap()[1];
+                // sigma = -ln(1 - alpha) / ds_ref with ds_ref = finest spacing = 1; L = thickness.
+                let sigma = -(1.0 - alpha as f64).ln();
+                let l = dims_z as f64 * spacing_z;
+                let want = (-sigma * l).exp();
+                let rel = (got as f64 - want).abs() / want;
+                assert!(
+                    rel < 0.01,
+                    "{a} L={l} step={step}: transmitted {got}, exp(-sigma L) = {want} ({:.3}% off)",
+                    rel * 100.0
+                );
+            }
+        }
+        r.release(&handle);
+    }
+}
+
+/// The scene of the shadow tests: a slab at the bottom and a sphere above it, seen from
+/// straight above (orthographic), lit from 45° elevation.
+fn shadow_setup() -> (ResampledVolume, Vec3, f32, f32) {
+    let centre = [40.0, 20.0, 22.0];
+    let v = test_scenes::sphere_over_slab([64, 40, 40], 2, 5, centre, 6.0, 1.0);
+    // Slab top face at z = 4.5 (voxel centres 2..4).
+    (v, Vec3::from(centre), 6.0, 4.5)
+}
+
+fn shadow_scene(lights: serde_json::Value) -> Scene {
+    scene(json!({
+        "camera": {"azimuth_deg": 0, "elevation_deg": 90, "distance": 3, "fov_y_deg": 0},
+        "lights": lights,
+        "transfer_functions": {"density": {"points": [[0.0, 1, 1, 1, 0.0], [0.5, 1, 1, 1, 0.6], [1.0, 1, 1, 1, 0.9]]}},
+        "ambient": 0.0, "background": [0, 0, 0],
+        "shading": {"phase_g": 0.0, "gradient_shading": 0.0},
+        "quality": {"step_voxels": 1.0}
+    }))
+}
+
+/// Where the sphere's shadow centre falls on the plane z = `plane_z`.
+fn shadow_centre(v: &ResampledVolume, l: &mmvi::render::scene::Light, sphere: Vec3, plane_z: f32) -> Vec3 {
+    let (_, _, centre, radius) = bounds(&v.grid);
+    let d = direction(l.azimuth_deg, l.elevation_deg);
+    let dir_to_light = match l.kind {
+        LightKind::Directional => d,
+        LightKind::Point => (centre + d * (l.distance * radius) - sphere).normalize(),
+    };
+    // sphere - s * dir_to_light reaches plane_z.
+    let s = (sphere.z - plane_z) / dir_to_light.z;
+    sphere - dir_to_light * s
+}
+
+#[test]
+fn gpu_sphere_shadow_falls_where_geometry_puts_it_and_moves_with_the_light() {
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let (v, sphere, radius, plane_z) = shadow_setup();
+    let handle = r.upload("shadow", &v).unwrap();
+    let (w, h) = (128u32, 128u32);
+    let mut shadows = Vec::new();
+    for az in [0.0f32, 180.0] {
+        let s = shadow_scene(json!([{"type": "directional", "azimuth_deg": az, "elevation_deg": 45}]));
+        let f = r.render_linear(&handle, &s, Algorithm::Reference, w, h).unwrap();
+        let fu = FrameUniform::new(&s, &v.grid, w, h);
+        let px_per_voxel = w as f32 / (2.0 * fu.up[3]);
+        let c = shadow_centre(&v, &s.lights[0], sphere, plane_z);
+        let (sx, sy) = project_ortho(&fu, c);
+        let shadow = disk_mean(&f, sx, sy, (radius - 2.0) * px_per_voxel);
+        shadows.push((sx, sy, f, px_per_voxel));
+        eprintln!("light azimuth {az}: shadow at pixel ({sx:.1}, {sy:.1}), mean {:.3}", shadow.x);
+        assert!(shadow.x < 0.05, "shadow region not dark: {shadow}");
+    }
+    // Each shadow's place is lit under the other light: the shadow moved with the light.
+    for (i, j) in [(0, 1), (1, 0)] {
+        let (sx, sy, _, ppv) = &shadows[i];
+        let other = &shadows[j].2;
+        let lit = disk_mean(other, *sx, *sy, (radius - 2.0) * ppv);
+        let shadow = disk_mean(&shadows[i].2, *sx, *sy, (radius - 2.0) * ppv);
+        eprintln!("place of shadow {i}: {:.4} in shadow, {:.4} under light {j}", shadow.x, lit.x);
+        assert!(lit.x > 0.1 && lit.x > 20.0 * shadow.x, "place of shadow {i} not lit under light {j}: {lit}");
+    }
+    // Open slab far from both shadows and the sphere: as bright as the lit places.
+    let fu0 = FrameUniform::new(&shadow_scene(json!([])), &v.grid, w, h);
+    let (ox, oy) = project_ortho(&fu0, Vec3::new(31.0, 4.0, plane_z));
+    let open = disk_mean(&shadows[0].2, ox, oy, 2.0);
+    assert!(open.x > 0.1, "open slab not lit: {open}");
+    // The sphere itself is where geometry puts it, and lit.
+    let fu = FrameUniform::new(&shadow_scene(json!([])), &v.grid, w, h);
+    let (cx, cy) = project_ortho(&fu, sphere);
+    let top = disk_mean(&shadows[0].2, cx, cy, 2.0);
+    assert!(top.x > 0.1, "sphere top not lit: {top}");
+    r.release(&handle);
+}
+
+#[test]
+fn gpu_coloured_light_tints_only_what_it_reaches() {
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let (v, sphere, radius, plane_z) = shadow_setup();
+    let handle = r.upload("shadow", &v).unwrap();
+    let (w, h) = (128u32, 128u32);
+    let s = shadow_scene(json!([
+        {"type": "directional", "azimuth_deg": 0, "elevation_deg": 45, "color": [1, 1, 1], "intensity": 0.5},
+        {"type": "point", "azimuth_deg": 180, "elevation_deg": 50, "distance": 1.5, "color": [1, 0, 0], "intensity": 0.5}
+    ]));
+    let f = r.render_linear(&handle, &s, Algorithm::Reference, w, h).unwrap();
+    let fu = FrameUniform::new(&s, &v.grid, w, h);
+    let ppv = w as f32 / (2.0 * fu.up[3]);
+    let rad = (radius - 2.5) * ppv;
+    // In the white light's shadow only the red light arrives: red, no green or blue.
+    let (wx, wy) = project_ortho(&fu, shadow_centre(&v, &s.lights[0], sphere, plane_z));
+    let in_white_shadow = disk_mean(&f, wx, wy, rad);
+    // In the red light's shadow only white arrives: neutral.
+    let (rx, ry) = project_ortho(&fu, shadow_centre(&v, &s.lights[1], sphere, plane_z));
+    let in_red_shadow = disk_mean(&f, rx, ry, rad);
+    // Where both arrive (open slab away from both shadows): red dominates but green is there.
+    let (bx, by) = project_ortho(&fu, Vec3::new(8.0, 6.0, plane_z));
+    let both = disk_mean(&f, bx, by, 2.0);
+    eprintln!("white shadow {in_white_shadow}, red shadow {in_red_shadow}, both {both}");
+    assert!(
+        in_white_shadow.x > 0.08 && in_white_shadow.y < 0.02 && in_white_shadow.z < 0.02,
+        "{in_white_shadow}"
+    );
+    assert!(in_red_shadow.y > 0.08, "{in_red_shadow}");
+    assert!(
+        (in_red_shadow.x - in_red_shadow.y).abs() < 0.02 && (in_red_shadow.y - in_red_shadow.z).abs() < 0.01,
+        "{in_red_shadow}"
+    );
+    assert!(both.x > both.y + 0.05 && both.y > 0.1, "{both}");
+    r.release(&handle);
+}
+
+#[test]
+fn gpu_empty_scene_renders_something() {
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let v = test_scenes::mini_phantom(32);
+    let s = Scene::from_json_str("{}").unwrap();
+    let handle = r.upload("mini", &v).unwrap();
+    for a in [Algorithm::Standard, Algorithm::Reference] {
+        let f = r.render(&handle, &s, a, 48, 48).unwrap();
+        let lit = f.rgba8.chunks(4).filter(|p| p[0] > 30 || p[1] > 30 || p[2] > 30).count();
+        assert!(lit > 100, "{a}: `{{}}` shows almost nothing ({lit} pixels)");
+        assert_eq!(f.stats.algorithm, a);
+        assert_eq!((f.stats.width, f.stats.height), (48, 48));
+        assert!(!f.stats.adapter.is_empty() && f.stats.render_ms > 0.0 && f.stats.samples > 0);
+        assert!(f.linear.is_none());
+    }
+}
+
+#[test]
+fn gpu_bad_input_gives_clear_errors() {
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let v = test_scenes::mini_phantom(16);
+    let handle = r.upload("mini", &v).unwrap();
+    let ok = Scene::default();
+    // Unknown modality in the scene.
+    let bad = scene(json!({"transfer_functions": {"PET": {"points": [[0, 1, 1, 1, 0.1]]}}}));
+    let e = r.render(&handle, &bad, Algorithm::Standard, 16, 16).unwrap_err();
+    assert!(matches!(e, RenderError::Scene { .. }) && e.to_string().contains("PET"), "{e}");
+    // A scene changed in code to NaN.
+    let mut nan = ok.clone();
+    nan.lights[0].intensity = f32::NAN;
+    let e = r.render(&handle, &nan, Algorithm::Reference, 16, 16).unwrap_err();
+    assert!(e.to_string().contains("lights[0].intensity"), "{e}");
+    // Sizes.
+    for (w, h) in [(0, 16), (16, 0), (9000, 16)] {
+        let e = r.render(&handle, &ok, Algorithm::Standard, w, h).unwrap_err();
+        assert!(matches!(e, RenderError::ImageSize { .. }), "{e}");
+    }
+    // Deferred is not there yet.
+    let e = r.render(&handle, &ok, Algorithm::Deferred, 16, 16).unwrap_err();
+    assert!(matches!(e, RenderError::NotAvailable { .. }) && e.to_string().contains("issue #7"), "{e}");
+    // A released handle.
+    r.release(&handle);
+    let e = r.render(&handle, &ok, Algorithm::Standard, 16, 16).unwrap_err();
+    assert!(matches!(e, RenderError::UnknownVolume { .. }), "{e}");
+    // Too large for the 3D texture limit: checked before any allocation (no data needed
+    // beyond the lengths, so build the channel lazily small and lie about nothing: use a
+    // grid longer than the limit along x with one row).
+    let limit = ctx.limits().max_texture_dimension_3d as usize;
+    let long = test_scenes::from_fn("long", [limit + 1, 1, 1], [1.0; 3], &["a"], |_, _, _| vec![0.5]);
+    let e = r.upload("long", &long).unwrap_err();
+    assert!(
+        matches!(e, RenderError::DimsTooLarge { .. }) && e.to_string().contains(&limit.to_string()),
+        "{e}"
+    );
+    // Over the memory budget.
+    let small_budget =
+        GpuContext::with_options(&GpuOptions { memory_budget: Some(1000), ..GpuOptions::for_tests() })
+            .unwrap();
+    let mut r2 = Renderer::new(&small_budget).unwrap();
+    let e = r2.upload("mini", &v).unwrap_err();
+    assert!(matches!(e, RenderError::OverMemoryBudget { .. }) && e.to_string().contains("MiB"), "{e}");
+    // Inconsistent data, no modalities, too many modalities.
+    let mut broken = v.clone();
+    broken.channels[0].data.pop();
+    assert!(matches!(r.upload("b", &broken).unwrap_err(), RenderError::InvalidVolume { .. }));
+    let mut none = v.clone();
+    none.channels.clear();
+    assert!(matches!(r.upload("n", &none).unwrap_err(), RenderError::InvalidVolume { .. }));
+    let mut many = v.clone();
+    while many.channels.len() <= 8 {
+        let mut c = many.channels[0].clone();
+        c.name = format!("c{}", many.channels.len());
+        many.channels.push(c);
+    }
+    assert!(matches!(r.upload("m", &many).unwrap_err(), RenderError::TooManyModalities { .. }));
+    // The renderer still works after all that.
+    let handle = r.upload("mini", &v).unwrap();
+    r.render(&handle, &ok, Algorithm::Standard, 16, 16).unwrap();
+}
+
+#[test]
+fn gpu_transfer_function_changes_rebuild_occupancy() {
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let v = test_scenes::mini_phantom(32);
+    let handle = r.upload("mini", &v).unwrap();
+    let only = |name: &str| {
+        scene(json!({
+            "camera": {"fov_y_deg": 0},
+            "transfer_functions": {name: {"points": [[0.0, 1, 1, 1, 0.0], [0.2, 1, 1, 1, 0.0], [1.0, 1, 1, 1, 0.3]]}}
+        }))
+    };
+    let mut last = None;
+    for name in ["shell", "vessel", "shell"] {
+        let s = only(name);
+        let gpu = r.render(&handle, &s, Algorithm::Standard, 48, 48).unwrap();
+        let cpu = render_cpu(&v, &s, Algorithm::Standard, 48, 48).unwrap();
+        let nae = nae_rgba8(&gpu.rgba8, &cpu.rgba8).unwrap();
+        assert!(nae < 0.003, "{name}: NAE {nae} after a TF change");
+        if let Some(prev) = &last {
+            assert_ne!(prev, &gpu.rgba8, "the image did not change with the TF");
+        }
+        last = Some(gpu.rgba8);
+    }
+    // Repeated renders are identical (buffers reused, nothing left over).
+    let s = only("tissue");
+    let a = r.render(&handle, &s, Algorithm::Standard, 40, 30).unwrap();
+    let b = r.render(&handle, &s, Algorithm::Standard, 40, 30).unwrap();
+    assert_eq!(a.rgba8, b.rgba8);
+    // An invisible scene shows the background and classifies nothing.
+    let none = scene(json!({"transfer_functions": {}, "background": [0.5, 0.5, 0.5]}));
+    let f = r.render(&handle, &none, Algorithm::Reference, 16, 16).unwrap();
+    assert_eq!(f.stats.samples, 0);
+    assert!(f.rgba8.chunks(4).all(|p| p == [188, 188, 188, 255]));
+    let _ = TransferFunction::default_for(0);
+}

@@ -1,0 +1,51 @@
+// Structs and constants shared by every pass. Mirrored in Rust by
+// server/src/render/uniforms.rs (VolumeUniform, LightUniform, FrameUniform).
+
+const MAX_LIGHTS: u32 = 16u;
+const MAX_MODALITIES: u32 = 8u;
+const TF_SIZE: u32 = 1024u;
+const VIEW_TERMINATION: f32 = 1e-3;
+const SHADOW_TERMINATION: f32 = 1e-3;
+const FLAG_KEEP_LINEAR: u32 = 1u;
+
+// Rust: VolumeUniform.
+struct VolumeInfo {
+    // Voxel dims (xyz), number of modalities (w).
+    dims: vec4<u32>,
+    // Brick grid dims (xyz), brick edge in voxels (w).
+    bricks: vec4<u32>,
+    // World spacing (xyz), reference step = finest spacing (w).
+    spacing: vec4<f32>,
+    // World position of voxel (0,0,0)'s centre.
+    origin: vec4<f32>,
+    box_min: vec4<f32>,
+    box_max: vec4<f32>,
+}
+
+// Rust: LightUniform.
+struct LightInfo {
+    // Directional (w = 0): unit vector towards the light. Point (w = 1): world position.
+    vector: vec4<f32>,
+    // RGB x intensity; w = squared distance light -> volume centre (point lights).
+    radiance: vec4<f32>,
+}
+
+// Rust: FrameUniform.
+struct FrameInfo {
+    // Camera position; w = 1 perspective, 0 orthographic.
+    eye: vec4<f32>,
+    forward: vec4<f32>,
+    // Unit right; w = half view width.
+    right: vec4<f32>,
+    // Unit up; w = half view height.
+    up: vec4<f32>,
+    // Background RGB; w = ambient.
+    background: vec4<f32>,
+    // width, height, lights, flags.
+    size: vec4<u32>,
+    // step_voxels, phase_g, gradient_shading, unused.
+    params: vec4<f32>,
+    // first row, rows, visible modality mask, unused.
+    misc: vec4<u32>,
+    lights: array<LightInfo, MAX_LIGHTS>,
+}

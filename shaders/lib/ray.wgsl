@@ -1,0 +1,45 @@
+// Camera rays and ray-box intersection. Mirrored by FrameUniform::camera_ray and
+// cpu_reference::intersect_box.
+
+struct Ray {
+    origin: vec3<f32>,
+    dir: vec3<f32>,
+}
+
+// The ray through the centre of pixel `px` (row 0 at the top).
+// `eye`, `forward`, `right`, `up` and `size` as in FrameInfo.
+fn camera_ray(eye: vec4<f32>, forward: vec4<f32>, right: vec4<f32>, up: vec4<f32>, size: vec2<u32>, px: vec2<u32>) -> Ray {
+    let sx = ((f32(px.x) + 0.5) / f32(size.x)) * 2.0 - 1.0;
+    let sy = 1.0 - ((f32(px.y) + 0.5) / f32(size.y)) * 2.0;
+    let offset = right.xyz * (sx * right.w) + up.xyz * (sy * up.w);
+    if eye.w > 0.5 {
+        return Ray(eye.xyz, normalize(forward.xyz + offset));
+    }
+    return Ray(eye.xyz + offset, forward.xyz);
+}
+
+// Direction components this small count as zero (WGSL may assume no infinities).
+const DIR_EPS: f32 = 1e-12;
+
+// 1/d with components below DIR_EPS replaced by +-1/DIR_EPS: finite everywhere.
+fn safe_inverse(d: vec3<f32>) -> vec3<f32> {
+    let s = select(vec3<f32>(-DIR_EPS), vec3<f32>(DIR_EPS), d >= vec3<f32>(0.0));
+    let dd = select(d, s, abs(d) < vec3<f32>(DIR_EPS));
+    return vec3<f32>(1.0) / dd;
+}
+
+// Slab test: (t_near, t_far) of the ray against the box; a miss has t_near > t_far.
+fn intersect_box(origin: vec3<f32>, inv_dir: vec3<f32>, lo: vec3<f32>, hi: vec3<f32>) -> vec2<f32> {
+    let t0 = (lo - origin) * inv_dir;
+    let t1 = (hi - origin) * inv_dir;
+    let tmin = min(t0, t1);
+    let tmax = max(t0, t1);
+    return vec2<f32>(max(max(tmin.x, tmin.y), tmin.z), min(min(tmax.x, tmax.y), tmax.z));
+}
+
+// Samples of a segment of length `len` at nominal step `dt`: n = ceil(len / dt) samples of
+// equal length len / n, sample k at the middle of its piece. Returns (n, piece length).
+fn segment_steps(len: f32, dt: f32) -> vec2<f32> {
+    let n = max(1.0, ceil(len / dt - 1e-4));
+    return vec2<f32>(n, len / n);
+}

@@ -1,0 +1,96 @@
+// The reference renderer (DESIGN.md §5): single scattering with a shadow ray per view sample
+// per light, same classification, fusion and shading as every other pass. Slow on purpose.
+// Per view sample: T * alpha' * c * (ambient + sum_l L_l * T_l * phi_l); behind the volume:
+// T * background.
+// Rust: render::reference::ReferencePass; CPU twin: render::cpu_reference.
+
+#include "lib/common.wgsl"
+#include "lib/ray.wgsl"
+#include "lib/tf.wgsl"
+#include "lib/fusion.wgsl"
+#include "lib/shading.wgsl"
+#include "lib/light.wgsl"
+#include "lib/output.wgsl"
+#include "lib/raw_volume.wgsl"
+
+// Pipeline variant: compile the gradient code in or out (PipelineKey::gradient_shading).
+override GRADIENT_SHADING: bool = true;
+
+@group(1) @binding(0) var<uniform> frame: FrameInfo;
+@group(1) @binding(1) var<storage, read_write> out_rgba8: array<u32>;
+@group(1) @binding(2) var<storage, read_write> out_linear: array<vec4<f32>>;
+// Per image row: view samples, shadow samples.
+@group(1) @binding(3) var<storage, read_write> counters: array<atomic<u32>>;
+
+@compute @workgroup_size(8, 8)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let px = vec2<u32>(gid.x, gid.y + frame.misc.x);
+    if gid.x >= frame.size.x || gid.y >= frame.misc.y || px.y >= frame.size.y {
+        return;
+    }
+    let ray = camera_ray(frame.eye, frame.forward, frame.right, frame.up, frame.size.xy, px);
+    var rgb = vec3<f32>(0.0);
+    var trans = 1.0;
+    var samples = 0u;
+    var shadow_samples = 0u;
+    let hit = intersect_box(ray.origin, safe_inverse(ray.dir), volume.box_min.xyz, volume.box_max.xyz);
+    let t0 = max(hit.x, 0.0);
+    if hit.y > t0 {
+        let ds_ref = volume.spacing.w;
+        let steps = segment_steps(hit.y - t0, frame.params.x * ds_ref);
+        let n = u32(steps.x);
+        let ds = steps.y;
+        let exponent = ds / ds_ref;
+        let dv = ray.dir / volume.spacing.xyz;
+        let inv_dv = safe_inverse(dv);
+        let pv0 = voxel_of(ray.origin + ray.dir * t0);
+        let mask = frame.misc.z;
+        let n_lights = min(frame.size.z, MAX_LIGHTS);
+        var k = 0u;
+        loop {
+            if k >= n || trans < VIEW_TERMINATION {
+                break;
+            }
+            let t = (f32(k) + 0.5) * ds;
+            let pv = pv0 + dv * t;
+            let b = brick_of(pv);
+            if !brick_occupied(b) {
+                k = next_sample_after(k, n, 0.0, ds, t + brick_exit(pv, dv, inv_dv, b));
+                continue;
+            }
+            samples += 1u;
+            let s = classify(pv, mask);
+            if s.a > 0.0 {
+                let a = correct_alpha(s.a, exponent);
+                var light = vec3<f32>(frame.background.w);
+                if n_lights > 0u {
+                    let p = ray.origin + ray.dir * (t0 + t);
+                    var normal = vec3<f32>(0.0);
+                    var w = 0.0;
+                    if GRADIENT_SHADING && frame.params.z > 0.0 {
+                        let grad = alpha_gradient(pv, mask);
+                        w = gradient_weight(length(grad), s.a, ds_ref, frame.params.z);
+                        normal = normal_from_gradient(grad);
+                    }
+                    for (var l = 0u; l < n_lights; l++) {
+                        let ls = light_sample(frame.lights[l], p, ds_ref);
+                        let sh = shadow_transmittance(p, ls.to_light, ls.t_max, mask, frame.params.x);
+                        shadow_samples += u32(sh.y);
+                        light += ls.radiance * (sh.x * light_shading(normal, w, ls.to_light, ray.dir, frame.params.y));
+                    }
+                }
+                rgb += (trans * a) * s.rgb * light;
+                trans *= 1.0 - a;
+            }
+            k += 1u;
+        }
+    }
+    let color = rgb + trans * frame.background.rgb;
+    let idx = px.y * frame.size.x + px.x;
+    out_rgba8[idx] = pack_srgb8(color);
+    if (frame.size.w & FLAG_KEEP_LINEAR) != 0u {
+        out_linear[idx] = vec4<f32>(color, 1.0 - trans);
+    }
+    atomicAdd(&counters[2u * px.y], samples);
+    atomicAdd(&counters[2u * px.y + 1u], shadow_samples);
+}
