@@ -46,7 +46,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let pv0 = voxel_of(ray.origin + ray.dir * t0);
         let mask = frame.misc.z;
         let n_lights = min(frame.size.z, MAX_LIGHTS);
+        let shade_gradient = GRADIENT_SHADING && frame.params.z > 0.0 && n_lights > 0u;
         var k = 0u;
+        var last_brick = vec3<u32>(0xffffffffu);
+        var occupied = false;
         loop {
             if k >= n || trans < VIEW_TERMINATION {
                 break;
@@ -54,12 +57,24 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             let t = (f32(k) + 0.5) * ds;
             let pv = pv0 + dv * t;
             let b = brick_of(pv);
-            if !brick_occupied(b) {
+            if any(b != last_brick) {
+                occupied = brick_occupied(b);
+                last_brick = b;
+            }
+            if !occupied {
                 k = next_sample_after(k, n, 0.0, ds, t + brick_exit(pv, dv, inv_dv, b));
                 continue;
             }
             samples += 1u;
-            let s = classify(pv, mask);
+            var s: vec4<f32>;
+            var grad = vec3<f32>(0.0);
+            if shade_gradient {
+                let cg = classify_gradient(pv, mask);
+                s = cg.rgba;
+                grad = cg.grad;
+            } else {
+                s = classify(pv, mask);
+            }
             if s.a > 0.0 {
                 let a = correct_alpha(s.a, exponent);
                 var light = vec3<f32>(frame.background.w);
@@ -67,8 +82,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                     let p = ray.origin + ray.dir * (t0 + t);
                     var normal = vec3<f32>(0.0);
                     var w = 0.0;
-                    if GRADIENT_SHADING && frame.params.z > 0.0 {
-                        let grad = alpha_gradient(pv, mask);
+                    if shade_gradient {
                         w = gradient_weight(length(grad), s.a, ds_ref, frame.params.z);
                         normal = normal_from_gradient(grad);
                     }

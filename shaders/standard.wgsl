@@ -42,7 +42,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let inv_dv = safe_inverse(dv);
         let pv0 = voxel_of(ray.origin + ray.dir * t0);
         let mask = frame.misc.z;
+        let shade_gradient = GRADIENT_SHADING && frame.params.z > 0.0;
         var k = 0u;
+        var last_brick = vec3<u32>(0xffffffffu);
+        var occupied = false;
         loop {
             if k >= n || trans < VIEW_TERMINATION {
                 break;
@@ -50,17 +53,28 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             let t = (f32(k) + 0.5) * ds;
             let pv = pv0 + dv * t;
             let b = brick_of(pv);
-            if !brick_occupied(b) {
+            if any(b != last_brick) {
+                occupied = brick_occupied(b);
+                last_brick = b;
+            }
+            if !occupied {
                 k = next_sample_after(k, n, 0.0, ds, t + brick_exit(pv, dv, inv_dv, b));
                 continue;
             }
             samples += 1u;
-            let s = classify(pv, mask);
+            var s: vec4<f32>;
+            var grad = vec3<f32>(0.0);
+            if shade_gradient {
+                let cg = classify_gradient(pv, mask);
+                s = cg.rgba;
+                grad = cg.grad;
+            } else {
+                s = classify(pv, mask);
+            }
             if s.a > 0.0 {
                 let a = correct_alpha(s.a, exponent);
                 var shade = 1.0;
-                if GRADIENT_SHADING && frame.params.z > 0.0 {
-                    let grad = alpha_gradient(pv, mask);
+                if shade_gradient {
                     let w = gradient_weight(length(grad), s.a, ds_ref, frame.params.z);
                     shade = headlight_shading(normal_from_gradient(grad), w, ray.dir);
                 }

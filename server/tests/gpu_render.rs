@@ -7,9 +7,9 @@ use mmvi::render::output::nae_rgba8;
 use mmvi::render::scene::{LightKind, TransferFunction};
 use mmvi::render::uniforms::{FrameUniform, bounds, direction};
 use mmvi::render::{
-    Algorithm, Frame, GpuContext, GpuOptions, RenderError, Renderer, Scene, render_cpu, test_scenes,
+    Algorithm, Frame, GpuContext, GpuOptions, RenderError, Renderer, Sampling, Scene, render_cpu, test_scenes,
 };
-use mmvi::volume::ResampledVolume;
+use mmvi::volume::{ResampledVolume, resample};
 use serde_json::json;
 
 fn context() -> GpuContext {
@@ -57,65 +57,96 @@ fn disk_mean(f: &Frame, cx: f32, cy: f32, radius: f32) -> Vec3 {
     sum / n as f32
 }
 
-#[test]
-fn gpu_reference_matches_cpu_reference() {
-    let ctx = context();
-    let mut r = Renderer::new(&ctx).unwrap();
-    let v = test_scenes::mini_phantom(32);
-    let s = scene(json!({
+/// The demo phantom at `size`³, resampled onto its reference grid.
+fn phantom(size: usize) -> ResampledVolume {
+    resample::to_reference(&mmvi::volume::phantom::phantom(size), resample::DEFAULT_MAX_VOXELS).unwrap()
+}
+
+/// A scene that shows every modality of the phantom, two coloured lights, gradient shading.
+fn phantom_scene() -> Scene {
+    scene(json!({
         "camera": {"azimuth_deg": 35, "elevation_deg": 25, "distance": 3.2, "fov_y_deg": 40},
         "lights": [
             {"type": "directional", "azimuth_deg": -40, "elevation_deg": 50, "intensity": 1.0},
             {"type": "point", "azimuth_deg": 120, "elevation_deg": 10, "distance": 2.0, "color": [1.0, 0.7, 0.4], "intensity": 1.5}
         ],
         "transfer_functions": {
-            "shell": {"points": [[0.0, 0.9, 0.85, 0.8, 0.0], [0.3, 0.9, 0.85, 0.8, 0.0], [0.9, 1.0, 0.95, 0.9, 0.5]]},
-            "tissue": {"points": [[0.0, 0.8, 0.3, 0.2, 0.0], [0.2, 0.8, 0.3, 0.2, 0.0], [1.0, 0.9, 0.5, 0.3, 0.15]]},
-            "vessel": {"points": [[0.0, 0.2, 0.4, 1.0, 0.0], [0.5, 0.2, 0.4, 1.0, 0.3], [1.0, 0.3, 0.5, 1.0, 0.8]]}
+            "CT": {"points": [[0.0, 0.95, 0.9, 0.85, 0.0], [0.55, 0.95, 0.9, 0.85, 0.0], [0.8, 1.0, 0.95, 0.9, 0.3]]},
+            "MRI": {"points": [[0.0, 0.8, 0.4, 0.3, 0.0], [0.6, 0.8, 0.4, 0.3, 0.0], [0.7, 0.85, 0.5, 0.4, 0.05], [0.8, 0.85, 0.5, 0.4, 0.0]]},
+            "vessels": {"points": [[0.0, 0.9, 0.1, 0.1, 0.0], [0.3, 0.9, 0.1, 0.1, 0.0], [1.0, 1.0, 0.2, 0.1, 0.8]]},
+            "labels": {"points": [[0.0, 0.2, 0.9, 0.3, 0.0], [0.93, 0.2, 0.9, 0.3, 0.0], [0.94, 0.2, 0.9, 0.3, 0.5]]}
         },
         "ambient": 0.1, "background": [0.05, 0.05, 0.1],
         "shading": {"phase_g": 0.3, "gradient_shading": 0.6},
         "quality": {"step_voxels": 1.0}
-    }));
-    let gpu = render(&mut r, &v, &s, Algorithm::Reference, 64, 64);
+    }))
+}
+
+/// Both sampling variants the adapter has: filtered (hardware trilinear on r16unorm) where
+/// available, and manual (8 textureLoads, the CPU's arithmetic) always.
+fn contexts() -> Vec<GpuContext> {
+    let mut out = vec![];
+    for sampling in [Sampling::Filtered, Sampling::Manual] {
+        match GpuContext::with_options(&GpuOptions { sampling: Some(sampling), ..GpuOptions::for_tests() }) {
+            Ok(c) => out.push(c),
+            Err(e) if sampling == Sampling::Filtered => eprintln!("no filtered sampling here: {e}"),
+            Err(e) => panic!("no GPU context for the tests: {e}"),
+        }
+    }
+    out
+}
+
+#[test]
+fn gpu_reference_matches_cpu_reference() {
+    let v = phantom(32);
+    let s = phantom_scene();
     let cpu = render_cpu(&v, &s, Algorithm::Reference, 64, 64).unwrap();
-    let nae = nae_rgba8(&gpu.rgba8, &cpu.rgba8).unwrap();
-    eprintln!(
-        "reference GPU vs CPU: NAE {nae:.6}; GPU {} samples ({} shadow), CPU {} (no skipping)",
-        gpu.stats.samples, gpu.stats.shadow_samples, cpu.stats.samples
-    );
-    assert!(nae <= 0.005, "NAE {nae}");
+    for ctx in contexts() {
+        let mut r = Renderer::new(&ctx).unwrap();
+        let gpu = render(&mut r, &v, &s, Algorithm::Reference, 64, 64);
+        let nae = nae_rgba8(&gpu.rgba8, &cpu.rgba8).unwrap();
+        eprintln!(
+            "reference GPU ({:?}) vs CPU on the 32³ phantom at 64²: NAE {nae:.6}; GPU {} samples ({} shadow), CPU {} (no skipping)",
+            ctx.sampling(),
+            gpu.stats.samples,
+            gpu.stats.shadow_samples,
+            cpu.stats.samples
+        );
+        assert!(nae <= 0.005, "{:?}: NAE {nae}", ctx.sampling());
+        assert!(gpu.stats.shadow_samples > 0 && gpu.stats.view_samples > 0);
+        assert!(gpu.stats.samples < cpu.stats.samples, "no empty space skipped");
+    }
     // Not a blank image: the phantom covers a good part of it, and lit parts are bright.
-    let lit = gpu.rgba8.chunks(4).filter(|p| p[0] > 60).count();
+    let lit = cpu.rgba8.chunks(4).filter(|p| p[0] > 60).count();
     assert!(lit > 200, "only {lit} bright pixels");
-    assert!(gpu.stats.shadow_samples > 0 && gpu.stats.view_samples > 0);
 }
 
 #[test]
 fn gpu_standard_matches_cpu_standard() {
-    let ctx = context();
-    let mut r = Renderer::new(&ctx).unwrap();
-    let v = test_scenes::mini_phantom(32);
-    let s = scene(json!({
-        "camera": {"azimuth_deg": -60, "elevation_deg": 10, "distance": 3.0, "fov_y_deg": 0},
-        "shading": {"gradient_shading": 0.7},
-        "background": [0.2, 0.2, 0.2]
-    }));
-    let gpu = render(&mut r, &v, &s, Algorithm::Standard, 64, 48);
+    let v = phantom(32);
+    let mut s = phantom_scene();
+    s.camera = mmvi::render::scene::Camera {
+        azimuth_deg: -60.0,
+        elevation_deg: 10.0,
+        distance: 3.0,
+        fov_y_deg: 0.0,
+    };
+    s.quality.step_voxels = 0.5;
     let cpu = render_cpu(&v, &s, Algorithm::Standard, 64, 48).unwrap();
-    let nae = nae_rgba8(&gpu.rgba8, &cpu.rgba8).unwrap();
-    eprintln!(
-        "standard GPU vs CPU: NAE {nae:.6}; samples GPU {} CPU {}",
-        gpu.stats.samples, cpu.stats.samples
-    );
-    assert!(nae <= 0.003, "NAE {nae}");
-    // Empty-space skipping: fewer samples classified on the GPU than the CPU (which skips nothing).
-    assert!(
-        gpu.stats.view_samples < cpu.stats.view_samples,
-        "{} vs {}",
-        gpu.stats.view_samples,
-        cpu.stats.view_samples
-    );
+    for ctx in contexts() {
+        let mut r = Renderer::new(&ctx).unwrap();
+        let gpu = render(&mut r, &v, &s, Algorithm::Standard, 64, 48);
+        let nae = nae_rgba8(&gpu.rgba8, &cpu.rgba8).unwrap();
+        eprintln!(
+            "standard GPU ({:?}) vs CPU: NAE {nae:.6}; samples GPU {} CPU {}",
+            ctx.sampling(),
+            gpu.stats.samples,
+            cpu.stats.samples
+        );
+        assert!(nae <= 0.003, "{:?}: NAE {nae}", ctx.sampling());
+        // Empty-space skipping: fewer samples classified on the GPU than the CPU (which skips nothing).
+        assert!(gpu.stats.view_samples < cpu.stats.view_samples);
+    }
 }
 
 #[test]
@@ -383,4 +414,98 @@ fn gpu_transfer_function_changes_rebuild_occupancy() {
     assert_eq!(f.stats.samples, 0);
     assert!(f.rgba8.chunks(4).all(|p| p == [188, 188, 188, 255]));
     let _ = TransferFunction::default_for(0);
+}
+
+/// The repository root (server/..).
+fn repo_root() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+/// Compares `frame` with `tests/snapshots/NAME.png`. Tolerances, set on lavapipe (llvmpipe,
+/// LLVM 15, Mesa 22.3, which reproduces its own images exactly): mean |a − b| over RGB
+/// ≤ 0.01 and the 99th percentile of the per-pixel largest channel difference ≤ 24/255, so
+/// other adapters' filtering and float rounding pass while a changed image does not. On
+/// failure `tests/artifacts/snapshots/NAME-actual.png` and `NAME-diff.png` are written;
+/// `MMVI_UPDATE_SNAPSHOTS=1` rewrites the snapshot instead.
+fn check_snapshot(name: &str, frame: &Frame) {
+    let path = repo_root().join("tests/snapshots").join(format!("{name}.png"));
+    if std::env::var("MMVI_UPDATE_SNAPSHOTS").is_ok_and(|v| v == "1") {
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        mmvi::render::output::write_png(&path, &frame.rgba8, frame.width, frame.height).unwrap();
+        eprintln!("updated {}", path.display());
+        return;
+    }
+    let golden = image::open(&path)
+        .unwrap_or_else(|e| panic!("{}: {e} (MMVI_UPDATE_SNAPSHOTS=1 creates it)", path.display()))
+        .to_rgba8();
+    assert_eq!((golden.width(), golden.height()), (frame.width, frame.height), "{name}: size changed");
+    let g = golden.as_raw();
+    let mean = nae_rgba8(g, &frame.rgba8).unwrap();
+    let mut worst: Vec<u8> = g
+        .chunks(4)
+        .zip(frame.rgba8.chunks(4))
+        .map(|(a, b)| (0..3).map(|c| a[c].abs_diff(b[c])).max().unwrap_or(0))
+        .collect();
+    worst.sort_unstable();
+    let p99 = worst[(worst.len() - 1) * 99 / 100];
+    eprintln!("snapshot {name}: mean {mean:.5}, p99 {p99}/255, max {}/255", worst[worst.len() - 1]);
+    if mean > 0.01 || p99 > 24 {
+        let dir = repo_root().join("tests/artifacts/snapshots");
+        std::fs::create_dir_all(&dir).unwrap();
+        let diff: Vec<u8> = g
+            .chunks(4)
+            .zip(frame.rgba8.chunks(4))
+            .flat_map(|(a, b)| {
+                let d = |c: usize| a[c].abs_diff(b[c]).saturating_mul(8);
+                [d(0), d(1), d(2), 255]
+            })
+            .collect();
+        let actual = dir.join(format!("{name}-actual.png"));
+        mmvi::render::output::write_png(&actual, &frame.rgba8, frame.width, frame.height).unwrap();
+        mmvi::render::output::write_png(
+            &dir.join(format!("{name}-diff.png")),
+            &diff,
+            frame.width,
+            frame.height,
+        )
+        .unwrap();
+        panic!(
+            "{name}: differs from {} (mean {mean:.4}, p99 {p99}/255); see {}",
+            path.display(),
+            actual.display()
+        );
+    }
+}
+
+/// The golden scene of the demo phantom: bone, white matter, vessels and the lesion, two
+/// lights.
+fn golden_scene() -> Scene {
+    let mut s = phantom_scene();
+    s.camera = mmvi::render::scene::Camera {
+        azimuth_deg: 30.0,
+        elevation_deg: 15.0,
+        distance: 3.6,
+        fov_y_deg: 30.0,
+    };
+    s
+}
+
+#[test]
+fn gpu_golden_standard_demo() {
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let v = phantom(64);
+    let mut s = golden_scene();
+    s.quality.step_voxels = 0.5;
+    let f = render(&mut r, &v, &s, Algorithm::Standard, 128, 128);
+    check_snapshot("demo64-standard-128", &f);
+}
+
+#[test]
+fn gpu_golden_reference_demo() {
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let v = phantom(64);
+    let f = render(&mut r, &v, &golden_scene(), Algorithm::Reference, 128, 128);
+    check_snapshot("demo64-reference-128", &f);
 }

@@ -20,6 +20,8 @@ struct VolumeInfo {
     origin: vec4<f32>,
     box_min: vec4<f32>,
     box_max: vec4<f32>,
+    // Mask of label modalities (sampled nearest), unused x 3.
+    flags: vec4<u32>,
 }
 
 // Rust: LightUniform.

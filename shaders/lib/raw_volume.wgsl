@@ -1,64 +1,20 @@
-// Group 0 of the raw-volume passes (standard, reference): the modalities as one r16uint 3D
-// texture each (unused slots hold a 1x1x1 dummy), the baked transfer functions, the
-// occupancy grid. Rust: render::volume_gpu::GpuVolume. Sampling is manual trilinear
-// (textureLoad), exactly what cpu_reference does.
+// Group 0 of the raw-volume passes (standard, reference): the volume uniform, the baked
+// transfer functions, the occupancy grid, and the modalities (one 3D texture each, unused
+// slots hold a 1x1x1 dummy) with `sample_modality` from the sampling variant the pipeline
+// was built with: "lib/raw_sampling.wgsl" resolves to raw_sampling_filtered.wgsl (r16unorm,
+// hardware trilinear) or raw_sampling_manual.wgsl (r16uint, trilinear from 8 textureLoads).
+// Label modalities are sampled nearest. Rust: render::volume_gpu::GpuVolume; CPU twin:
+// render::cpu_reference.
 
 @group(0) @binding(0) var<uniform> volume: VolumeInfo;
 @group(0) @binding(1) var tf_table: texture_2d<f32>;
 @group(0) @binding(2) var occupancy: texture_3d<u32>;
-@group(0) @binding(3) var modality0: texture_3d<u32>;
-@group(0) @binding(4) var modality1: texture_3d<u32>;
-@group(0) @binding(5) var modality2: texture_3d<u32>;
-@group(0) @binding(6) var modality3: texture_3d<u32>;
-@group(0) @binding(7) var modality4: texture_3d<u32>;
-@group(0) @binding(8) var modality5: texture_3d<u32>;
-@group(0) @binding(9) var modality6: texture_3d<u32>;
-@group(0) @binding(10) var modality7: texture_3d<u32>;
-
 // World position -> continuous voxel coordinates (voxel centres at integers).
 fn voxel_of(p: vec3<f32>) -> vec3<f32> {
     return (p - volume.origin.xyz) / volume.spacing.xyz;
 }
 
-// Trilinear interpolation of a u16 texture at voxel coordinates, clamped to the edge,
-// in [0, 1].
-fn trilinear(t: texture_3d<u32>, pv: vec3<f32>) -> f32 {
-    let top = volume.dims.xyz - vec3<u32>(1u);
-    let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
-    let i0 = min(vec3<u32>(floor(p)), top);
-    let i1 = min(i0 + vec3<u32>(1u), top);
-    let f = p - vec3<f32>(i0);
-    let a = vec3<i32>(i0);
-    let b = vec3<i32>(i1);
-    let c000 = f32(textureLoad(t, vec3<i32>(a.x, a.y, a.z), 0).r);
-    let c100 = f32(textureLoad(t, vec3<i32>(b.x, a.y, a.z), 0).r);
-    let c010 = f32(textureLoad(t, vec3<i32>(a.x, b.y, a.z), 0).r);
-    let c110 = f32(textureLoad(t, vec3<i32>(b.x, b.y, a.z), 0).r);
-    let c001 = f32(textureLoad(t, vec3<i32>(a.x, a.y, b.z), 0).r);
-    let c101 = f32(textureLoad(t, vec3<i32>(b.x, a.y, b.z), 0).r);
-    let c011 = f32(textureLoad(t, vec3<i32>(a.x, b.y, b.z), 0).r);
-    let c111 = f32(textureLoad(t, vec3<i32>(b.x, b.y, b.z), 0).r);
-    let c00 = c000 + (c100 - c000) * f.x;
-    let c10 = c010 + (c110 - c010) * f.x;
-    let c01 = c001 + (c101 - c001) * f.x;
-    let c11 = c011 + (c111 - c011) * f.x;
-    let c0 = c00 + (c10 - c00) * f.y;
-    let c1 = c01 + (c11 - c01) * f.y;
-    return (c0 + (c1 - c0) * f.z) * (1.0 / 65535.0);
-}
-
-fn sample_modality(m: u32, pv: vec3<f32>) -> f32 {
-    switch m {
-        case 0u: { return trilinear(modality0, pv); }
-        case 1u: { return trilinear(modality1, pv); }
-        case 2u: { return trilinear(modality2, pv); }
-        case 3u: { return trilinear(modality3, pv); }
-        case 4u: { return trilinear(modality4, pv); }
-        case 5u: { return trilinear(modality5, pv); }
-        case 6u: { return trilinear(modality6, pv); }
-        default: { return trilinear(modality7, pv); }
-    }
-}
+#include "lib/raw_sampling.wgsl"
 
 // Fused (rgb, alpha) of the visible modalities at voxel coordinates `pv` (alpha per
 // reference step, not yet corrected for the step length).
@@ -72,12 +28,53 @@ fn classify(pv: vec3<f32>, mask: u32) -> vec4<f32> {
     return fusion_end(f);
 }
 
-// Gradient of the fused alpha in world units (central differences one voxel apart).
-fn alpha_gradient(pv: vec3<f32>, mask: u32) -> vec3<f32> {
-    let gx = classify(pv + vec3<f32>(1.0, 0.0, 0.0), mask).a - classify(pv - vec3<f32>(1.0, 0.0, 0.0), mask).a;
-    let gy = classify(pv + vec3<f32>(0.0, 1.0, 0.0), mask).a - classify(pv - vec3<f32>(0.0, 1.0, 0.0), mask).a;
-    let gz = classify(pv + vec3<f32>(0.0, 0.0, 1.0), mask).a - classify(pv - vec3<f32>(0.0, 0.0, 1.0), mask).a;
-    return vec3<f32>(gx, gy, gz) / (2.0 * volume.spacing.xyz);
+// Central differences one voxel apart of modality m's intensity (per voxel, x2).
+fn intensity_differences(m: u32, pv: vec3<f32>) -> vec3<f32> {
+    let gx = sample_modality(m, pv + vec3<f32>(1.0, 0.0, 0.0)) - sample_modality(m, pv - vec3<f32>(1.0, 0.0, 0.0));
+    let gy = sample_modality(m, pv + vec3<f32>(0.0, 1.0, 0.0)) - sample_modality(m, pv - vec3<f32>(0.0, 1.0, 0.0));
+    let gz = sample_modality(m, pv + vec3<f32>(0.0, 0.0, 1.0)) - sample_modality(m, pv - vec3<f32>(0.0, 0.0, 1.0));
+    return vec3<f32>(gx, gy, gz);
+}
+
+// Central differences one voxel apart of modality m's alpha (per voxel, x2): for label
+// modalities, whose intensities are class numbers.
+fn alpha_differences(m: u32, pv: vec3<f32>) -> vec3<f32> {
+    let ex = vec3<f32>(1.0, 0.0, 0.0);
+    let ey = vec3<f32>(0.0, 1.0, 0.0);
+    let ez = vec3<f32>(0.0, 0.0, 1.0);
+    let gx = tf_lookup(tf_table, m, sample_modality(m, pv + ex)).a - tf_lookup(tf_table, m, sample_modality(m, pv - ex)).a;
+    let gy = tf_lookup(tf_table, m, sample_modality(m, pv + ey)).a - tf_lookup(tf_table, m, sample_modality(m, pv - ey)).a;
+    let gz = tf_lookup(tf_table, m, sample_modality(m, pv + ez)).a - tf_lookup(tf_table, m, sample_modality(m, pv - ez)).a;
+    return vec3<f32>(gx, gy, gz);
+}
+
+// Fused colour and alpha (as `classify`) and the gradient of the fused alpha in world
+// units. Per modality: the TF's alpha slope times the central-difference gradient of the
+// intensity (chain rule; nothing more to fetch where the TF is flat), or for labels the
+// central difference of alpha itself; combined by the product rule of
+// 1 - alpha = prod(1 - alpha_i).
+struct Classified {
+    rgba: vec4<f32>,
+    grad: vec3<f32>,
+}
+
+fn classify_gradient(pv: vec3<f32>, mask: u32) -> Classified {
+    var f = fusion_begin();
+    var grad_transmit = vec3<f32>(0.0);
+    for (var m = 0u; m < volume.dims.w; m++) {
+        if ((mask >> m) & 1u) != 0u {
+            let s = tf_lookup_slope(tf_table, m, sample_modality(m, pv));
+            var ga = vec3<f32>(0.0);
+            if ((volume.flags.x >> m) & 1u) != 0u {
+                ga = alpha_differences(m, pv);
+            } else if s.slope != 0.0 {
+                ga = s.slope * intensity_differences(m, pv);
+            }
+            grad_transmit = grad_transmit * (1.0 - s.rgba.a) - f.transmit * ga;
+            f = fusion_add(f, s.rgba);
+        }
+    }
+    return Classified(fusion_end(f), -grad_transmit / (2.0 * volume.spacing.xyz));
 }
 
 // The brick holding the trilinear footprint of `pv`.
@@ -129,6 +126,8 @@ fn shadow_transmittance(p: vec3<f32>, dir: vec3<f32>, t_max: f32, mask: u32, ste
     var trans = 1.0;
     var samples = 0u;
     var k = 0u;
+    var last_brick = vec3<u32>(0xffffffffu);
+    var occupied = false;
     loop {
         if k >= n || trans < SHADOW_TERMINATION {
             break;
@@ -136,7 +135,11 @@ fn shadow_transmittance(p: vec3<f32>, dir: vec3<f32>, t_max: f32, mask: u32, ste
         let t = (f32(k) + 0.5) * ds;
         let pv = pv0 + dv * t;
         let b = brick_of(pv);
-        if !brick_occupied(b) {
+        if any(b != last_brick) {
+            occupied = brick_occupied(b);
+            last_brick = b;
+        }
+        if !occupied {
             k = next_sample_after(k, n, 0.0, ds, t + brick_exit(pv, dv, inv_dv, b));
             continue;
         }

@@ -1,10 +1,126 @@
-//! `mmvi render`.
+//! `mmvi render`: one image of a data set, written as PNG (atomically), with optional stats.
 
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
 use clap::Args;
 
-#[derive(Debug, Args)]
-pub struct RenderArgs {}
+use super::source::SourceArgs;
+use crate::render::output::{write_atomic, write_png};
+use crate::render::{Algorithm, GpuContext, MAX_IMAGE_SIDE, Renderer, Scene};
+use crate::volume::ResampledVolume;
 
-pub fn run(_args: RenderArgs) -> anyhow::Result<()> {
-    anyhow::bail!("`mmvi render` is not implemented yet")
+#[derive(Debug, Args)]
+pub struct RenderArgs {
+    #[command(flatten)]
+    pub source: SourceArgs,
+    /// A transformed volume (.mmvi, from `mmvi transform`).
+    #[arg(long, conflicts_with_all = ["demo", "manifest", "files"])]
+    pub volume: Option<PathBuf>,
+    /// Scene JSON (docs/scene.md); without it the default scene.
+    #[arg(long)]
+    pub scene: Option<PathBuf>,
+    /// standard | reference (deferred arrives with issue #7).
+    #[arg(long, default_value = "standard", value_parser = parse_algorithm)]
+    pub algorithm: Algorithm,
+    /// Image size WxH (or N for N×N), each side 1..=8192.
+    #[arg(long, default_value = "512x512", value_parser = parse_size)]
+    pub size: (u32, u32),
+    /// Output PNG.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Also write the frame's statistics as JSON.
+    #[arg(long)]
+    pub stats_json: Option<PathBuf>,
+}
+
+pub fn parse_algorithm(s: &str) -> Result<Algorithm, String> {
+    s.parse()
+}
+
+/// `WxH` or `N`, each side in 1..=MAX_IMAGE_SIDE.
+pub fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let parse = |t: &str| -> Result<u32, String> {
+        let v: u32 = t.trim().parse().map_err(|_| format!("`{t}` is not a whole number"))?;
+        if v == 0 || v > MAX_IMAGE_SIDE {
+            return Err(format!("{v} is out of range 1..={MAX_IMAGE_SIDE}"));
+        }
+        Ok(v)
+    };
+    match s.split_once(['x', 'X']) {
+        Some((w, h)) => Ok((parse(w)?, parse(h)?)),
+        None => {
+            let n = parse(s)?;
+            Ok((n, n))
+        }
+    }
+}
+
+/// Reads and validates a scene file.
+pub fn read_scene(path: &Path) -> anyhow::Result<Scene> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading scene {}", path.display()))?;
+    Scene::from_json_str(&text).with_context(|| format!("scene {}", path.display()))
+}
+
+/// The data set of a command: `--volume F.mmvi` or the usual sources.
+pub fn load_volume(source: &SourceArgs, mmvi: Option<&Path>) -> anyhow::Result<ResampledVolume> {
+    if let Some(p) = mmvi {
+        bail!(
+            "{}: rendering .mmvi volumes needs the transform (issue #6), which has not landed yet; \
+             use --demo, --manifest M or volume files",
+            p.display()
+        );
+    }
+    source.load_resampled()
+}
+
+pub fn run(args: RenderArgs) -> anyhow::Result<()> {
+    let scene = match &args.scene {
+        Some(p) => read_scene(p)?,
+        None => Scene::default(),
+    };
+    if args.algorithm == Algorithm::Deferred {
+        bail!("algorithm `deferred` is not available yet (issue #7); use standard or reference");
+    }
+    let volume = load_volume(&args.source, args.volume.as_deref())?;
+    let names: Vec<String> = volume.channels.iter().map(|c| c.name.clone()).collect();
+    scene.check_modalities(&names)?;
+    let ctx = GpuContext::new()?;
+    let mut renderer = Renderer::new(&ctx)?;
+    let handle = renderer.upload(&volume.name, &volume)?;
+    let (w, h) = args.size;
+    let frame = renderer.render(&handle, &scene, args.algorithm, w, h)?;
+    write_png(&args.output, &frame.rgba8, w, h)?;
+    let s = &frame.stats;
+    eprintln!(
+        "mmvi render: {} {}x{} in {:.1} ms on {} ({} samples) -> {}",
+        s.algorithm,
+        w,
+        h,
+        s.render_ms,
+        s.adapter,
+        s.samples,
+        args.output.display()
+    );
+    if let Some(p) = &args.stats_json {
+        let text = serde_json::to_string_pretty(&frame.stats)?;
+        write_atomic(p, format!("{text}\n").as_bytes())?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sizes_parse_and_are_bounded() {
+        assert_eq!(parse_size("640x480"), Ok((640, 480)));
+        assert_eq!(parse_size("256"), Ok((256, 256)));
+        assert_eq!(parse_size("8192X1"), Ok((8192, 1)));
+        assert!(parse_size("0x10").is_err());
+        assert!(parse_size("9000x10").is_err());
+        assert!(parse_size("axb").is_err());
+        assert!(parse_size("-5").is_err());
+    }
 }

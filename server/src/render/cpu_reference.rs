@@ -52,6 +52,17 @@ pub fn tf_lookup(table: &[[f32; 4]], m: usize, x: f32) -> [f32; 4] {
     std::array::from_fn(|c| a[c] * (1.0 - w) + b[c] * w)
 }
 
+/// Mirrors `tf_lookup_slope` (shaders/lib/tf.wgsl): the lookup and d alpha / d x.
+pub fn tf_lookup_slope(table: &[[f32; 4]], m: usize, x: f32) -> ([f32; 4], f32) {
+    let n = TF_SIZE as usize;
+    let f = x.clamp(0.0, 1.0) * (n - 1) as f32;
+    let i = (f as usize).min(n - 2);
+    let w = f - i as f32;
+    let a = table[m * n + i];
+    let b = table[m * n + i + 1];
+    (std::array::from_fn(|c| a[c] * (1.0 - w) + b[c] * w), (b[3] - a[3]) * (n - 1) as f32)
+}
+
 /// Mirrors `correct_alpha` (shaders/lib/fusion.wgsl).
 pub fn correct_alpha(alpha: f32, exponent: f32) -> f32 {
     let t = 1.0 - alpha;
@@ -117,12 +128,22 @@ impl Field<'_> {
         (p - v3(self.vol.origin)) / v3(self.vol.spacing)
     }
 
-    /// Mirrors `trilinear` (shaders/lib/raw_volume.wgsl).
-    fn trilinear(&self, m: usize, pv: Vec3) -> f32 {
+    /// Mirrors `sample_modality` (shaders/lib/raw_volume.wgsl): nearest for labels, else
+    /// trilinear.
+    fn sample(&self, m: usize, pv: Vec3) -> f32 {
         let d = self.vol.dims;
         let top = [d[0] - 1, d[1] - 1, d[2] - 1];
         let topf = Vec3::new(top[0] as f32, top[1] as f32, top[2] as f32);
         let p = pv.clamp(Vec3::ZERO, topf);
+        if (self.vol.flags[0] >> m) & 1 != 0 {
+            let q = p + Vec3::splat(0.5);
+            let i = [
+                (q.x.floor() as u32).min(top[0]),
+                (q.y.floor() as u32).min(top[1]),
+                (q.z.floor() as u32).min(top[2]),
+            ];
+            return self.channels[m][(i[0] + d[0] * (i[1] + d[1] * i[2])) as usize] as f32 * (1.0 / 65535.0);
+        }
         let i0 = [
             (p.x.floor() as u32).min(top[0]),
             (p.y.floor() as u32).min(top[1]),
@@ -157,7 +178,7 @@ impl Field<'_> {
         let mut weight = 0.0f32;
         for m in 0..self.vol.dims[3] as usize {
             if (self.mask >> m) & 1 != 0 {
-                let c = tf_lookup(&self.tfs.table, m, self.trilinear(m, pv));
+                let c = tf_lookup(&self.tfs.table, m, self.sample(m, pv));
                 transmit *= 1.0 - c[3];
                 weighted += c[3] * Vec3::new(c[0], c[1], c[2]);
                 weight += c[3];
@@ -166,11 +187,39 @@ impl Field<'_> {
         if weight <= 0.0 { (Vec3::ZERO, 0.0) } else { (weighted / weight, 1.0 - transmit) }
     }
 
-    /// Mirrors `alpha_gradient` (shaders/lib/raw_volume.wgsl).
-    fn alpha_gradient(&self, pv: Vec3) -> Vec3 {
-        let a = |o: Vec3| self.classify(pv + o).1 - self.classify(pv - o).1;
-        let g = Vec3::new(a(Vec3::X), a(Vec3::Y), a(Vec3::Z));
-        g / (2.0 * v3(self.vol.spacing))
+    /// Mirrors `classify_gradient` (shaders/lib/raw_volume.wgsl): (rgb, alpha, gradient of
+    /// alpha); chain rule per modality (central differences of alpha for labels), product
+    /// rule across modalities.
+    fn classify_gradient(&self, pv: Vec3) -> (Vec3, f32, Vec3) {
+        let table = &self.tfs.table;
+        let mut transmit = 1.0f32;
+        let mut weighted = Vec3::ZERO;
+        let mut weight = 0.0f32;
+        let mut grad_transmit = Vec3::ZERO;
+        for m in 0..self.vol.dims[3] as usize {
+            if (self.mask >> m) & 1 == 0 {
+                continue;
+            }
+            let (c, slope) = tf_lookup_slope(table, m, self.sample(m, pv));
+            let ga = if (self.vol.flags[0] >> m) & 1 != 0 {
+                let d = |o: Vec3| {
+                    tf_lookup(table, m, self.sample(m, pv + o))[3]
+                        - tf_lookup(table, m, self.sample(m, pv - o))[3]
+                };
+                Vec3::new(d(Vec3::X), d(Vec3::Y), d(Vec3::Z))
+            } else if slope != 0.0 {
+                let d = |o: Vec3| self.sample(m, pv + o) - self.sample(m, pv - o);
+                slope * Vec3::new(d(Vec3::X), d(Vec3::Y), d(Vec3::Z))
+            } else {
+                Vec3::ZERO
+            };
+            grad_transmit = grad_transmit * (1.0 - c[3]) - transmit * ga;
+            transmit *= 1.0 - c[3];
+            weighted += c[3] * Vec3::new(c[0], c[1], c[2]);
+            weight += c[3];
+        }
+        let grad = -grad_transmit / (2.0 * v3(self.vol.spacing));
+        if weight <= 0.0 { (Vec3::ZERO, 0.0, grad) } else { (weighted / weight, 1.0 - transmit, grad) }
     }
 
     /// Mirrors `shadow_transmittance` (shaders/lib/raw_volume.wgsl), without skipping.
@@ -225,12 +274,20 @@ fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y: u3
     let pv0 = field.voxel_of(origin + dir * t0);
     let gradient_shading = frame.params[2];
     let n_lights = (frame.size[2] as usize).min(MAX_LIGHTS);
+    let shade_gradient = gradient_shading > 0.0 && (!reference || n_lights > 0);
     let mut k = 0u32;
     while k < n && px.trans >= VIEW_TERMINATION {
         let t = (k as f32 + 0.5) * ds;
         let pv = pv0 + dv * t;
         px.samples += 1;
-        let (c, alpha) = field.classify(pv);
+        let (c, alpha, grad) = if shade_gradient {
+            field.classify_gradient(pv)
+        } else {
+            {
+                let (c, a) = field.classify(pv);
+                (c, a, Vec3::ZERO)
+            }
+        };
         if alpha > 0.0 {
             let a = correct_alpha(alpha, exponent);
             if reference {
@@ -239,8 +296,7 @@ fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y: u3
                     let p = origin + dir * (t0 + t);
                     let mut normal = Vec3::ZERO;
                     let mut w = 0.0;
-                    if gradient_shading > 0.0 {
-                        let grad = field.alpha_gradient(pv);
+                    if shade_gradient {
                         w = gradient_weight(grad.length(), alpha, ds_ref, gradient_shading);
                         normal = normal_from_gradient(grad);
                     }
@@ -254,8 +310,7 @@ fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y: u3
                 px.rgb += (px.trans * a) * c * light;
             } else {
                 let mut shade = 1.0;
-                if gradient_shading > 0.0 {
-                    let grad = field.alpha_gradient(pv);
+                if shade_gradient {
                     let w = gradient_weight(grad.length(), alpha, ds_ref, gradient_shading);
                     shade = headlight_shading(normal_from_gradient(grad), w, dir);
                 }
@@ -287,11 +342,12 @@ pub fn render_cpu(
         Algorithm::Deferred => return Err(RenderError::NotAvailable { algorithm }),
     };
     let names: Vec<String> = volume.channels.iter().map(|c| c.name.clone()).collect();
-    let tfs = scene.resolve_transfer_functions(&names)?;
+    let labels: Vec<bool> = volume.channels.iter().map(|c| c.labels).collect();
+    let tfs = scene.resolve_transfer_functions(&names, &labels)?;
     let baked = BakedTransferFunctions::bake(&tfs);
     let channels: Vec<Vec<u16>> =
         volume.channels.iter().map(|c| c.data.par_iter().map(|&v| quantize(v)).collect()).collect();
-    let vol = VolumeUniform::new(&volume.grid, channels.len());
+    let vol = VolumeUniform::new(&volume.grid, &labels);
     let mut frame = FrameUniform::new(scene, &volume.grid, width, height);
     frame.misc[2] = baked.visible_mask;
     let field = Field { vol: &vol, channels: &channels, tfs: &baked, mask: baked.visible_mask };

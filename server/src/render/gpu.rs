@@ -9,6 +9,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use super::volume_gpu::Sampling;
 use super::{RenderError, Result};
 
 /// Seconds a device poll waits by default (`MMVI_GPU_TIMEOUT_SECS` overrides).
@@ -29,6 +30,9 @@ pub struct GpuOptions {
     pub timeout: Option<Duration>,
     /// Budget for volume data in bytes; `None` = `MMVI_GPU_MEMORY_MB` or an estimate.
     pub memory_budget: Option<u64>,
+    /// Force a sampling variant; `None` = `MMVI_SAMPLING` or the best the adapter has
+    /// (filtered r16unorm where it is filterable, else manual).
+    pub sampling: Option<Sampling>,
 }
 
 impl GpuOptions {
@@ -36,6 +40,7 @@ impl GpuOptions {
     pub fn from_env() -> GpuOptions {
         GpuOptions {
             adapter: std::env::var("MMVI_ADAPTER").ok().filter(|s| !s.trim().is_empty()),
+            sampling: std::env::var("MMVI_SAMPLING").ok().and_then(|s| s.parse().ok()),
             ..Default::default()
         }
     }
@@ -86,6 +91,7 @@ pub struct GpuContext {
     features: wgpu::Features,
     timeout: Duration,
     memory_budget: u64,
+    sampling: Sampling,
     shared: Arc<Mutex<Shared>>,
 }
 
@@ -184,8 +190,26 @@ impl GpuContext {
         let info = adapter.get_info();
         let wanted_features = wgpu::Features::SHADER_FLOAT32_ATOMIC
             | wgpu::Features::TIMESTAMP_QUERY
-            | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
+            | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS
+            | wgpu::Features::TEXTURE_FORMAT_16BIT_NORM;
         let features = adapter.features() & wanted_features;
+        let filterable_r16 = features.contains(wgpu::Features::TEXTURE_FORMAT_16BIT_NORM)
+            && adapter
+                .get_texture_format_features(wgpu::TextureFormat::R16Unorm)
+                .flags
+                .contains(wgpu::TextureFormatFeatureFlags::FILTERABLE);
+        let sampling = match opts.sampling {
+            Some(Sampling::Filtered) if !filterable_r16 => {
+                return Err(RenderError::RequestDevice {
+                    adapter: info.name.clone(),
+                    message: "sampling `filtered` needs a filterable r16unorm (TEXTURE_FORMAT_16BIT_NORM)"
+                        .into(),
+                });
+            }
+            Some(s) => s,
+            None if filterable_r16 => Sampling::Filtered,
+            None => Sampling::Manual,
+        };
         let limits = adapter.limits();
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("GpuContext::device"),
@@ -226,8 +250,13 @@ impl GpuContext {
                 }
                 _ => DEFAULT_DISCRETE_BUDGET_MIB << 20,
             });
-        tracing::info!(adapter = %summary(&info), float32_atomics = features.contains(wgpu::Features::SHADER_FLOAT32_ATOMIC), "GPU context");
-        Ok(GpuContext { device, queue, info, limits, features, timeout, memory_budget, shared })
+        tracing::info!(
+            adapter = %summary(&info),
+            float32_atomics = features.contains(wgpu::Features::SHADER_FLOAT32_ATOMIC),
+            sampling = sampling.name(),
+            "GPU context"
+        );
+        Ok(GpuContext { device, queue, info, limits, features, timeout, memory_budget, sampling, shared })
     }
 
     pub fn device(&self) -> &wgpu::Device {
@@ -267,6 +296,11 @@ impl GpuContext {
     /// Whether timestamp queries are available.
     pub fn has_timestamps(&self) -> bool {
         self.features.contains(wgpu::Features::TIMESTAMP_QUERY)
+    }
+
+    /// How the raw-volume passes sample the modalities on this adapter.
+    pub fn sampling(&self) -> Sampling {
+        self.sampling
     }
 
     /// Budget for volume data in bytes.

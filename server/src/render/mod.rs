@@ -55,7 +55,7 @@ pub use cpu_reference::render_cpu;
 pub use error::{RenderError, Result};
 pub use gpu::{GpuContext, GpuOptions};
 pub use scene::Scene;
-pub use volume_gpu::GpuVolume;
+pub use volume_gpu::{GpuVolume, Sampling};
 
 use crate::volume::ResampledVolume;
 use frame::FrameResources;
@@ -194,6 +194,8 @@ pub enum Pass {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct PipelineKey {
     pub pass: Pass,
+    /// How the modalities are sampled (`lib/raw_sampling.wgsl` variant).
+    pub sampling: Sampling,
     /// Gradient shading compiled in (WGSL override `GRADIENT_SHADING`).
     pub gradient_shading: bool,
 }
@@ -204,7 +206,7 @@ pub struct Renderer {
     raw_layout: wgpu::BindGroupLayout,
     frame_layout: wgpu::BindGroupLayout,
     raycast_layout: wgpu::PipelineLayout,
-    modules: HashMap<&'static str, wgpu::ShaderModule>,
+    modules: HashMap<(&'static str, Sampling), wgpu::ShaderModule>,
     pipelines: HashMap<PipelineKey, wgpu::ComputePipeline>,
     volumes: HashMap<u64, GpuVolume>,
     next_key: u64,
@@ -216,7 +218,7 @@ impl Renderer {
         let device = ctx.device();
         let (raw_layout, frame_layout, raycast_layout) =
             ctx.scoped("creating the renderer's layouts", || {
-                let raw = volume_gpu::raw_volume_layout(device);
+                let raw = volume_gpu::raw_volume_layout(device, ctx.sampling());
                 let frame = frame::frame_layout(device);
                 let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
                     label: Some("Renderer::raycast_layout"),
@@ -245,7 +247,7 @@ impl Renderer {
     /// Uploads a resampled volume (raw modalities). Errors: too many modalities, dims over
     /// `max_texture_dimension_3d`, over the memory budget, GPU out of memory.
     pub fn upload(&mut self, id: &str, volume: &ResampledVolume) -> Result<VolumeHandle> {
-        let v = GpuVolume::upload_raw(&self.ctx, &self.raw_layout, id, volume)?;
+        let v = GpuVolume::upload_raw(&self.ctx, &self.raw_layout, self.ctx.sampling(), id, volume)?;
         let key = self.next_key;
         self.next_key += 1;
         let handle = VolumeHandle {
@@ -305,10 +307,10 @@ impl Renderer {
                 Pass::Standard => (StandardPass::SHADER, StandardPass::LABEL),
                 Pass::Reference => (ReferencePass::SHADER, ReferencePass::LABEL),
             };
-            if !self.modules.contains_key(shader) {
-                let text = shader_lib::resolve(shader).map_err(|e| RenderError::Gpu {
-                    what: format!("loading {shader}"),
-                    message: e.to_string(),
+            let module_key = (shader, key.sampling);
+            if !self.modules.contains_key(&module_key) {
+                let text = shader_lib::resolve_variant(shader, &[key.sampling.include()]).map_err(|e| {
+                    RenderError::Gpu { what: format!("loading {shader}"), message: e.to_string() }
                 })?;
                 let device = self.ctx.device();
                 let module = self.ctx.scoped(&format!("compiling {shader}"), || {
@@ -317,9 +319,9 @@ impl Renderer {
                         source: wgpu::ShaderSource::Wgsl(text.into()),
                     })
                 })?;
-                self.modules.insert(shader, module);
+                self.modules.insert(module_key, module);
             }
-            let module = &self.modules[shader];
+            let module = &self.modules[&module_key];
             let constants = [("GRADIENT_SHADING", if key.gradient_shading { 1.0 } else { 0.0 })];
             let device = self.ctx.device();
             let layout = &self.raycast_layout;
@@ -364,7 +366,7 @@ impl Renderer {
             .volumes
             .get_mut(&handle.key)
             .ok_or_else(|| RenderError::UnknownVolume { id: handle.id.clone() })?;
-        let tfs = scene.resolve_transfer_functions(&volume.modalities)?;
+        let tfs = scene.resolve_transfer_functions(&volume.modalities, &volume.labels)?;
         let mask = volume.set_transfer_functions(&ctx, &tfs);
         let volume_bytes = volume.gpu_bytes();
         let grid = volume.grid.clone();
@@ -373,7 +375,11 @@ impl Renderer {
             self.frame = None; // free the old buffers first
             self.frame = Some(FrameResources::new(&ctx, &self.frame_layout, width, height, keep_linear)?);
         }
-        let key = PipelineKey { pass, gradient_shading: scene.shading.gradient_shading > 0.0 };
+        let key = PipelineKey {
+            pass,
+            sampling: self.ctx.sampling(),
+            gradient_shading: scene.shading.gradient_shading > 0.0,
+        };
         self.pipeline(key)?;
         let pipeline = &self.pipelines[&key];
         let frame = self

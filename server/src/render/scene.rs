@@ -153,8 +153,9 @@ impl TransferFunction {
         std::array::from_fn(|c| a[c + 1] + w * (b[c + 1] - a[c + 1]))
     }
 
-    /// The default transfer function of the `index`-th modality: invisible below 0.1, then a
-    /// ramp to alpha 0.1 at 1.0, in a colour of a small palette.
+    /// The default transfer function of the `index`-th modality: invisible below 0.25, then
+    /// a ramp to alpha 0.05 at 1.0, in a colour of a small palette (ivory, orange, blue,
+    /// green, yellow, violet). Label modalities get none by default.
     pub fn default_for(index: usize) -> TransferFunction {
         const PALETTE: [[f32; 3]; 6] = [
             [0.95, 0.90, 0.80],
@@ -165,7 +166,7 @@ impl TransferFunction {
             [0.75, 0.35, 0.85],
         ];
         let [r, g, b] = PALETTE[index % PALETTE.len()];
-        TransferFunction { points: vec![[0.0, r, g, b, 0.0], [0.1, r, g, b, 0.0], [1.0, r, g, b, 0.1]] }
+        TransferFunction { points: vec![[0.0, r, g, b, 0.0], [0.25, r, g, b, 0.0], [1.0, r, g, b, 0.05]] }
     }
 }
 
@@ -349,13 +350,18 @@ impl Scene {
     }
 
     /// The transfer function of each modality (in the volume's order): `None` = invisible.
+    /// `labels[i]` marks label volumes, whose default is invisible (their values are class
+    /// numbers, not intensities); a missing entry counts as `false`.
     pub fn resolve_transfer_functions(
         &self,
         modalities: &[String],
+        labels: &[bool],
     ) -> Result<Vec<Option<TransferFunction>>, RenderError> {
         self.check_modalities(modalities)?;
         Ok(match &self.transfer_functions {
-            None => (0..modalities.len()).map(|i| Some(TransferFunction::default_for(i))).collect(),
+            None => (0..modalities.len())
+                .map(|i| (!labels.get(i).copied().unwrap_or(false)).then(|| TransferFunction::default_for(i)))
+                .collect(),
             Some(tfs) => modalities.iter().map(|m| tfs.get(m).cloned()).collect(),
         })
     }
@@ -418,7 +424,11 @@ mod tests {
         assert_eq!(s.lights[1].kind, LightKind::Point);
         assert_eq!(s.quality.layers, 31);
         assert_eq!(s.quality.entry_points, EntryPoints::Exact);
-        let tfs = s.resolve_transfer_functions(&["T1".into(), "T2".into()]).unwrap();
+        let tfs = s.resolve_transfer_functions(&["T1".into(), "T2".into()], &[]).unwrap();
+        assert!(tfs[0].is_some() && tfs[1].is_none());
+        let d =
+            Scene::default().resolve_transfer_functions(&["T1".into(), "L".into()], &[false, true]).unwrap();
+        assert!(d[0].is_some() && d[1].is_none());
         assert!(tfs[0].is_some() && tfs[1].is_none());
     }
 

@@ -3,7 +3,9 @@
 //! A line `#include "lib/x.wgsl"` (path relative to `shaders/`) is replaced by that file,
 //! resolved recursively; every file is included at most once per shader (like
 //! `#pragma once`), so the library files can include what they need. Unknown files and
-//! include cycles are errors.
+//! include cycles are errors. A pipeline variant maps a virtual include to a real file
+//! ([`resolve_variant`]): `lib/raw_sampling.wgsl` is the sampling variant of the raw-volume
+//! passes.
 
 use std::collections::HashSet;
 
@@ -17,6 +19,8 @@ pub const SOURCES: &[(&str, &str)] = &[
     ("lib/light.wgsl", include_str!("../../../shaders/lib/light.wgsl")),
     ("lib/output.wgsl", include_str!("../../../shaders/lib/output.wgsl")),
     ("lib/raw_volume.wgsl", include_str!("../../../shaders/lib/raw_volume.wgsl")),
+    ("lib/raw_sampling_filtered.wgsl", include_str!("../../../shaders/lib/raw_sampling_filtered.wgsl")),
+    ("lib/raw_sampling_manual.wgsl", include_str!("../../../shaders/lib/raw_sampling_manual.wgsl")),
     ("standard.wgsl", include_str!("../../../shaders/standard.wgsl")),
     ("reference.wgsl", include_str!("../../../shaders/reference.wgsl")),
 ];
@@ -43,25 +47,37 @@ fn source_of<'a>(sources: &'a [(&'a str, &'a str)], path: &str) -> Option<&'a st
 
 /// The shader `path` with its includes resolved, from the embedded sources.
 pub fn resolve(path: &str) -> Result<String, IncludeError> {
-    resolve_in(SOURCES, path)
+    resolve_in(SOURCES, path, &[])
 }
 
-/// [`resolve`] over a given set of sources (tests use their own).
-pub fn resolve_in(sources: &[(&str, &str)], path: &str) -> Result<String, IncludeError> {
+/// [`resolve`] with virtual includes: each `(name, file)` makes `#include "name"` include
+/// `file` (pipeline variants).
+pub fn resolve_variant(path: &str, aliases: &[(&str, &str)]) -> Result<String, IncludeError> {
+    resolve_in(SOURCES, path, aliases)
+}
+
+/// [`resolve_variant`] over a given set of sources (tests use their own).
+pub fn resolve_in(
+    sources: &[(&str, &str)],
+    path: &str,
+    aliases: &[(&str, &str)],
+) -> Result<String, IncludeError> {
     let mut out = String::new();
     let mut done = HashSet::new();
     let mut stack = Vec::new();
-    expand(sources, path, &mut out, &mut done, &mut stack)?;
+    expand(sources, aliases, path, &mut out, &mut done, &mut stack)?;
     Ok(out)
 }
 
 fn expand<'a>(
     sources: &[(&'a str, &'a str)],
+    aliases: &[(&str, &str)],
     path: &str,
     out: &mut String,
     done: &mut HashSet<String>,
     stack: &mut Vec<String>,
 ) -> Result<(), IncludeError> {
+    let path = aliases.iter().find(|(n, _)| *n == path).map_or(path, |(_, f)| *f);
     if stack.iter().any(|p| p == path) {
         let mut chain = stack.clone();
         chain.push(path.to_string());
@@ -80,7 +96,7 @@ fn expand<'a>(
                 .strip_prefix('"')
                 .and_then(|r| r.strip_suffix('"'))
                 .ok_or_else(|| IncludeError::Malformed { file: path.to_string(), line: i + 1 })?;
-            expand(sources, inner, out, done, stack)?;
+            expand(sources, aliases, inner, out, done, stack)?;
         } else {
             out.push_str(line);
             out.push('\n');
@@ -104,12 +120,14 @@ mod tests {
             ("c2.wgsl", "#include \"c.wgsl\""),
             ("bad.wgsl", "#include lib/x.wgsl"),
         ];
-        let a = resolve_in(&src, "a.wgsl").unwrap();
+        let a = resolve_in(&src, "a.wgsl", &[]).unwrap();
         assert_eq!(a.matches("fn x()").count(), 1);
         assert!(a.find("fn x()").unwrap() < a.find("fn y()").unwrap());
-        assert!(matches!(resolve_in(&src, "c.wgsl"), Err(IncludeError::Cycle(_))));
-        assert!(matches!(resolve_in(&src, "bad.wgsl"), Err(IncludeError::Malformed { line: 1, .. })));
-        assert!(matches!(resolve_in(&src, "nope.wgsl"), Err(IncludeError::Unknown(_))));
+        assert!(matches!(resolve_in(&src, "c.wgsl", &[]), Err(IncludeError::Cycle(_))));
+        assert!(matches!(resolve_in(&src, "bad.wgsl", &[]), Err(IncludeError::Malformed { line: 1, .. })));
+        assert!(matches!(resolve_in(&src, "nope.wgsl", &[]), Err(IncludeError::Unknown(_))));
+        let v = resolve_in(&src, "a.wgsl", &[("lib/y.wgsl", "lib/x.wgsl")]).unwrap();
+        assert!(!v.contains("fn y()") && v.matches("fn x()").count() == 1);
     }
 
     /// Every embedded file is the file on disk (nothing under shaders/ is left out).
@@ -135,16 +153,21 @@ mod tests {
     /// one would otherwise only fail when someone reaches its path).
     #[test]
     fn shader_validation() {
-        for path in pipeline_shaders() {
-            let text = resolve(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+        let variants = [
+            ("lib/raw_sampling.wgsl", "lib/raw_sampling_filtered.wgsl"),
+            ("lib/raw_sampling.wgsl", "lib/raw_sampling_manual.wgsl"),
+        ];
+        for (path, alias) in pipeline_shaders().flat_map(|p| variants.iter().map(move |v| (p, *v))) {
+            let text = resolve_variant(path, &[alias]).unwrap_or_else(|e| panic!("{path}: {e}"));
+            let path = &format!("{path} with {}", alias.1);
             let module = naga::front::wgsl::parse_str(&text)
-                .unwrap_or_else(|e| panic!("{path}: {}", e.emit_to_string_with_path(&text, path)));
+                .unwrap_or_else(|e| panic!("{path}: {}", e.emit_to_string_with_path(&text, path.as_str())));
             let mut v = naga::valid::Validator::new(
                 naga::valid::ValidationFlags::all(),
                 naga::valid::Capabilities::default(),
             );
             v.validate(&module)
-                .unwrap_or_else(|e| panic!("{path}: {}", e.emit_to_string_with_path(&text, path)));
+                .unwrap_or_else(|e| panic!("{path}: {}", e.emit_to_string_with_path(&text, path.as_str())));
         }
     }
 }

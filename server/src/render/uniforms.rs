@@ -37,8 +37,10 @@ pub struct VolumeUniform {
     /// World box (voxel centres ± half a voxel).
     pub box_min: [f32; 4],
     pub box_max: [f32; 4],
+    /// Mask of label modalities (sampled nearest, never interpolated), unused × 3.
+    pub flags: [u32; 4],
 }
-const _: () = assert!(std::mem::size_of::<VolumeUniform>() == 96);
+const _: () = assert!(std::mem::size_of::<VolumeUniform>() == 112);
 
 /// Mirrors WGSL `struct LightInfo` (shaders/lib/common.wgsl).
 #[repr(C)]
@@ -96,7 +98,10 @@ pub fn bounds(grid: &ReferenceGrid) -> (Vec3, Vec3, Vec3, f32) {
 }
 
 impl VolumeUniform {
-    pub fn new(grid: &ReferenceGrid, modalities: usize) -> VolumeUniform {
+    /// `labels[m]` = modality m is a label volume (sampled nearest).
+    pub fn new(grid: &ReferenceGrid, labels: &[bool]) -> VolumeUniform {
+        let modalities = labels.len();
+        let labels_mask = labels.iter().enumerate().fold(0u32, |m, (i, &l)| if l { m | (1 << i) } else { m });
         let (lo, hi, _, _) = bounds(grid);
         let d = grid.dims;
         let b = |n: usize| (n as u32).div_ceil(BRICK_SIZE);
@@ -112,6 +117,7 @@ impl VolumeUniform {
             origin: [grid.origin[0] as f32, grid.origin[1] as f32, grid.origin[2] as f32, 0.0],
             box_min: [lo.x, lo.y, lo.z, 0.0],
             box_max: [hi.x, hi.y, hi.z, 0.0],
+            flags: [labels_mask, 0, 0, 0],
         }
     }
 }

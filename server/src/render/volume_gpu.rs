@@ -18,8 +18,56 @@ use super::uniforms::{BRICK_SIZE, MAX_MODALITIES, TF_SIZE, VolumeUniform};
 use super::{RenderError, Result};
 use crate::volume::{ReferenceGrid, ResampledVolume};
 
-/// Bytes per voxel and modality on the GPU (r16uint).
+/// Bytes per voxel and modality on the GPU (r16unorm or r16uint).
 pub const BYTES_PER_VOXEL: u64 = 2;
+
+/// How the raw-volume passes sample the modalities (a pipeline variant). Both store the same
+/// u16 values; they differ in who interpolates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Sampling {
+    /// r16unorm textures, the hardware's trilinear filter: one fetch per sample and modality.
+    /// Needs `TEXTURE_FORMAT_16BIT_NORM` with a filterable r16unorm.
+    Filtered,
+    /// r16uint textures, trilinear from 8 `textureLoad`s: exactly the CPU twin's arithmetic,
+    /// on every adapter.
+    Manual,
+}
+
+impl Sampling {
+    pub fn texture_format(self) -> wgpu::TextureFormat {
+        match self {
+            Sampling::Filtered => wgpu::TextureFormat::R16Unorm,
+            Sampling::Manual => wgpu::TextureFormat::R16Uint,
+        }
+    }
+
+    /// The file `lib/raw_sampling.wgsl` stands for in this variant.
+    pub fn include(self) -> (&'static str, &'static str) {
+        match self {
+            Sampling::Filtered => ("lib/raw_sampling.wgsl", "lib/raw_sampling_filtered.wgsl"),
+            Sampling::Manual => ("lib/raw_sampling.wgsl", "lib/raw_sampling_manual.wgsl"),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Sampling::Filtered => "filtered",
+            Sampling::Manual => "manual",
+        }
+    }
+}
+
+impl std::str::FromStr for Sampling {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "filtered" => Ok(Sampling::Filtered),
+            "manual" => Ok(Sampling::Manual),
+            other => Err(format!("unknown sampling `{other}` (filtered, manual)")),
+        }
+    }
+}
 
 /// Normalized intensity in [0, 1] → u16 (round to nearest; NaN and negatives → 0).
 #[inline]
@@ -224,6 +272,10 @@ pub struct GpuVolume {
     pub name: String,
     pub grid: ReferenceGrid,
     pub modalities: Vec<String>,
+    /// How the raw modalities are stored and sampled.
+    pub sampling: Sampling,
+    /// Per modality: a label volume (sampled nearest, invisible by default).
+    pub labels: Vec<bool>,
     pub uniform: VolumeUniform,
     pub uniform_buffer: wgpu::Buffer,
     pub raw: Option<RawChannels>,
@@ -238,7 +290,7 @@ pub struct GpuVolume {
 }
 
 /// The layout of group 0 of the raw-volume passes (`shaders/lib/raw_volume.wgsl`).
-pub fn raw_volume_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
+pub fn raw_volume_layout(device: &wgpu::Device, sampling: Sampling) -> wgpu::BindGroupLayout {
     let tex = |binding: u32, sample_type: wgpu::TextureSampleType, dim: wgpu::TextureViewDimension| {
         wgpu::BindGroupLayoutEntry {
             binding,
@@ -261,8 +313,20 @@ pub fn raw_volume_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
         tex(1, wgpu::TextureSampleType::Float { filterable: false }, wgpu::TextureViewDimension::D2),
         tex(2, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D3),
     ];
+    let sample_type = match sampling {
+        Sampling::Filtered => wgpu::TextureSampleType::Float { filterable: true },
+        Sampling::Manual => wgpu::TextureSampleType::Uint,
+    };
     for m in 0..MAX_MODALITIES as u32 {
-        entries.push(tex(3 + m, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D3));
+        entries.push(tex(3 + m, sample_type, wgpu::TextureViewDimension::D3));
+    }
+    if sampling == Sampling::Filtered {
+        entries.push(wgpu::BindGroupLayoutEntry {
+            binding: 3 + MAX_MODALITIES as u32,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
+            count: None,
+        });
     }
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some("GpuVolume::raw_layout"),
@@ -321,6 +385,7 @@ impl GpuVolume {
     pub fn upload_raw(
         ctx: &GpuContext,
         layout: &wgpu::BindGroupLayout,
+        sampling: Sampling,
         id: &str,
         volume: &ResampledVolume,
     ) -> Result<GpuVolume> {
@@ -332,7 +397,8 @@ impl GpuVolume {
         let channels: Vec<Vec<u16>> =
             volume.channels.iter().map(|c| c.data.par_iter().map(|&v| quantize(v)).collect()).collect();
         let brick_ranges = BrickRanges::compute(g, &channels);
-        let uniform = VolumeUniform::new(g, channels.len());
+        let labels: Vec<bool> = volume.channels.iter().map(|c| c.labels).collect();
+        let uniform = VolumeUniform::new(g, &labels);
         let nb = brick_ranges.bricks;
 
         ctx.scoped("uploading the volume", || {
@@ -344,14 +410,24 @@ impl GpuVolume {
                         device,
                         &format!("GpuVolume::modality{m}"),
                         dims,
-                        wgpu::TextureFormat::R16Uint,
+                        sampling.texture_format(),
                     );
                     write_3d(ctx.queue(), &t, dims, 2, bytemuck::cast_slice(data));
                     t
                 })
                 .collect();
             let dummy =
-                texture_3d(device, "GpuVolume::unused_modality", [1, 1, 1], wgpu::TextureFormat::R16Uint);
+                texture_3d(device, "GpuVolume::unused_modality", [1, 1, 1], sampling.texture_format());
+            let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
+                label: Some("GpuVolume::linear_clamp"),
+                address_mode_u: wgpu::AddressMode::ClampToEdge,
+                address_mode_v: wgpu::AddressMode::ClampToEdge,
+                address_mode_w: wgpu::AddressMode::ClampToEdge,
+                mag_filter: wgpu::FilterMode::Linear,
+                min_filter: wgpu::FilterMode::Linear,
+                mipmap_filter: wgpu::MipmapFilterMode::Nearest,
+                ..Default::default()
+            });
             let tf_texture = device.create_texture(&wgpu::TextureDescriptor {
                 label: Some("GpuVolume::transfer_functions"),
                 size: wgpu::Extent3d {
@@ -392,6 +468,12 @@ impl GpuVolume {
                     resource: wgpu::BindingResource::TextureView(v),
                 });
             }
+            if sampling == Sampling::Filtered {
+                entries.push(wgpu::BindGroupEntry {
+                    binding: 3 + MAX_MODALITIES as u32,
+                    resource: wgpu::BindingResource::Sampler(&sampler),
+                });
+            }
             let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("GpuVolume::raw_bind_group"),
                 layout,
@@ -407,6 +489,8 @@ impl GpuVolume {
                 name: volume.name.clone(),
                 grid: g.clone(),
                 modalities: volume.channels.iter().map(|c| c.name.clone()).collect(),
+                labels,
+                sampling,
                 uniform,
                 uniform_buffer,
                 raw: Some(RawChannels { textures, bytes: raw_bytes }),
