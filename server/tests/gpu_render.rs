@@ -509,3 +509,24 @@ fn gpu_golden_reference_demo() {
     let f = render(&mut r, &v, &golden_scene(), Algorithm::Reference, 128, 128);
     check_snapshot("demo64-reference-128", &f);
 }
+
+#[test]
+fn gpu_device_loss_is_an_error_the_caller_recovers_from() {
+    let v = test_scenes::mini_phantom(16);
+    let s = Scene::default();
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let handle = r.upload("mini", &v).unwrap();
+    let before = r.render(&handle, &s, Algorithm::Standard, 32, 32).unwrap();
+    ctx.simulate_device_loss();
+    let e = r.render(&handle, &s, Algorithm::Standard, 32, 32).unwrap_err();
+    assert!(e.is_device_lost(), "{e}");
+    assert!(e.to_string().contains("recreate"), "{e}");
+    assert!(r.upload("again", &v).unwrap_err().is_device_lost());
+    // Recovery: a new context, renderer and upload give the same image.
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let handle = r.upload("mini", &v).unwrap();
+    let after = r.render(&handle, &s, Algorithm::Standard, 32, 32).unwrap();
+    assert_eq!(before.rgba8, after.rgba8);
+}

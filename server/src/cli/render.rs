@@ -59,7 +59,7 @@ pub fn parse_size(s: &str) -> Result<(u32, u32), String> {
 /// Reads and validates a scene file.
 pub fn read_scene(path: &Path) -> anyhow::Result<Scene> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading scene {}", path.display()))?;
-    Scene::from_json_str(&text).with_context(|| format!("scene {}", path.display()))
+    Scene::from_json_str(&text).with_context(|| path.display().to_string())
 }
 
 /// The data set of a command: `--volume F.mmvi` or the usual sources.

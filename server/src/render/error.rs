@@ -26,7 +26,7 @@ pub enum RenderError {
     TooManyModalities { count: usize, max: usize },
     #[error("invalid volume: {message}")]
     InvalidVolume { message: String },
-    #[error("scene: {field}: {message}")]
+    #[error("scene: {field}{}{message}", if .field.is_empty() { "" } else { ": " })]
     Scene { field: String, message: String },
     #[error("image size {width}x{height} is out of range: each side must be in 1..={max}")]
     ImageSize { width: u32, height: u32, max: u32 },

@@ -312,6 +312,17 @@ impl GpuContext {
         self.timeout
     }
 
+    /// Destroys the device, as a driver reset would: every later call reports
+    /// [`RenderError::DeviceLost`]. For tests of the recovery path.
+    #[doc(hidden)]
+    pub fn simulate_device_loss(&self) {
+        self.device.destroy();
+        let _ = self.device.poll(wgpu::PollType::Poll);
+        if let Ok(mut s) = self.shared.lock() {
+            s.lost.get_or_insert_with(|| "Destroyed: simulated device loss".into());
+        }
+    }
+
     /// `Err(DeviceLost)` once the device is gone.
     pub fn check_lost(&self) -> Result<()> {
         let s =

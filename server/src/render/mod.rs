@@ -215,6 +215,7 @@ pub struct Renderer {
 
 impl Renderer {
     pub fn new(ctx: &GpuContext) -> Result<Renderer> {
+        ctx.check_lost()?;
         let device = ctx.device();
         let (raw_layout, frame_layout, raycast_layout) =
             ctx.scoped("creating the renderer's layouts", || {

@@ -369,7 +369,7 @@ impl Scene {
 
 fn path_error(e: serde_path_to_error::Error<serde_json::Error>) -> RenderError {
     let path = e.path().to_string();
-    let field = if path == "." || path.is_empty() { "scene".to_string() } else { path };
+    let field = if path == "." { String::new() } else { path };
     RenderError::Scene { field, message: e.into_inner().to_string() }
 }
 
@@ -505,6 +505,17 @@ mod tests {
         assert!((m[0] - 0.5).abs() < 1e-6 && (m[3] - 0.2).abs() < 1e-6);
         assert_eq!(tf.eval(0.6), [0.0, 0.0, 1.0, 1.0]);
         assert_eq!(tf.eval(0.9), [0.0, 0.0, 1.0, 1.0]);
+    }
+
+    /// The example of docs/scene.md is a valid scene.
+    #[test]
+    fn docs_example_parses() {
+        let doc = include_str!("../../../docs/scene.md");
+        let start = doc.find("```json\n").expect("a json block") + 8;
+        let end = start + doc[start..].find("```").unwrap();
+        let s = Scene::from_json_str(&doc[start..end]).unwrap();
+        assert_eq!(s.lights.len(), 2);
+        s.check_modalities(&["CT".into(), "MRI".into(), "vessels".into(), "labels".into()]).unwrap();
     }
 
     #[test]

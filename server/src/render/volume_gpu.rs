@@ -389,6 +389,7 @@ impl GpuVolume {
         id: &str,
         volume: &ResampledVolume,
     ) -> Result<GpuVolume> {
+        ctx.check_lost()?;
         check_volume(volume)?;
         let g = &volume.grid;
         ctx.check_volume_fits(g.dims, volume.channels.len(), BYTES_PER_VOXEL)?;
