@@ -9,7 +9,7 @@ metadata:
 type: Opaque
 stringData:
   tokens.toml: |
-    [[token]]
-    token = "change-me-admin"
+    [[tokens]]
     name = "admin"
+    token = "change-me-to-a-long-random-string"
     role = "admin"
