@@ -11,6 +11,8 @@
 //                         of a server that is already running
 //   CHROMIUM              the browser (default /usr/bin/chromium)
 //   MMVI_BROWSER_TIMEOUT_MS  how long to wait for a frame (default 90000)
+//   MMVI_BROWSER_SCALE    the page's resolution setting during the test (default 0.5: lavapipe
+//                         renders on the CPU, and the test is about the page, not pixels)
 
 import assert from 'node:assert/strict';
 import { spawn } from 'node:child_process';
@@ -29,6 +31,7 @@ const BIN = path.resolve(ROOT, process.env.MMVI_BIN || 'target/debug/mmvi');
 const CHROMIUM = process.env.CHROMIUM || '/usr/bin/chromium';
 const WAIT_MS = +(process.env.MMVI_BROWSER_TIMEOUT_MS || 90_000);
 const STEP_TIMEOUT = { timeout: WAIT_MS * 3 };
+const SCALE = +(process.env.MMVI_BROWSER_SCALE || 0.5);
 
 fs.mkdirSync(ART, { recursive: true });
 
@@ -269,9 +272,26 @@ for (const vp of VIEWPORTS) {
       await context?.close();
     });
 
+    /** Sets a range input the way a user does: value, then input and change events. */
+    const setRange = (selector, value) =>
+      page.evaluate(
+        ([sel, v]) => {
+          const input = document.querySelector(sel);
+          input.value = String(v);
+          input.dispatchEvent(new Event('input', { bubbles: true }));
+          input.dispatchEvent(new Event('change', { bubbles: true }));
+        },
+        [selector, value],
+      );
+
     test('the page loads and a frame appears', STEP_TIMEOUT, async () => {
       await page.goto(server.url);
       await settled(page, FRESH, 'after loading the page');
+      if (SCALE !== 1) {
+        const n = await mark(page);
+        await setRange('#res-scale', SCALE);
+        await settled(page, n, `after setting the resolution to ${SCALE}`);
+      }
       const sig = await signature(page);
       const { coverage, std } = notBlank(sig);
       await shot('1-first-frame');
@@ -297,9 +317,17 @@ for (const vp of VIEWPORTS) {
     });
 
     test('adding a light changes the frame', STEP_TIMEOUT, async () => {
+      await openPanel();
+      // `standard` has no lights (a headlight only): use a renderer that has them.
+      const { algorithm, offered } = await page.evaluate(() => ({ algorithm: window.mmvi.state.algorithm, offered: window.mmvi.volume.algorithms || [] }));
+      if (algorithm === 'standard') {
+        const pick = offered.includes('deferred') ? 'deferred' : 'reference';
+        const n = await mark(page);
+        await tap(page, cdp, `#algorithm input[value=${pick}] + span`);
+        await settled(page, n, `after switching to ${pick}`);
+      }
       const before = await signature(page);
       const lights0 = await page.evaluate(() => window.mmvi.state.lights.length);
-      await openPanel();
       const n = await mark(page);
       await tap(page, cdp, '#btn-add-light');
       await settled(page, n, 'after adding a light');

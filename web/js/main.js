@@ -477,6 +477,7 @@ function buildPanels() {
     onchange: (v) => setQuality({ entry_points: v }),
   });
   rows.scale = rangeRow({
+    id: 'res-scale',
     label: 'Resolution',
     min: 0.25,
     max: 1.5,
