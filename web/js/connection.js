@@ -9,7 +9,7 @@
 //   'error'   detail: an error message from the server {code, message}
 //   'message' detail: any other text message
 
-import { AUTH_CLOSE_CODES, helloMsg, isAuthError, parseFrame, parseMessage } from './protocol.js';
+import { AUTH_CLOSE_CODES, FATAL_CLOSE_CODES, helloMsg, isAuthError, parseFrame, parseMessage } from './protocol.js';
 
 /** Delay before reconnect attempt `attempt` (0-based): exponential, capped, with jitter. */
 export function backoffDelay(attempt, { baseMs = 500, maxMs = 10_000, jitter = 0.2, random = Math.random } = {}) {
@@ -112,6 +112,10 @@ export class Connection extends EventTarget {
       this.ws = null;
       if (this.authFailed || AUTH_CLOSE_CODES.has(ev.code)) {
         this._setState('auth', { reason: ev.reason || this.authReason || 'The server needs a valid token.' });
+        return;
+      }
+      if (FATAL_CLOSE_CODES.has(ev.code)) {
+        this._setState('offline', { reason: ev.reason || 'the server does not speak this viewer’s protocol' });
         return;
       }
       this._scheduleRetry(ev.reason || (ev.code === 1006 ? 'connection lost' : `closed (${ev.code})`));

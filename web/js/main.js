@@ -726,6 +726,7 @@ function showConnState(d) {
       break;
     default:
       text.textContent = 'Offline';
+      if (d.reason) setCenter(`Disconnected: ${d.reason}.`, { error: true });
   }
 }
 

@@ -81,8 +81,15 @@ export function isAuthError(m) {
   return AUTH_WORDS.some((w) => code.includes(w));
 }
 
-/** WebSocket close codes after which reconnecting with the same token cannot help. */
-export const AUTH_CLOSE_CODES = new Set([1008, 4001, 4003, 4401, 4403]);
+/**
+ * WebSocket close codes that by themselves mean "the token was refused". Not 1008 (policy
+ * violation): the service closes with it after `unauthorized` but also after `hello_timeout`,
+ * so a refused token is recognised by the `unauthorized` error that comes first.
+ */
+export const AUTH_CLOSE_CODES = new Set([4001, 4003, 4401, 4403]);
+
+/** Close codes after which reconnecting cannot help: the server does not speak our protocol. */
+export const FATAL_CLOSE_CODES = new Set([1002]);
 
 /** A human-readable sentence for an error message from the server. */
 export function describeError(m) {
