@@ -196,6 +196,7 @@ impl RenderHandle {
                 let _ = tx.send(d);
             }),
         };
+        let slot = self.slot();
         {
             let mut st = self.shared.lock();
             if st.shutdown {
@@ -207,11 +208,18 @@ impl RenderHandle {
                     st.pending.len()
                 )));
             }
-            let slot = self.slot();
             st.pending.insert(slot, job);
             metrics::set(&self.shared.metrics.render_queue_depth, st.pending.len() as u64);
         }
         self.shared.cv.notify_one();
+        // A request that is given up (timeout, client gone) takes its job out of the queue.
+        struct Unqueue<'a>(&'a RenderHandle, u64);
+        impl Drop for Unqueue<'_> {
+            fn drop(&mut self) {
+                self.0.cancel(self.1);
+            }
+        }
+        let _unqueue = Unqueue(self, slot);
         rx.await
             .map_err(|_| ApiError::Unavailable("the renderer stopped before this frame was rendered".into()))
     }

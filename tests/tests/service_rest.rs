@@ -1,0 +1,225 @@
+//! REST over real sockets: health, volumes (histograms), renders, metrics, OpenAPI, the web
+//! route, and every kind of bad input answered with a 4xx JSON body (or 503 when overloaded).
+
+use std::time::Duration;
+
+use mmvi_tests::service::*;
+use serde_json::{Value, json};
+
+async fn server() -> TestServer {
+    TestServer::start_test_backend(test_config(), Duration::from_millis(1)).await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_rest_health_volumes_openapi_metrics_and_web() {
+    let srv = server().await;
+    let h = get(srv.addr, "/api/health", None).await;
+    assert_eq!(h.status, 200);
+    let h = h.json();
+    assert_eq!(h["status"], "ok");
+    assert_eq!(h["protocol"], 1);
+    assert!(h["algorithms"].as_array().unwrap().iter().any(|a| a == "standard"));
+
+    let l = get(srv.addr, "/api/volumes", None).await.json();
+    let ids: Vec<&str> = l["volumes"].as_array().unwrap().iter().map(|v| v["id"].as_str().unwrap()).collect();
+    assert_eq!(ids, vec!["demo"]);
+    assert_eq!(l["volumes"][0]["loaded"], false, "volumes load lazily");
+
+    let v = get(srv.addr, "/api/volumes/demo", None).await;
+    assert_eq!(v.status, 200, "{}", v.text());
+    let v = v.json();
+    assert_eq!(v["dims"], json!([16, 16, 16]));
+    let mods = v["modalities"].as_array().unwrap();
+    assert_eq!(mods.len(), 2);
+    for m in mods {
+        let counts = m["histogram"]["counts"].as_array().unwrap();
+        assert_eq!(counts.len(), 256);
+        assert_eq!(counts.iter().map(|c| c.as_u64().unwrap()).sum::<u64>(), 16 * 16 * 16);
+        assert_eq!(m["window"], json!([0.0, 255.0]));
+    }
+    assert!(v["default_scene"]["camera"].is_object());
+    let l = get(srv.addr, "/api/volumes", None).await.json();
+    assert_eq!(l["volumes"][0]["loaded"], true);
+    assert_eq!(l["volumes"][0]["modalities"], json!(["sphere", "ramp"]));
+
+    let o = get(srv.addr, "/api/openapi.json", None).await;
+    assert_eq!(o.status, 200);
+    assert!(o.json()["paths"]["/api/render"]["post"].is_object());
+
+    // A render, so that the metrics have something to count.
+    let r =
+        post_json(srv.addr, "/api/render", None, &json!({"volume": "demo", "width": 40, "height": 30})).await;
+    assert_eq!(r.status, 200);
+    let m = get(srv.addr, "/metrics", None).await;
+    assert_eq!(m.status, 200);
+    assert!(m.header("content-type").unwrap().starts_with("text/plain"));
+    let m = m.text();
+    for name in [
+        "mmvi_sessions ",
+        "mmvi_frames_total{kind=\"rest\"} 1",
+        "mmvi_render_seconds_count 1",
+        "mmvi_encode_seconds_count{format=\"png\"} 1",
+        "mmvi_render_queue_depth 0",
+        "mmvi_gpu_bytes ",
+        "mmvi_gpu_volumes 1",
+    ] {
+        assert!(m.contains(name), "metrics lack `{name}`:\n{m}");
+    }
+
+    let page = get(srv.addr, "/", None).await;
+    assert_eq!(page.status, 200);
+    assert!(page.header("content-type").unwrap().starts_with("text/html"));
+    assert!(page.text().contains("<html") || page.text().contains("<!doctype html"));
+    let missing = get(srv.addr, "/api/nothing-here", None).await;
+    assert_eq!(missing.status, 404);
+    assert_eq!(missing.error_code(), "not_found");
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_rest_render_png_and_jpeg_with_timing_headers() {
+    let srv = server().await;
+    let png = post_json(
+        srv.addr,
+        "/api/render",
+        None,
+        &json!({"volume": "demo", "width": 64, "height": 32, "format": "png", "algorithm": "reference",
+                "scene": {"camera": {"fov_deg": 25.0}}}),
+    )
+    .await;
+    assert_eq!(png.status, 200, "{}", png.text());
+    assert_eq!(png.header("content-type"), Some("image/png"));
+    assert_eq!(png.header("x-mmvi-algorithm"), Some("reference"));
+    assert!(png.header("x-mmvi-render-ms").unwrap().parse::<f64>().is_ok());
+    let img = image::load_from_memory(&png.body).unwrap();
+    assert_eq!((img.width(), img.height()), (64, 32));
+    let jpg = post_json(
+        srv.addr,
+        "/api/render",
+        None,
+        &json!({"volume": "demo", "width": 64, "height": 32, "format": "jpeg", "quality": 70}),
+    )
+    .await;
+    assert_eq!(jpg.status, 200);
+    assert_eq!(jpg.header("content-type"), Some("image/jpeg"));
+    assert_eq!(image::load_from_memory(&jpg.body).unwrap().width(), 64);
+    // Same request twice: the same pixels (deterministic renders).
+    let again = post_json(
+        srv.addr,
+        "/api/render",
+        None,
+        &json!({"volume": "demo", "width": 64, "height": 32, "format": "png", "algorithm": "reference",
+                "scene": {"camera": {"fov_deg": 25.0}}}),
+    )
+    .await;
+    assert_eq!(image::load_from_memory(&again.body).unwrap().to_rgba8(), img.to_rgba8());
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_rest_bad_input_is_4xx_json() {
+    let mut cfg = test_config();
+    cfg.max_body_bytes = 8 << 10;
+    let srv = TestServer::start_test_backend(cfg, Duration::from_millis(1)).await;
+    let ok = json!({"volume": "demo", "width": 16, "height": 16});
+    let with = |k: &str, v: Value| {
+        let mut o = ok.clone();
+        o[k] = v;
+        o
+    };
+    let cases: Vec<(u16, &str, Vec<u8>)> = vec![
+        (400, "bad_request", b"{not json".to_vec()),
+        (400, "bad_request", br#"{"volume":"demo","width":16,"height":16,"scene":{"camera":{"fov_deg":NaN}}}"#.to_vec()),
+        (400, "bad_request", br#"{"volume":"demo","width":1e999,"height":16}"#.to_vec()),
+        (400, "bad_request", b"[]".to_vec()),
+        (400, "invalid", json!({"width": 16, "height": 16}).to_string().into_bytes()),
+        (404, "volume_not_found", with("volume", json!("nope")).to_string().into_bytes()),
+        (404, "volume_not_found", with("volume", json!("../../etc/passwd")).to_string().into_bytes()),
+        (400, "frame_too_large", json!({"volume": "demo", "width": 100000, "height": 100000}).to_string().into_bytes()),
+        (400, "frame_too_large", json!({"volume": "demo", "width": 4097, "height": 16}).to_string().into_bytes()),
+        (400, "invalid", with("width", json!(0)).to_string().into_bytes()),
+        (400, "invalid", with("width", json!(-3)).to_string().into_bytes()),
+        (400, "invalid", with("width", json!(12.5)).to_string().into_bytes()),
+        (400, "invalid", with("height", Value::Null).to_string().into_bytes()),
+        (400, "invalid", with("format", json!("gif")).to_string().into_bytes()),
+        (400, "invalid", with("quality", json!(0)).to_string().into_bytes()),
+        (400, "invalid", with("quality", json!(101)).to_string().into_bytes()),
+        (400, "invalid", with("algorithm", json!("magic")).to_string().into_bytes()),
+        (400, "invalid", with("scene", json!({"camera": {"fov_deg": 500}})).to_string().into_bytes()),
+        (400, "invalid", with("scene", json!({"camera": {"eye": [0, 0, "x"]}})).to_string().into_bytes()),
+        (400, "invalid", with("scene", json!({"lights": [{"kind": "point", "position": [0,0,0], "color": [1,1,1], "intensity": 1e9}]})).to_string().into_bytes()),
+        (400, "invalid", with("scene", json!("a string")).to_string().into_bytes()),
+        (400, "invalid", with("colour", json!("red")).to_string().into_bytes()),
+        (413, "payload_too_large", format!(r#"{{"volume":"demo","width":16,"height":16,"pad":"{}"}}"#, "x".repeat(20_000)).into_bytes()),
+    ];
+    for (status, code, body) in &cases {
+        let r = post_raw(srv.addr, "/api/render", None, body).await;
+        let shown = String::from_utf8_lossy(&body[..body.len().min(100)]).into_owned();
+        assert_eq!(r.status, *status, "{shown}: {}", r.text());
+        assert_eq!(r.error_code(), *code, "{shown}: {}", r.text());
+        assert!(r.json()["error"]["message"].as_str().is_some_and(|m| !m.is_empty()));
+    }
+    let r = get(srv.addr, "/api/volumes/nope", None).await;
+    assert_eq!((r.status, r.error_code().as_str()), (404, "volume_not_found"));
+    let r = get(srv.addr, "/api/jobs/job-1-0", None).await;
+    assert_eq!((r.status, r.error_code().as_str()), (404, "job_not_found"));
+    let r = http(srv.addr, "PUT", "/api/render", &[], b"{}").await;
+    assert_eq!(r.status, 400);
+    assert_eq!(r.error_code(), "bad_request");
+    // Nothing was broken by all that.
+    assert_eq!(post_json(srv.addr, "/api/render", None, &ok).await.status, 200);
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_rest_overload_is_503_and_slow_requests_time_out() {
+    let mut cfg = test_config();
+    cfg.max_render_queue = 1;
+    cfg.request_timeout_secs = 1;
+    let srv = TestServer::start_test_backend(cfg, Duration::from_millis(700)).await;
+    let addr = srv.addr;
+    let req = json!({"volume": "demo", "width": 8, "height": 8});
+    // Warm up (load the volume) so that queueing is all that is measured.
+    assert_eq!(post_json(addr, "/api/render", None, &req).await.status, 200);
+    // A renders (700 ms), B waits behind it and gives up after 1 s, C finds the queue full.
+    let spawn = |req: serde_json::Value| {
+        tokio::spawn(async move { post_json(addr, "/api/render", None, &req).await })
+    };
+    let a = spawn(req.clone());
+    tokio::time::sleep(Duration::from_millis(150)).await;
+    let b = spawn(req.clone());
+    tokio::time::sleep(Duration::from_millis(150)).await;
+    let c = post_json(addr, "/api/render", None, &req).await;
+    assert_eq!((c.status, c.error_code().as_str()), (503, "overloaded"), "{}", c.text());
+    assert!(c.header("retry-after").is_some());
+    let b = b.await.unwrap();
+    assert_eq!((b.status, b.error_code().as_str()), (503, "timeout"), "{}", b.text());
+    assert_eq!(a.await.unwrap().status, 200);
+    // B's job left the queue when B gave up.
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert_eq!(srv.state().render.queue_depth(), 0);
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_rest_demo_phantom_is_served_without_a_data_dir() {
+    let mut cfg = test_config();
+    cfg.demo_size = 24;
+    let options = mmvi::service::Options {
+        backend: Some(mmvi::service::backend::TestBackend::factory(Duration::ZERO)),
+        ..Default::default()
+    };
+    let srv = TestServer::start_with(cfg, options).await;
+    let v = get(srv.addr, "/api/volumes/demo", None).await;
+    assert_eq!(v.status, 200, "{}", v.text());
+    let v = v.json();
+    assert_eq!(v["source"], "demo");
+    assert!(!v["modalities"].as_array().unwrap().is_empty());
+    let r =
+        post_json(srv.addr, "/api/render", None, &json!({"volume": "demo", "width": 16, "height": 16})).await;
+    assert_eq!(r.status, 200, "{}", r.text());
+    // Without a data directory there is nowhere to upload to.
+    let up = upload(srv.addr, None, &[Part { name: "id", file_name: None, data: b"x" }]).await;
+    assert_eq!((up.status, up.error_code().as_str()), (503, "unavailable"));
+    srv.shutdown().await;
+}
