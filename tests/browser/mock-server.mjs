@@ -61,10 +61,11 @@ const VOLUMES = {
     modalities: [
       { name: 'nuclei', unit: 'counts', labels: false, window: [0, 65535], value_range: [0, 65535], source_type: 'f32', histogram: { bins: 128, counts: histogram(3, [[0.7, 0.05, 600]]) } },
       { name: 'membrane', unit: 'counts', labels: false, window: [0, 65535], value_range: [0, 65535], source_type: 'f32', histogram: { bins: 128, counts: histogram(4, [[0.45, 0.05, 900]]) } },
+      { name: 'cells', unit: null, labels: true, window: [0, 5], value_range: [0, 5], source_type: 'u8', histogram: { bins: 128, counts: Array.from({ length: 128 }, (_, i) => (i % 25 === 0 ? [90000, 900, 700, 500, 800, 300][i / 25] : 0)) } },
     ],
     spheres: [
-      { c: [-0.3, 0, 0], r: 0.35, v: { nuclei: 0.75, membrane: 0.2 } },
-      { c: [0.35, 0.1, 0.1], r: 0.4, v: { nuclei: 0.1, membrane: 0.5 } },
+      { c: [-0.3, 0, 0], r: 0.35, v: { nuclei: 0.75, membrane: 0.2, cells: 0.2 } },
+      { c: [0.35, 0.1, 0.1], r: 0.4, v: { nuclei: 0.1, membrane: 0.5, cells: 0.6 } },
     ],
   },
 };

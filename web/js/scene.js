@@ -7,7 +7,7 @@
 // DOM-free apart from `downloadJson` / `readJsonFile`, which only touch the DOM when called.
 
 import { defaultCamera, isPanned, LIMITS, wrapDeg } from './orbit.js';
-import { hiddenPoints, normalizePoints, presetPoints, roundPoints, withEndPoints } from './tf.js';
+import { hiddenPoints, labelPoints, normalizePoints, presetPoints, roundPoints, withEndPoints } from './tf.js';
 
 export const ALGORITHMS = ['deferred', 'standard', 'reference'];
 export const LAYER_CHOICES = [7, 15, 31, 63];
@@ -48,6 +48,14 @@ export function defaultState() {
   };
 }
 
+/** Number of labels above 0 in a label modality (from its window), or 0 when unknown or huge. */
+function labelCount(m) {
+  const r = m.range;
+  if (!Array.isArray(r)) return 0;
+  const n = Math.round(r[1] - r[0]);
+  return n >= 1 && n <= 256 ? n : 0;
+}
+
 /** Transfer functions for a volume's modalities: kept where `prev` has one, else a preset. */
 export function tfsForModalities(modalities, prev = {}, suggested = {}) {
   const out = {};
@@ -55,6 +63,7 @@ export function tfsForModalities(modalities, prev = {}, suggested = {}) {
     const name = typeof m === 'string' ? m : m.name;
     if (prev[name]) out[name] = { points: withEndPoints(prev[name].points), visible: prev[name].visible !== false };
     else if (suggested[name]?.points) out[name] = { points: withEndPoints(suggested[name].points), visible: true };
+    else if (m.labels && labelCount(m) > 0) out[name] = { points: labelPoints(labelCount(m)), visible: true };
     else out[name] = { points: presetPoints(DEFAULT_PRESETS[i % DEFAULT_PRESETS.length]), visible: true };
   });
   return out;

@@ -276,6 +276,27 @@ export function presetPoints(name = 'grey', { low = 0.1, peak = 0.1 } = {}) {
   return applyColormap(ramp, name);
 }
 
+/** Distinct colours for label volumes (Tableau 10, sRGB). */
+export const LABEL_COLORS = ['#4e79a7', '#f28e2b', '#e15759', '#76b7b2', '#59a14f', '#edc948', '#b07aa1', '#ff9da7', '#9c755f', '#bab0ac'];
+
+/**
+ * A transfer function for a label volume whose normalized values 0, 1/n, …, 1 are the labels
+ * 0..n: piecewise constant (a step halfway between neighbouring labels), one colour per label,
+ * label 0 (background) transparent.
+ */
+export function labelPoints(n, { alpha = 0.1 } = {}) {
+  n = Math.max(1, Math.round(n));
+  const colour = (k) => hexToLinear(LABEL_COLORS[(k - 1 + LABEL_COLORS.length) % LABEL_COLORS.length]);
+  const rgba = (k) => (k === 0 ? [0, 0, 0, 0] : [...colour(k), alpha]);
+  const pts = [[0, ...rgba(0)]];
+  for (let k = 0; k < n; k++) {
+    const b = (k + 0.5) / n;
+    pts.push([b, ...rgba(k)], [b, ...rgba(k + 1)]);
+  }
+  pts.push([1, ...rgba(n)]);
+  return pts;
+}
+
 /** A transfer function that shows nothing (what a hidden modality is sent as). */
 export const hiddenPoints = () => [
   [0, 0, 0, 0, 0],

@@ -121,3 +121,9 @@ test('tfsForModalities keeps existing curves and gives new modalities presets', 
 test('buildScene leaves transfer_functions out while no modality is known', () => {
   assert.ok(!('transfer_functions' in sc.buildScene(sc.defaultState())));
 });
+
+test('a label modality gets a label transfer function', () => {
+  const t = sc.tfsForModalities([{ name: 'labels', labels: true, range: [0, 7] }, { name: 'huge', labels: true, range: [0, 1e6] }]);
+  assert.equal(t.labels.points.length, 2 + 2 * 7);
+  assert.ok(t.huge.points.length < 2 + 2 * 7, 'too many labels: a colour map');
+});

@@ -174,3 +174,17 @@ test('hiddenPoints is fully transparent; roundPoints rounds', () => {
 test('cssGradient gives a CSS gradient', () => {
   assert.match(tf.cssGradient(ramp, 4), /^linear-gradient\(90deg, #000000 0\.0%.*#ffffff 100\.0%\)$/);
 });
+
+test('labelPoints: one colour per label, steps halfway, background transparent', () => {
+  const p = tf.labelPoints(4, { alpha: 0.2 });
+  assert.equal(p[0][0], 0);
+  assert.equal(p.at(-1)[0], 1);
+  for (let i = 1; i < p.length; i++) assert.ok(p[i][0] >= p[i - 1][0], 'values never decrease');
+  assert.equal(tf.evaluate(p, 0)[3], 0, 'label 0 is transparent');
+  const at = (k) => tf.evaluate(p, k / 4);
+  for (let k = 1; k <= 4; k++) assert.equal(at(k)[3], 0.2);
+  assert.notDeepEqual(at(1).slice(0, 3), at(2).slice(0, 3));
+  // Constant within a label's interval.
+  assert.deepEqual(tf.evaluate(p, 0.2), tf.evaluate(p, 0.3));
+  assert.equal(tf.linearToHex(at(1).slice(0, 3)), tf.LABEL_COLORS[0]);
+});
