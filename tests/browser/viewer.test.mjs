@@ -316,6 +316,26 @@ for (const vp of VIEWPORTS) {
       assert.ok(d > 0.5, `the frame did not change (mean difference ${d.toFixed(3)})`);
     });
 
+    test('a two-finger pinch zooms', STEP_TIMEOUT, async (t) => {
+      if (!cdp) return t.skip('touch only');
+      const d0 = await page.evaluate(() => window.mmvi.state.camera.distance);
+      const box = await page.locator('#viewport').boundingBox();
+      const cx = box.x + box.width / 2;
+      const cy = box.y + box.height / 2;
+      const n = await mark(page);
+      const two = (s) => [
+        { x: Math.round(cx - s), y: Math.round(cy), id: 1 },
+        { x: Math.round(cx + s), y: Math.round(cy), id: 2 },
+      ];
+      await cdp.send('Input.dispatchTouchEvent', { type: 'touchStart', touchPoints: two(40) });
+      for (let s = 50; s <= 120; s += 10) await cdp.send('Input.dispatchTouchEvent', { type: 'touchMove', touchPoints: two(s) });
+      await cdp.send('Input.dispatchTouchEvent', { type: 'touchEnd', touchPoints: [] });
+      await settled(page, n, 'after a pinch');
+      const d1 = await page.evaluate(() => window.mmvi.state.camera.distance);
+      assert.ok(d1 < d0 * 0.6, `spreading two fingers moves closer (${d0} -> ${d1})`);
+      await shot('2b-after-pinch');
+    });
+
     test('adding a light changes the frame', STEP_TIMEOUT, async () => {
       await openPanel();
       // `standard` has no lights (a headlight only): use a renderer that has them.
