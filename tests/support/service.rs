@@ -21,14 +21,32 @@ use tokio_tungstenite::tungstenite::Message;
 /// Generous bound for any single wait in these tests.
 pub const WAIT: Duration = Duration::from_secs(60);
 
-/// A config for tests: loopback, port 0, short still delay, no demo phantom unless asked.
+/// A config for tests: loopback, port 0, short still delay, a 32³ demo phantom.
 pub fn test_config() -> ServiceConfig {
     ServiceConfig {
         listen: "127.0.0.1:0".parse().expect("address"),
         still_delay_ms: 100,
         shutdown_grace_secs: 5,
+        demo_size: 32,
         ..ServiceConfig::default()
     }
+}
+
+/// Options with the GPU renderer on the test adapter.
+pub fn gpu_options() -> Options {
+    Options {
+        backend: Some(mmvi::service::gpu_backend::GpuBackend::factory(mmvi::render::GpuOptions::for_tests())),
+        ..Default::default()
+    }
+}
+
+/// Asserts two images are equal, reporting the differing pixels when they are not.
+pub fn assert_same_image(a: &image::RgbaImage, b: &image::RgbaImage, what: &str) {
+    assert_eq!(a.dimensions(), b.dimensions(), "{what}: sizes differ");
+    let diff: Vec<u8> = a.as_raw().iter().zip(b.as_raw()).map(|(x, y)| x.abs_diff(*y)).collect();
+    let n = diff.iter().filter(|d| **d > 0).count();
+    let max = diff.iter().copied().max().unwrap_or(0);
+    assert!(n == 0, "{what}: {n} channel values differ, by up to {max}");
 }
 
 /// A small two-modality volume in memory: a soft sphere and a gradient, `n`³ voxels.
@@ -67,9 +85,16 @@ pub struct TestServer {
 impl TestServer {
     /// Starts a server with `config` and `options`.
     pub async fn start_with(config: ServiceConfig, options: Options) -> TestServer {
-        let state = AppState::new(config, options).expect("service state");
+        let state = AppState::new(config, options).unwrap_or_else(|e| panic!("service state: {e}"));
         let server = Server::start(state).await.expect("server starts");
         TestServer { addr: server.addr(), server: Some(server) }
+    }
+
+    /// A server with the GPU renderer on the test adapter (lavapipe unless `MMVI_ADAPTER` says
+    /// otherwise; no adapter is a failure naming mesa-vulkan-drivers, never a skip). Without a
+    /// data directory it serves the demo phantom, at `config.demo_size` (tests use 32).
+    pub async fn start_gpu(config: ServiceConfig) -> TestServer {
+        Self::start_with(config, gpu_options()).await
     }
 
     /// A server with the CPU test backend (`render_delay` per frame) and a 16³ volume `demo`.

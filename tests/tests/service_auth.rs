@@ -1,11 +1,11 @@
-//! Tokens and roles over real sockets: no or wrong token refused (REST and WebSocket), viewer
+//! Tokens and roles over real sockets (the real renderer on the test adapter): no or wrong token refused (REST and WebSocket), viewer
 //! may view and render but not upload, editor may upload, admin may delete, access lists hide
 //! volumes; an open server refuses a non-loopback address unless `--insecure`.
 
 use std::time::Duration;
 
 use mmvi::service::backend::TestBackend;
-use mmvi::service::{AppState, Options, Server, ServiceError};
+use mmvi::service::{AppState, Options, ServiceError};
 use mmvi_tests::service::*;
 use serde_json::json;
 
@@ -53,21 +53,19 @@ fn raw_bytes() -> Vec<u8> {
     (0..64u8).map(|i| i * 3).collect()
 }
 
+/// The real renderer; volumes `demo` (phantom) and `other` (in memory); a data directory.
 async fn server(tmp: &tempfile::TempDir) -> TestServer {
     let mut cfg = test_config();
     cfg.tokens_file = Some(tokens_file(tmp.path()));
     cfg.data_dir = Some(data_dir_in(tmp));
     cfg.demo = true;
-    let options = Options {
-        backend: Some(TestBackend::factory(Duration::from_millis(1))),
-        memory_volumes: vec![("other".into(), tiny_volume("other", 8))],
-        ..Default::default()
-    };
+    let options =
+        Options { memory_volumes: vec![("other".into(), tiny_volume("other", 8))], ..gpu_options() };
     TestServer::start_with(cfg, options).await
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn service_auth_rest_roles_and_access_lists() {
+async fn gpu_service_auth_rest_roles_and_access_lists() {
     let tmp = tempfile::tempdir().unwrap();
     let srv = server(&tmp).await;
     let a = srv.addr;
@@ -144,7 +142,7 @@ async fn service_auth_rest_roles_and_access_lists() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn service_auth_websocket_tokens() {
+async fn gpu_service_auth_websocket_tokens() {
     let tmp = tempfile::tempdir().unwrap();
     let srv = server(&tmp).await;
     // No token: error, then the server closes (1008 policy).
@@ -189,13 +187,12 @@ async fn service_auth_open_server_refuses_non_loopback_unless_insecure() {
     let mut cfg = test_config();
     cfg.listen = "0.0.0.0:0".parse().unwrap();
     let options = || Options { backend: Some(TestBackend::factory(Duration::ZERO)), ..Default::default() };
-    let state = AppState::new(cfg.clone(), options()).unwrap();
-    match Server::start(state.clone()).await {
+    // Refused before anything starts (no render thread, no socket).
+    match AppState::new(cfg.clone(), options()) {
         Err(ServiceError::Insecure(_)) => {}
         Err(e) => panic!("expected Insecure, got {e}"),
         Ok(_) => panic!("an open server must not listen on 0.0.0.0"),
     }
-    state.render.shutdown();
     cfg.insecure = true;
     let srv = TestServer::start_with(cfg, options()).await;
     let local = std::net::SocketAddr::from(([127, 0, 0, 1], srv.addr.port()));

@@ -1,5 +1,6 @@
 //! `mmvi serve` as a process: configuration precedence (file < environment < flags, as
-//! deployments rely on), refusal of an open non-loopback listen, and a graceful stop on SIGTERM.
+//! deployments rely on), refusal of an open non-loopback listen, and a graceful stop on SIGTERM
+//! (`gpu_*`: the binary opens the real renderer on the test adapter).
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
@@ -94,7 +95,7 @@ fn health(addr: &str) -> Option<String> {
 }
 
 #[test]
-fn service_config_serve_answers_health_and_stops_on_sigterm() {
+fn gpu_service_serve_answers_health_and_stops_on_sigterm() {
     let mut child = serve()
         .args(["--listen", "127.0.0.1:0", "--demo-size", "16"])
         .stdout(Stdio::piped())

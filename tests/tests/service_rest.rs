@@ -1,5 +1,7 @@
 //! REST over real sockets: health, volumes (histograms), renders, metrics, OpenAPI, the web
 //! route, and every kind of bad input answered with a 4xx JSON body (or 503 when overloaded).
+//!
+//! `gpu_*` tests run the real renderer on the demo phantom on the test adapter (lavapipe).
 
 use std::time::Duration;
 
@@ -77,14 +79,14 @@ async fn service_rest_health_volumes_openapi_metrics_and_web() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn service_rest_render_png_and_jpeg_with_timing_headers() {
-    let srv = server().await;
+async fn gpu_service_rest_render_png_and_jpeg_with_timing_headers() {
+    let srv = TestServer::start_gpu(test_config()).await;
     let png = post_json(
         srv.addr,
         "/api/render",
         None,
         &json!({"volume": "demo", "width": 64, "height": 32, "format": "png", "algorithm": "reference",
-                "scene": {"camera": {"fov_deg": 25.0}}}),
+                "scene": {"camera": {"fov_y_deg": 25.0}}}),
     )
     .await;
     assert_eq!(png.status, 200, "{}", png.text());
@@ -93,6 +95,11 @@ async fn service_rest_render_png_and_jpeg_with_timing_headers() {
     assert!(png.header("x-mmvi-render-ms").unwrap().parse::<f64>().is_ok());
     let img = image::load_from_memory(&png.body).unwrap();
     assert_eq!((img.width(), img.height()), (64, 32));
+    let rgba = img.to_rgba8();
+    assert!(
+        rgba.pixels().any(|p| p.0[..3] != rgba.get_pixel(0, 0).0[..3]),
+        "the phantom shows up, not a flat image"
+    );
     let jpg = post_json(
         srv.addr,
         "/api/render",
@@ -109,7 +116,7 @@ async fn service_rest_render_png_and_jpeg_with_timing_headers() {
         "/api/render",
         None,
         &json!({"volume": "demo", "width": 64, "height": 32, "format": "png", "algorithm": "reference",
-                "scene": {"camera": {"fov_deg": 25.0}}}),
+                "scene": {"camera": {"fov_y_deg": 25.0}}}),
     )
     .await;
     assert_eq!(image::load_from_memory(&again.body).unwrap().to_rgba8(), img.to_rgba8());
@@ -117,10 +124,10 @@ async fn service_rest_render_png_and_jpeg_with_timing_headers() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn service_rest_bad_input_is_4xx_json() {
+async fn gpu_service_rest_bad_input_is_4xx_json() {
     let mut cfg = test_config();
     cfg.max_body_bytes = 8 << 10;
-    let srv = TestServer::start_test_backend(cfg, Duration::from_millis(1)).await;
+    let srv = TestServer::start_gpu(cfg).await;
     let ok = json!({"volume": "demo", "width": 16, "height": 16});
     let with = |k: &str, v: Value| {
         let mut o = ok.clone();
@@ -129,14 +136,26 @@ async fn service_rest_bad_input_is_4xx_json() {
     };
     let cases: Vec<(u16, &str, Vec<u8>)> = vec![
         (400, "bad_request", b"{not json".to_vec()),
-        (400, "bad_request", br#"{"volume":"demo","width":16,"height":16,"scene":{"camera":{"fov_deg":NaN}}}"#.to_vec()),
+        (
+            400,
+            "bad_request",
+            br#"{"volume":"demo","width":16,"height":16,"scene":{"camera":{"fov_y_deg":NaN}}}"#.to_vec(),
+        ),
         (400, "bad_request", br#"{"volume":"demo","width":1e999,"height":16}"#.to_vec()),
         (400, "bad_request", b"[]".to_vec()),
         (400, "invalid", json!({"width": 16, "height": 16}).to_string().into_bytes()),
         (404, "volume_not_found", with("volume", json!("nope")).to_string().into_bytes()),
         (404, "volume_not_found", with("volume", json!("../../etc/passwd")).to_string().into_bytes()),
-        (400, "frame_too_large", json!({"volume": "demo", "width": 100000, "height": 100000}).to_string().into_bytes()),
-        (400, "frame_too_large", json!({"volume": "demo", "width": 4097, "height": 16}).to_string().into_bytes()),
+        (
+            400,
+            "frame_too_large",
+            json!({"volume": "demo", "width": 100000, "height": 100000}).to_string().into_bytes(),
+        ),
+        (
+            400,
+            "frame_too_large",
+            json!({"volume": "demo", "width": 4097, "height": 16}).to_string().into_bytes(),
+        ),
         (400, "invalid", with("width", json!(0)).to_string().into_bytes()),
         (400, "invalid", with("width", json!(-3)).to_string().into_bytes()),
         (400, "invalid", with("width", json!(12.5)).to_string().into_bytes()),
@@ -145,12 +164,33 @@ async fn service_rest_bad_input_is_4xx_json() {
         (400, "invalid", with("quality", json!(0)).to_string().into_bytes()),
         (400, "invalid", with("quality", json!(101)).to_string().into_bytes()),
         (400, "invalid", with("algorithm", json!("magic")).to_string().into_bytes()),
-        (400, "invalid", with("scene", json!({"camera": {"fov_deg": 500}})).to_string().into_bytes()),
-        (400, "invalid", with("scene", json!({"camera": {"eye": [0, 0, "x"]}})).to_string().into_bytes()),
-        (400, "invalid", with("scene", json!({"lights": [{"kind": "point", "position": [0,0,0], "color": [1,1,1], "intensity": 1e9}]})).to_string().into_bytes()),
+        (400, "invalid", with("scene", json!({"camera": {"fov_y_deg": 500}})).to_string().into_bytes()),
+        (
+            400,
+            "invalid",
+            with("scene", json!({"camera": {"azimuth_deg": [0, 0, "x"]}})).to_string().into_bytes(),
+        ),
+        (
+            400,
+            "invalid",
+            with("scene", json!({"lights": [{"type": "point", "intensity": 1e9}]})).to_string().into_bytes(),
+        ),
+        (
+            400,
+            "invalid",
+            with("scene", json!({"transfer_functions": {"nope": {"points": [[0, 1, 1, 1, 1]]}}}))
+                .to_string()
+                .into_bytes(),
+        ),
+        (400, "invalid", with("scene", json!({"quality": {"layers": 8}})).to_string().into_bytes()),
         (400, "invalid", with("scene", json!("a string")).to_string().into_bytes()),
         (400, "invalid", with("colour", json!("red")).to_string().into_bytes()),
-        (413, "payload_too_large", format!(r#"{{"volume":"demo","width":16,"height":16,"pad":"{}"}}"#, "x".repeat(20_000)).into_bytes()),
+        (
+            413,
+            "payload_too_large",
+            format!(r#"{{"volume":"demo","width":16,"height":16,"pad":"{}"}}"#, "x".repeat(20_000))
+                .into_bytes(),
+        ),
     ];
     for (status, code, body) in &cases {
         let r = post_raw(srv.addr, "/api/render", None, body).await;

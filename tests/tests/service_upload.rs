@@ -1,6 +1,8 @@
-//! Uploads and jobs over real sockets: an upload becomes a job that completes and the new
-//! volume renders; truncated files fail the job; cut-off requests, bad forms, cancel and
-//! shutdown leave the data directory exactly as it was.
+//! Uploads and jobs over real sockets: an upload becomes a transform job that completes and
+//! the new `.mmvi` volume renders; truncated files fail the job; cut-off requests, bad forms,
+//! cancel and shutdown leave the data directory exactly as it was.
+//!
+//! `gpu_*` tests render with the real renderer on the test adapter (lavapipe).
 
 use std::path::Path;
 use std::sync::Arc;
@@ -18,21 +20,20 @@ fn raw_bytes() -> Vec<u8> {
     (0..64u8).map(|i| i * 3).collect()
 }
 
+/// A server with a data directory: the real renderer when `gpu`, else the CPU test backend.
 async fn server_with(
     tmp: &tempfile::TempDir,
     pipeline: Option<Arc<dyn Pipeline>>,
     max_upload: usize,
+    gpu: bool,
 ) -> TestServer {
     let mut cfg = test_config();
     cfg.data_dir = Some(data_dir_in(tmp));
     cfg.max_upload_bytes = max_upload;
     cfg.shutdown_grace_secs = 1;
-    let options = Options {
-        backend: Some(TestBackend::factory(Duration::from_millis(1))),
-        pipeline,
-        ..Default::default()
-    };
-    TestServer::start_with(cfg, options).await
+    let backend =
+        if gpu { gpu_options().backend } else { Some(TestBackend::factory(Duration::from_millis(1))) };
+    TestServer::start_with(cfg, Options { backend, pipeline, ..Default::default() }).await
 }
 
 fn parts<'a>(id: &'a [u8], manifest: &'a [u8], file: &'a str, data: &'a [u8]) -> Vec<Part<'a>> {
@@ -44,11 +45,13 @@ fn parts<'a>(id: &'a [u8], manifest: &'a [u8], file: &'a str, data: &'a [u8]) ->
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn service_upload_completes_a_job_and_the_new_volume_renders() {
+async fn gpu_service_upload_completes_a_transform_job_and_the_new_volume_renders() {
     let tmp = tempfile::tempdir().unwrap();
-    let srv = server_with(&tmp, None, 1 << 20).await;
+    let srv = server_with(&tmp, None, 1 << 20, true).await;
     let raw = raw_bytes();
-    let r = upload(srv.addr, None, &parts(b"tiny", MANIFEST.as_bytes(), "a.raw", &raw)).await;
+    let mut p = parts(b"tiny", MANIFEST.as_bytes(), "a.raw", &raw);
+    p.push(Part { name: "clusters", file_name: None, data: b"8" });
+    let r = upload(srv.addr, None, &p).await;
     assert_eq!(r.status, 202, "{}", r.text());
     assert!(r.header("location").unwrap().starts_with("/api/jobs/"));
     let body = r.json();
@@ -56,10 +59,12 @@ async fn service_upload_completes_a_job_and_the_new_volume_renders() {
     let job = wait_job(srv.addr, body["url"].as_str().unwrap(), None).await;
     assert_eq!(job["state"], "succeeded", "{job}");
     assert_eq!(job["progress"], 1.0);
-    assert_eq!(listing(&tmp.path().join("data")), vec!["tiny"], "the volume folder, nothing else");
+    assert_eq!(listing(&tmp.path().join("data")), vec!["tiny.mmvi"], "the .mmvi file, nothing else");
     let v = get(srv.addr, "/api/volumes/tiny", None).await;
     assert_eq!(v.status, 200, "{}", v.text());
-    assert_eq!(v.json()["modalities"][0]["name"], "a");
+    let v = v.json();
+    assert_eq!((v["source"].as_str(), v["clusters"].as_u64()), (Some("mmvi"), Some(8)));
+    assert_eq!(v["modalities"][0]["name"], "a");
     let img =
         post_json(srv.addr, "/api/render", None, &json!({"volume": "tiny", "width": 24, "height": 24})).await;
     assert_eq!(img.status, 200, "{}", img.text());
@@ -71,9 +76,9 @@ async fn service_upload_completes_a_job_and_the_new_volume_renders() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn service_upload_truncated_files_fail_the_job_and_leave_the_data_dir_unchanged() {
+async fn gpu_service_upload_truncated_files_fail_the_job_and_leave_the_data_dir_unchanged() {
     let tmp = tempfile::tempdir().unwrap();
-    let srv = server_with(&tmp, None, 64 << 20).await;
+    let srv = server_with(&tmp, None, 64 << 20, true).await;
     let data = tmp.path().join("data");
     let before = listing(&data);
     // A raw file shorter than its manifest says.
@@ -83,9 +88,9 @@ async fn service_upload_truncated_files_fail_the_job_and_leave_the_data_dir_unch
     let job = wait_job(srv.addr, r.json()["url"].as_str().unwrap(), None).await;
     assert_eq!(job["state"], "failed", "{job}");
     let err = job["error"].as_str().unwrap();
-    assert!(err.contains("truncated") || err.contains("bytes"), "{err}");
+    assert!(err.contains("truncated"), "{err}");
     wait_listing(&data, &before).await;
-    // The shared ch2 file cut in half: corrupt gzip.
+    // The shared ch2 file cut in half: its gzip stream ends early.
     let ch2 = std::fs::read(mmvi_tests::shared_data("ch2.nii.gz")).unwrap();
     let manifest = "name = \"ch2\"\n[[modality]]\nname = \"T1\"\npath = \"ch2.nii.gz\"\n";
     let r = upload(srv.addr, None, &parts(b"ch2", manifest.as_bytes(), "ch2.nii.gz", &ch2[..ch2.len() / 2]))
@@ -93,34 +98,90 @@ async fn service_upload_truncated_files_fail_the_job_and_leave_the_data_dir_unch
     assert_eq!(r.status, 202, "{}", r.text());
     let job = wait_job(srv.addr, r.json()["url"].as_str().unwrap(), None).await;
     assert_eq!(job["state"], "failed", "{job}");
+    assert!(job["error"].as_str().unwrap().contains("ch2.nii.gz"), "{job}");
     wait_listing(&data, &before).await;
     assert_eq!(get(srv.addr, "/api/volumes/ch2", None).await.status, 404);
+    let m = get(srv.addr, "/metrics", None).await.text();
+    assert!(m.contains("mmvi_jobs_total{state=\"failed\"} 2"), "{m}");
     srv.shutdown().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn service_upload_of_the_shared_ch2_completes_and_renders() {
+async fn gpu_service_upload_of_the_shared_ch2_files_completes_and_renders() {
     let tmp = tempfile::tempdir().unwrap();
-    let srv = server_with(&tmp, None, 64 << 20).await;
+    let srv = server_with(&tmp, None, 64 << 20, true).await;
     let ch2 = std::fs::read(mmvi_tests::shared_data("ch2.nii.gz")).unwrap();
-    let manifest = "name = \"colin\"\n[[modality]]\nname = \"T1\"\npath = \"ch2.nii.gz\"\n";
-    let r = upload(srv.addr, None, &parts(b"ch2", manifest.as_bytes(), "ch2.nii.gz", &ch2)).await;
+    let bet = std::fs::read(mmvi_tests::shared_data("ch2bet.nii.gz")).unwrap();
+    let manifest = "name = \"colin\"\n[[modality]]\nname = \"T1\"\npath = \"ch2.nii.gz\"\n\n[[modality]]\nname = \"brain\"\npath = \"ch2bet.nii.gz\"\n";
+    let p = [
+        Part { name: "id", file_name: None, data: b"ch2" },
+        Part { name: "manifest", file_name: Some("manifest.toml"), data: manifest.as_bytes() },
+        Part { name: "file", file_name: Some("ch2.nii.gz"), data: &ch2 },
+        Part { name: "file", file_name: Some("ch2bet.nii.gz"), data: &bet },
+        Part { name: "clusters", file_name: None, data: b"512" },
+    ];
+    let r = upload(srv.addr, None, &p).await;
+    assert_eq!(r.status, 202, "{}", r.text());
+    let url = r.json()["url"].as_str().unwrap().to_string();
+    // Progress is reported on the way.
+    let mut stages = std::collections::BTreeSet::new();
+    let job = loop {
+        let j = get(srv.addr, &url, None).await.json();
+        stages.insert(j["stage"].as_str().unwrap_or("").to_string());
+        if ["succeeded", "failed", "cancelled"].contains(&j["state"].as_str().unwrap_or("")) {
+            break j;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    assert_eq!(job["state"], "succeeded", "{job}");
+    assert!(stages.len() >= 2, "progress stages seen: {stages:?}");
+    assert_eq!(listing(&tmp.path().join("data")), vec!["ch2.mmvi"]);
+    let v = get(srv.addr, "/api/volumes/ch2", None).await.json();
+    assert_eq!(v["dims"], json!([181, 217, 181]));
+    let k = v["clusters"].as_u64().unwrap();
+    assert!(
+        (1..=512).contains(&k),
+        "at most the 512 clusters asked for (fewer when fewer distinct vectors exist): {k}"
+    );
+    let names: Vec<&str> =
+        v["modalities"].as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap()).collect();
+    assert_eq!(names, vec!["T1", "brain"]);
+    let img =
+        post_json(srv.addr, "/api/render", None, &json!({"volume": "ch2", "width": 64, "height": 64})).await;
+    assert_eq!(img.status, 200, "{}", img.text());
+    let img = image::load_from_memory(&img.body).unwrap().to_rgba8();
+    assert!(img.pixels().any(|p| p.0[0] > 20), "the head shows up");
+    // A session on the new volume gets frames too.
+    let mut c = WsClient::connect(&srv.ws_url()).await;
+    let ready = c.hello(json!({"type": "hello", "volume": "ch2", "width": 48, "height": 48})).await;
+    assert_eq!(ready["volume"]["id"], "ch2");
+    c.next_frame().await.decode();
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_upload_without_a_manifest_takes_each_file_as_a_modality() {
+    let tmp = tempfile::tempdir().unwrap();
+    let srv = server_with(&tmp, None, 64 << 20, false).await;
+    let label = std::fs::read(mmvi_tests::shared_data("brain1_label.nrrd")).unwrap();
+    let p = [
+        Part { name: "id", file_name: None, data: b"lesion" },
+        Part { name: "file", file_name: Some("brain1_label.nrrd"), data: &label },
+        Part { name: "clusters", file_name: None, data: b"4" },
+    ];
+    let r = upload(srv.addr, None, &p).await;
     assert_eq!(r.status, 202, "{}", r.text());
     let job = wait_job(srv.addr, r.json()["url"].as_str().unwrap(), None).await;
     assert_eq!(job["state"], "succeeded", "{job}");
-    let v = get(srv.addr, "/api/volumes/ch2", None).await.json();
-    assert_eq!(v["dims"], json!([181, 217, 181]));
-    assert_eq!(v["modalities"][0]["name"], "T1");
-    let img =
-        post_json(srv.addr, "/api/render", None, &json!({"volume": "ch2", "width": 32, "height": 32})).await;
-    assert_eq!(img.status, 200, "{}", img.text());
+    let v = get(srv.addr, "/api/volumes/lesion", None).await.json();
+    assert_eq!(v["modalities"][0]["name"], "brain1_label");
     srv.shutdown().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn service_upload_cut_off_and_malformed_requests_are_4xx_and_leave_nothing() {
     let tmp = tempfile::tempdir().unwrap();
-    let srv = server_with(&tmp, None, 4096).await;
+    let srv = server_with(&tmp, None, 4096, false).await;
     let a = srv.addr;
     let data = tmp.path().join("data");
     let before = listing(&data);
@@ -160,6 +221,16 @@ async fn service_upload_cut_off_and_malformed_requests_are_4xx_and_leave_nothing
                 Part { name: "mystery", file_name: None, data: b"?" },
             ],
         ),
+        (400, "invalid", {
+            let mut p = parts(b"ok", MANIFEST.as_bytes(), "a.raw", &raw);
+            p.push(Part { name: "clusters", file_name: None, data: b"0" });
+            p
+        }),
+        (400, "invalid", {
+            let mut p = parts(b"ok", MANIFEST.as_bytes(), "a.raw", &raw);
+            p.push(Part { name: "clusters", file_name: None, data: b"many" });
+            p
+        }),
         (413, "payload_too_large", parts(b"big", MANIFEST.as_bytes(), "a.raw", &big)),
     ];
     for (status, code, p) in &cases {
@@ -200,7 +271,7 @@ impl Pipeline for Slow {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn service_upload_cancel_and_shutdown_clean_up() {
     let tmp = tempfile::tempdir().unwrap();
-    let srv = server_with(&tmp, Some(Arc::new(Slow)), 1 << 20).await;
+    let srv = server_with(&tmp, Some(Arc::new(Slow)), 1 << 20, false).await;
     let data = tmp.path().join("data");
     let before = listing(&data);
     let raw = raw_bytes();

@@ -1,8 +1,8 @@
 //! The WebSocket protocol over real sockets: frames, camera changes, bursts, stills against
-//! REST renders, concurrent sessions, a client that never reads, limits and shutdown.
+//! REST renders, concurrent sessions, a client that never reads, bad input, limits, shutdown.
 //!
-//! These run on the CPU test backend (deterministic pattern, a few ms per frame), which
-//! exercises scheduling and protocol without a GPU.
+//! `gpu_*` tests run the real renderer on the demo phantom (32³) on the test adapter
+//! (lavapipe); the others use the CPU test backend where only the protocol matters.
 
 use std::time::{Duration, Instant};
 
@@ -12,8 +12,8 @@ use mmvi_tests::service::*;
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::Message;
 
-fn camera(eye_x: f64) -> Value {
-    json!({ "camera": { "eye": [eye_x, -40.0, 8.0] } })
+fn camera(azimuth_deg: f64) -> Value {
+    json!({ "camera": { "azimuth_deg": azimuth_deg } })
 }
 
 async fn rest_png(
@@ -36,15 +36,21 @@ async fn rest_png(
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn service_ws_hello_frame_then_camera_change_gives_a_different_frame() {
-    let srv = TestServer::start_test_backend(test_config(), Duration::from_millis(2)).await;
+async fn gpu_service_ws_hello_frame_then_camera_change_gives_a_different_frame() {
+    let srv = TestServer::start_gpu(test_config()).await;
     let mut c = WsClient::connect(&srv.ws_url()).await;
     let ready = c.hello(json!({ "type": "hello", "volume": "demo", "width": 64, "height": 48 })).await;
     assert_eq!(ready["protocol"], 1);
     assert_eq!(ready["volume"]["id"], "demo");
-    assert_eq!(ready["volume"]["modalities"].as_array().unwrap().len(), 2);
+    assert_eq!(
+        ready["volume"]["modalities"].as_array().unwrap().len(),
+        4,
+        "the phantom's CT, MRI, vessels, labels"
+    );
     assert_eq!(ready["volume"]["modalities"][0]["histogram"]["counts"].as_array().unwrap().len(), 256);
-    assert!(ready["scene"]["camera"].is_object());
+    assert!(ready["scene"]["camera"]["azimuth_deg"].is_number());
+    assert!(ready["scene"]["transfer_functions"]["CT"].is_object(), "every modality has a transfer function");
+    assert!(ready["renderer"].as_str().unwrap().contains("mmvi renderer"));
     let first = c.next_frame().await;
     assert!(first.still(), "the first frame after hello is a still: {}", first.header);
     assert_eq!(first.header["format"], "png");
@@ -54,7 +60,7 @@ async fn service_ws_hello_frame_then_camera_change_gives_a_different_frame() {
         assert!(first.header.get(k).is_some(), "header has {k}: {}", first.header);
     }
 
-    c.send(&json!({ "type": "scene", "scene": camera(30.0) })).await;
+    c.send(&json!({ "type": "scene", "scene": camera(120.0) })).await;
     let frames = c.frames_until_still(2).await;
     let interactive = &frames[0];
     assert!(!interactive.still(), "an update first yields an interactive frame");
@@ -70,14 +76,14 @@ async fn service_ws_hello_frame_then_camera_change_gives_a_different_frame() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn service_ws_burst_of_50_updates_yields_few_frames_and_the_last_matches_the_last_scene() {
-    let srv = TestServer::start_test_backend(test_config(), Duration::from_millis(20)).await;
+async fn gpu_service_ws_burst_of_50_updates_yields_few_frames_and_the_last_matches_the_last_scene() {
+    let srv = TestServer::start_gpu(test_config()).await;
     let mut c = WsClient::connect(&srv.ws_url()).await;
     let ready = c.hello(json!({ "type": "hello", "volume": "demo", "width": 96, "height": 64 })).await;
     c.next_frame().await;
     let mut expected = ready["scene"].clone();
     for i in 0..50 {
-        let patch = camera(-20.0 + i as f64);
+        let patch = camera(10.0 + 3.0 * i as f64);
         merge_patch(&mut expected, &patch);
         c.send(&json!({ "type": "scene", "scene": patch })).await;
     }
@@ -86,8 +92,11 @@ async fn service_ws_burst_of_50_updates_yields_few_frames_and_the_last_matches_t
     assert!(frames.len() < 15, "50 updates gave {} frames; they should coalesce", frames.len());
     let last = frames.last().unwrap();
     assert_eq!(last.scene_seq(), 51);
-    let want = rest_png(srv.addr, &expected, "deferred", 96, 64).await;
-    assert_eq!(last.decode(), want, "the last frame shows the last scene");
+    let algorithm = ready["algorithm"].as_str().unwrap();
+    let want = rest_png(srv.addr, &expected, algorithm, 96, 64).await;
+    assert_same_image(&last.decode(), &want, "the last frame shows the last scene");
+    let first_scene = rest_png(srv.addr, &ready["scene"], algorithm, 96, 64).await;
+    assert_ne!(want, first_scene, "the burst moved the camera");
     // Nothing else is on its way: no further frames without new input.
     match c.next_within(Duration::from_millis(400)).await {
         None | Some(Event::Text(_)) => {}
@@ -97,10 +106,10 @@ async fn service_ws_burst_of_50_updates_yields_few_frames_and_the_last_matches_t
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn service_ws_still_is_lossless_and_equals_rest_render() {
+async fn gpu_service_ws_still_is_lossless_and_equals_rest_render() {
     let mut cfg = test_config();
     cfg.still_delay_ms = 60_000; // only the explicit `still` makes a still
-    let srv = TestServer::start_test_backend(cfg, Duration::from_millis(2)).await;
+    let srv = TestServer::start_gpu(cfg).await;
     let mut c = WsClient::connect(&srv.ws_url()).await;
     let ready = c
         .hello(
@@ -108,7 +117,8 @@ async fn service_ws_still_is_lossless_and_equals_rest_render() {
         )
         .await;
     c.next_frame().await;
-    let patch = json!({ "camera": { "fov_deg": 30.0 }, "background": [0.1, 0.2, 0.3] });
+    let patch =
+        json!({ "camera": { "fov_y_deg": 20.0, "elevation_deg": -10.0 }, "background": [0.1, 0.2, 0.3] });
     c.send(&json!({ "type": "scene", "scene": patch })).await;
     let f = c.next_frame().await;
     assert!(!f.still());
@@ -118,7 +128,7 @@ async fn service_ws_still_is_lossless_and_equals_rest_render() {
     let mut scene = ready["scene"].clone();
     merge_patch(&mut scene, &patch);
     let rest = rest_png(srv.addr, &scene, "standard", 80, 60).await;
-    assert_eq!(still.decode(), rest, "still == POST /api/render of the same scene");
+    assert_same_image(&still.decode(), &rest, "still == POST /api/render of the same scene");
     let m = get(srv.addr, "/metrics", None).await.text();
     assert!(m.contains("mmvi_frames_total{kind=\"still\"} 2"), "{m}");
     assert!(m.contains("mmvi_frames_total{kind=\"rest\"} 1"), "{m}");
@@ -126,8 +136,8 @@ async fn service_ws_still_is_lossless_and_equals_rest_render() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn service_ws_eight_concurrent_sessions_all_receive_frames() {
-    let srv = TestServer::start_test_backend(test_config(), Duration::from_millis(5)).await;
+async fn gpu_service_ws_eight_concurrent_sessions_all_receive_frames() {
+    let srv = TestServer::start_gpu(test_config()).await;
     let url = srv.ws_url();
     let tasks: Vec<_> = (0..8)
         .map(|i| {
@@ -136,17 +146,20 @@ async fn service_ws_eight_concurrent_sessions_all_receive_frames() {
                 let mut c = WsClient::connect(&url).await;
                 c.hello(json!({ "type": "hello", "volume": "demo", "width": 48, "height": 48 })).await;
                 let first = c.next_frame().await.decode();
-                c.send(&json!({ "type": "scene", "scene": camera(i as f64 * 3.0 - 10.0) })).await;
+                c.send(&json!({ "type": "scene", "scene": camera(i as f64 * 40.0) })).await;
                 let last = c.frames_until_still(2).await.pop().unwrap().decode();
-                (first, last)
+                (first, last, i)
             })
         })
         .collect();
     for t in tasks {
-        let (first, last) =
+        let (first, last, i) =
             tokio::time::timeout(WAIT, t).await.expect("session in time").expect("session task");
         assert_eq!(first.width(), 48);
         assert_eq!(last.width(), 48);
+        if i != 0 {
+            assert_ne!(first, last, "session {i}: its camera moved");
+        }
     }
     let m = get(srv.addr, "/metrics", None).await.text();
     assert!(m.contains("mmvi_sessions_total 8"), "{m}");
@@ -154,15 +167,16 @@ async fn service_ws_eight_concurrent_sessions_all_receive_frames() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn service_ws_a_client_that_never_reads_does_not_stall_the_others() {
-    let srv = TestServer::start_test_backend(test_config(), Duration::from_millis(3)).await;
-    // The slow client: hello at a large size, then a stream of updates, never reading.
+async fn gpu_service_ws_a_client_that_never_reads_does_not_stall_the_others() {
+    let srv = TestServer::start_gpu(test_config()).await;
+    // The slow client: hello, then a stream of updates, never reading. (Sizes are small:
+    // lavapipe on a shared CPU renders a few thousand pixels per second.)
     let (mut slow, _) = tokio_tungstenite::connect_async(srv.ws_url()).await.unwrap();
-    let hello = json!({ "type": "hello", "volume": "demo", "width": 1024, "height": 1024 });
+    let hello = json!({ "type": "hello", "volume": "demo", "width": 96, "height": 96 });
     slow.send(Message::Text(hello.to_string().into())).await.unwrap();
     let spam = tokio::spawn(async move {
         for i in 0..400 {
-            let m = json!({ "type": "scene", "scene": camera((i % 40) as f64) });
+            let m = json!({ "type": "scene", "scene": camera((i % 90) as f64 * 4.0) });
             if slow.send(Message::Text(m.to_string().into())).await.is_err() {
                 break;
             }
@@ -175,20 +189,20 @@ async fn service_ws_a_client_that_never_reads_does_not_stall_the_others() {
     let mut clients = Vec::new();
     for _ in 0..2 {
         let mut c = WsClient::connect(&srv.ws_url()).await;
-        c.hello(json!({ "type": "hello", "volume": "demo", "width": 64, "height": 64 })).await;
+        c.hello(json!({ "type": "hello", "volume": "demo", "width": 32, "height": 32 })).await;
         c.next_frame().await;
         clients.push(c);
     }
-    for round in 0..10u64 {
+    for round in 0..5u64 {
         for c in clients.iter_mut() {
             let t0 = Instant::now();
-            c.send(&json!({ "type": "scene", "scene": camera(round as f64) })).await;
+            c.send(&json!({ "type": "scene", "scene": camera(round as f64 * 20.0) })).await;
             c.send(&json!({ "type": "still" })).await;
             c.frames_until_still(round + 2).await;
             worst = worst.max(t0.elapsed());
         }
     }
-    assert!(worst < Duration::from_secs(5), "a still took {worst:?} while another client did not read");
+    assert!(worst < Duration::from_secs(30), "a still took {worst:?} while another client did not read");
     // The render queue never piles up behind the slow client.
     assert!(srv.state().render.queue_depth() <= 3);
     let slow = tokio::time::timeout(WAIT, spam).await.unwrap().unwrap();
@@ -197,10 +211,66 @@ async fn service_ws_a_client_that_never_reads_does_not_stall_the_others() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn service_ws_bad_input_gets_error_messages_and_the_session_stays_alive() {
+async fn service_ws_a_client_that_never_reads_gets_no_more_renders() {
+    // Large, noisy frames from the CPU backend fill the socket buffers quickly; the client's
+    // receive buffer is kept small so that happens after a few frames.
+    let srv = TestServer::start_test_backend(test_config(), Duration::from_millis(5)).await;
+    let sock = tokio::net::TcpSocket::new_v4().unwrap();
+    sock.set_recv_buffer_size(4096).unwrap();
+    let stream = sock.connect(srv.addr).await.unwrap();
+    let (mut slow, _) = tokio_tungstenite::client_async(srv.ws_url(), stream).await.unwrap();
+    let hello = json!({ "type": "hello", "volume": "demo", "width": 1024, "height": 1024 });
+    slow.send(Message::Text(hello.to_string().into())).await.unwrap();
+    let spam = tokio::spawn(async move {
+        // Each `still` asks for a full-size PNG (megabytes of noisy pixels).
+        for _ in 0..150 {
+            let m = json!({ "type": "still" });
+            if slow.send(Message::Text(m.to_string().into())).await.is_err() {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        slow
+    });
+    let mut good = WsClient::connect(&srv.ws_url()).await;
+    good.hello(json!({ "type": "hello", "volume": "demo", "width": 64, "height": 64 })).await;
+    let mut received = good.frames_until_still(1).await.len() as u64;
+    let m = srv.state().metrics.clone();
+    let rendered = || {
+        m.frames_interactive_total.load(std::sync::atomic::Ordering::Relaxed)
+            + m.frames_still_total.load(std::sync::atomic::Ordering::Relaxed)
+    };
+    let mut mid = 0;
+    for round in 0..10u64 {
+        if round == 5 {
+            mid = rendered() - received;
+        }
+        let t0 = Instant::now();
+        good.send(&json!({ "type": "scene", "scene": { "camera": { "fov_deg": 30.0 + round as f64 } } }))
+            .await;
+        good.send(&json!({ "type": "still" })).await;
+        received += good.frames_until_still(round + 2).await.len() as u64;
+        assert!(t0.elapsed() < Duration::from_secs(10), "the reading client was held up: {:?}", t0.elapsed());
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    let end = rendered() - received;
+    // Updates keep coming for 3 s, but once its socket is full (a few frames) the server
+    // renders nothing more for the client that does not read.
+    assert!(
+        end <= mid + 1,
+        "frames for the non-reading client kept coming: {mid} at mid-test, {end} at the end"
+    );
+    assert!(end < 60, "{end} frames were made for a client that reads nothing");
+    let slow = tokio::time::timeout(WAIT, spam).await.unwrap().unwrap();
+    drop(slow);
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn gpu_service_ws_bad_input_gets_error_messages_and_the_session_stays_alive() {
     let mut cfg = test_config();
     cfg.max_message_bytes = 4096;
-    let srv = TestServer::start_test_backend(cfg, Duration::from_millis(1)).await;
+    let srv = TestServer::start_gpu(cfg).await;
     let mut c = WsClient::connect(&srv.ws_url()).await;
 
     // Before hello.
@@ -218,16 +288,21 @@ async fn service_ws_bad_input_gets_error_messages_and_the_session_stays_alive() 
 
     let cases: Vec<(&str, String)> = vec![
         ("bad_json", "{not json".into()),
-        ("bad_json", r#"{"type":"scene","scene":{"camera":{"fov_deg":NaN}}}"#.into()),
-        ("bad_json", r#"{"type":"scene","scene":{"camera":{"fov_deg":1e999}}}"#.into()),
+        ("bad_json", r#"{"type":"scene","scene":{"camera":{"fov_y_deg":NaN}}}"#.into()),
+        ("bad_json", r#"{"type":"scene","scene":{"camera":{"fov_y_deg":1e999}}}"#.into()),
         ("bad_request", r#"[1,2,3]"#.into()),
         ("bad_request", r#"{"kind":"scene"}"#.into()),
         ("unknown_type", r#"{"type":"teleport"}"#.into()),
-        ("invalid", r#"{"type":"scene","scene":{"camera":{"fov_deg":500}}}"#.into()),
-        ("invalid", r#"{"type":"scene","scene":{"camera":{"fov_deg":null}}}"#.into()),
-        ("invalid", r#"{"type":"scene","scene":{"camera":{"eye":"here"}}}"#.into()),
-        ("invalid", r#"{"type":"scene","scene":{"lights":[{"kind":"laser"}]}}"#.into()),
-        ("invalid", r#"{"type":"scene","scene":{"lights":[{"kind":"point","position":[0,0,0],"color":[1,1,1],"intensity":-1}]}}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{"camera":{"fov_y_deg":500}}}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{"camera":{"distance":0}}}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{"camera":{"azimuth_deg":"here"}}}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{"lights":[{"type":"laser"}]}}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{"lights":[{"type":"point","intensity":-1}]}}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{"background":[0,0,2]}}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{"quality":{"layers":8}}}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{"quality":{"step_voxels":0}}}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{"transfer_functions":{"nope":{"points":[[0,1,1,1,1]]}}}}"#.into()),
+        ("invalid", r#"{"type":"scene","scene":{"transfer_functions":{"CT":{"points":[[0.5,1,1,1,1],[0.2,1,1,1,1]]}}}}"#.into()),
         ("invalid", r#"{"type":"scene","scene":{"warp":9}}"#.into()),
         ("invalid", r#"{"type":"scene","scene":7}"#.into()),
         ("invalid", r#"{"type":"scene"}"#.into()),

@@ -45,6 +45,9 @@ pub enum BackendError {
     Gpu(String),
     #[error("the renderer panicked: {0}")]
     Panicked(String),
+    /// The GPU device was lost; the backend has recreated it and holds no volumes now.
+    #[error("GPU device lost: {0}")]
+    DeviceLost(String),
 }
 
 /// Invalid scene input, with the JSON path of the offending field.
@@ -114,11 +117,10 @@ pub trait RenderBackend: Send {
 /// Builds the backend on the render thread (GPU contexts like to be created where they live).
 pub type BackendFactory = Box<dyn FnOnce() -> Result<Box<dyn RenderBackend>, BackendError> + Send>;
 
-/// The renderer `mmvi serve` uses. Until the GPU renderer (issue #3) is built in, this is the
-/// CPU test backend, and the server says so in its log and in `/api/health`.
+/// The renderer `mmvi serve` uses: the GPU renderer on the adapter `MMVI_ADAPTER` names (or
+/// the best one; lavapipe on machines without a GPU).
 pub fn default_factory() -> BackendFactory {
-    tracing::warn!("the GPU renderer is not built in yet: serving the deterministic CPU test pattern");
-    TestBackend::factory(Duration::ZERO)
+    super::gpu_backend::GpuBackend::factory(crate::render::GpuOptions::from_env())
 }
 
 /// RFC 7396 JSON merge patch.
@@ -218,11 +220,20 @@ impl RenderBackend for TestBackend {
             fnv1a(text.as_bytes()) ^ content.rotate_left(17) ^ fnv1a(algorithm.as_bytes()).rotate_left(33);
         let b = h.to_le_bytes();
         let image = RgbaImage::from_fn(width, height, |x, y| {
-            // Smooth gradients (JPEG-friendly) offset by the hash, plus a coarse checker.
+            // Smooth gradients offset by the hash, a coarse checker, and a little per-pixel
+            // noise so that PNG frames are large, as real renders are (tests of slow clients
+            // need frames that fill socket buffers).
             let u = (x as u64 * 255 / width.max(1) as u64) as u8;
             let v = (y as u64 * 255 / height.max(1) as u64) as u8;
             let check = if ((x / 32) + (y / 32)) % 2 == 0 { b[6] / 4 } else { 0 };
-            image::Rgba([u.wrapping_add(b[0]), v.wrapping_add(b[1]), b[2].wrapping_add(check), 255])
+            let n = fnv1a(&[(x & 0xff) as u8, (x >> 8) as u8, (y & 0xff) as u8, (y >> 8) as u8, b[3]]);
+            let noise = (n & 0x0f) as u8;
+            image::Rgba([
+                u.wrapping_add(b[0]) ^ noise,
+                v.wrapping_add(b[1]),
+                b[2].wrapping_add(check) ^ (noise >> 1),
+                255,
+            ])
         });
         let stats = serde_json::json!({ "backend": "cpu-test", "pixels": width as u64 * height as u64 });
         Ok(RenderOutput { image, stats })

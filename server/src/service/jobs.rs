@@ -113,6 +113,8 @@ pub struct UploadInput {
     pub dir: PathBuf,
     pub manifest: Option<PathBuf>,
     pub files: Vec<PathBuf>,
+    /// Clusters of the transform (default: the transform's default).
+    pub clusters: Option<usize>,
 }
 
 /// The pipeline's product: a file or folder inside the job's work folder, and the name it
@@ -491,31 +493,92 @@ pub fn check_manifest_paths(text: &str, uploaded: &[String]) -> Result<(), Strin
     out
 }
 
-/// The pipeline used until the transform (issue #6) is built in: reads the uploaded files
-/// with the volume readers (through the manifest when there is one), resamples them onto the
-/// reference grid to prove they make a volume, and installs the upload as a volume folder
-/// `ID/` with its `manifest.toml`.
-pub struct ImportPipeline {
+/// The upload pipeline: reads the uploaded files (through the manifest, or each file as one
+/// modality with its format's defaults), resamples them onto the reference grid, runs the
+/// illumination-aware transform (stage 1) and writes `ID.mmvi` into the job's work folder.
+/// Cancelling takes effect between stages (the transform itself runs to its end).
+pub struct TransformPipeline {
     pub max_voxels: u64,
 }
 
-impl Pipeline for ImportPipeline {
-    fn run(&self, input: &UploadInput, _work_dir: &Path, ctx: &JobCtx) -> Result<Artifact, JobError> {
-        use crate::volume::{manifest, resample};
-        ctx.progress("reading", 0.05)?;
-        let manifest = input.manifest.as_ref().ok_or_else(|| {
-            JobError::Input("a manifest is required (a form field `manifest` naming the files)".into())
-        })?;
-        let mv =
-            manifest::load_manifest(manifest, self.max_voxels).map_err(|e| JobError::Input(e.to_string()))?;
-        ctx.progress("resampling", 0.5)?;
-        resample::to_reference(&mv, self.max_voxels).map_err(|e| JobError::Input(e.to_string()))?;
-        ctx.progress("installing", 0.95)?;
-        let folder = input.dir.clone();
-        if input.manifest.as_deref() != Some(folder.join("manifest.toml").as_path()) {
-            return Err(JobError::Failed("the manifest must be the upload folder's manifest.toml".into()));
+/// Transform progress → job progress: the clustering stages fill 0.3–0.9 of the bar.
+struct JobProgress<'a> {
+    ctx: &'a JobCtx,
+    state: Mutex<(usize, u64, u64)>, // phases begun, steps done, steps total
+}
+
+/// Phases `transform` reports (weights, merge, cluster, finalize).
+const TRANSFORM_PHASES: f64 = 4.0;
+
+impl JobProgress<'_> {
+    fn report(&self, phase: Option<&str>) {
+        let (begun, done, total) = *self.state.lock().unwrap_or_else(|p| p.into_inner());
+        let within = if total > 0 { (done as f64 / total as f64).min(1.0) } else { 0.0 };
+        let f =
+            0.3 + 0.6 * ((begun.saturating_sub(1)) as f64 + within).min(TRANSFORM_PHASES) / TRANSFORM_PHASES;
+        let mut status = self.ctx.job.status.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(p) = phase {
+            status.stage = format!("clustering: {p}");
         }
-        Ok(Artifact { path: folder, install_name: input.id.clone() })
+        status.progress = f.max(status.progress);
+    }
+}
+
+impl crate::transform::Progress for JobProgress<'_> {
+    fn begin(&self, phase: &str, total: u64) {
+        {
+            let mut st = self.state.lock().unwrap_or_else(|p| p.into_inner());
+            *st = (st.0 + 1, 0, total);
+        }
+        self.report(Some(phase));
+    }
+
+    fn advance(&self, steps: u64) {
+        self.state.lock().unwrap_or_else(|p| p.into_inner()).1 += steps;
+        self.report(None);
+    }
+}
+
+impl Pipeline for TransformPipeline {
+    fn run(&self, input: &UploadInput, work_dir: &Path, ctx: &JobCtx) -> Result<Artifact, JobError> {
+        use crate::transform::{ClusterTarget, TransformOptions, transform};
+        use crate::volume::{MultiVolume, ReadOptions, manifest, read_file, resample};
+        let bad = |e: &dyn std::fmt::Display| JobError::Input(e.to_string());
+        ctx.progress("reading", 0.02)?;
+        let volume = match &input.manifest {
+            Some(m) => manifest::load_manifest(m, self.max_voxels).map_err(|e| bad(&e))?,
+            None => {
+                let mut modalities = Vec::new();
+                for f in &input.files {
+                    let opts = ReadOptions { max_voxels: Some(self.max_voxels), ..Default::default() };
+                    modalities.push(read_file(f, &opts).map_err(|e| bad(&e))?);
+                }
+                MultiVolume { name: input.id.clone(), modalities }
+            }
+        };
+        ctx.progress("resampling", 0.15)?;
+        let resampled = resample::to_reference(&volume, self.max_voxels).map_err(|e| bad(&e))?;
+        drop(volume);
+        ctx.progress("clustering", 0.3)?;
+        let mut options = TransformOptions::default();
+        if let Some(k) = input.clusters {
+            options.target = ClusterTarget::Clusters(k);
+        }
+        let progress = JobProgress { ctx, state: Mutex::new((0, 0, 0)) };
+        let (clustered, report) = transform(&resampled, &options, &progress).map_err(|e| bad(&e))?;
+        drop(resampled);
+        tracing::info!(
+            volume = input.id,
+            clusters = report.clusters,
+            nae = report.nae,
+            voxels_per_cluster = report.voxels_per_cluster,
+            "transform done"
+        );
+        ctx.progress("writing", 0.92)?;
+        let name = format!("{}.mmvi", input.id);
+        let path = work_dir.join(&name);
+        clustered.save(&path).map_err(|e| JobError::Failed(format!("writing {}: {e}", path.display())))?;
+        Ok(Artifact { path, install_name: name })
     }
 }
 

@@ -7,6 +7,7 @@
 //! - [`volumes`]: the registry (data directory, lazy loading, host-memory LRU);
 //! - [`render_thread`]: the one owner of the renderer, its round-robin scheduler and GPU LRU;
 //! - [`backend`]: the trait the render thread drives, and a CPU test backend;
+//! - [`gpu_backend`]: the GPU renderer behind that trait (the default);
 //! - [`ws`]: WebSocket sessions; [`rest`]: REST handlers; [`jobs`]: upload jobs;
 //! - [`encode`], [`metrics`], [`error`], [`web`] (the embedded viewer), [`openapi`].
 //!
@@ -18,6 +19,7 @@ pub mod backend;
 pub mod config;
 pub mod encode;
 pub mod error;
+pub mod gpu_backend;
 pub mod jobs;
 pub mod metrics;
 pub mod openapi;
@@ -101,7 +103,7 @@ impl std::ops::Deref for AppState {
 pub struct Options {
     /// The renderer; default: [`backend::default_factory`].
     pub backend: Option<BackendFactory>,
-    /// The upload pipeline; default: [`jobs::ImportPipeline`].
+    /// The upload pipeline; default: [`jobs::TransformPipeline`].
     pub pipeline: Option<Arc<dyn Pipeline>>,
     /// Volumes served from memory, besides the demo and the data directory.
     pub memory_volumes: Vec<(String, ResampledVolume)>,
@@ -111,6 +113,7 @@ impl AppState {
     /// Loads the tokens, scans the data directory, starts the render thread.
     pub fn new(config: ServiceConfig, options: Options) -> Result<AppState, ServiceError> {
         config.validate()?;
+        check_listen_security(&config, config.tokens_file.is_some())?;
         let auth = match &config.tokens_file {
             Some(p) => Auth::from_file(p)?,
             None => Auth::disabled(),
@@ -135,7 +138,7 @@ impl AppState {
         ));
         let pipeline = options
             .pipeline
-            .unwrap_or_else(|| Arc::new(jobs::ImportPipeline { max_voxels: config.max_voxels }));
+            .unwrap_or_else(|| Arc::new(jobs::TransformPipeline { max_voxels: config.max_voxels }));
         let jobs = Arc::new(Jobs::new(registry.clone(), pipeline, metrics.clone(), config.max_jobs));
         let factory = options.backend.unwrap_or_else(backend::default_factory);
         let render = RenderHandle::start(factory, metrics.clone(), config.gpu_budget_bytes())?;

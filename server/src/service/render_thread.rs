@@ -364,6 +364,10 @@ fn run(backend: Box<dyn RenderBackend>, sh: &Shared, budget: u64) {
         if let Err(e) = &result {
             metrics::inc(&m.render_errors_total);
             tracing::warn!("render failed: {e}");
+            if matches!(e, BackendError::DeviceLost(_)) {
+                // The backend recreated its device: nothing is resident any more.
+                gpu.resident.clear();
+            }
         }
         gpu.publish(m);
         (job.reply)(RenderDone { result, render_time, queue_time });

@@ -281,9 +281,13 @@ fn multipart_error(e: axum::extract::multipart::MultipartError, limit: usize) ->
 /// Largest manifest accepted.
 const MAX_MANIFEST_BYTES: usize = 1 << 20;
 
-/// `POST /api/volumes`: a multipart form with `id` (the new volume's id), `manifest` (TOML,
-/// as text or a file) and the files the manifest names (any other field name, each with a
-/// file name). Streams the files into a job's work folder and starts the job: 202 with the
+/// Most clusters an upload may ask for.
+const MAX_UPLOAD_CLUSTERS: usize = 1 << 24;
+
+/// `POST /api/volumes`: a multipart form with `id` (the new volume's id), optionally
+/// `manifest` (TOML, as text or a file, naming the files) and `clusters`, and the files (any
+/// other field name, each with a file name; without a manifest each file is one modality).
+/// Streams the files into a job's work folder and starts the transform job: 202 with the
 /// job's status.
 pub async fn upload(
     State(state): State<AppState>,
@@ -299,6 +303,7 @@ pub async fn upload(
     let input_dir = work.input_dir();
     let mut id: Option<String> = None;
     let mut manifest: Option<String> = None;
+    let mut clusters: Option<usize> = None;
     let mut files: Vec<String> = Vec::new();
     while let Some(mut field) = multipart.next_field().await.map_err(|e| multipart_error(e, limit))? {
         let name = field.name().unwrap_or_default().to_string();
@@ -306,6 +311,18 @@ pub async fn upload(
             "id" => {
                 let t = field.text().await.map_err(|e| multipart_error(e, limit))?;
                 id = Some(t.trim().to_string());
+            }
+            "clusters" => {
+                let t = field.text().await.map_err(|e| multipart_error(e, limit))?;
+                match t.trim().parse::<usize>() {
+                    Ok(k @ 1..=MAX_UPLOAD_CLUSTERS) => clusters = Some(k),
+                    _ => {
+                        return Err(ApiError::invalid(
+                            "clusters",
+                            format!("`{}` is not an integer in 1..={MAX_UPLOAD_CLUSTERS}", t.trim()),
+                        ));
+                    }
+                }
             }
             "manifest" => {
                 let b = field.bytes().await.map_err(|e| multipart_error(e, limit))?;
@@ -373,6 +390,7 @@ pub async fn upload(
         dir: input_dir.clone(),
         manifest: manifest_path,
         files: files.iter().map(|f| input_dir.join(f)).collect(),
+        clusters,
     };
     let status = state.jobs.start(job_id.clone(), &who, input, work, reservation);
     tracing::info!(job = job_id, volume = id, by = who.name, files = files.len(), "upload job started");

@@ -25,6 +25,7 @@ use serde::Serialize;
 
 use super::backend::fnv1a;
 use super::error::ApiError;
+use crate::transform::ClusteredVolume;
 use crate::volume::{ResampledVolume, phantom, resample};
 
 /// Identity of one loaded copy of a volume (GPU residency is keyed by it).
@@ -79,13 +80,16 @@ pub struct VolumeMeta {
     pub bounds_min: [f64; 3],
     pub bounds_max: [f64; 3],
     pub voxels: u64,
+    /// Clusters of a `.mmvi` volume (its intensities are the clustered approximation).
+    pub clusters: Option<u64>,
     pub modalities: Vec<ModalityMeta>,
 }
 
 /// A loaded volume's content.
 #[derive(Clone, Debug)]
 pub enum VolumeContent {
-    /// All modalities on the reference grid, normalized.
+    /// All modalities on the reference grid, normalized (for a `.mmvi` volume: decoded from
+    /// its clusters).
     Resampled(Arc<ResampledVolume>),
 }
 
@@ -99,6 +103,8 @@ pub struct VolumeData {
     pub content_hash: u64,
     /// Host bytes held.
     pub host_bytes: u64,
+    /// The ID volume and cluster table of a `.mmvi` volume (for renderers that use them).
+    pub clustered: Option<Arc<ClusteredVolume>>,
 }
 
 impl VolumeData {
@@ -128,6 +134,7 @@ impl VolumeData {
             bounds_min,
             bounds_max,
             voxels: v.grid.voxel_count() as u64,
+            clusters: None,
             modalities,
         };
         let mut h = fnv1a(format!("{:?}{:?}{:?}", v.grid.dims, v.grid.spacing, v.grid.origin).as_bytes());
@@ -143,7 +150,19 @@ impl VolumeData {
             content: VolumeContent::Resampled(Arc::new(v)),
             content_hash: h,
             host_bytes,
+            clustered: None,
         }
+    }
+
+    /// A `.mmvi` volume: its clustered intensities decoded onto the grid, plus the clusters.
+    pub fn from_clustered(key: VolumeKey, id: &str, c: ClusteredVolume) -> VolumeData {
+        let mut d = VolumeData::from_resampled(key, id, SourceKind::Mmvi, c.decode_intensities());
+        let mut meta = (*d.meta).clone();
+        meta.clusters = Some(c.clusters() as u64);
+        d.meta = Arc::new(meta);
+        d.host_bytes += (c.ids.len() * c.ids.bytes_per_id() + c.table.rows.len() * 2) as u64;
+        d.clustered = Some(Arc::new(c));
+        d
     }
 }
 
@@ -229,8 +248,8 @@ pub struct VolumeSummary {
 pub enum LoadError {
     #[error(transparent)]
     Volume(#[from] crate::volume::VolumeError),
-    #[error("{0}")]
-    Unsupported(String),
+    #[error(transparent)]
+    Mmvi(#[from] crate::transform::FileError),
 }
 
 struct Cached {
@@ -516,12 +535,7 @@ fn load(key: VolumeKey, id: &str, source: &Source, max_voxels: u64) -> Result<Vo
             let mv = crate::volume::manifest::load_manifest(p, max_voxels)?;
             resample::to_reference(&mv, max_voxels)?
         }
-        Source::Mmvi(p) => {
-            return Err(LoadError::Unsupported(format!(
-                "{}: reading .mmvi files needs the transform module (issue #6), not built in yet",
-                p.display()
-            )));
-        }
+        Source::Mmvi(p) => return Ok(VolumeData::from_clustered(key, id, ClusteredVolume::load(p)?)),
     };
     Ok(VolumeData::from_resampled(key, id, source.kind(), resampled))
 }

@@ -1,0 +1,198 @@
+//! The real renderer (`crate::render`) behind the render thread's [`RenderBackend`] trait, and
+//! its scene vocabulary ([`RenderSceneModel`], the `Scene` of `docs/scene.md`).
+//!
+//! Volumes are uploaded as their resampled modalities; `.mmvi` volumes are decoded to their
+//! clustered intensities first (`volumes.rs`). The algorithms offered are those the renderer
+//! can run: at start-up a 1×1 frame of a 2³ volume is tried with each, so an algorithm that is
+//! not built yet (the deferred renderer, issue #7) is not advertised, and appears by itself
+//! once it is. A lost device is recreated, and every volume is uploaded again on next use.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use image::RgbaImage;
+use serde_json::Value;
+
+use super::backend::{
+    BackendError, BackendFactory, BackendInfo, RenderBackend, RenderOutput, SceneError, SceneModel,
+};
+use super::volumes::{VolumeContent, VolumeData, VolumeKey, VolumeMeta};
+use crate::render::{Algorithm, GpuContext, GpuOptions, RenderError, Renderer, Scene, VolumeHandle, scene};
+use crate::volume::{Channel, ReferenceGrid, ResampledVolume, VoxelType};
+
+/// Preference order of the default algorithm: the paper's method when it exists.
+const PREFERENCE: [Algorithm; 3] = [Algorithm::Deferred, Algorithm::Standard, Algorithm::Reference];
+
+fn gpu_err(e: RenderError) -> BackendError {
+    if e.is_device_lost() {
+        BackendError::DeviceLost(e.to_string())
+    } else if let RenderError::Scene { field, message } = &e {
+        BackendError::InvalidScene(format!("{field}: {message}"))
+    } else {
+        BackendError::Gpu(e.to_string())
+    }
+}
+
+pub struct GpuBackend {
+    options: GpuOptions,
+    ctx: GpuContext,
+    renderer: Renderer,
+    handles: HashMap<VolumeKey, VolumeHandle>,
+    info: BackendInfo,
+}
+
+impl GpuBackend {
+    /// Opens the adapter `options` choose (`MMVI_ADAPTER`; lavapipe without a GPU) and finds
+    /// which algorithms run.
+    pub fn new(options: GpuOptions) -> Result<GpuBackend, BackendError> {
+        let ctx = GpuContext::with_options(&options).map_err(|e| BackendError::Gpu(e.to_string()))?;
+        let mut renderer = Renderer::new(&ctx).map_err(|e| BackendError::Gpu(e.to_string()))?;
+        let algorithms = probe_algorithms(&mut renderer)?;
+        let default = PREFERENCE
+            .iter()
+            .find(|a| algorithms.contains(a))
+            .ok_or_else(|| BackendError::Gpu("the renderer ran no algorithm on a 1x1 test frame".into()))?;
+        let info = BackendInfo {
+            name: format!("mmvi renderer on {}", ctx.adapter_summary()),
+            algorithms: algorithms.iter().map(|a| a.name().to_string()).collect(),
+            default_algorithm: default.name().to_string(),
+        };
+        Ok(GpuBackend { options, ctx, renderer, handles: HashMap::new(), info })
+    }
+
+    /// A factory for the render thread.
+    pub fn factory(options: GpuOptions) -> BackendFactory {
+        Box::new(move || Ok(Box::new(GpuBackend::new(options)?) as Box<dyn RenderBackend>))
+    }
+
+    fn recreate(&mut self) -> Result<(), BackendError> {
+        tracing::warn!("GPU device lost: recreating the context; volumes will be uploaded again");
+        self.handles.clear();
+        self.ctx = GpuContext::with_options(&self.options).map_err(|e| BackendError::Gpu(e.to_string()))?;
+        self.renderer = Renderer::new(&self.ctx).map_err(|e| BackendError::Gpu(e.to_string()))?;
+        Ok(())
+    }
+
+    fn lost(&mut self, e: BackendError) -> BackendError {
+        if matches!(e, BackendError::DeviceLost(_))
+            && let Err(again) = self.recreate()
+        {
+            tracing::error!("recreating the GPU context failed: {again}");
+        }
+        e
+    }
+}
+
+/// Which algorithms render a 1×1 frame of a 2³ volume.
+fn probe_algorithms(renderer: &mut Renderer) -> Result<Vec<Algorithm>, BackendError> {
+    let grid = ReferenceGrid { dims: [2, 2, 2], spacing: [1.0; 3], origin: [0.0; 3] };
+    let channel = Channel {
+        name: "probe".into(),
+        data: vec![0.5; 8],
+        window: [0.0, 1.0],
+        value_range: [0.0, 1.0],
+        unit: None,
+        labels: false,
+        source_type: VoxelType::U8,
+    };
+    let volume = ResampledVolume { name: "probe".into(), grid, channels: vec![channel] };
+    let handle = renderer.upload("probe", &volume).map_err(gpu_err)?;
+    let mut ok = Vec::new();
+    for a in PREFERENCE {
+        match renderer.render(&handle, &Scene::default(), a, 1, 1) {
+            Ok(_) => ok.push(a),
+            Err(RenderError::NotAvailable { .. }) => tracing::info!("algorithm `{a}` is not available"),
+            Err(e) => return Err(gpu_err(e)),
+        }
+    }
+    renderer.release(&handle);
+    Ok(ok)
+}
+
+impl RenderBackend for GpuBackend {
+    fn info(&self) -> BackendInfo {
+        self.info.clone()
+    }
+
+    fn scene_model(&self) -> Arc<dyn SceneModel> {
+        Arc::new(RenderSceneModel)
+    }
+
+    fn estimate_upload_bytes(&self, volume: &VolumeData) -> u64 {
+        volume.meta.voxels * volume.meta.modalities.len() as u64 * crate::render::volume_gpu::BYTES_PER_VOXEL
+    }
+
+    fn upload(&mut self, volume: &VolumeData) -> Result<u64, BackendError> {
+        let VolumeContent::Resampled(v) = &volume.content;
+        let handle = match self.renderer.upload(&volume.meta.id, v) {
+            Ok(h) => h,
+            Err(e) => return Err(self.lost(gpu_err(e))),
+        };
+        let bytes = handle.gpu_bytes();
+        self.handles.insert(volume.key, handle);
+        Ok(bytes)
+    }
+
+    fn evict(&mut self, key: VolumeKey) {
+        if let Some(h) = self.handles.remove(&key) {
+            self.renderer.release(&h);
+        }
+    }
+
+    fn render(
+        &mut self,
+        key: VolumeKey,
+        scene: &Value,
+        algorithm: &str,
+        width: u32,
+        height: u32,
+    ) -> Result<RenderOutput, BackendError> {
+        let algorithm: Algorithm = algorithm.parse().map_err(BackendError::UnknownAlgorithm)?;
+        let scene = Scene::from_value(scene).map_err(gpu_err)?;
+        let handle = self.handles.get(&key).ok_or(BackendError::NotResident(key))?.clone();
+        let frame = match self.renderer.render(&handle, &scene, algorithm, width, height) {
+            Ok(f) => f,
+            Err(e) => return Err(self.lost(gpu_err(e))),
+        };
+        let stats = serde_json::to_value(&frame.stats).unwrap_or(Value::Null);
+        let image = RgbaImage::from_raw(frame.width, frame.height, frame.rgba8)
+            .ok_or_else(|| BackendError::Gpu("the renderer returned a buffer of the wrong size".into()))?;
+        Ok(RenderOutput { image, stats })
+    }
+
+    fn gpu_bytes(&self) -> u64 {
+        self.renderer.gpu_bytes()
+    }
+}
+
+/// The renderer's scene (`crate::render::Scene`, `docs/scene.md`) as the service's scene
+/// vocabulary. The default scene names a transfer function for every modality, so that
+/// viewers see (and edit) what is drawn.
+pub struct RenderSceneModel;
+
+impl SceneModel for RenderSceneModel {
+    fn default_scene(&self, volume: &VolumeMeta) -> Value {
+        let names: Vec<String> = volume.modalities.iter().map(|m| m.name.clone()).collect();
+        let mut s = Scene::default();
+        if let Ok(tfs) = s.resolve_transfer_functions(&names) {
+            s.transfer_functions =
+                Some(names.iter().cloned().zip(tfs).filter_map(|(n, tf)| tf.map(|tf| (n, tf))).collect());
+        }
+        s.to_value()
+    }
+
+    fn merge(&self, base: &Value, patch: &Value) -> Value {
+        scene::merge(base.clone(), patch.clone())
+    }
+
+    fn validate(&self, value: &Value, volume: &VolumeMeta) -> Result<Value, SceneError> {
+        let to_scene_error = |e: RenderError| match e {
+            RenderError::Scene { field, message } => SceneError::new(field, message),
+            other => SceneError::new("scene", other.to_string()),
+        };
+        let s = Scene::from_value(value).map_err(to_scene_error)?;
+        let names: Vec<String> = volume.modalities.iter().map(|m| m.name.clone()).collect();
+        s.check_modalities(&names).map_err(to_scene_error)?;
+        Ok(s.to_value())
+    }
+}
