@@ -80,7 +80,10 @@ fn bad_options_fail_with_a_message() {
     for (args, needle) in [
         (vec!["--synthetic", "8x8x8", "--weights", "shadows", "-o", o], "occlusion"),
         (vec!["--synthetic", "8x8x8", "--user-weights", "T9=2", "-o", o], "no modality named `T9`"),
-        (vec!["--synthetic", "8x8x8", "--occlusion-delta", "0", "--weights", "occlusion", "-o", o], "occlusion-delta"),
+        (
+            vec!["--synthetic", "8x8x8", "--occlusion-delta", "0", "--weights", "occlusion", "-o", o],
+            "occlusion-delta",
+        ),
         (vec!["--synthetic", "8x8", "-o", o], "WxHxD"),
         (vec!["--synthetic", "8x8x8", "-k", "0", "-o", o], "at least one cluster"),
     ] {
@@ -90,4 +93,28 @@ fn bad_options_fail_with_a_message() {
         assert!(err.contains(needle), "{args:?}: {err}");
     }
     assert!(!out.exists());
+}
+
+#[test]
+fn demo_transform_then_info_reads_the_header() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo.mmvi");
+    let o = transform(&["--demo", "--demo-size", "24", "-k", "32", "-o", out.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let info = Command::new(mmvi_bin()).args(["info", out.to_str().unwrap(), "--json"]).output().unwrap();
+    assert!(info.status.success(), "{}", String::from_utf8_lossy(&info.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&info.stdout).unwrap();
+    assert_eq!(j["clusters"], 32);
+    assert_eq!(j["format_version"], 1);
+    assert_eq!(j["modalities"].as_array().unwrap().len(), 4);
+    let text = Command::new(mmvi_bin()).args(["info", out.to_str().unwrap()]).output().unwrap();
+    assert!(String::from_utf8_lossy(&text.stdout).contains("clusters: 32"));
+    // A corrupt header is reported, not a panic.
+    let mut bytes = std::fs::read(&out).unwrap();
+    bytes[20] ^= 0xff;
+    let bad = dir.path().join("bad.mmvi");
+    std::fs::write(&bad, &bytes).unwrap();
+    let r = Command::new(mmvi_bin()).args(["info", bad.to_str().unwrap()]).output().unwrap();
+    assert_eq!(r.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&r.stderr).contains("header"), "{}", String::from_utf8_lossy(&r.stderr));
 }

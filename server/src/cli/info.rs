@@ -27,6 +27,11 @@ pub struct InfoArgs {
 }
 
 pub fn run(args: InfoArgs) -> anyhow::Result<()> {
+    if let [p] = args.source.files.as_slice()
+        && is_mmvi(p)
+    {
+        return super::transform::print_mmvi_info(p, args.json);
+    }
     let t0 = Instant::now();
     let volume = load(&args.source)?;
     let read_s = t0.elapsed().as_secs_f64();

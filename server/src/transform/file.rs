@@ -340,7 +340,7 @@ impl ClusteredVolume {
         if stored != computed {
             return Err(FileError::Checksum { stored, computed });
         }
-        let header: Header = serde_json::from_slice(header)?;
+        let header: Header = serde_json::from_slice(&bytes[header])?;
         let voxels = header.validate()?;
         let n = header.modalities.len();
         let k = header.clusters;
@@ -469,9 +469,9 @@ fn write_le<T: Copy, const N: usize>(
     Ok(())
 }
 
-/// Magic, version and header length; returns the header bytes and where the sections start.
-/// `file_len` is the length of the whole file (`bytes` may be only its beginning).
-fn parse_preamble(bytes: &[u8], file_len: u64) -> Result<(&[u8], usize), FileError> {
+/// Magic, version and header length; returns the header's byte range and where the sections
+/// start. `file_len` is the length of the whole file (`bytes` may be only its beginning).
+fn parse_preamble(bytes: &[u8], file_len: u64) -> Result<(std::ops::Range<usize>, usize), FileError> {
     if bytes.len() < 8 || bytes[..8] != MAGIC {
         return Err(FileError::BadMagic { found: bytes[..bytes.len().min(8)].to_vec() });
     }
@@ -492,7 +492,7 @@ fn parse_preamble(bytes: &[u8], file_len: u64) -> Result<(&[u8], usize), FileErr
         return Err(FileError::HeaderTooLarge { len: hlen as u64 });
     }
     let end = PREAMBLE + hlen as usize;
-    if (bytes.len() as u64) < end as u64 {
+    if file_len < end as u64 {
         return Err(FileError::Truncated {
             what: "the header",
             offset: PREAMBLE as u64,
@@ -500,7 +500,7 @@ fn parse_preamble(bytes: &[u8], file_len: u64) -> Result<(&[u8], usize), FileErr
             len: file_len,
         });
     }
-    Ok((&bytes[PREAMBLE..end], end.div_ceil(8) * 8))
+    Ok((PREAMBLE..end, end.div_ceil(8) * 8))
 }
 
 /// One section as [`describe`] lists it.

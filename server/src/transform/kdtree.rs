@@ -49,6 +49,12 @@ impl Nearest2 {
     }
 }
 
+struct Bounded {
+    d1: f32,
+    i1: u32,
+    lower: f32,
+}
+
 pub struct KdTree {
     dims: usize,
     nodes: Vec<Node>,
@@ -92,6 +98,64 @@ impl KdTree {
         let mut off = [0f32; super::MAX_MODALITIES];
         self.search(0, q, a, &mut off[..self.dims], 0.0, &mut best);
         best
+    }
+
+    /// The nearest centre to `q` under the weights `a`, starting from a known candidate
+    /// `(d, i)` (squared distance, index; `(∞, u32::MAX)` for none), plus a lower bound on the
+    /// squared distance of every other centre: the smallest of the distances computed and of
+    /// the bounds of the subtrees pruned. Cheaper than [`KdTree::nearest2`] (it prunes with the
+    /// best distance, not the second best) and enough for Hamerly's test.
+    pub fn nearest_bounded(&self, q: &[f32], a: &[f32], d: f32, i: u32) -> (f32, u32, f32) {
+        let mut st = Bounded { d1: d, i1: i, lower: f32::INFINITY };
+        if !self.nodes.is_empty() {
+            let mut off = [0f32; super::MAX_MODALITIES];
+            self.search1(0, q, a, &mut off[..self.dims], 0.0, &mut st);
+        }
+        (st.d1, st.i1, st.lower)
+    }
+
+    fn search1(&self, node: usize, q: &[f32], a: &[f32], off: &mut [f32], rd: f32, st: &mut Bounded) {
+        match self.nodes[node] {
+            Node::Leaf { start, end } => {
+                let d = self.dims;
+                for j in start as usize..end as usize {
+                    let c = &self.coords[j * d..(j + 1) * d];
+                    let mut s = 0f32;
+                    for t in 0..d {
+                        let e = q[t] - c[t];
+                        s += a[t] * e * e;
+                    }
+                    let idx = self.index[j];
+                    if idx == st.i1 {
+                        continue;
+                    }
+                    if s < st.d1 || (s == st.d1 && idx < st.i1) {
+                        // The old best becomes one of the others.
+                        st.lower = st.lower.min(st.d1);
+                        st.d1 = s;
+                        st.i1 = idx;
+                    } else {
+                        st.lower = st.lower.min(s);
+                    }
+                }
+            }
+            Node::Inner { axis, split, left, right } => {
+                let ax = axis as usize;
+                let diff = q[ax] - split;
+                let (near, far) = if diff < 0.0 { (left, right) } else { (right, left) };
+                self.search1(near as usize, q, a, off, rd, st);
+                let old = off[ax];
+                let new_rd = rd - a[ax] * old * old + a[ax] * diff * diff;
+                if new_rd <= st.d1 {
+                    off[ax] = diff;
+                    self.search1(far as usize, q, a, off, new_rd, st);
+                    off[ax] = old;
+                } else {
+                    // Every centre behind this cut is at least `new_rd` away.
+                    st.lower = st.lower.min(new_rd);
+                }
+            }
+        }
     }
 
     fn search(&self, node: usize, q: &[f32], a: &[f32], off: &mut [f32], rd: f32, best: &mut Nearest2) {
@@ -203,6 +267,17 @@ mod tests {
                 let want = brute(&centres, dims, &q, &a);
                 assert_eq!((got.i1, got.i2), (want.i1, want.i2), "dims {dims}");
                 assert_eq!((got.d1, got.d2), (want.d1, want.d2));
+                // The bounded search: the same nearest, and a lower bound below the second.
+                let start = (r() * 500.0) as u32;
+                let c = &centres[start as usize * dims..(start as usize + 1) * dims];
+                let mut ds = 0f32;
+                for t in 0..dims {
+                    let e = q[t] - c[t];
+                    ds += a[t] * e * e;
+                }
+                let (d1, i1, lower) = tree.nearest_bounded(&q, &a, ds, start);
+                assert_eq!((d1, i1), (want.d1, want.i1));
+                assert!(lower <= want.d2 * (1.0 + 1e-5) && lower >= d1, "{lower} vs {} {}", want.d1, want.d2);
             }
         }
     }

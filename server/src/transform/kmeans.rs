@@ -10,14 +10,17 @@
 //! - **merged points** ([`super::quantize`]) instead of voxels;
 //! - **seeding by splitting** (LBG): start from one centre, split the clusters with the
 //!   largest weighted squared error (each along its per-component spread, towards its worst
-//!   point) until K is reached (`-k`) or the weighted error is below a target, with two
-//!   Lloyd iterations after each round; then Lloyd until the objective stops improving;
+//!   point) until K is reached (`-k`) or the weighted error is below a target, with one
+//!   Lloyd iteration after each round; then Lloyd until the objective stops improving;
 //! - **assignment with a k-d tree** over the centres, searched with each point's own axis
-//!   weights (see [`super::kdtree`]), started from the current centre;
+//!   weights (see [`super::kdtree`]), started from the current centre, pruning with the best
+//!   distance and returning a lower bound on all the others for the next test;
 //! - **Hamerly bounds**: per point an upper bound on the distance to its centre and a lower
-//!   bound on the distance to any other; after centres move by `δ_c` the bounds move by at
-//!   most `√(max_i a_pi) · δ_c` (the weighted norm is at most that times the Euclidean one),
-//!   and a point whose upper bound stays below its lower bound is not searched at all.
+//!   bound on the distance to any other. After an update the upper bound grows by the own
+//!   centre's move measured in the point's metric, the lower bound shrinks by the most any
+//!   other centre can have moved in that metric (bounded through the per-axis maximum moves,
+//!   and through `√(max_i a_pi)` times the largest Euclidean move), and a point whose upper
+//!   bound stays below its lower bound is not searched at all.
 //!
 //! Determinism: every point's assignment is a pure function of the centres; centre sums are
 //! taken per cluster over its points in point order (a counting sort, not a parallel
@@ -28,7 +31,7 @@ use serde::Serialize;
 
 use crate::volume::ResampledVolume;
 
-use super::kdtree::{KdTree, Nearest2};
+use super::kdtree::KdTree;
 use super::quantize::WeightedPoints;
 use super::weights::Weights;
 use super::{NoProgress, Progress};
@@ -69,7 +72,7 @@ impl Default for KMeansOptions {
             target: ClusterTarget::Clusters(256),
             max_iterations: 50,
             tolerance: 1e-4,
-            iterations_per_split: 2,
+            iterations_per_split: 1,
             growth: 0.5,
             max_clusters: 1 << 26,
             seed: 0,
@@ -196,14 +199,13 @@ impl<'a> State<'a> {
                         continue;
                     }
                     searched += 1;
-                    let init = Nearest2 { d1: d, i1: cur, d2: f32::INFINITY, i2: u32::MAX };
-                    let best = tree.nearest2(me.pts.mean(p), me.pts.axis(p), init);
-                    if best.i1 != cur {
+                    let (d1, i1, lower) = tree.nearest_bounded(me.pts.mean(p), me.pts.axis(p), d, cur);
+                    if i1 != cur {
                         changed += 1;
                     }
-                    asg[j] = best.i1;
-                    up[j] = best.d1.sqrt();
-                    lo[j] = best.d2.sqrt();
+                    asg[j] = i1;
+                    up[j] = d1.sqrt();
+                    lo[j] = lower.sqrt();
                 }
                 (changed, searched, skipped)
             })
@@ -324,11 +326,10 @@ impl<'a> State<'a> {
     /// Hamerly: loosen the bounds by how far the centres moved.
     fn move_bounds(&mut self, old: &[f32]) {
         let n = self.n;
-        let drift: Vec<f32> = old
-            .par_chunks(n)
-            .zip(self.centres.par_chunks(n))
-            .map(|(a, b)| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt())
-            .collect();
+        let delta: Vec<f32> = old.par_iter().zip(self.centres.par_iter()).map(|(a, b)| b - a).collect();
+        let drift: Vec<f32> =
+            delta.par_chunks(n).map(|d| d.iter().map(|x| x * x).sum::<f32>().sqrt()).collect();
+        // Largest and second largest Euclidean drift, and the largest drift along each axis.
         let (mut m1, mut m1i, mut m2) = (0f32, usize::MAX, 0f32);
         for (i, &d) in drift.iter().enumerate() {
             if d > m1 {
@@ -342,14 +343,26 @@ impl<'a> State<'a> {
         if m1 == 0.0 {
             return;
         }
-        let (assign, amax) = (&self.assign, &self.amax_sqrt);
+        let mut axis_max = [0f32; super::MAX_MODALITIES];
+        for d in delta.chunks_exact(n) {
+            for (m, x) in axis_max.iter_mut().zip(d) {
+                *m = m.max(x.abs());
+            }
+        }
+        let (assign, amax, pts) = (&self.assign, &self.amax_sqrt, self.pts);
         self.upper.par_iter_mut().zip(self.lower.par_iter_mut()).enumerate().for_each(|(p, (u, l))| {
             let a = assign[p] as usize;
-            let s = amax[p];
+            let w = pts.axis(p);
+            // Own centre: its move measured in the point's own metric (triangle inequality).
+            let own: f32 =
+                w.iter().zip(&delta[a * n..(a + 1) * n]).map(|(w, d)| w * d * d).sum::<f32>().sqrt();
+            // Any other centre moved at most by the per-axis maxima, and at most by the largest
+            // Euclidean drift times the point's largest axis factor.
+            let by_axis: f32 = w.iter().zip(&axis_max[..n]).map(|(w, m)| w * m * m).sum::<f32>().sqrt();
+            let other = by_axis.min(amax[p] * if a == m1i { m2 } else { m1 });
             // Relative slack against rounding in the distance computations.
-            *u = (*u + s * drift[a]) * (1.0 + 1e-6);
-            let other = if a == m1i { m2 } else { m1 };
-            *l = ((*l - s * other) * (1.0 - 1e-6)).max(0.0);
+            *u = (*u + own) * (1.0 + 1e-6);
+            *l = ((*l - other) * (1.0 - 1e-6)).max(0.0);
         });
     }
 
@@ -392,6 +405,10 @@ impl<'a> State<'a> {
             })
             .collect();
         let mut split = 0;
+        // How far any centre moved or appeared from its parent: per axis, and in all.
+        let mut axis_max = [0f32; super::MAX_MODALITIES];
+        let mut max_move = 0f32;
+        let mut parted = vec![false; self.k()];
         for (&c, dir) in cands.iter().zip(dirs) {
             let worst = self.pts.mean(self.stats[c].worst as usize).to_vec();
             let centre = self.centres[c * n..(c + 1) * n].to_vec();
@@ -409,24 +426,33 @@ impl<'a> State<'a> {
             if a == b {
                 continue;
             }
+            let (mut ea, mut eb) = (0f32, 0f32);
+            for i in 0..n {
+                let (da, db) = ((a[i] - centre[i]).abs(), (b[i] - centre[i]).abs());
+                axis_max[i] = axis_max[i].max(da).max(db);
+                ea += da * da;
+                eb += db * db;
+            }
+            max_move = max_move.max(ea.sqrt()).max(eb.sqrt());
             self.centres[c * n..(c + 1) * n].copy_from_slice(&a);
             self.centres.extend_from_slice(&b);
+            parted[c] = true;
             split += 1;
         }
         if split > 0 {
-            // New centres may be closer to anyone: every point is searched again.
-            self.lower.iter_mut().for_each(|l| *l = 0.0);
-            let changed: Vec<bool> = {
-                let mut v = vec![false; self.k()];
-                for &c in &cands {
-                    v[c] = true;
-                }
-                v
-            };
-            let assign = &self.assign;
-            self.upper.par_iter_mut().enumerate().for_each(|(p, u)| {
-                if changed[assign[p] as usize] {
+            // A split moves the parent and adds a child, both within `axis_max` of the parent.
+            // Members of a split cluster are searched again; for everyone else each centre other
+            // than their own is at least `lower − (largest move in the point's metric)` away.
+            let (assign, amax, pts) = (&self.assign, &self.amax_sqrt, self.pts);
+            self.upper.par_iter_mut().zip(self.lower.par_iter_mut()).enumerate().for_each(|(p, (u, l))| {
+                if parted[assign[p] as usize] {
                     *u = f32::INFINITY;
+                    *l = 0.0;
+                } else {
+                    let w = pts.axis(p);
+                    let by_axis: f32 =
+                        w.iter().zip(&axis_max[..n]).map(|(w, m)| w * m * m).sum::<f32>().sqrt();
+                    *l = ((*l - by_axis.min(amax[p] * max_move)) * (1.0 - 1e-6)).max(0.0);
                 }
             });
         }

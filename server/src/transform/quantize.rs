@@ -71,6 +71,12 @@ pub fn effective_bits(requested: u32, modalities: usize) -> u32 {
     requested.min((64 / modalities.max(1)) as u32).max(1)
 }
 
+/// Voxels per block of the merge.
+const BLOCK: usize = 1 << 20;
+/// Groups summed apart in the accumulation, and the memory they may take.
+const GROUPS: usize = 8;
+const GROUP_BYTES: usize = 256 << 20;
+
 /// The merged points and, per voxel, the index of its point.
 pub struct Merged {
     pub points: WeightedPoints,
@@ -101,52 +107,77 @@ pub fn merge(volume: &ResampledVolume, weights: &Weights, bits: u32) -> Result<M
         }
         k
     };
-    // Distinct cells, sorted.
-    let mut cells: Vec<u64> = (0..voxels).into_par_iter().map(key).collect();
+    // 1. Per block of voxels: sort (cell, voxel) pairs, number the block's distinct cells and
+    //    write each voxel's block-local number. Blocks are fixed, so nothing depends on threads.
+    let mut point_of_voxel = vec![0u32; voxels];
+    let local: Vec<Vec<u64>> = point_of_voxel
+        .par_chunks_mut(BLOCK)
+        .enumerate()
+        .map(|(b, ids)| {
+            let base = b * BLOCK;
+            let mut pairs: Vec<(u64, u32)> = (0..ids.len()).map(|o| (key(base + o), o as u32)).collect();
+            pairs.sort_unstable_by_key(|p| p.0);
+            let mut cells = Vec::new();
+            for &(k, o) in &pairs {
+                if cells.last() != Some(&k) {
+                    cells.push(k);
+                }
+                ids[o as usize] = (cells.len() - 1) as u32;
+            }
+            cells
+        })
+        .collect();
+    // 2. All distinct cells, sorted; each block's numbers become global ones.
+    let mut cells: Vec<u64> = local.concat();
     cells.par_sort_unstable();
     cells.dedup();
-    cells.shrink_to_fit();
     let p = cells.len();
-    let point_of_voxel: Vec<u32> = (0..voxels)
-        .into_par_iter()
-        .map(|v| cells.binary_search(&key(v)).expect("every voxel's cell is in the list") as u32)
-        .collect();
+    point_of_voxel.par_chunks_mut(BLOCK).zip(local.par_iter()).for_each(|(ids, block_cells)| {
+        let remap: Vec<u32> = block_cells
+            .iter()
+            .map(|k| cells.binary_search(k).expect("a block's cells are among all cells") as u32)
+            .collect();
+        ids.iter_mut().for_each(|i| *i = remap[*i as usize]);
+    });
+    drop(local);
     drop(cells);
 
-    // Group voxels by point (counting sort, in voxel order), then accumulate each point in
-    // parallel, each in a fixed order.
-    let mut start = vec![0u32; p + 1];
-    for &q in &point_of_voxel {
-        start[q as usize + 1] += 1;
+    // 3. Per point: Σ w, Σ w·x, count. Summed per fixed group of consecutive voxels, groups
+    //    added in order (deterministic); groups keep their own P-sized sums, so with many
+    //    points one group is used.
+    let groups = if p * n * 16 * GROUPS <= GROUP_BYTES { GROUPS } else { 1 };
+    let per_group = voxels.div_ceil(groups);
+    type Sums = (Vec<f64>, Vec<f64>, Vec<u32>);
+    let partial: Vec<Sums> = (0..groups)
+        .into_par_iter()
+        .map(|g| {
+            let (mut sw, mut swx, mut cnt) = (vec![0f64; p * n], vec![0f64; p * n], vec![0u32; p]);
+            for v in g * per_group..((g + 1) * per_group).min(voxels) {
+                let q = point_of_voxel[v] as usize;
+                cnt[q] += 1;
+                for (i, c) in channels.iter().enumerate() {
+                    let w = weights.get(i, v) as f64;
+                    sw[q * n + i] += w;
+                    swx[q * n + i] += w * c[v] as f64;
+                }
+            }
+            (sw, swx, cnt)
+        })
+        .collect();
+    let mut it = partial.into_iter();
+    let (mut sw, mut swx, mut counts) = it.next().unwrap_or_default();
+    for (a, b, c) in it {
+        sw.par_iter_mut().zip(a).for_each(|(x, y)| *x += y);
+        swx.par_iter_mut().zip(b).for_each(|(x, y)| *x += y);
+        counts.iter_mut().zip(c).for_each(|(x, y)| *x += y);
     }
-    for i in 0..p {
-        start[i + 1] += start[i];
-    }
-    let mut fill = start.clone();
-    let mut order = vec![0u32; voxels];
-    for (v, &q) in point_of_voxel.iter().enumerate() {
-        order[fill[q as usize] as usize] = v as u32;
-        fill[q as usize] += 1;
-    }
-    drop(fill);
-
     let mut means = vec![0f32; p * n];
     let mut axis = vec![0f32; p * n];
-    let counts: Vec<u32> = (0..p).map(|q| start[q + 1] - start[q]).collect();
-    means.par_chunks_mut(n).zip(axis.par_chunks_mut(n)).enumerate().for_each(|(q, (m, a))| {
-        let members = &order[start[q] as usize..start[q + 1] as usize];
-        for i in 0..n {
-            let (mut sw, mut swx, mut sx) = (0f64, 0f64, 0f64);
-            for &v in members {
-                let (w, x) = (weights.get(i, v as usize) as f64, channels[i][v as usize] as f64);
-                sw += w;
-                swx += w * x;
-                sx += x;
-            }
-            let c = members.len() as f64;
-            m[i] = if sw > 0.0 { swx / sw } else { sx / c } as f32;
-            a[i] = (sw / c) as f32;
-        }
+    means.par_iter_mut().zip(axis.par_iter_mut()).enumerate().for_each(|(j, (m, a))| {
+        let c = counts[j / n].max(1) as f64;
+        // Weights are positive (the options forbid 0), so sw > 0 for every point.
+        *m = if sw[j] > 0.0 { swx[j] / sw[j] } else { 0.0 } as f32;
+        *a = (sw[j] / c) as f32;
     });
     Ok(Merged { points: WeightedPoints { dims: n, means, axis, counts }, point_of_voxel, bits })
 }

@@ -117,18 +117,24 @@ pub fn hurricane(dims: [usize; 3], seed: u64) -> ResampledVolume {
                 }
                 let (dx, dy) = (u - 0.55, v - 0.5);
                 let r = (dx * dx + dy * dy).sqrt();
+                let base = smoothstep(0.03, 0.07, r) * (-((r - 0.18) / 0.17).powi(2)).exp() * profile;
+                // The arms and the noise scale `base` by at most 1.4: below the cloud threshold
+                // the voxel stays empty whatever they are.
+                if base * 1.4 <= 0.12 {
+                    continue;
+                }
                 let theta = dy.atan2(dx);
-                let eye = smoothstep(0.03, 0.07, r);
                 let arms = 0.5 + 0.5 * (3.0 * theta + 18.0 * r - 4.0 * w).sin();
-                let envelope = (-((r - 0.18) / 0.17).powi(2)).exp();
                 let noise = fbm(seed ^ 17, [u * 10.0, v * 10.0, w * 4.0], 4);
-                let density = eye * envelope * profile * (0.35 + 0.65 * arms) * (0.6 + 0.8 * noise);
+                let density = base * (0.35 + 0.65 * arms) * (0.6 + 0.8 * noise);
                 let cv = smoothstep(0.12, 0.9, density);
                 c[i] = cv;
-                let rain = smoothstep(0.55, 0.95, cv)
-                    * smoothstep(0.6, 0.3, w)
-                    * fbm(seed ^ 19, [u * 20.0, v * 20.0, w * 3.0], 2);
-                p[i] = smoothstep(0.15, 0.6, rain);
+                if cv > 0.55 && w < 0.6 {
+                    let rain = smoothstep(0.55, 0.95, cv)
+                        * smoothstep(0.6, 0.3, w)
+                        * fbm(seed ^ 19, [u * 20.0, v * 20.0, w * 3.0], 2);
+                    p[i] = smoothstep(0.15, 0.6, rain);
+                }
             }
         });
     ResampledVolume {

@@ -299,14 +299,24 @@ pub fn occlusion_weights(data: &[f32], dims: [usize; 3], radius: usize, delta: f
     }
     let binning = Binning::new(delta);
     let bins: Vec<u16> = data.par_iter().map(|&x| binning.locate(x).0 as u16).collect();
-    // Which bins occur in each slice.
+    // Which bins occur in each row, and in each slice.
     let words = binning.bins.div_ceil(64);
-    let present: Vec<Vec<u64>> = bins
-        .par_chunks(slice)
-        .map(|s| {
+    let row_masks: Vec<u64> = bins
+        .par_chunks(nx)
+        .flat_map_iter(|row| {
             let mut m = vec![0u64; words];
-            for &b in s {
+            for &b in row {
                 m[b as usize / 64] |= 1 << (b % 64);
+            }
+            m
+        })
+        .collect();
+    let present: Vec<Vec<u64>> = row_masks
+        .par_chunks(ny * words)
+        .map(|rows| {
+            let mut m = vec![0u64; words];
+            for r in rows.chunks_exact(words) {
+                m.iter_mut().zip(r).for_each(|(a, &b)| *a |= b);
             }
             m
         })
@@ -314,7 +324,7 @@ pub fn occlusion_weights(data: &[f32], dims: [usize; 3], radius: usize, delta: f
     let has = |mask: &[u64], b: usize| mask[b / 64] >> (b % 64) & 1 == 1;
 
     let threads = rayon::current_num_threads().max(1);
-    let slab = nz.div_ceil(threads * 4).max(1);
+    let slab = nz.div_ceil(threads * 2).max(1);
     let mut out = vec![0f32; n];
     out.par_chunks_mut(slab * slice).enumerate().for_each(|(s, out_slab)| {
         let z0 = s * slab;
@@ -363,7 +373,16 @@ pub fn occlusion_weights(data: &[f32], dims: [usize; 3], radius: usize, delta: f
                 if has(&present[z], b) {
                     let buf = &mut boxes[zi];
                     buf.resize(slice, 0);
-                    box_count_2d(&bins[z * slice..(z + 1) * slice], b as u16, nx, ny, radius, &mut rows, buf);
+                    let masks = &row_masks[z * ny * words..(z + 1) * ny * words];
+                    box_count_2d(
+                        &bins[z * slice..(z + 1) * slice],
+                        masks,
+                        b as u16,
+                        nx,
+                        radius,
+                        &mut rows,
+                        buf,
+                    );
                 } else {
                     boxes[zi].clear();
                 }
@@ -432,8 +451,17 @@ fn has_next(mask: &[u64], b: usize, bins: usize) -> bool {
 }
 
 /// Box count in 2D: `out[y][x]` = number of `bins == b` in `[x−r, x+r] × [y−r, y+r]`.
-fn box_count_2d(bins: &[u16], b: u16, nx: usize, ny: usize, r: usize, rows: &mut [u16], out: &mut [u16]) {
-    for (src, dst) in bins.chunks_exact(nx).zip(rows.chunks_exact_mut(nx)) {
+/// `masks` holds the bins present in each row (`words` u64 per row); rows without b are
+/// skipped.
+fn box_count_2d(bins: &[u16], masks: &[u64], b: u16, nx: usize, r: usize, rows: &mut [u16], out: &mut [u16]) {
+    let ny = bins.len() / nx;
+    let words = masks.len() / ny;
+    let (word, bit) = (b as usize / 64, b % 64);
+    let has = |y: usize| masks[y * words + word] >> bit & 1 == 1;
+    for (y, (src, dst)) in bins.chunks_exact(nx).zip(rows.chunks_exact_mut(nx)).enumerate() {
+        if !has(y) {
+            continue;
+        }
         let ind = |x: usize| (src[x] == b) as u16;
         let mut s: u16 = (0..=r.min(nx - 1)).map(ind).sum();
         for (x, d) in dst.iter_mut().enumerate() {
@@ -447,16 +475,16 @@ fn box_count_2d(bins: &[u16], b: u16, nx: usize, ny: usize, r: usize, rows: &mut
         }
     }
     let mut col = vec![0u16; nx];
-    for y in 0..=r.min(ny - 1) {
+    for y in (0..=r.min(ny - 1)).filter(|&y| has(y)) {
         col.iter_mut().zip(&rows[y * nx..(y + 1) * nx]).for_each(|(c, &v)| *c += v);
     }
     for y in 0..ny {
         out[y * nx..(y + 1) * nx].copy_from_slice(&col);
-        if y + r + 1 < ny {
+        if y + r + 1 < ny && has(y + r + 1) {
             let add = &rows[(y + r + 1) * nx..(y + r + 2) * nx];
             col.iter_mut().zip(add).for_each(|(c, &v)| *c += v);
         }
-        if y >= r {
+        if y >= r && has(y - r) {
             let sub = &rows[(y - r) * nx..(y - r + 1) * nx];
             col.iter_mut().zip(sub).for_each(|(c, &v)| *c -= v);
         }
@@ -485,16 +513,18 @@ pub fn boundary_weights(data: &[f32], dims: [usize; 3], spacing: [f64; 3], perce
         let steps = ((c + 1).min(len - 1) - c.saturating_sub(1)) as f32;
         (data[hi] - data[lo]) * inv / steps
     };
-    let mut g: Vec<f32> = (0..n)
-        .into_par_iter()
-        .map(|i| {
-            let (x, y, z) = (i % nx, (i / nx) % ny, i / slice);
-            let gx = diff(i, x, nx, 1, inv[0]);
-            let gy = diff(i, y, ny, nx, inv[1]);
-            let gz = diff(i, z, nz, slice, inv[2]);
-            (gx * gx + gy * gy + gz * gz).sqrt()
-        })
-        .collect();
+    let mut g = vec![0f32; n];
+    g.par_chunks_mut(slice).enumerate().for_each(|(z, out)| {
+        for y in 0..ny {
+            for x in 0..nx {
+                let i = x + nx * (y + ny * z);
+                let gx = diff(i, x, nx, 1, inv[0]);
+                let gy = diff(i, y, ny, nx, inv[1]);
+                let gz = diff(i, z, nz, slice, inv[2]);
+                out[x + nx * y] = (gx * gx + gy * gy + gz * gz).sqrt();
+            }
+        }
+    });
     let max = g.par_iter().copied().reduce(|| 0.0, f32::max);
     if !(max > 0.0 && max.is_finite()) {
         g.iter_mut().for_each(|v| *v = 0.0);
