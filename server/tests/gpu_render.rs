@@ -530,3 +530,27 @@ fn gpu_device_loss_is_an_error_the_caller_recovers_from() {
     let after = r.render(&handle, &s, Algorithm::Standard, 32, 32).unwrap();
     assert_eq!(before.rgba8, after.rgba8);
 }
+
+#[test]
+fn gpu_clustered_volume_uploads_ids_table_and_decoded_intensities() {
+    use mmvi::transform::{ClusterTarget, NoProgress, TransformOptions, transform};
+    let v = phantom(24);
+    let opts = TransformOptions { target: ClusterTarget::Clusters(200), ..Default::default() };
+    let (cv, _) = transform(&v, &opts, &NoProgress).unwrap();
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let h = r.upload_clustered("clustered", &cv).unwrap();
+    let raw = r.upload("decoded", &cv.decode_intensities()).unwrap();
+    let gv = r.gpu_volume(&h).unwrap();
+    let c = gv.clustered.as_ref().expect("clustered textures");
+    assert_eq!(c.clusters as usize, cv.clusters());
+    assert_eq!(c.ids.size().depth_or_array_layers, 24);
+    assert_eq!(c.texels_per_row, 1);
+    assert!(c.error.is_some());
+    assert_eq!(h.gpu_bytes(), raw.gpu_bytes() + c.bytes);
+    // standard/reference render the decoded intensities.
+    let s = phantom_scene();
+    let a = r.render(&h, &s, Algorithm::Standard, 32, 32).unwrap();
+    let b = r.render(&raw, &s, Algorithm::Standard, 32, 32).unwrap();
+    assert_eq!(a.rgba8, b.rgba8);
+}

@@ -138,3 +138,29 @@ fn gpu_cli_bench_prints_json_rows() {
         assert!(r["frame_ms"].as_f64().unwrap() > 0.0);
     }
 }
+
+#[test]
+fn gpu_cli_adapter_errors_are_clear() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("x.png");
+    let out = out.to_str().unwrap();
+    // No Vulkan driver at all: the message names the package that provides lavapipe.
+    let o = Command::new(mmvi_bin())
+        .args(["render", "--demo", "--demo-size", "8", "-o", out])
+        .env("WGPU_BACKEND", "vulkan")
+        .env("VK_ICD_FILENAMES", dir.path().join("none.json"))
+        .env("VK_DRIVER_FILES", dir.path().join("none.json"))
+        .env_remove("MMVI_ADAPTER")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("mesa-vulkan-drivers"), "{}", stderr(&o));
+    // An adapter name that matches nothing: the message lists what there is.
+    let o = Command::new(mmvi_bin())
+        .args(["render", "--demo", "--demo-size", "8", "-o", out])
+        .env("MMVI_ADAPTER", "no-such-gpu")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("no-such-gpu") && stderr(&o).contains("llvmpipe"), "{}", stderr(&o));
+}

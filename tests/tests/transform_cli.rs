@@ -80,7 +80,10 @@ fn bad_options_fail_with_a_message() {
     for (args, needle) in [
         (vec!["--synthetic", "8x8x8", "--weights", "shadows", "-o", o], "occlusion"),
         (vec!["--synthetic", "8x8x8", "--user-weights", "T9=2", "-o", o], "no modality named `T9`"),
-        (vec!["--synthetic", "8x8x8", "--occlusion-delta", "0", "--weights", "occlusion", "-o", o], "occlusion-delta"),
+        (
+            vec!["--synthetic", "8x8x8", "--occlusion-delta", "0", "--weights", "occlusion", "-o", o],
+            "occlusion-delta",
+        ),
         (vec!["--synthetic", "8x8", "-o", o], "WxHxD"),
         (vec!["--synthetic", "8x8x8", "-k", "0", "-o", o], "at least one cluster"),
     ] {

@@ -73,7 +73,10 @@ fn every_flipped_byte_is_refused() {
         let msg = e.to_string();
         if (12..b.len() - 8).contains(&i) {
             // Past magic and version, before the trailer: the checksum catches it.
-            assert!(msg.contains("checksum mismatch") || msg.contains("header") || msg.contains("truncated"), "byte {i}: {msg}");
+            assert!(
+                msg.contains("checksum mismatch") || msg.contains("header") || msg.contains("truncated"),
+                "byte {i}: {msg}"
+            );
         }
     }
 }
@@ -90,7 +93,10 @@ fn an_id_out_of_range_is_refused() {
     b[info_ids + 10..info_ids + 12].copy_from_slice(&k.to_le_bytes());
     file::reseal(&mut b);
     let e = ClusteredVolume::from_bytes(&b).unwrap_err();
-    assert!(e.to_string().contains(&format!("voxel 5 has cluster ID {k}, but there are only {k} clusters")), "{e}");
+    assert!(
+        e.to_string().contains(&format!("voxel 5 has cluster ID {k}, but there are only {k} clusters")),
+        "{e}"
+    );
 }
 
 #[test]

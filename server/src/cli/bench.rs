@@ -110,11 +110,11 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     }
     base.validate().context("bench scene")?;
     let volume = load_volume(&args.source, args.volume.as_deref())?;
-    let names: Vec<String> = volume.channels.iter().map(|c| c.name.clone()).collect();
+    let names = volume.modality_names();
     base.check_modalities(&names)?;
     let ctx = GpuContext::new()?;
     let mut renderer = Renderer::new(&ctx)?;
-    let handle = renderer.upload(&volume.name, &volume)?;
+    let handle = volume.upload(&mut renderer)?;
     let mut rows = Vec::new();
     for &size in &args.sizes {
         for &algorithm in &args.algorithms {
@@ -139,9 +139,9 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
                 }
                 let mean = times.iter().sum::<f64>() / times.len() as f64;
                 let row = Row {
-                    dataset: volume.name.clone(),
-                    modalities: volume.channels.len(),
-                    dims: volume.grid.dims,
+                    dataset: volume.name().to_string(),
+                    modalities: names.len(),
+                    dims: volume.dims(),
                     image_size: size,
                     algorithm,
                     lights: n,

@@ -7,14 +7,16 @@ use clap::Args;
 
 use super::source::SourceArgs;
 use crate::render::output::{write_atomic, write_png};
-use crate::render::{Algorithm, GpuContext, MAX_IMAGE_SIDE, Renderer, Scene};
+use crate::render::{Algorithm, GpuContext, MAX_IMAGE_SIDE, Renderer, Scene, VolumeHandle};
+use crate::transform::ClusteredVolume;
 use crate::volume::ResampledVolume;
 
 #[derive(Debug, Args)]
 pub struct RenderArgs {
     #[command(flatten)]
     pub source: SourceArgs,
-    /// A transformed volume (.mmvi, from `mmvi transform`).
+    /// A transformed volume (.mmvi, from `mmvi transform`); standard and reference render its
+    /// decoded (clustered) intensities.
     #[arg(long, conflicts_with_all = ["demo", "manifest", "files"])]
     pub volume: Option<PathBuf>,
     /// Scene JSON (docs/scene.md); without it the default scene.
@@ -62,16 +64,51 @@ pub fn read_scene(path: &Path) -> anyhow::Result<Scene> {
     Scene::from_json_str(&text).with_context(|| path.display().to_string())
 }
 
-/// The data set of a command: `--volume F.mmvi` or the usual sources.
-pub fn load_volume(source: &SourceArgs, mmvi: Option<&Path>) -> anyhow::Result<ResampledVolume> {
-    if let Some(p) = mmvi {
-        bail!(
-            "{}: rendering .mmvi volumes needs the transform (issue #6), which has not landed yet; \
-             use --demo, --manifest M or volume files",
-            p.display()
-        );
+/// The data set of a command: a transformed `.mmvi` (`--volume`) or the usual sources,
+/// resampled.
+pub enum Data {
+    Resampled(ResampledVolume),
+    Clustered(ClusteredVolume),
+}
+
+impl Data {
+    pub fn name(&self) -> &str {
+        match self {
+            Data::Resampled(v) => &v.name,
+            Data::Clustered(v) => &v.name,
+        }
     }
-    source.load_resampled()
+
+    pub fn modality_names(&self) -> Vec<String> {
+        match self {
+            Data::Resampled(v) => v.channels.iter().map(|c| c.name.clone()).collect(),
+            Data::Clustered(v) => v.modalities.iter().map(|m| m.name.clone()).collect(),
+        }
+    }
+
+    pub fn dims(&self) -> [usize; 3] {
+        match self {
+            Data::Resampled(v) => v.grid.dims,
+            Data::Clustered(v) => v.grid.dims,
+        }
+    }
+
+    /// Uploads to the GPU (a `.mmvi` as decoded intensities plus its ID volume and table).
+    pub fn upload(&self, renderer: &mut Renderer) -> anyhow::Result<VolumeHandle> {
+        Ok(match self {
+            Data::Resampled(v) => renderer.upload(&v.name, v)?,
+            Data::Clustered(v) => renderer.upload_clustered(&v.name, v)?,
+        })
+    }
+}
+
+pub fn load_volume(source: &SourceArgs, mmvi: Option<&Path>) -> anyhow::Result<Data> {
+    match mmvi {
+        Some(p) => {
+            Ok(Data::Clustered(ClusteredVolume::load(p).with_context(|| format!("loading {}", p.display()))?))
+        }
+        None => Ok(Data::Resampled(source.load_resampled()?)),
+    }
 }
 
 pub fn run(args: RenderArgs) -> anyhow::Result<()> {
@@ -83,11 +120,10 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
         bail!("algorithm `deferred` is not available yet (issue #7); use standard or reference");
     }
     let volume = load_volume(&args.source, args.volume.as_deref())?;
-    let names: Vec<String> = volume.channels.iter().map(|c| c.name.clone()).collect();
-    scene.check_modalities(&names)?;
+    scene.check_modalities(&volume.modality_names())?;
     let ctx = GpuContext::new()?;
     let mut renderer = Renderer::new(&ctx)?;
-    let handle = renderer.upload(&volume.name, &volume)?;
+    let handle = volume.upload(&mut renderer)?;
     let (w, h) = args.size;
     let frame = renderer.render(&handle, &scene, args.algorithm, w, h)?;
     write_png(&args.output, &frame.rgba8, w, h)?;

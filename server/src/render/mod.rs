@@ -200,6 +200,14 @@ pub struct PipelineKey {
     pub gradient_shading: bool,
 }
 
+// The service creates the renderer and moves it into its render thread.
+const _: () = {
+    const fn assert_send<T: Send>() {}
+    assert_send::<Renderer>();
+    assert_send::<GpuContext>();
+    assert_send::<Frame>();
+};
+
 /// The long-lived renderer: layouts, pipeline cache, volumes, per-frame buffers.
 pub struct Renderer {
     ctx: GpuContext,
@@ -249,6 +257,22 @@ impl Renderer {
     /// `max_texture_dimension_3d`, over the memory budget, GPU out of memory.
     pub fn upload(&mut self, id: &str, volume: &ResampledVolume) -> Result<VolumeHandle> {
         let v = GpuVolume::upload_raw(&self.ctx, &self.raw_layout, self.ctx.sampling(), id, volume)?;
+        Ok(self.insert(id, v))
+    }
+
+    /// Uploads a clustered volume (`.mmvi`): the decoded intensities for `standard` and
+    /// `reference`, and the ID volume + cluster table ([`GpuVolume::clustered`]) for the
+    /// deferred passes.
+    pub fn upload_clustered(
+        &mut self,
+        id: &str,
+        volume: &crate::transform::ClusteredVolume,
+    ) -> Result<VolumeHandle> {
+        let v = GpuVolume::upload_clustered(&self.ctx, &self.raw_layout, self.ctx.sampling(), id, volume)?;
+        Ok(self.insert(id, v))
+    }
+
+    fn insert(&mut self, id: &str, v: GpuVolume) -> VolumeHandle {
         let key = self.next_key;
         self.next_key += 1;
         let handle = VolumeHandle {
@@ -259,7 +283,7 @@ impl Renderer {
             dims: v.grid.dims,
         };
         self.volumes.insert(key, v);
-        Ok(handle)
+        handle
     }
 
     /// Frees a volume's GPU memory. Returns whether it was loaded.

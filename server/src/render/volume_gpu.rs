@@ -16,6 +16,7 @@ use super::gpu::GpuContext;
 use super::scene::TransferFunction;
 use super::uniforms::{BRICK_SIZE, MAX_MODALITIES, TF_SIZE, VolumeUniform};
 use super::{RenderError, Result};
+use crate::transform::{ClusterIds, ClusteredVolume};
 use crate::volume::{ReferenceGrid, ResampledVolume};
 
 /// Bytes per voxel and modality on the GPU (r16unorm or r16uint).
@@ -248,16 +249,106 @@ impl BakedTransferFunctions {
     }
 }
 
-/// Room for the clustered representation (transform issue): the ID volume (r16uint or
-/// r32uint 3D), the cluster table (rgba16uint 2D, four modalities per texel, rows wrapped at
-/// `table_width`), the optional per-voxel error (r8uint 3D). The deferred passes bind these.
+/// The clustered representation of the transform (DESIGN.md §3) on the GPU, for the
+/// deferred passes: the ID volume (r16uint when K ≤ 65 536, else r32uint, 3D, one ID per
+/// reference voxel), the cluster table (rgba16uint 2D: cluster k's modality m is channel
+/// m % 4 of texel `((k % clusters_per_line) · texels_per_row + m / 4, k / clusters_per_line)`,
+/// intensity = value / 65535; see `transform::ClusterTable::texture`), and the optional
+/// per-voxel clustering error (r8unorm 3D, error = value · `error_scale`). Read with
+/// `textureLoad`.
 pub struct ClusteredTextures {
     pub ids: wgpu::Texture,
+    pub ids_format: wgpu::TextureFormat,
     pub table: wgpu::Texture,
-    pub error: Option<wgpu::Texture>,
-    pub clusters: u32,
     pub table_width: u32,
+    pub table_height: u32,
+    pub texels_per_row: u32,
+    pub clusters_per_line: u32,
+    pub clusters: u32,
+    pub error: Option<wgpu::Texture>,
+    pub error_scale: f32,
     pub bytes: u64,
+}
+
+impl ClusteredTextures {
+    /// GPU bytes the clustered textures of `cv` take.
+    pub fn bytes_of(cv: &ClusteredVolume) -> u64 {
+        let voxels = cv.grid.voxel_count() as u64;
+        let ids = voxels * cv.ids.bytes_per_id() as u64;
+        let table = cv.clusters() as u64 * cv.table.texels_per_row() as u64 * 8;
+        let error = if cv.error.is_some() { voxels } else { 0 };
+        ids + table + error
+    }
+
+    /// Uploads the ID volume, the cluster table and the error volume of `cv`.
+    pub fn upload(ctx: &GpuContext, cv: &ClusteredVolume) -> Result<ClusteredTextures> {
+        let limits = ctx.limits();
+        let table = cv
+            .table_texture(limits.max_texture_dimension_2d)
+            .map_err(|e| RenderError::InvalidVolume { message: e.to_string() })?;
+        if table.height > limits.max_texture_dimension_2d {
+            return Err(RenderError::InvalidVolume {
+                message: format!(
+                    "the cluster table needs {}x{} texels; the adapter's max_texture_dimension_2d is {}",
+                    table.width, table.height, limits.max_texture_dimension_2d
+                ),
+            });
+        }
+        let g = &cv.grid;
+        let dims = [g.dims[0] as u32, g.dims[1] as u32, g.dims[2] as u32];
+        let (ids_format, bpi) = match &cv.ids {
+            ClusterIds::U16(_) => (wgpu::TextureFormat::R16Uint, 2),
+            ClusterIds::U32(_) => (wgpu::TextureFormat::R32Uint, 4),
+        };
+        let device = ctx.device();
+        ctx.scoped("uploading the clustered volume", || {
+            let ids = texture_3d(device, "ClusteredTextures::ids", dims, ids_format);
+            write_3d(ctx.queue(), &ids, dims, bpi, cv.ids.as_bytes());
+            let table_tex = device.create_texture(&wgpu::TextureDescriptor {
+                label: Some("ClusteredTextures::table"),
+                size: wgpu::Extent3d { width: table.width, height: table.height, depth_or_array_layers: 1 },
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format: wgpu::TextureFormat::Rgba16Uint,
+                usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+                view_formats: &[],
+            });
+            ctx.queue().write_texture(
+                wgpu::TexelCopyTextureInfo {
+                    texture: &table_tex,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d::ZERO,
+                    aspect: wgpu::TextureAspect::All,
+                },
+                table.as_bytes(),
+                wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(table.width * 8),
+                    rows_per_image: Some(table.height),
+                },
+                wgpu::Extent3d { width: table.width, height: table.height, depth_or_array_layers: 1 },
+            );
+            let error = cv.error.as_ref().map(|e| {
+                let t = texture_3d(device, "ClusteredTextures::error", dims, wgpu::TextureFormat::R8Unorm);
+                write_3d(ctx.queue(), &t, dims, 1, &e.data);
+                t
+            });
+            ClusteredTextures {
+                ids,
+                ids_format,
+                table: table_tex,
+                table_width: table.width,
+                table_height: table.height,
+                texels_per_row: table.texels_per_row,
+                clusters_per_line: table.clusters_per_line,
+                clusters: cv.clusters() as u32,
+                error,
+                error_scale: cv.error.as_ref().map_or(0.0, |e| e.scale / 255.0),
+                bytes: ClusteredTextures::bytes_of(cv),
+            }
+        })
+    }
 }
 
 /// The raw modalities, one 3D texture each.
@@ -504,6 +595,39 @@ impl GpuVolume {
                 bytes,
             }
         })
+    }
+
+    /// Uploads a clustered volume (a `.mmvi`): the decoded intensities as raw modalities (for
+    /// `standard` and `reference`, which then render the clustered approximation) and the ID
+    /// volume + cluster table in [`GpuVolume::clustered`] (for the deferred passes).
+    pub fn upload_clustered(
+        ctx: &GpuContext,
+        layout: &wgpu::BindGroupLayout,
+        sampling: Sampling,
+        id: &str,
+        cv: &ClusteredVolume,
+    ) -> Result<GpuVolume> {
+        ctx.check_lost()?;
+        let g = &cv.grid;
+        if cv.ids.len() != g.voxel_count() {
+            return Err(RenderError::InvalidVolume {
+                message: format!("`{}`: {} IDs for a grid of {:?}", cv.name, cv.ids.len(), g.dims),
+            });
+        }
+        // Raw modalities and clustered textures together against the budget.
+        let raw = g.voxel_count() as u64 * cv.modalities.len() as u64 * BYTES_PER_VOXEL;
+        let needed = raw + ClusteredTextures::bytes_of(cv);
+        if needed > ctx.memory_budget() {
+            return Err(RenderError::OverMemoryBudget {
+                needed_mib: needed as f64 / (1u64 << 20) as f64,
+                budget_mib: ctx.memory_budget() as f64 / (1u64 << 20) as f64,
+                dims: g.dims,
+                modalities: cv.modalities.len(),
+            });
+        }
+        let mut v = GpuVolume::upload_raw(ctx, layout, sampling, id, &cv.decode_intensities())?;
+        v.clustered = Some(ClusteredTextures::upload(ctx, cv)?);
+        Ok(v)
     }
 
     /// GPU bytes held by this volume (textures and uniforms).
