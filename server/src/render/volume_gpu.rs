@@ -16,10 +16,59 @@ use super::gpu::GpuContext;
 use super::scene::TransferFunction;
 use super::uniforms::{BRICK_SIZE, MAX_MODALITIES, TF_SIZE, VolumeUniform};
 use super::{RenderError, Result};
+use crate::transform::{ClusterIds, ClusteredVolume};
 use crate::volume::{ReferenceGrid, ResampledVolume};
 
-/// Bytes per voxel and modality on the GPU (r16uint).
+/// Bytes per voxel and modality on the GPU (r16unorm or r16uint).
 pub const BYTES_PER_VOXEL: u64 = 2;
+
+/// How the raw-volume passes sample the modalities (a pipeline variant). Both store the same
+/// u16 values; they differ in who interpolates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Sampling {
+    /// r16unorm textures, the hardware's trilinear filter: one fetch per sample and modality.
+    /// Needs `TEXTURE_FORMAT_16BIT_NORM` with a filterable r16unorm.
+    Filtered,
+    /// r16uint textures, trilinear from 8 `textureLoad`s: exactly the CPU twin's arithmetic,
+    /// on every adapter.
+    Manual,
+}
+
+impl Sampling {
+    pub fn texture_format(self) -> wgpu::TextureFormat {
+        match self {
+            Sampling::Filtered => wgpu::TextureFormat::R16Unorm,
+            Sampling::Manual => wgpu::TextureFormat::R16Uint,
+        }
+    }
+
+    /// The file `lib/raw_sampling.wgsl` stands for in this variant.
+    pub fn include(self) -> (&'static str, &'static str) {
+        match self {
+            Sampling::Filtered => ("lib/raw_sampling.wgsl", "lib/raw_sampling_filtered.wgsl"),
+            Sampling::Manual => ("lib/raw_sampling.wgsl", "lib/raw_sampling_manual.wgsl"),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Sampling::Filtered => "filtered",
+            Sampling::Manual => "manual",
+        }
+    }
+}
+
+impl std::str::FromStr for Sampling {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "filtered" => Ok(Sampling::Filtered),
+            "manual" => Ok(Sampling::Manual),
+            other => Err(format!("unknown sampling `{other}` (filtered, manual)")),
+        }
+    }
+}
 
 /// Normalized intensity in [0, 1] → u16 (round to nearest; NaN and negatives → 0).
 #[inline]
@@ -200,16 +249,106 @@ impl BakedTransferFunctions {
     }
 }
 
-/// Room for the clustered representation (transform issue): the ID volume (r16uint or
-/// r32uint 3D), the cluster table (rgba16uint 2D, four modalities per texel, rows wrapped at
-/// `table_width`), the optional per-voxel error (r8uint 3D). The deferred passes bind these.
+/// The clustered representation of the transform (DESIGN.md §3) on the GPU, for the
+/// deferred passes: the ID volume (r16uint when K ≤ 65 536, else r32uint, 3D, one ID per
+/// reference voxel), the cluster table (rgba16uint 2D: cluster k's modality m is channel
+/// m % 4 of texel `((k % clusters_per_line) · texels_per_row + m / 4, k / clusters_per_line)`,
+/// intensity = value / 65535; see `transform::ClusterTable::texture`), and the optional
+/// per-voxel clustering error (r8unorm 3D, error = value · `error_scale`). Read with
+/// `textureLoad`.
 pub struct ClusteredTextures {
     pub ids: wgpu::Texture,
+    pub ids_format: wgpu::TextureFormat,
     pub table: wgpu::Texture,
-    pub error: Option<wgpu::Texture>,
-    pub clusters: u32,
     pub table_width: u32,
+    pub table_height: u32,
+    pub texels_per_row: u32,
+    pub clusters_per_line: u32,
+    pub clusters: u32,
+    pub error: Option<wgpu::Texture>,
+    pub error_scale: f32,
     pub bytes: u64,
+}
+
+impl ClusteredTextures {
+    /// GPU bytes the clustered textures of `cv` take.
+    pub fn bytes_of(cv: &ClusteredVolume) -> u64 {
+        let voxels = cv.grid.voxel_count() as u64;
+        let ids = voxels * cv.ids.bytes_per_id() as u64;
+        let table = cv.clusters() as u64 * cv.table.texels_per_row() as u64 * 8;
+        let error = if cv.error.is_some() { voxels } else { 0 };
+        ids + table + error
+    }
+
+    /// Uploads the ID volume, the cluster table and the error volume of `cv`.
+    pub fn upload(ctx: &GpuContext, cv: &ClusteredVolume) -> Result<ClusteredTextures> {
+        let limits = ctx.limits();
+        let table = cv
+            .table_texture(limits.max_texture_dimension_2d)
+            .map_err(|e| RenderError::InvalidVolume { message: e.to_string() })?;
+        if table.height > limits.max_texture_dimension_2d {
+            return Err(RenderError::InvalidVolume {
+                message: format!(
+                    "the cluster table needs {}x{} texels; the adapter's max_texture_dimension_2d is {}",
+                    table.width, table.height, limits.max_texture_dimension_2d
+                ),
+            });
+        }
+        let g = &cv.grid;
+        let dims = [g.dims[0] as u32, g.dims[1] as u32, g.dims[2] as u32];
+        let (ids_format, bpi) = match &cv.ids {
+            ClusterIds::U16(_) => (wgpu::TextureFormat::R16Uint, 2),
+            ClusterIds::U32(_) => (wgpu::TextureFormat::R32Uint, 4),
+        };
+        let device = ctx.device();
+        ctx.scoped("uploading the clustered volume", || {
+            let ids = texture_3d(device, "ClusteredTextures::ids", dims, ids_format);
+            write_3d(ctx.queue(), &ids, dims, bpi, cv.ids.as_bytes());
+            let table_tex = device.create_texture(&wgpu::TextureDescriptor {
+                label: Some("ClusteredTextures::table"),
+                size: wgpu::Extent3d { width: table.width, height: table.height, depth_or_array_layers: 1 },
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format: wgpu::TextureFormat::Rgba16Uint,
+                usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+                view_formats: &[],
+            });
+            ctx.queue().write_texture(
+                wgpu::TexelCopyTextureInfo {
+                    texture: &table_tex,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d::ZERO,
+                    aspect: wgpu::TextureAspect::All,
+                },
+                table.as_bytes(),
+                wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(table.width * 8),
+                    rows_per_image: Some(table.height),
+                },
+                wgpu::Extent3d { width: table.width, height: table.height, depth_or_array_layers: 1 },
+            );
+            let error = cv.error.as_ref().map(|e| {
+                let t = texture_3d(device, "ClusteredTextures::error", dims, wgpu::TextureFormat::R8Unorm);
+                write_3d(ctx.queue(), &t, dims, 1, &e.data);
+                t
+            });
+            ClusteredTextures {
+                ids,
+                ids_format,
+                table: table_tex,
+                table_width: table.width,
+                table_height: table.height,
+                texels_per_row: table.texels_per_row,
+                clusters_per_line: table.clusters_per_line,
+                clusters: cv.clusters() as u32,
+                error,
+                error_scale: cv.error.as_ref().map_or(0.0, |e| e.scale / 255.0),
+                bytes: ClusteredTextures::bytes_of(cv),
+            }
+        })
+    }
 }
 
 /// The raw modalities, one 3D texture each.
@@ -224,6 +363,10 @@ pub struct GpuVolume {
     pub name: String,
     pub grid: ReferenceGrid,
     pub modalities: Vec<String>,
+    /// How the raw modalities are stored and sampled.
+    pub sampling: Sampling,
+    /// Per modality: a label volume (sampled nearest, invisible by default).
+    pub labels: Vec<bool>,
     pub uniform: VolumeUniform,
     pub uniform_buffer: wgpu::Buffer,
     pub raw: Option<RawChannels>,
@@ -238,7 +381,7 @@ pub struct GpuVolume {
 }
 
 /// The layout of group 0 of the raw-volume passes (`shaders/lib/raw_volume.wgsl`).
-pub fn raw_volume_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
+pub fn raw_volume_layout(device: &wgpu::Device, sampling: Sampling) -> wgpu::BindGroupLayout {
     let tex = |binding: u32, sample_type: wgpu::TextureSampleType, dim: wgpu::TextureViewDimension| {
         wgpu::BindGroupLayoutEntry {
             binding,
@@ -261,8 +404,20 @@ pub fn raw_volume_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
         tex(1, wgpu::TextureSampleType::Float { filterable: false }, wgpu::TextureViewDimension::D2),
         tex(2, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D3),
     ];
+    let sample_type = match sampling {
+        Sampling::Filtered => wgpu::TextureSampleType::Float { filterable: true },
+        Sampling::Manual => wgpu::TextureSampleType::Uint,
+    };
     for m in 0..MAX_MODALITIES as u32 {
-        entries.push(tex(3 + m, wgpu::TextureSampleType::Uint, wgpu::TextureViewDimension::D3));
+        entries.push(tex(3 + m, sample_type, wgpu::TextureViewDimension::D3));
+    }
+    if sampling == Sampling::Filtered {
+        entries.push(wgpu::BindGroupLayoutEntry {
+            binding: 3 + MAX_MODALITIES as u32,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
+            count: None,
+        });
     }
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some("GpuVolume::raw_layout"),
@@ -321,9 +476,11 @@ impl GpuVolume {
     pub fn upload_raw(
         ctx: &GpuContext,
         layout: &wgpu::BindGroupLayout,
+        sampling: Sampling,
         id: &str,
         volume: &ResampledVolume,
     ) -> Result<GpuVolume> {
+        ctx.check_lost()?;
         check_volume(volume)?;
         let g = &volume.grid;
         ctx.check_volume_fits(g.dims, volume.channels.len(), BYTES_PER_VOXEL)?;
@@ -332,7 +489,8 @@ impl GpuVolume {
         let channels: Vec<Vec<u16>> =
             volume.channels.iter().map(|c| c.data.par_iter().map(|&v| quantize(v)).collect()).collect();
         let brick_ranges = BrickRanges::compute(g, &channels);
-        let uniform = VolumeUniform::new(g, channels.len());
+        let labels: Vec<bool> = volume.channels.iter().map(|c| c.labels).collect();
+        let uniform = VolumeUniform::new(g, &labels);
         let nb = brick_ranges.bricks;
 
         ctx.scoped("uploading the volume", || {
@@ -344,14 +502,24 @@ impl GpuVolume {
                         device,
                         &format!("GpuVolume::modality{m}"),
                         dims,
-                        wgpu::TextureFormat::R16Uint,
+                        sampling.texture_format(),
                     );
                     write_3d(ctx.queue(), &t, dims, 2, bytemuck::cast_slice(data));
                     t
                 })
                 .collect();
             let dummy =
-                texture_3d(device, "GpuVolume::unused_modality", [1, 1, 1], wgpu::TextureFormat::R16Uint);
+                texture_3d(device, "GpuVolume::unused_modality", [1, 1, 1], sampling.texture_format());
+            let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
+                label: Some("GpuVolume::linear_clamp"),
+                address_mode_u: wgpu::AddressMode::ClampToEdge,
+                address_mode_v: wgpu::AddressMode::ClampToEdge,
+                address_mode_w: wgpu::AddressMode::ClampToEdge,
+                mag_filter: wgpu::FilterMode::Linear,
+                min_filter: wgpu::FilterMode::Linear,
+                mipmap_filter: wgpu::MipmapFilterMode::Nearest,
+                ..Default::default()
+            });
             let tf_texture = device.create_texture(&wgpu::TextureDescriptor {
                 label: Some("GpuVolume::transfer_functions"),
                 size: wgpu::Extent3d {
@@ -392,6 +560,12 @@ impl GpuVolume {
                     resource: wgpu::BindingResource::TextureView(v),
                 });
             }
+            if sampling == Sampling::Filtered {
+                entries.push(wgpu::BindGroupEntry {
+                    binding: 3 + MAX_MODALITIES as u32,
+                    resource: wgpu::BindingResource::Sampler(&sampler),
+                });
+            }
             let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("GpuVolume::raw_bind_group"),
                 layout,
@@ -407,6 +581,8 @@ impl GpuVolume {
                 name: volume.name.clone(),
                 grid: g.clone(),
                 modalities: volume.channels.iter().map(|c| c.name.clone()).collect(),
+                labels,
+                sampling,
                 uniform,
                 uniform_buffer,
                 raw: Some(RawChannels { textures, bytes: raw_bytes }),
@@ -419,6 +595,39 @@ impl GpuVolume {
                 bytes,
             }
         })
+    }
+
+    /// Uploads a clustered volume (a `.mmvi`): the decoded intensities as raw modalities (for
+    /// `standard` and `reference`, which then render the clustered approximation) and the ID
+    /// volume + cluster table in [`GpuVolume::clustered`] (for the deferred passes).
+    pub fn upload_clustered(
+        ctx: &GpuContext,
+        layout: &wgpu::BindGroupLayout,
+        sampling: Sampling,
+        id: &str,
+        cv: &ClusteredVolume,
+    ) -> Result<GpuVolume> {
+        ctx.check_lost()?;
+        let g = &cv.grid;
+        if cv.ids.len() != g.voxel_count() {
+            return Err(RenderError::InvalidVolume {
+                message: format!("`{}`: {} IDs for a grid of {:?}", cv.name, cv.ids.len(), g.dims),
+            });
+        }
+        // Raw modalities and clustered textures together against the budget.
+        let raw = g.voxel_count() as u64 * cv.modalities.len() as u64 * BYTES_PER_VOXEL;
+        let needed = raw + ClusteredTextures::bytes_of(cv);
+        if needed > ctx.memory_budget() {
+            return Err(RenderError::OverMemoryBudget {
+                needed_mib: needed as f64 / (1u64 << 20) as f64,
+                budget_mib: ctx.memory_budget() as f64 / (1u64 << 20) as f64,
+                dims: g.dims,
+                modalities: cv.modalities.len(),
+            });
+        }
+        let mut v = GpuVolume::upload_raw(ctx, layout, sampling, id, &cv.decode_intensities())?;
+        v.clustered = Some(ClusteredTextures::upload(ctx, cv)?);
+        Ok(v)
     }
 
     /// GPU bytes held by this volume (textures and uniforms).
