@@ -173,8 +173,9 @@ pub struct RenderSceneModel;
 impl SceneModel for RenderSceneModel {
     fn default_scene(&self, volume: &VolumeMeta) -> Value {
         let names: Vec<String> = volume.modalities.iter().map(|m| m.name.clone()).collect();
+        let labels: Vec<bool> = volume.modalities.iter().map(|m| m.labels).collect();
         let mut s = Scene::default();
-        if let Ok(tfs) = s.resolve_transfer_functions(&names) {
+        if let Ok(tfs) = s.resolve_transfer_functions(&names, &labels) {
             s.transfer_functions =
                 Some(names.iter().cloned().zip(tfs).filter_map(|(n, tf)| tf.map(|tf| (n, tf))).collect());
         }
