@@ -51,6 +51,9 @@ pub struct TransformArgs {
     /// Lloyd iterations after seeding, at most.
     #[arg(long, default_value_t = 50)]
     pub max_iterations: usize,
+    /// Stop Lloyd when the objective improves by less than this fraction in an iteration.
+    #[arg(long, default_value_t = 1e-4)]
+    pub tolerance: f64,
     /// Bits per modality of the merge grid.
     #[arg(long, default_value_t = transform::quantize::DEFAULT_QUANT_BITS)]
     pub quant_bits: u32,
@@ -168,10 +171,10 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
         },
         seed: args.seed,
         max_iterations: args.max_iterations,
+        tolerance: args.tolerance,
         quant_bits: args.quant_bits,
         error_volume: !args.no_error_volume,
         algorithm: if args.plain_lloyd { Algorithm::PlainLloyd } else { Algorithm::Fast },
-        ..TransformOptions::default()
     };
     options.validate()?;
 

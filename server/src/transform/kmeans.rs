@@ -8,10 +8,11 @@
 //!
 //! How it scales to millions of clusters:
 //! - **merged points** ([`super::quantize`]) instead of voxels;
-//! - **seeding by splitting** (LBG): start from one centre, split the clusters with the
-//!   largest weighted squared error (each along its per-component spread, towards its worst
-//!   point) until K is reached (`-k`) or the weighted error is below a target, with one
-//!   Lloyd iteration after each round; then Lloyd until the objective stops improving;
+//! - **seeding by splitting** (LBG): start from one centre; each round splits the half of the
+//!   clusters with the largest weighted squared error (along the per-component spread, towards
+//!   the cluster's worst point; a label column gives the worst point's label to one child)
+//!   until K is reached (`-k`) or the weighted error is below a target, with one Lloyd
+//!   iteration after each round; then Lloyd until the objective stops improving;
 //! - **assignment with a k-d tree** over the centres, searched with each point's own axis
 //!   weights (see [`super::kdtree`]), started from the current centre, pruning with the best
 //!   distance and returning a lower bound on all the others for the next test;
@@ -55,7 +56,7 @@ pub struct KMeansOptions {
     pub tolerance: f64,
     /// Lloyd iterations after each split round.
     pub iterations_per_split: usize,
-    /// In `Error` mode, K grows by this fraction per round (doubling = 1).
+    /// K grows by this fraction per split round (doubling = 1).
     pub growth: f64,
     /// Upper limit of K in `Error` mode.
     pub max_clusters: usize,
@@ -419,12 +420,23 @@ impl<'a> State<'a> {
                 if worst[i] == centre[i] && d != 0.0 && rng.next_u64() & 1 == 1 {
                     d = -d;
                 }
-                // The halves of a normal distribution have their means at ±0.8σ.
-                a[i] = (centre[i] + 0.8 * d).clamp(0.0, 1.0);
-                b[i] = (centre[i] - 0.8 * d).clamp(0.0, 1.0);
+                if self.labels.get(i).copied().unwrap_or(false) {
+                    // A label column: the child on the worst point's side takes its label, the
+                    // other keeps the mode, so mixed labels come apart.
+                    a[i] = worst[i];
+                } else {
+                    // The halves of a normal distribution have their means at ±0.8σ.
+                    a[i] = (centre[i] + 0.8 * d).clamp(0.0, 1.0);
+                    b[i] = (centre[i] - 0.8 * d).clamp(0.0, 1.0);
+                }
             }
             if a == b {
-                continue;
+                // No spread outside label columns (or all clamped): split off the worst point.
+                if worst == centre {
+                    continue;
+                }
+                a.copy_from_slice(&centre);
+                b.copy_from_slice(&worst);
             }
             let (mut ea, mut eb) = (0f32, 0f32);
             for i in 0..n {
@@ -559,11 +571,11 @@ pub fn weighted_kmeans(
     let mut rounds = 0;
     while !done(&st) {
         let k = st.k();
+        // Grow by a fraction per round (splitting everything at once gives worse optima).
+        let grow = (((k as f64) * options.growth).ceil() as usize).clamp(1, k);
         let want = match options.target {
-            ClusterTarget::Clusters(t) => (t - k).min(k),
-            ClusterTarget::Error(_) => {
-                (((k as f64) * options.growth).ceil() as usize).clamp(1, k).min(options.max_clusters - k)
-            }
+            ClusterTarget::Clusters(t) => (t - k).min(grow),
+            ClusterTarget::Error(_) => grow.min(options.max_clusters - k),
         };
         if st.split(want, &mut rng) == 0 {
             break;
