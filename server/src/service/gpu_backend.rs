@@ -1,8 +1,8 @@
 //! The real renderer (`crate::render`) behind the render thread's [`RenderBackend`] trait, and
 //! its scene vocabulary ([`RenderSceneModel`], the `Scene` of `docs/scene.md`).
 //!
-//! Volumes are uploaded as their resampled modalities; `.mmvi` volumes are decoded to their
-//! clustered intensities first (`volumes.rs`). The algorithms offered are those the renderer
+//! Volumes are uploaded as their resampled modalities; `.mmvi` volumes as their ID volume and
+//! cluster table (with the decoded intensities the ray casters sample). The algorithms offered are those the renderer
 //! can run: at start-up a 1×1 frame of a 2³ volume is tried with each, so an algorithm that is
 //! not built yet (the deferred renderer, issue #7) is not advertised, and appears by itself
 //! once it is. A lost device is recreated, and every volume is uploaded again on next use.
@@ -17,6 +17,7 @@ use super::backend::{
     BackendError, BackendFactory, BackendInfo, RenderBackend, RenderOutput, SceneError, SceneModel,
 };
 use super::volumes::{VolumeContent, VolumeData, VolumeKey, VolumeMeta};
+use crate::render::scene::TransferFunction;
 use crate::render::{Algorithm, GpuContext, GpuOptions, RenderError, Renderer, Scene, VolumeHandle, scene};
 use crate::volume::{Channel, ReferenceGrid, ResampledVolume, VoxelType};
 
@@ -119,12 +120,23 @@ impl RenderBackend for GpuBackend {
     }
 
     fn estimate_upload_bytes(&self, volume: &VolumeData) -> u64 {
-        volume.meta.voxels * volume.meta.modalities.len() as u64 * crate::render::volume_gpu::BYTES_PER_VOXEL
+        let raw = volume.meta.voxels
+            * volume.meta.modalities.len() as u64
+            * crate::render::volume_gpu::BYTES_PER_VOXEL;
+        let clustered = volume
+            .clustered
+            .as_ref()
+            .map_or(0, |c| (c.ids.len() * c.ids.bytes_per_id() + c.table.rows.len() * 2) as u64);
+        raw + clustered
     }
 
     fn upload(&mut self, volume: &VolumeData) -> Result<u64, BackendError> {
-        let VolumeContent::Resampled(v) = &volume.content;
-        let handle = match self.renderer.upload(&volume.meta.id, v) {
+        let uploaded = match (&volume.clustered, &volume.content) {
+            // A .mmvi volume: decoded intensities plus the ID volume and cluster table.
+            (Some(c), _) => self.renderer.upload_clustered(&volume.meta.id, c),
+            (None, VolumeContent::Resampled(v)) => self.renderer.upload(&volume.meta.id, v),
+        };
+        let handle = match uploaded {
             Ok(h) => h,
             Err(e) => return Err(self.lost(gpu_err(e))),
         };
@@ -173,10 +185,20 @@ pub struct RenderSceneModel;
 impl SceneModel for RenderSceneModel {
     fn default_scene(&self, volume: &VolumeMeta) -> Value {
         let names: Vec<String> = volume.modalities.iter().map(|m| m.name.clone()).collect();
+        let labels: Vec<bool> = volume.modalities.iter().map(|m| m.labels).collect();
         let mut s = Scene::default();
-        if let Ok(tfs) = s.resolve_transfer_functions(&names) {
-            s.transfer_functions =
-                Some(names.iter().cloned().zip(tfs).filter_map(|(n, tf)| tf.map(|tf| (n, tf))).collect());
+        if let Ok(tfs) = s.resolve_transfer_functions(&names, &labels) {
+            // Name every modality; the renderer's invisible defaults (label volumes) become
+            // explicit zero-opacity functions, so an editor can turn them on.
+            let tfs = names.iter().cloned().zip(tfs).enumerate().map(|(i, (n, tf))| {
+                let tf = tf.unwrap_or_else(|| {
+                    let mut t = TransferFunction::default_for(i);
+                    t.points.iter_mut().for_each(|p| p[4] = 0.0);
+                    t
+                });
+                (n, tf)
+            });
+            s.transfer_functions = Some(tfs.collect());
         }
         s.to_value()
     }
@@ -187,6 +209,7 @@ impl SceneModel for RenderSceneModel {
 
     fn validate(&self, value: &Value, volume: &VolumeMeta) -> Result<Value, SceneError> {
         let to_scene_error = |e: RenderError| match e {
+            RenderError::Scene { field, message } if field.is_empty() => SceneError::new("scene", message),
             RenderError::Scene { field, message } => SceneError::new(field, message),
             other => SceneError::new("scene", other.to_string()),
         };

@@ -76,7 +76,10 @@ pub fn prepare_scene(
         }
         _ => base,
     };
-    model.validate(&merged, meta).map_err(|e| ApiError::invalid(format!("scene.{}", e.field), e.message))
+    model.validate(&merged, meta).map_err(|e| {
+        let field = if e.field == "scene" { e.field } else { format!("scene.{}", e.field) };
+        ApiError::invalid(field, e.message)
+    })
 }
 
 /// An algorithm name: given and known, or the backend's default.
