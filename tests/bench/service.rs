@@ -1,0 +1,316 @@
+//! `bench-service`: a small load client for `mmvi serve` (BENCHMARKS.md, "Service").
+//!
+//! ```sh
+//! cargo run --release -p mmvi-tests --bin bench-service -- \
+//!     [--sessions 1,4,8] [--seconds 20] [--rate 30] [--size 128] [--demo-size 64] [--encode-size 512]
+//!     [--encode-reps 20] [--url ws://HOST:PORT/ws] [--json]
+//! ```
+//!
+//! Without `--url` it starts the service in-process on 127.0.0.1 (port 0) with the default
+//! renderer (`MMVI_ADAPTER` picks the adapter; lavapipe without a GPU) and the demo phantom.
+//!
+//! For each session count N, N WebSocket clients run at once, each like a user dragging the
+//! camera: `--rate` camera updates per second for `--seconds`, not waiting for frames.
+//! Reported: frames per second delivered per session (interactive frames while updates
+//! arrive), the latency from a scene message to the frame that shows it (a frame with
+//! `scene_seq` k shows message k and all before it; p50, p95), and the render/encode times and
+//! sizes from the frame headers. Then one full-size `--encode-size`² frame is rendered through `POST /api/render`
+//! and encoded `--encode-reps` times as JPEG (interactive quality) and PNG (the still format).
+
+use std::time::Instant;
+
+use mmvi::service::config::ServiceConfig;
+use mmvi::service::encode::{self, Format};
+use mmvi::service::{AppState, Options, Server};
+use mmvi_tests::service::{WsClient, post_json};
+use serde_json::{Value, json};
+
+struct Args {
+    sessions: Vec<usize>,
+    seconds: f64,
+    rate: f64,
+    size: u32,
+    demo_size: usize,
+    encode_size: u32,
+    encode_reps: usize,
+    url: Option<String>,
+    json: bool,
+}
+
+fn parse_args() -> Result<Args, String> {
+    let mut a = Args {
+        sessions: vec![1, 4, 8],
+        seconds: 20.0,
+        rate: 30.0,
+        size: 128,
+        demo_size: 64,
+        encode_size: 512,
+        encode_reps: 20,
+        url: None,
+        json: false,
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(flag) = it.next() {
+        let mut val = || it.next().ok_or_else(|| format!("{flag} needs a value"));
+        let num = |s: String| s.parse::<f64>().map_err(|e| format!("{flag}: {e}"));
+        match flag.as_str() {
+            "--sessions" => {
+                a.sessions = val()?
+                    .split(',')
+                    .map(|s| s.trim().parse::<usize>().map_err(|e| format!("--sessions: {e}")))
+                    .collect::<Result<_, _>>()?
+            }
+            "--seconds" => a.seconds = num(val()?)?,
+            "--rate" => a.rate = num(val()?)?,
+            "--size" => a.size = num(val()?)? as u32,
+            "--demo-size" => a.demo_size = num(val()?)? as usize,
+            "--encode-size" => a.encode_size = num(val()?)? as u32,
+            "--encode-reps" => a.encode_reps = num(val()?)? as usize,
+            "--url" => a.url = Some(val()?),
+            "--json" => a.json = true,
+            "-h" | "--help" => {
+                println!("see the comment at the top of tests/bench/service.rs");
+                std::process::exit(0);
+            }
+            other => return Err(format!("unknown argument {other}")),
+        }
+    }
+    if a.sessions.is_empty() || a.sessions.contains(&0) || a.size == 0 || a.seconds <= 0.0 || a.rate <= 0.0 {
+        return Err("sessions, size and seconds must be positive".into());
+    }
+    Ok(a)
+}
+
+#[derive(Default)]
+struct SessionStats {
+    frames: u64,
+    elapsed: f64,
+    latencies_ms: Vec<f64>,
+    render_ms: Vec<f64>,
+    encode_ms: Vec<f64>,
+    bytes: Vec<f64>,
+}
+
+/// One session: updates at `rate` per second for `seconds` (a user dragging the camera, open
+/// loop: input does not wait for frames), every frame recorded with its latency from the
+/// scene message it shows.
+async fn session(url: String, size: u32, seconds: f64, rate: f64, index: usize) -> SessionStats {
+    use futures_util::{SinkExt, StreamExt};
+    use tokio_tungstenite::tungstenite::Message;
+    let mut c = WsClient::connect(&url).await;
+    c.hello(json!({"type": "hello", "volume": "demo", "width": size, "height": size})).await;
+    c.frames_until_still(1).await; // warm: the first frame compiles pipelines, uploads the volume
+    let (mut tx, mut rx) = c.ws.split();
+    let mut st = SessionStats::default();
+    let mut sent_at: Vec<Instant> = vec![Instant::now(), Instant::now()]; // versions 0 and 1 (hello)
+    let mut tick = tokio::time::interval(std::time::Duration::from_secs_f64(1.0 / rate));
+    let t0 = Instant::now();
+    let end = t0 + std::time::Duration::from_secs_f64(seconds);
+    loop {
+        tokio::select! {
+            _ = tick.tick(), if Instant::now() < end => {
+                let seq = sent_at.len() as f64;
+                let azimuth = (index as f64 * 45.0 + seq * 2.0) % 360.0;
+                let m = json!({"type": "scene", "scene": {"camera": {"azimuth_deg": azimuth}}});
+                sent_at.push(Instant::now());
+                tx.send(Message::Text(m.to_string().into())).await.expect("send");
+            }
+            msg = rx.next() => match msg {
+                Some(Ok(Message::Binary(b))) => {
+                    let f = mmvi_tests::service::parse_frame(&b);
+                    let now = Instant::now();
+                    if now >= end {
+                        break; // the still after input stops is not part of the figures
+                    }
+                    st.frames += 1;
+                    let seq = f.scene_seq() as usize;
+                    if seq >= 2 && seq < sent_at.len() {
+                        st.latencies_ms.push(now.duration_since(sent_at[seq]).as_secs_f64() * 1e3);
+                    }
+                    st.render_ms.push(f.header["render_ms"].as_f64().unwrap_or(0.0));
+                    st.encode_ms.push(f.header["encode_ms"].as_f64().unwrap_or(0.0));
+                    st.bytes.push(f.image.len() as f64);
+                }
+                Some(Ok(Message::Text(t))) => {
+                    let v: Value = serde_json::from_str(t.as_str()).unwrap_or(Value::Null);
+                    if v["type"] == "error" {
+                        panic!("server error: {v}");
+                    }
+                }
+                Some(Ok(_)) => {}
+                Some(Err(e)) => panic!("session {index}: {e}"),
+                None => panic!("session {index} closed"),
+            },
+            _ = tokio::time::sleep_until((end + std::time::Duration::from_secs(600)).into()) => break,
+        }
+    }
+    st.elapsed = seconds;
+    st
+}
+
+fn percentile(v: &[f64], p: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    let i = ((p / 100.0) * (s.len() - 1) as f64).round() as usize;
+    s[i.min(s.len() - 1)]
+}
+
+fn mean(v: &[f64]) -> f64 {
+    if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 }
+}
+
+#[tokio::main(flavor = "multi_thread")]
+async fn main() {
+    let args = match parse_args() {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("bench-service: {e}");
+            std::process::exit(2);
+        }
+    };
+    let max_sessions = *args.sessions.iter().max().unwrap_or(&1);
+    let mut server = None;
+    let (url, http_addr) = match &args.url {
+        Some(u) => {
+            let host = u.trim_start_matches("ws://").split('/').next().unwrap_or("").to_string();
+            (u.clone(), host.parse().ok())
+        }
+        None => {
+            let cfg = ServiceConfig {
+                listen: "127.0.0.1:0".parse().expect("address"),
+                demo_size: args.demo_size,
+                max_sessions: max_sessions.max(8),
+                request_timeout_secs: 3600,
+                ..ServiceConfig::default()
+            };
+            let state = AppState::new(cfg, Options::default()).unwrap_or_else(|e| {
+                eprintln!("bench-service: {e}");
+                std::process::exit(2);
+            });
+            let s = Server::start(state).await.expect("server starts");
+            let addr = s.addr();
+            server = Some(s);
+            (format!("ws://{addr}/ws"), Some(addr))
+        }
+    };
+    let renderer = match http_addr {
+        Some(a) => mmvi_tests::service::get(a, "/api/health", None).await.json()["renderer"].clone(),
+        None => Value::Null,
+    };
+    eprintln!(
+        "bench-service: {url}, renderer {renderer}, frame {0}x{0}, demo {1}³",
+        args.size, args.demo_size
+    );
+
+    let mut rows = Vec::new();
+    for &n in &args.sessions {
+        let tasks: Vec<_> = (0..n)
+            .map(|i| tokio::spawn(session(url.clone(), args.size, args.seconds, args.rate, i)))
+            .collect();
+        let mut all = Vec::new();
+        for t in tasks {
+            all.push(t.await.expect("session task"));
+        }
+        let fps: Vec<f64> = all.iter().map(|s| s.frames as f64 / s.elapsed).collect();
+        let lat: Vec<f64> = all.iter().flat_map(|s| s.latencies_ms.iter().copied()).collect();
+        let render: Vec<f64> = all.iter().flat_map(|s| s.render_ms.iter().copied()).collect();
+        let enc: Vec<f64> = all.iter().flat_map(|s| s.encode_ms.iter().copied()).collect();
+        let bytes: Vec<f64> = all.iter().flat_map(|s| s.bytes.iter().copied()).collect();
+        let row = json!({
+            "sessions": n,
+            "fps_per_session_mean": mean(&fps),
+            "fps_per_session_min": fps.iter().copied().fold(f64::INFINITY, f64::min),
+            "fps_total": fps.iter().sum::<f64>(),
+            "latency_ms_p50": percentile(&lat, 50.0),
+            "latency_ms_p95": percentile(&lat, 95.0),
+            "latency_samples": lat.len(),
+            "render_ms_mean": mean(&render),
+            "encode_ms_mean": mean(&enc),
+            "frame_bytes_mean": mean(&bytes),
+        });
+        eprintln!("{row}");
+        rows.push(row);
+    }
+
+    let mut encode_rows = Vec::new();
+    if let Some(addr) = http_addr {
+        let s = args.encode_size;
+        eprintln!("bench-service: rendering one {s}x{s} frame for the encode benchmark");
+        let t = Instant::now();
+        let r = post_json(
+            addr,
+            "/api/render",
+            None,
+            &json!({"volume": "demo", "width": s, "height": s, "format": "png"}),
+        )
+        .await;
+        assert_eq!(r.status, 200, "{}", r.text());
+        let render_s = t.elapsed().as_secs_f64();
+        let img = image::load_from_memory(&r.body).expect("PNG").to_rgba8();
+        let defaults = ServiceConfig::default();
+        for (format, quality) in
+            [(Format::Jpeg, defaults.interactive_quality), (Format::Jpeg, 95), (Format::Png, 0)]
+        {
+            let mut ms = Vec::new();
+            let mut size = 0;
+            for _ in 0..args.encode_reps.max(1) {
+                let (b, d) = encode::encode(&img, format, quality).expect("encode");
+                size = b.len();
+                ms.push(d.as_secs_f64() * 1e3);
+            }
+            let row = json!({
+                "format": format.name(), "quality": if format == Format::Png { Value::Null } else { json!(quality) },
+                "size": s, "encode_ms_p50": percentile(&ms, 50.0), "encode_ms_min": percentile(&ms, 0.0),
+                "bytes": size, "reps": ms.len(), "render_s": render_s,
+            });
+            eprintln!("{row}");
+            encode_rows.push(row);
+        }
+    }
+
+    if args.json {
+        println!(
+            "{}",
+            json!({"renderer": renderer, "size": args.size, "demo_size": args.demo_size, "sessions": rows, "encode": encode_rows})
+        );
+    } else {
+        println!(
+            "| sessions | fps per session (mean / min) | total fps | latency p50 / p95 (ms) | render ms | encode ms | bytes/frame |"
+        );
+        println!("|---|---|---|---|---|---|---|");
+        for r in &rows {
+            println!(
+                "| {} | {:.2} / {:.2} | {:.2} | {:.0} / {:.0} | {:.0} | {:.2} | {:.0} |",
+                r["sessions"],
+                r["fps_per_session_mean"].as_f64().unwrap_or(0.0),
+                r["fps_per_session_min"].as_f64().unwrap_or(0.0),
+                r["fps_total"].as_f64().unwrap_or(0.0),
+                r["latency_ms_p50"].as_f64().unwrap_or(0.0),
+                r["latency_ms_p95"].as_f64().unwrap_or(0.0),
+                r["render_ms_mean"].as_f64().unwrap_or(0.0),
+                r["encode_ms_mean"].as_f64().unwrap_or(0.0),
+                r["frame_bytes_mean"].as_f64().unwrap_or(0.0),
+            );
+        }
+        println!();
+        println!("| encode {0}x{0} | p50 ms | min ms | bytes |", args.encode_size);
+        println!("|---|---|---|---|");
+        for r in &encode_rows {
+            let q = r["quality"].as_u64().map(|q| format!(" q{q}")).unwrap_or_default();
+            println!(
+                "| {}{} | {:.2} | {:.2} | {} |",
+                r["format"].as_str().unwrap_or(""),
+                q,
+                r["encode_ms_p50"].as_f64().unwrap_or(0.0),
+                r["encode_ms_min"].as_f64().unwrap_or(0.0),
+                r["bytes"]
+            );
+        }
+    }
+    if let Some(s) = server {
+        s.shutdown().await;
+    }
+}
