@@ -263,3 +263,22 @@ async fn service_rest_demo_phantom_is_served_without_a_data_dir() {
     assert_eq!((up.status, up.error_code().as_str()), (503, "unavailable"));
     srv.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_rest_cors_is_off_by_default_and_on_for_listed_origins() {
+    let origin = [("Origin", "https://viewer.example")];
+    let srv = server().await;
+    let r = http(srv.addr, "GET", "/api/health", &origin, b"").await;
+    assert_eq!(r.status, 200);
+    assert_eq!(r.header("access-control-allow-origin"), None, "CORS is off by default");
+    srv.shutdown().await;
+
+    let mut cfg = test_config();
+    cfg.cors_origins = vec!["https://viewer.example".into()];
+    let srv = TestServer::start_test_backend(cfg, Duration::from_millis(1)).await;
+    let r = http(srv.addr, "GET", "/api/health", &origin, b"").await;
+    assert_eq!(r.header("access-control-allow-origin"), Some("https://viewer.example"));
+    let other = http(srv.addr, "GET", "/api/health", &[("Origin", "https://evil.example")], b"").await;
+    assert_eq!(other.header("access-control-allow-origin"), None);
+    srv.shutdown().await;
+}

@@ -386,6 +386,13 @@ impl ServiceConfig {
         if self.max_render_queue == 0 {
             return bad("max_render_queue", "must be at least 1");
         }
+        for o in &self.cors_origins {
+            if o.parse::<axum::http::HeaderValue>().is_err()
+                || !(o.starts_with("http://") || o.starts_with("https://"))
+            {
+                return bad("cors_origins", &format!("`{o}` is not an origin like https://host:port"));
+            }
+        }
         Ok(())
     }
 
@@ -503,6 +510,9 @@ mod tests {
         let bad = ConfigLayer { interactive_scale: Some(0.0), ..Default::default() };
         let e = ServiceConfig::resolve(None, ConfigLayer::default(), bad).unwrap_err();
         assert!(e.to_string().contains("interactive_scale"), "{e}");
+        let bad = ConfigLayer { cors_origins: Some(vec!["not an origin".into()]), ..Default::default() };
+        let e = ServiceConfig::resolve(None, ConfigLayer::default(), bad).unwrap_err();
+        assert!(e.to_string().contains("cors_origins"), "{e}");
     }
 
     #[test]

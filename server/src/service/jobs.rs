@@ -417,14 +417,16 @@ pub struct Reservation<'a> {
 
 impl Reservation<'_> {
     /// The job owns the reservation now (released when it ends).
-    fn keep(self) {
-        std::mem::forget(self);
+    fn keep(mut self) {
+        self.id.clear();
     }
 }
 
 impl Drop for Reservation<'_> {
     fn drop(&mut self) {
-        self.jobs.reserved.lock().unwrap_or_else(|p| p.into_inner()).remove(&self.id);
+        if !self.id.is_empty() {
+            self.jobs.reserved.lock().unwrap_or_else(|p| p.into_inner()).remove(&self.id);
+        }
     }
 }
 
