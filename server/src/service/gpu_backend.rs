@@ -2,10 +2,10 @@
 //! its scene vocabulary ([`RenderSceneModel`], the `Scene` of `docs/scene.md`).
 //!
 //! Volumes are uploaded as their resampled modalities; `.mmvi` volumes as their ID volume and
-//! cluster table (with the decoded intensities the ray casters sample). The algorithms offered are those the renderer
-//! can run: at start-up a 1×1 frame of a 2³ volume is tried with each, so an algorithm that is
-//! not built yet (the deferred renderer, issue #7) is not advertised, and appears by itself
-//! once it is. A lost device is recreated, and every volume is uploaded again on next use.
+//! cluster table (with the decoded intensities the ray casters sample). The algorithms offered
+//! are those the renderer can run: at start-up a 1×1 frame of a 2³ volume is tried with each,
+//! so an algorithm that is not built yet (the deferred renderer, issue #7) is not advertised,
+//! and appears by itself once it is. A lost device is recreated, and every volume is uploaded again on next use.
 
 use std::collections::HashMap;
 use std::sync::Arc;

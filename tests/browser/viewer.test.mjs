@@ -1,0 +1,508 @@
+// End-to-end test of the web viewer in headless Chromium (Debian's chromium, driven by
+// playwright-core): the page loads from a running `mmvi serve --demo`, a frame appears, a drag
+// changes it, adding a light changes it, editing a transfer-function point changes it, the
+// screenshot button downloads a PNG, and a reload restores the view from the URL hash; at
+// 1280×800 and on a 390×844 phone (touch). Screenshots of every step go to
+// tests/artifacts/browser/ (git-ignored).
+//
+// Environment:
+//   MMVI_BIN              the mmvi binary (default target/debug/mmvi)
+//   MMVI_BROWSER_SERVER   "mmvi" (default), "mock" (tests/browser/mock-server.mjs), or a URL
+//                         of a server that is already running
+//   CHROMIUM              the browser (default /usr/bin/chromium)
+//   MMVI_BROWSER_TIMEOUT_MS  how long to wait for a frame (default 90000)
+//   MMVI_BROWSER_SCALE    the page's resolution setting during the test (default 0.5: lavapipe
+//                         renders on the CPU, and the test is about the page, not pixels)
+
+import assert from 'node:assert/strict';
+import { spawn } from 'node:child_process';
+import fs from 'node:fs';
+import net from 'node:net';
+import path from 'node:path';
+import { after, before, describe, test } from 'node:test';
+import { fileURLToPath } from 'node:url';
+import { chromium } from 'playwright-core';
+
+const here = path.dirname(fileURLToPath(import.meta.url));
+const ROOT = path.resolve(here, '../..');
+const ART = path.join(ROOT, 'tests/artifacts/browser');
+const SERVER = process.env.MMVI_BROWSER_SERVER || 'mmvi';
+const BIN = path.resolve(ROOT, process.env.MMVI_BIN || 'target/debug/mmvi');
+const CHROMIUM = process.env.CHROMIUM || '/usr/bin/chromium';
+const WAIT_MS = +(process.env.MMVI_BROWSER_TIMEOUT_MS || 90_000);
+const STEP_TIMEOUT = { timeout: WAIT_MS * 3 };
+const SCALE = +(process.env.MMVI_BROWSER_SCALE || 0.5);
+
+fs.mkdirSync(ART, { recursive: true });
+
+// ---- the server ----------------------------------------------------------------------------------
+function freePort() {
+  return new Promise((resolve, reject) => {
+    const s = net.createServer();
+    s.once('error', reject);
+    s.listen(0, '127.0.0.1', () => {
+      const { port } = s.address();
+      s.close(() => resolve(port));
+    });
+  });
+}
+
+async function waitForHttp(url, child, logFile, ms) {
+  const until = Date.now() + ms;
+  let exited = null;
+  child?.once('exit', (code, sig) => (exited = `exited with ${code ?? sig}`));
+  while (Date.now() < until) {
+    if (exited) break;
+    try {
+      const r = await fetch(url);
+      if (r.ok) return;
+    } catch {
+      // not yet listening
+    }
+    await new Promise((r) => setTimeout(r, 250));
+  }
+  const log = fs.existsSync(logFile) ? fs.readFileSync(logFile, 'utf8').slice(-3000) : '';
+  throw new Error(`the server at ${url} did not come up (${exited || 'timeout'}); its log:\n${log}`);
+}
+
+async function startServer() {
+  if (/^https?:\/\//.test(SERVER)) return { url: SERVER.replace(/\/?$/, '/'), stop: async () => {} };
+  const port = await freePort();
+  const logFile = path.join(ART, 'server.log');
+  const log = fs.openSync(logFile, 'w');
+  let cmd;
+  let args;
+  if (SERVER === 'mock') {
+    cmd = process.execPath;
+    args = [path.join(here, 'mock-server.mjs'), '--listen', `127.0.0.1:${port}`];
+  } else {
+    if (!fs.existsSync(BIN)) {
+      throw new Error(`${BIN} does not exist: build it with \`cargo build --bin mmvi\`, set MMVI_BIN, or run against the mock with MMVI_BROWSER_SERVER=mock`);
+    }
+    cmd = BIN;
+    args = ['serve', '--demo', '--listen', `127.0.0.1:${port}`];
+  }
+  const child = spawn(cmd, args, {
+    cwd: ROOT,
+    stdio: ['ignore', log, log],
+    env: { ...process.env, MMVI_ADAPTER: process.env.MMVI_ADAPTER || 'llvmpipe' },
+  });
+  const url = `http://127.0.0.1:${port}/`;
+  // The page itself is the readiness check: it is what the test needs.
+  await waitForHttp(url, child, logFile, 120_000);
+  return {
+    url,
+    stop: async () => {
+      if (child.exitCode !== null) return;
+      const gone = new Promise((r) => child.once('exit', r));
+      child.kill('SIGTERM');
+      const t = setTimeout(() => child.kill('SIGKILL'), 5000);
+      await gone;
+      clearTimeout(t);
+      fs.closeSync(log);
+    },
+  };
+}
+
+// ---- page helpers ---------------------------------------------------------------------------------
+/** The canvas scaled down to 96×64 RGB, for blank checks and comparisons. */
+const signature = (page) =>
+  page.evaluate(() => {
+    const src = document.getElementById('frame');
+    const c = document.createElement('canvas');
+    c.width = 96;
+    c.height = 64;
+    const g = c.getContext('2d');
+    g.drawImage(src, 0, 0, 96, 64);
+    const d = g.getImageData(0, 0, 96, 64).data;
+    const out = [];
+    for (let i = 0; i < d.length; i += 4) out.push(d[i], d[i + 1], d[i + 2]);
+    return out;
+  });
+
+/** Mean absolute difference per channel, 0..255. */
+const meanDiff = (a, b) => a.reduce((s, x, i) => s + Math.abs(x - b[i]), 0) / a.length;
+
+function notBlank(sig) {
+  const n = sig.length / 3;
+  const [r0, g0, b0] = sig;
+  let differ = 0;
+  let sum = 0;
+  let sum2 = 0;
+  for (let i = 0; i < n; i++) {
+    const r = sig[3 * i];
+    const g = sig[3 * i + 1];
+    const b = sig[3 * i + 2];
+    if (Math.abs(r - r0) + Math.abs(g - g0) + Math.abs(b - b0) > 24) differ++;
+    const l = 0.2126 * r + 0.7152 * g + 0.0722 * b;
+    sum += l;
+    sum2 += l * l;
+  }
+  const std = Math.sqrt(Math.max(0, sum2 / n - (sum / n) ** 2));
+  return { coverage: differ / n, std };
+}
+
+/** Where the page is before an action: frames shown and server errors seen so far. */
+const mark = (page) => page.evaluate(() => ({ frames: window.mmvi.frameCount, errors: window.mmvi.errors.length }));
+/** The mark of a freshly loaded page. */
+const FRESH = { frames: 0, errors: 0 };
+
+/**
+ * Waits for a frame newer than the mark `since` that shows everything the page has sent: a still whose
+ * `scene_seq` (the server's scene version) is at least the page's last sent version, with
+ * nothing left to send. A server without `scene_seq`: a still, or no new frame for 1.5 s.
+ * Returns the last frame's header.
+ */
+async function settled(page, since, what) {
+  let outcome;
+  try {
+    outcome = await page.waitForFunction(
+      ([n, e0]) => {
+        const m = window.mmvi;
+        // A server error (a refused scene, say) will not turn into a frame: stop waiting.
+        if (m.errors.length > e0) return m.errors.at(-1);
+        const h = m.lastHeader;
+        if (m.frameCount <= n || !h || m.sendPending() || m.conn.state !== 'ready') return false;
+        if (Number.isFinite(h.scene_seq)) return h.still && h.scene_seq >= m.sentSeq;
+        return h.still || performance.now() - m.lastFrameAt > 1500;
+      },
+      [since.frames, since.errors],
+      { timeout: WAIT_MS, polling: 100 },
+    );
+  } catch (e) {
+    const info = await page.evaluate(() => ({
+      frames: window.mmvi.frameCount,
+      last: window.mmvi.lastHeader,
+      sentSeq: window.mmvi.sentSeq,
+      state: window.mmvi.conn?.state,
+      toasts: [...document.querySelectorAll('.toast')].map((t) => t.textContent),
+    }));
+    throw new Error(`no new settled frame ${what}: ${JSON.stringify(info)} (${e.message.split('\n')[0]})`);
+  }
+  const value = await outcome.jsonValue();
+  if (value && typeof value === 'object') throw new Error(`the server answered ${what} with an error: ${value.code}: ${value.message}`);
+  // Let the last decode land on the canvas.
+  await page.waitForTimeout(150);
+  return page.evaluate(() => window.mmvi.lastHeader);
+}
+
+/** A drag with the mouse, or with one finger on a touch device (through CDP touch events). */
+async function drag(page, cdp, from, to, steps = 12) {
+  if (!cdp) {
+    await page.mouse.move(from.x, from.y);
+    await page.mouse.down();
+    for (let i = 1; i <= steps; i++) await page.mouse.move(from.x + ((to.x - from.x) * i) / steps, from.y + ((to.y - from.y) * i) / steps);
+    await page.mouse.up();
+    return;
+  }
+  const pt = (x, y) => [{ x: Math.round(x), y: Math.round(y), id: 1 }];
+  await cdp.send('Input.dispatchTouchEvent', { type: 'touchStart', touchPoints: pt(from.x, from.y) });
+  for (let i = 1; i <= steps; i++) {
+    await cdp.send('Input.dispatchTouchEvent', { type: 'touchMove', touchPoints: pt(from.x + ((to.x - from.x) * i) / steps, from.y + ((to.y - from.y) * i) / steps) });
+  }
+  await cdp.send('Input.dispatchTouchEvent', { type: 'touchEnd', touchPoints: [] });
+}
+
+async function tap(page, cdp, selector) {
+  if (!cdp) return page.click(selector);
+  return page.tap(selector);
+}
+
+function pngSize(buf) {
+  assert.deepEqual([...buf.subarray(0, 8)], [0x89, 0x50, 0x4e, 0x47, 0x0d, 0x0a, 0x1a, 0x0a], 'PNG signature');
+  assert.equal(buf.subarray(12, 16).toString('ascii'), 'IHDR');
+  return { width: buf.readUInt32BE(16), height: buf.readUInt32BE(20) };
+}
+
+// ---- the test -------------------------------------------------------------------------------------
+const VIEWPORTS = [
+  { name: 'desktop', context: { viewport: { width: 1280, height: 800 }, deviceScaleFactor: 1 } },
+  { name: 'phone', context: { viewport: { width: 390, height: 844 }, deviceScaleFactor: 3, isMobile: true, hasTouch: true } },
+];
+
+let server;
+let browser;
+
+before(async () => {
+  if (!fs.existsSync(CHROMIUM)) throw new Error(`${CHROMIUM} is missing: apt-get install chromium (tests/browser/run does)`);
+  server = await startServer();
+  // playwright-core gives every launch a fresh, temporary --user-data-dir.
+  browser = await chromium.launch({
+    executablePath: CHROMIUM,
+    headless: true,
+    args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking', '--disable-component-update', '--disable-sync'],
+  });
+});
+
+after(async () => {
+  await browser?.close();
+  await server?.stop();
+});
+
+for (const vp of VIEWPORTS) {
+  describe(`viewer at ${vp.context.viewport.width}×${vp.context.viewport.height} (${vp.name})`, () => {
+    let context;
+    let page;
+    let cdp = null;
+    const errors = [];
+    const shot = (step) => page.screenshot({ path: path.join(ART, `${vp.name}-${step}.png`) });
+    const openPanel = async () => {
+      if (await page.evaluate(() => document.body.classList.contains('panel-closed'))) {
+        await tap(page, cdp, '#btn-panel');
+        await page.waitForTimeout(350); // the sheet slides in
+      }
+    };
+    const closePanelOnPhone = async () => {
+      if (vp.name === 'phone' && !(await page.evaluate(() => document.body.classList.contains('panel-closed')))) {
+        await tap(page, cdp, '#btn-panel');
+        await page.waitForTimeout(350);
+      }
+    };
+
+    before(async () => {
+      context = await browser.newContext({ ...vp.context, acceptDownloads: true });
+      page = await context.newPage();
+      page.on('pageerror', (e) => errors.push(`pageerror: ${e.message}`));
+      page.on('console', (m) => m.type() === 'error' && errors.push(`console: ${m.text()}`));
+      if (vp.context.hasTouch) cdp = await context.newCDPSession(page);
+    });
+
+    after(async () => {
+      fs.writeFileSync(path.join(ART, `${vp.name}-console.log`), errors.join('\n') + '\n');
+      await context?.close();
+    });
+
+    /** Sets a range input the way a user does: value, then input and change events. */
+    const setRange = (selector, value) =>
+      page.evaluate(
+        ([sel, v]) => {
+          const input = document.querySelector(sel);
+          input.value = String(v);
+          input.dispatchEvent(new Event('input', { bubbles: true }));
+          input.dispatchEvent(new Event('change', { bubbles: true }));
+        },
+        [selector, value],
+      );
+
+    test('the page loads and a frame appears', STEP_TIMEOUT, async () => {
+      await page.goto(server.url);
+      await settled(page, FRESH, 'after loading the page');
+      if (SCALE !== 1) {
+        const n = await mark(page);
+        await setRange('#res-scale', SCALE);
+        await settled(page, n, `after setting the resolution to ${SCALE}`);
+      }
+      const sig = await signature(page);
+      const { coverage, std } = notBlank(sig);
+      await shot('1-first-frame');
+      assert.ok(coverage > 0.01 && std > 2, `the canvas looks blank (coverage ${coverage.toFixed(3)}, std ${std.toFixed(2)})`);
+      assert.equal(await page.evaluate(() => window.mmvi.conn.state), 'ready');
+      assert.ok(await page.locator('.tf-editor').count() >= 1, 'a transfer-function editor per modality');
+      assert.deepEqual(errors, [], 'no script errors');
+    });
+
+    test('a drag on the view changes the frame', STEP_TIMEOUT, async () => {
+      const before = await signature(page);
+      const az0 = await page.evaluate(() => window.mmvi.state.camera.azimuth_deg);
+      const n = await mark(page);
+      const box = await page.locator('#viewport').boundingBox();
+      const c = { x: box.x + box.width / 2, y: box.y + box.height / 2 };
+      await drag(page, cdp, { x: c.x - 60, y: c.y }, { x: c.x + 60, y: c.y + 25 });
+      await settled(page, n, 'after a drag');
+      await shot('2-after-drag');
+      const az1 = await page.evaluate(() => window.mmvi.state.camera.azimuth_deg);
+      assert.notEqual(az1, az0, 'the camera moved');
+      const d = meanDiff(before, await signature(page));
+      assert.ok(d > 0.5, `the frame did not change (mean difference ${d.toFixed(3)})`);
+    });
+
+    test('a two-finger pinch zooms', STEP_TIMEOUT, async (t) => {
+      if (!cdp) return t.skip('touch only');
+      const d0 = await page.evaluate(() => window.mmvi.state.camera.distance);
+      const box = await page.locator('#viewport').boundingBox();
+      const cx = box.x + box.width / 2;
+      const cy = box.y + box.height / 2;
+      const n = await mark(page);
+      const two = (s) => [
+        { x: Math.round(cx - s), y: Math.round(cy), id: 1 },
+        { x: Math.round(cx + s), y: Math.round(cy), id: 2 },
+      ];
+      await cdp.send('Input.dispatchTouchEvent', { type: 'touchStart', touchPoints: two(40) });
+      for (let s = 50; s <= 120; s += 10) await cdp.send('Input.dispatchTouchEvent', { type: 'touchMove', touchPoints: two(s) });
+      await cdp.send('Input.dispatchTouchEvent', { type: 'touchEnd', touchPoints: [] });
+      await settled(page, n, 'after a pinch');
+      const d1 = await page.evaluate(() => window.mmvi.state.camera.distance);
+      assert.ok(d1 < d0 * 0.6, `spreading two fingers moves closer (${d0} -> ${d1})`);
+      await shot('2b-after-pinch');
+    });
+
+    test('adding a light changes the frame', STEP_TIMEOUT, async () => {
+      await openPanel();
+      // `standard` has no lights (a headlight only): use a renderer that has them.
+      const { algorithm, offered } = await page.evaluate(() => ({ algorithm: window.mmvi.state.algorithm, offered: window.mmvi.volume.algorithms || [] }));
+      if (algorithm === 'standard') {
+        const pick = offered.includes('deferred') ? 'deferred' : 'reference';
+        const n = await mark(page);
+        await tap(page, cdp, `#algorithm input[value=${pick}] + span`);
+        await settled(page, n, `after switching to ${pick}`);
+      }
+      const before = await signature(page);
+      const lights0 = await page.evaluate(() => window.mmvi.state.lights.length);
+      const n = await mark(page);
+      await tap(page, cdp, '#btn-add-light');
+      await settled(page, n, 'after adding a light');
+      await shot('3-light-added');
+      assert.equal(await page.evaluate(() => window.mmvi.state.lights.length), lights0 + 1);
+      assert.equal(await page.locator('.light-card').count(), lights0 + 1);
+      const d = meanDiff(before, await signature(page));
+      assert.ok(d > 0.5, `the frame did not change (mean difference ${d.toFixed(3)})`);
+    });
+
+    test('dragging on a light\'s gizmo turns the light', STEP_TIMEOUT, async () => {
+      await openPanel();
+      const gizmo = page.locator('.light-card').last().locator('.gizmo');
+      await gizmo.scrollIntoViewIfNeeded();
+      const before = await page.evaluate(() => window.mmvi.state.lights.at(-1));
+      const box = await gizmo.boundingBox();
+      const n = await mark(page);
+      // From the upper right of the sphere to its lower left.
+      await drag(page, cdp, { x: box.x + box.width * 0.7, y: box.y + box.height * 0.3 }, { x: box.x + box.width * 0.25, y: box.y + box.height * 0.75 }, 6);
+      await settled(page, n, 'after turning a light');
+      const afterLight = await page.evaluate(() => window.mmvi.state.lights.at(-1));
+      const moved = Math.abs(afterLight.azimuth_deg - before.azimuth_deg) + Math.abs(afterLight.elevation_deg - before.elevation_deg);
+      assert.ok(moved > 10, `the light turned (${JSON.stringify(before)} -> ${JSON.stringify(afterLight)})`);
+      await shot('3b-light-turned');
+    });
+
+    test('editing a transfer-function point changes the frame', STEP_TIMEOUT, async () => {
+      await openPanel();
+      const editor = page.locator('.tf-editor').first();
+      await editor.scrollIntoViewIfNeeded();
+      await page.waitForTimeout(200);
+      const before = await signature(page);
+      const name = await editor.getAttribute('data-modality');
+      // The second interior point: drag it to full opacity.
+      const { from, to, alpha0 } = await page.evaluate((m) => {
+        const ed = window.mmvi.editors.get(m);
+        const i = Math.min(2, ed.points.length - 2);
+        const r = ed.canvas.getBoundingClientRect();
+        const p = ed.pointClientXY(i);
+        return { from: p, to: { x: p.x, y: r.top + 6 }, alpha0: ed.points[i][4] };
+      }, name);
+      const n = await mark(page);
+      await drag(page, cdp, from, to, 8);
+      await settled(page, n, 'after editing a transfer-function point');
+      await shot('4-tf-edited');
+      const alpha1 = await page.evaluate((m) => Math.max(...window.mmvi.state.tfs[m].points.map((p) => p[4])), name);
+      assert.ok(alpha1 > alpha0 + 0.3, `the point's opacity went up (${alpha0} -> ${alpha1})`);
+      const d = meanDiff(before, await signature(page));
+      assert.ok(d > 0.5, `the frame did not change (mean difference ${d.toFixed(3)})`);
+    });
+
+    test('the screenshot button downloads a full-quality PNG', STEP_TIMEOUT, async () => {
+      await closePanelOnPhone();
+      const [download] = await Promise.all([page.waitForEvent('download', { timeout: WAIT_MS }), tap(page, cdp, '#btn-screenshot')]);
+      const file = path.join(ART, `${vp.name}-5-screenshot-download.png`);
+      await download.saveAs(file);
+      assert.match(download.suggestedFilename(), /^mmvi-.*\.png$/);
+      const size = pngSize(fs.readFileSync(file));
+      assert.ok(size.width >= 16 && size.height >= 16, `a real image: ${JSON.stringify(size)}`);
+      const h = await page.evaluate(() => window.mmvi.lastHeader);
+      assert.ok(h.still, 'the download came from a still frame');
+      await shot('5-after-screenshot');
+    });
+
+    test('a dropped connection reconnects and frames resume', STEP_TIMEOUT, async () => {
+      const n = await mark(page);
+      await page.evaluate(() => {
+        window.__states = [];
+        const conn = window.mmvi.conn;
+        conn.addEventListener('state', (e) => window.__states.push(e.detail.state));
+        conn.ws.close(4000, 'test: dropped'); // as if the network dropped the socket
+      });
+      await page.waitForFunction(() => window.__states.includes('ready'), null, { timeout: WAIT_MS });
+      const states = await page.evaluate(() => window.__states);
+      assert.equal(states[0], 'reconnecting', `states: ${states}`);
+      // A drag after the reconnect still renders.
+      const box = await page.locator('#viewport').boundingBox();
+      await drag(page, cdp, { x: box.x + box.width / 2, y: box.y + box.height / 2 }, { x: box.x + box.width / 2 - 40, y: box.y + box.height / 2 });
+      await settled(page, n, 'after reconnecting');
+      await shot('6-after-reconnect');
+      assert.equal(await page.locator('#conn').getAttribute('data-state'), 'ready');
+    });
+
+    test('the volume picker switches volumes without reloading the page', STEP_TIMEOUT, async (t) => {
+      const ids = await page.evaluate(() => window.mmvi.volumes.map((v) => v.id));
+      if (ids.length < 2) return t.skip(`the server lists ${ids.length} volume(s)`);
+      const before = await page.evaluate(() => ({ id: window.mmvi.volumeId, marker: (window.__alive = Math.random()) }));
+      const other = ids.find((id) => id !== before.id);
+      const n = await mark(page);
+      await page.selectOption('#volume-select', other);
+      await page.waitForFunction((id) => window.mmvi.volume?.id === id, other, { timeout: WAIT_MS });
+      await settled(page, n, `after switching to ${other}`);
+      await shot('7-other-volume');
+      assert.equal(await page.evaluate(() => window.__alive), before.marker, 'the page was not reloaded');
+      const mods = await page.evaluate(() => [...window.mmvi.editors.keys()]);
+      assert.ok(mods.length >= 1, 'editors for the new volume');
+      // And back, so that the next step sees the first volume again.
+      const m = await mark(page);
+      await page.selectOption('#volume-select', before.id);
+      await page.waitForFunction((id) => window.mmvi.volume?.id === id, before.id, { timeout: WAIT_MS });
+      await settled(page, m, `after switching back to ${before.id}`);
+    });
+
+    test('keyboard: arrows orbit, R resets the view', STEP_TIMEOUT, async (t) => {
+      if (vp.name === 'phone') return t.skip('no keyboard on the phone');
+      await page.locator('#viewport').click({ position: { x: 5, y: 5 } }).catch(() => {});
+      const az0 = await page.evaluate(() => window.mmvi.state.camera.azimuth_deg);
+      const n = await mark(page);
+      await page.keyboard.press('ArrowRight');
+      const az1 = await page.evaluate(() => window.mmvi.state.camera.azimuth_deg);
+      // Like a drag to the right: the volume turns right, the camera's azimuth goes down.
+      const turned = (((az0 - az1) % 360) + 360) % 360;
+      assert.ok(Math.abs(turned - 5) < 1e-6, `ArrowRight orbits by 5° (${az0} -> ${az1})`);
+      await page.keyboard.press('r');
+      const reset = await page.evaluate(() => window.mmvi.state.camera);
+      const def = await page.evaluate(() => window.mmvi.volume.defaultScene?.camera?.azimuth_deg ?? 30);
+      assert.equal(reset.azimuth_deg, def, 'R resets to the default view');
+      await settled(page, n, 'after the keyboard');
+    });
+
+    test('a scene exported as JSON imports back', STEP_TIMEOUT, async (t) => {
+      if (vp.name === 'phone') return t.skip('the desktop run covers export/import');
+      await page.locator('#card-scene summary').click();
+      const [download] = await Promise.all([page.waitForEvent('download', { timeout: WAIT_MS }), page.click('#btn-export')]);
+      const file = path.join(ART, `${vp.name}-scene-export.json`);
+      await download.saveAs(file);
+      const scene = JSON.parse(fs.readFileSync(file, 'utf8'));
+      assert.ok(scene.camera && Array.isArray(scene.lights) && scene.transfer_functions, 'a scene');
+      // Change the view, then import the file: the view comes back.
+      await page.keyboard.press('ArrowLeft');
+      await page.keyboard.press('ArrowLeft');
+      const n = await mark(page);
+      await page.setInputFiles('#import-file', file);
+      await settled(page, n, 'after importing');
+      const cam = await page.evaluate(() => window.mmvi.state.camera);
+      assert.ok(Math.abs(cam.azimuth_deg - scene.camera.azimuth_deg) < 1e-3, 'camera restored from the file');
+      assert.equal(await page.evaluate(() => window.mmvi.state.lights.length), scene.lights.length);
+      // A file that is not a scene: a readable error, the view unchanged.
+      await page.setInputFiles('#import-file', { name: 'notes.json', mimeType: 'application/json', buffer: Buffer.from('{"hello": 1}') });
+      await page.locator('.toast-error', { hasText: 'none of the scene fields' }).waitFor({ timeout: 5000 });
+      await shot('7b-import-error');
+    });
+
+    test('a reload restores the view from the URL hash', STEP_TIMEOUT, async () => {
+      await page.waitForTimeout(500); // the hash is written 300 ms after the last change
+      const before = await page.evaluate(() => ({ camera: window.mmvi.state.camera, lights: window.mmvi.state.lights.length, hash: location.hash }));
+      assert.match(before.hash, /s=/);
+      await page.reload();
+      await settled(page, FRESH, 'after reloading');
+      const afterState = await page.evaluate(() => ({ camera: window.mmvi.state.camera, lights: window.mmvi.state.lights.length }));
+      assert.ok(Math.abs(afterState.camera.azimuth_deg - before.camera.azimuth_deg) < 1e-3, 'azimuth restored');
+      assert.ok(Math.abs(afterState.camera.elevation_deg - before.camera.elevation_deg) < 1e-3, 'elevation restored');
+      assert.equal(afterState.lights, before.lights, 'lights restored');
+      await shot('8-after-reload');
+      assert.deepEqual(errors, [], 'no script errors');
+    });
+  });
+}
