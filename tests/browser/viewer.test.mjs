@@ -9,6 +9,7 @@
 //   MMVI_BIN              the mmvi binary (default target/debug/mmvi)
 //   MMVI_BROWSER_SERVER   "mmvi" (default), "mock" (tests/browser/mock-server.mjs), or a URL
 //                         of a server that is already running
+//   MMVI_SERVE_ARGS       extra arguments for `mmvi serve --demo` (e.g. "--demo-size 64")
 //   CHROMIUM              the browser (default /usr/bin/chromium)
 //   MMVI_BROWSER_TIMEOUT_MS  how long to wait for a frame (default 90000)
 //   MMVI_BROWSER_SCALE    the page's resolution setting during the test (default 0.5: lavapipe
@@ -80,7 +81,7 @@ async function startServer() {
       throw new Error(`${BIN} does not exist: build it with \`cargo build --bin mmvi\`, set MMVI_BIN, or run against the mock with MMVI_BROWSER_SERVER=mock`);
     }
     cmd = BIN;
-    args = ['serve', '--demo', '--listen', `127.0.0.1:${port}`];
+    args = ['serve', '--demo', '--listen', `127.0.0.1:${port}`, ...(process.env.MMVI_SERVE_ARGS || '').split(/\s+/).filter(Boolean)];
   }
   const child = spawn(cmd, args, {
     cwd: ROOT,
