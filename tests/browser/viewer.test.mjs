@@ -12,8 +12,8 @@
 //   MMVI_SERVE_ARGS       extra arguments for `mmvi serve --demo` (e.g. "--demo-size 64")
 //   CHROMIUM              the browser (default /usr/bin/chromium)
 //   MMVI_BROWSER_TIMEOUT_MS  how long to wait for a frame (default 90000)
-//   MMVI_BROWSER_SCALE    the page's resolution setting during the test (default 0.5: lavapipe
-//                         renders on the CPU, and the test is about the page, not pixels)
+//   MMVI_BROWSER_SCALE    the page's resolution setting (?scale=) during the test (default 0.5:
+//                         lavapipe renders on the CPU, and the test is about the page, not pixels)
 
 import assert from 'node:assert/strict';
 import { spawn } from 'node:child_process';
@@ -273,26 +273,10 @@ for (const vp of VIEWPORTS) {
       await context?.close();
     });
 
-    /** Sets a range input the way a user does: value, then input and change events. */
-    const setRange = (selector, value) =>
-      page.evaluate(
-        ([sel, v]) => {
-          const input = document.querySelector(sel);
-          input.value = String(v);
-          input.dispatchEvent(new Event('input', { bubbles: true }));
-          input.dispatchEvent(new Event('change', { bubbles: true }));
-        },
-        [selector, value],
-      );
-
     test('the page loads and a frame appears', STEP_TIMEOUT, async () => {
-      await page.goto(server.url);
+      await page.goto(`${server.url}?scale=${SCALE}`);
       await settled(page, FRESH, 'after loading the page');
-      if (SCALE !== 1) {
-        const n = await mark(page);
-        await setRange('#res-scale', SCALE);
-        await settled(page, n, `after setting the resolution to ${SCALE}`);
-      }
+      assert.equal(await page.locator('#res-scale').inputValue(), String(SCALE), 'the resolution setting follows ?scale=');
       const sig = await signature(page);
       const { coverage, std } = notBlank(sig);
       await shot('1-first-frame');

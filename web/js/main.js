@@ -60,7 +60,8 @@ const app = {
   editors: new Map(),
   lights: null,
   showLights: false,
-  resolutionScale: 1,
+  // `?scale=0.25` starts with a lower resolution (slow servers, CPU renderers).
+  resolutionScale: Math.min(1.5, Math.max(0.1, +new URLSearchParams(location.search).get('scale') || 1)),
   frameCount: 0,
   // The server numbers scene versions: hello is 1, then every scene and resize message it
   // accepts (frame header `scene_seq`). sentSeq is the version of the last one sent, so a
@@ -479,7 +480,7 @@ function buildPanels() {
   rows.scale = rangeRow({
     id: 'res-scale',
     label: 'Resolution',
-    min: 0.25,
+    min: 0.1,
     max: 1.5,
     step: 0.05,
     value: app.resolutionScale,
