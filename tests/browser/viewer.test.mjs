@@ -328,7 +328,7 @@ for (const vp of VIEWPORTS) {
       if (algorithm === 'standard') {
         const pick = offered.includes('deferred') ? 'deferred' : 'reference';
         const n = await mark(page);
-        await tap(page, cdp, `#algorithm input[value=${pick}] + span`);
+        await tap(page, cdp, `#algorithm label:has(input[value=${pick}])`);
         await settled(page, n, `after switching to ${pick}`);
       }
       const before = await signature(page);
