@@ -9,10 +9,11 @@
 //   MMVI_BIN              the mmvi binary (default target/debug/mmvi)
 //   MMVI_BROWSER_SERVER   "mmvi" (default), "mock" (tests/browser/mock-server.mjs), or a URL
 //                         of a server that is already running
+//   MMVI_SERVE_ARGS       extra arguments for `mmvi serve --demo` (e.g. "--demo-size 64")
 //   CHROMIUM              the browser (default /usr/bin/chromium)
 //   MMVI_BROWSER_TIMEOUT_MS  how long to wait for a frame (default 90000)
-//   MMVI_BROWSER_SCALE    the page's resolution setting during the test (default 0.5: lavapipe
-//                         renders on the CPU, and the test is about the page, not pixels)
+//   MMVI_BROWSER_SCALE    the page's resolution setting (?scale=) during the test (default 0.5:
+//                         lavapipe renders on the CPU, and the test is about the page, not pixels)
 
 import assert from 'node:assert/strict';
 import { spawn } from 'node:child_process';
@@ -80,7 +81,7 @@ async function startServer() {
       throw new Error(`${BIN} does not exist: build it with \`cargo build --bin mmvi\`, set MMVI_BIN, or run against the mock with MMVI_BROWSER_SERVER=mock`);
     }
     cmd = BIN;
-    args = ['serve', '--demo', '--listen', `127.0.0.1:${port}`];
+    args = ['serve', '--demo', '--listen', `127.0.0.1:${port}`, ...(process.env.MMVI_SERVE_ARGS || '').split(/\s+/).filter(Boolean)];
   }
   const child = spawn(cmd, args, {
     cwd: ROOT,
@@ -272,26 +273,10 @@ for (const vp of VIEWPORTS) {
       await context?.close();
     });
 
-    /** Sets a range input the way a user does: value, then input and change events. */
-    const setRange = (selector, value) =>
-      page.evaluate(
-        ([sel, v]) => {
-          const input = document.querySelector(sel);
-          input.value = String(v);
-          input.dispatchEvent(new Event('input', { bubbles: true }));
-          input.dispatchEvent(new Event('change', { bubbles: true }));
-        },
-        [selector, value],
-      );
-
     test('the page loads and a frame appears', STEP_TIMEOUT, async () => {
-      await page.goto(server.url);
+      await page.goto(`${server.url}?scale=${SCALE}`);
       await settled(page, FRESH, 'after loading the page');
-      if (SCALE !== 1) {
-        const n = await mark(page);
-        await setRange('#res-scale', SCALE);
-        await settled(page, n, `after setting the resolution to ${SCALE}`);
-      }
+      assert.equal(await page.locator('#res-scale').inputValue(), String(SCALE), 'the resolution setting follows ?scale=');
       const sig = await signature(page);
       const { coverage, std } = notBlank(sig);
       await shot('1-first-frame');
@@ -343,7 +328,7 @@ for (const vp of VIEWPORTS) {
       if (algorithm === 'standard') {
         const pick = offered.includes('deferred') ? 'deferred' : 'reference';
         const n = await mark(page);
-        await tap(page, cdp, `#algorithm input[value=${pick}] + span`);
+        await tap(page, cdp, `#algorithm label:has(input[value=${pick}])`);
         await settled(page, n, `after switching to ${pick}`);
       }
       const before = await signature(page);
