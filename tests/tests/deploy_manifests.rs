@@ -47,7 +47,12 @@ fn deployment_requests_a_gpu_probes_health_and_mounts_the_tokens_secret() {
     let args = str_list(&c["args"]);
     let tokens_arg = args.iter().position(|a| a == "--tokens").expect("--tokens in args");
     let tokens_path = &args[tokens_arg + 1];
-    let tokens_vol = spec["volumes"].as_vec().unwrap().iter().find(|v| !v["secret"].is_badvalue()).expect("a secret volume");
+    let tokens_vol = spec["volumes"]
+        .as_vec()
+        .unwrap()
+        .iter()
+        .find(|v| !v["secret"].is_badvalue())
+        .expect("a secret volume");
     assert_eq!(tokens_vol["secret"]["secretName"].as_str(), Some("mmvi-tokens"));
     let mount = c["volumeMounts"]
         .as_vec()
@@ -55,7 +60,10 @@ fn deployment_requests_a_gpu_probes_health_and_mounts_the_tokens_secret() {
         .iter()
         .find(|m| m["name"].as_str() == tokens_vol["name"].as_str())
         .expect("tokens volume mounted");
-    assert!(tokens_path.starts_with(mount["mountPath"].as_str().unwrap()), "{tokens_path} under the secret mount");
+    assert!(
+        tokens_path.starts_with(mount["mountPath"].as_str().unwrap()),
+        "{tokens_path} under the secret mount"
+    );
     assert_eq!(mount["readOnly"].as_bool(), Some(true));
     // The data directory is the shared claim.
     let data = spec["volumes"].as_vec().unwrap().iter().find(|v| v["name"].as_str() == Some("data")).unwrap();
@@ -73,7 +81,8 @@ fn service_and_ingress_keep_a_session_on_its_replica() {
     let i = one_doc("deploy/k8s/ingress.yaml", "Ingress");
     let ann = &i["metadata"]["annotations"];
     assert_eq!(ann["nginx.ingress.kubernetes.io/affinity"].as_str(), Some("cookie"));
-    let read_timeout: u64 = ann["nginx.ingress.kubernetes.io/proxy-read-timeout"].as_str().unwrap().parse().unwrap();
+    let read_timeout: u64 =
+        ann["nginx.ingress.kubernetes.io/proxy-read-timeout"].as_str().unwrap().parse().unwrap();
     assert!(read_timeout >= 600, "WebSocket sessions need a long read timeout");
     let backend = &i["spec"]["rules"][0]["http"]["paths"][0]["backend"]["service"];
     assert_eq!(backend["name"].as_str(), Some("mmvi"));
@@ -89,7 +98,8 @@ fn pvc_is_shared_and_hpa_scales_on_sessions() {
     assert_eq!(m["type"].as_str(), Some("Pods"));
     assert_eq!(m["pods"]["metric"]["name"].as_str(), Some("mmvi_sessions"));
     // The metric exists in the service's Prometheus output.
-    let metrics_src = fs::read_to_string(repo_root().join("server/src/service/metrics.rs")).unwrap_or_default();
+    let metrics_src =
+        fs::read_to_string(repo_root().join("server/src/service/metrics.rs")).unwrap_or_default();
     assert!(metrics_src.contains("mmvi_sessions"), "server/src/service/metrics.rs exports mmvi_sessions");
     let k = load_yaml("deploy/k8s/kustomization.yaml").remove(0);
     for r in str_list(&k["resources"]) {
