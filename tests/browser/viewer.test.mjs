@@ -9,10 +9,13 @@
 //   MMVI_BIN              the mmvi binary (default target/debug/mmvi)
 //   MMVI_BROWSER_SERVER   "mmvi" (default), "mock" (tests/browser/mock-server.mjs), or a URL
 //                         of a server that is already running
-//   MMVI_SERVE_ARGS       extra arguments for `mmvi serve --demo` (e.g. "--demo-size 64")
+//   MMVI_SERVE_ARGS       extra arguments for `mmvi serve --demo` (default "--demo-size 64", a
+//                         smaller phantom for the same reason; set it to "" for the full one)
 //   CHROMIUM              the browser (default /usr/bin/chromium)
-//   MMVI_BROWSER_TIMEOUT_MS  how long to wait for a frame (default 90000)
-//   MMVI_BROWSER_SCALE    the page's resolution setting (?scale=) during the test (default 0.5:
+//   MMVI_BROWSER_TIMEOUT_MS  how long to wait for a frame (default 240000: on lavapipe the
+//                         reference renderer, used for the light step until deferred exists,
+//                         takes one to two minutes per still on a busy 2-core machine)
+//   MMVI_BROWSER_SCALE    the page's resolution setting (?scale=) during the test (default 0.2:
 //                         lavapipe renders on the CPU, and the test is about the page, not pixels)
 
 import assert from 'node:assert/strict';
@@ -30,9 +33,10 @@ const ART = path.join(ROOT, 'tests/artifacts/browser');
 const SERVER = process.env.MMVI_BROWSER_SERVER || 'mmvi';
 const BIN = path.resolve(ROOT, process.env.MMVI_BIN || 'target/debug/mmvi');
 const CHROMIUM = process.env.CHROMIUM || '/usr/bin/chromium';
-const WAIT_MS = +(process.env.MMVI_BROWSER_TIMEOUT_MS || 90_000);
+const WAIT_MS = +(process.env.MMVI_BROWSER_TIMEOUT_MS || 240_000);
 const STEP_TIMEOUT = { timeout: WAIT_MS * 3 };
-const SCALE = +(process.env.MMVI_BROWSER_SCALE || 0.5);
+const SCALE = +(process.env.MMVI_BROWSER_SCALE || 0.2);
+const SERVE_ARGS = (process.env.MMVI_SERVE_ARGS ?? '--demo-size 64').split(/\s+/).filter(Boolean);
 
 fs.mkdirSync(ART, { recursive: true });
 
@@ -81,7 +85,7 @@ async function startServer() {
       throw new Error(`${BIN} does not exist: build it with \`cargo build --bin mmvi\`, set MMVI_BIN, or run against the mock with MMVI_BROWSER_SERVER=mock`);
     }
     cmd = BIN;
-    args = ['serve', '--demo', '--listen', `127.0.0.1:${port}`, ...(process.env.MMVI_SERVE_ARGS || '').split(/\s+/).filter(Boolean)];
+    args = ['serve', '--demo', '--listen', `127.0.0.1:${port}`, ...SERVE_ARGS];
   }
   const child = spawn(cmd, args, {
     cwd: ROOT,
@@ -325,7 +329,8 @@ for (const vp of VIEWPORTS) {
       await openPanel();
       // `standard` has no lights (a headlight only): use a renderer that has them.
       const { algorithm, offered } = await page.evaluate(() => ({ algorithm: window.mmvi.state.algorithm, offered: window.mmvi.volume.algorithms || [] }));
-      if (algorithm === 'standard') {
+      const switched = algorithm === 'standard';
+      if (switched) {
         const pick = offered.includes('deferred') ? 'deferred' : 'reference';
         const n = await mark(page);
         await tap(page, cdp, `#algorithm label:has(input[value=${pick}])`);
@@ -341,6 +346,12 @@ for (const vp of VIEWPORTS) {
       assert.equal(await page.locator('.light-card').count(), lights0 + 1);
       const d = meanDiff(before, await signature(page));
       assert.ok(d > 0.5, `the frame did not change (mean difference ${d.toFixed(3)})`);
+      if (switched) {
+        // Back to the fast renderer for the steps that do not need lights.
+        const m = await mark(page);
+        await tap(page, cdp, '#algorithm label:has(input[value=standard])');
+        await settled(page, m, 'after switching back to standard');
+      }
     });
 
     test('dragging on a light\'s gizmo turns the light', STEP_TIMEOUT, async () => {
