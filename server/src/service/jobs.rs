@@ -509,8 +509,8 @@ struct JobProgress<'a> {
     state: Mutex<(usize, u64, u64)>, // phases begun, steps done, steps total
 }
 
-/// Phases `transform` reports (weights, merge, cluster, finalize).
-const TRANSFORM_PHASES: f64 = 4.0;
+/// Phases `transform` reports (weights, merge, split, lloyd, finalize).
+const TRANSFORM_PHASES: f64 = 5.0;
 
 impl JobProgress<'_> {
     fn report(&self, phase: Option<&str>) {
