@@ -101,12 +101,9 @@ struct TokenEntry {
 
 #[derive(Debug, thiserror::Error)]
 pub enum AuthError {
-    #[error("tokens file {}: {source}", path.display())]
-    Read {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    // The cause is in the message, not a `source`, so that `{:#}` chains do not repeat it.
+    #[error("tokens file {}: {error}", path.display())]
+    Read { path: PathBuf, error: std::io::Error },
     #[error("tokens file {}: {message}", path.display())]
     Parse { path: PathBuf, message: String },
 }
@@ -132,7 +129,7 @@ impl Auth {
 
     pub fn from_file(path: &Path) -> Result<Auth, AuthError> {
         let text =
-            std::fs::read_to_string(path).map_err(|source| AuthError::Read { path: path.into(), source })?;
+            std::fs::read_to_string(path).map_err(|error| AuthError::Read { path: path.into(), error })?;
         Self::from_toml(&text, path)
     }
 

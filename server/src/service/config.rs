@@ -193,12 +193,9 @@ pub const ENV_VARS: &[(&str, &str)] = &[
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("config file {}: {source}", path.display())]
-    Read {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    // The cause is in the message, not a `source`, so that `{:#}` chains do not repeat it.
+    #[error("config file {}: {error}", path.display())]
+    Read { path: PathBuf, error: std::io::Error },
     #[error("config file {}: {message}", path.display())]
     Parse { path: PathBuf, message: String },
     #[error("environment variable {var}={value:?}: {message}")]
@@ -232,7 +229,7 @@ impl ConfigLayer {
     /// Reads and parses a TOML config file.
     pub fn from_file(path: &Path) -> Result<ConfigLayer, ConfigError> {
         let text = std::fs::read_to_string(path)
-            .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+            .map_err(|error| ConfigError::Read { path: path.to_path_buf(), error })?;
         Self::from_toml(&text, path)
     }
 

@@ -57,14 +57,11 @@ pub enum ServiceError {
     Config(#[from] config::ConfigError),
     #[error(transparent)]
     Auth(#[from] auth::AuthError),
-    #[error("renderer: {0}")]
+    #[error(transparent)]
     Backend(#[from] backend::BackendError),
-    #[error("cannot listen on {addr}: {source}")]
-    Bind {
-        addr: SocketAddr,
-        #[source]
-        source: std::io::Error,
-    },
+    // Causes are in the messages, not `source`s, so that `{:#}` chains do not repeat them.
+    #[error("cannot listen on {addr}: {error}")]
+    Bind { addr: SocketAddr, error: std::io::Error },
     #[error(
         "refusing to listen on {0} without a tokens file: anyone on the network could use the server. \
          Give --tokens FILE, listen on a loopback address, or pass --insecure"
@@ -241,10 +238,9 @@ impl Server {
     pub async fn start(state: AppState) -> Result<Server, ServiceError> {
         check_listen_security(&state.config, state.auth.enabled())?;
         let addr = state.config.listen;
-        let listener = tokio::net::TcpListener::bind(addr)
-            .await
-            .map_err(|source| ServiceError::Bind { addr, source })?;
-        let addr = listener.local_addr().map_err(|source| ServiceError::Bind { addr, source })?;
+        let listener =
+            tokio::net::TcpListener::bind(addr).await.map_err(|error| ServiceError::Bind { addr, error })?;
+        let addr = listener.local_addr().map_err(|error| ServiceError::Bind { addr, error })?;
         let mut stop = state.shutdown_signal();
         let router = app(state.clone());
         let task = tokio::spawn(async move {
