@@ -409,3 +409,16 @@ async fn service_ws_unknown_protocol_version_is_refused() {
     }
     srv.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_ws_a_scene_message_may_change_only_the_algorithm() {
+    let srv = TestServer::start_test_backend(test_config(), Duration::from_millis(1)).await;
+    let mut c = WsClient::connect(&srv.ws_url()).await;
+    let ready = c.hello(json!({ "type": "hello", "volume": "demo", "width": 32, "height": 32 })).await;
+    assert_eq!(ready["algorithm"], "deferred");
+    let a = c.frames_until_still(1).await.pop().unwrap().decode();
+    c.send(&json!({ "type": "scene", "algorithm": "standard" })).await;
+    let b = c.frames_until_still(2).await.pop().unwrap().decode();
+    assert_ne!(a, b, "the test backend's picture depends on the algorithm");
+    srv.shutdown().await;
+}

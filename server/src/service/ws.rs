@@ -515,7 +515,13 @@ impl Session {
                 None | Some(Value::Null) => self.algorithm.clone(),
                 a => algorithm(&self.state, a)?,
             };
-            let patch = v.get("scene").ok_or_else(|| ApiError::invalid("scene", "missing"))?;
+            // `scene` may be left out when only the algorithm changes.
+            let empty = Value::Object(Default::default());
+            let patch = match (v.get("scene"), v.get("algorithm")) {
+                (Some(p), _) => p,
+                (None, Some(_)) => &empty,
+                (None, None) => return Err(ApiError::invalid("scene", "missing")),
+            };
             let scene = prepare_scene(
                 &**self.state.render.scene_model(),
                 &volume.meta,
