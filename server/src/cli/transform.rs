@@ -24,6 +24,9 @@ pub struct TransformArgs {
     /// 3 modalities (cloud, precip, terrain); for benchmarks.
     #[arg(long, value_name = "WxHxD", conflicts_with_all = ["demo", "manifest", "files"])]
     pub synthetic: Option<String>,
+    /// With --synthetic: white noise of ± this amplitude on every voxel and modality.
+    #[arg(long, default_value_t = 0.0, requires = "synthetic")]
+    pub synthetic_noise: f32,
     /// Number of clusters K (default 4096 unless --target-error is given).
     #[arg(short = 'k', long = "clusters", value_name = "K", conflicts_with = "target_error")]
     pub clusters: Option<usize>,
@@ -188,7 +191,14 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
             if voxels.is_none_or(|v| v > args.source.max_voxels) {
                 bail!("--synthetic {d}: more voxels than --max-voxels {}", args.source.max_voxels);
             }
-            synthetic::hurricane(dims, args.seed)
+            if !(args.synthetic_noise.is_finite() && (0.0..=1.0).contains(&args.synthetic_noise)) {
+                bail!("--synthetic-noise {}: must be in [0, 1]", args.synthetic_noise);
+            }
+            if args.synthetic_noise > 0.0 {
+                synthetic::noisy_hurricane(dims, args.seed, args.synthetic_noise)
+            } else {
+                synthetic::hurricane(dims, args.seed)
+            }
         }
         None => args.source.load_resampled()?,
     };

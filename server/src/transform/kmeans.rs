@@ -8,6 +8,8 @@
 //!
 //! How it scales to millions of clusters:
 //! - **merged points** ([`super::quantize`]) instead of voxels;
+//! - for K ≥ 65 536, splitting starts from the occupied cells of a coarse grid (at most K/16)
+//!   instead of from one centre ([`GRID_SEED_MIN_CLUSTERS`]);
 //! - **seeding by splitting** (LBG): start from one centre; each round splits the half of the
 //!   clusters with the largest weighted squared error (along the per-component spread, towards
 //!   the cluster's worst point; a label column gives the worst point's label to one child)
@@ -484,6 +486,60 @@ impl<'a> State<'a> {
     }
 }
 
+/// From this K on, seeding starts from a coarse grid instead of one centre (below it, pure
+/// splitting finds slightly better optima: 1–2 % lower NAE at K = 4096 on the benchmark sets).
+pub const GRID_SEED_MIN_CLUSTERS: usize = 1 << 16;
+/// The grid may have at most K / this many occupied cells, so that a few error-driven split
+/// rounds still place the last clusters (at K = 500 000 on 860 000 points: the same NAE as pure
+/// splitting, a third of the searches).
+const GRID_SEED_FRACTION: usize = 16;
+
+/// Seeding for large K: the occupied cells of the finest regular grid over [0, 1]ⁿ that has at
+/// most `k / GRID_SEED_FRACTION` occupied cells (cells of 2^-b per axis, b chosen by counting the distinct prefixes
+/// of the points' bit-interleaved coordinates). Splitting then only has to cover the last
+/// factor of at most 2ⁿ instead of growing from one centre. Returns the number of cells and the
+/// cell of each point (cells numbered in Morton order); `None` when even one bit gives too
+/// many cells.
+fn grid_seed(points: &WeightedPoints, k: usize) -> Option<(usize, Vec<u32>)> {
+    let n = points.dims;
+    let bits = (64 / n.max(1)).min(16);
+    if bits == 0 {
+        return None;
+    }
+    let morton = |p: usize| -> u64 {
+        let q: Vec<u64> = points
+            .mean(p)
+            .iter()
+            .map(|&m| ((m.clamp(0.0, 1.0) * (1u64 << bits) as f32) as u64).min((1 << bits) - 1))
+            .collect();
+        let mut key = 0u64;
+        for level in (0..bits).rev() {
+            for qi in &q {
+                key = key << 1 | (qi >> level & 1);
+            }
+        }
+        key
+    };
+    let mut keyed: Vec<(u64, u32)> =
+        (0..points.len()).into_par_iter().map(|p| (morton(p), p as u32)).collect();
+    keyed.par_sort_unstable();
+    let distinct = |b: usize| {
+        let shift = n * (bits - b);
+        1 + keyed.windows(2).filter(|w| w[0].0 >> shift != w[1].0 >> shift).count()
+    };
+    let b = (1..=bits).take_while(|&b| distinct(b) <= k / GRID_SEED_FRACTION).last()?;
+    let shift = n * (bits - b);
+    let mut assign = vec![0u32; points.len()];
+    let mut cell = 0u32;
+    for (j, &(key, p)) in keyed.iter().enumerate() {
+        if j > 0 && keyed[j - 1].0 >> shift != key >> shift {
+            cell += 1;
+        }
+        assign[p as usize] = cell;
+    }
+    Some((cell as usize + 1, assign))
+}
+
 /// The weighted mode of component `i` over `members` (ties: the smaller value).
 fn weighted_mode(pts: &WeightedPoints, members: &[u32], i: usize, buf: &mut Vec<(f32, f64)>) -> f32 {
     buf.clear();
@@ -561,6 +617,13 @@ pub fn weighted_kmeans(
         searches: 0,
         skipped: 0,
     };
+    if let ClusterTarget::Clusters(k) = options.target
+        && k >= GRID_SEED_MIN_CLUSTERS
+        && let Some((cells, assign)) = grid_seed(points, k)
+    {
+        st.centres = vec![0.0; cells * n];
+        st.assign = assign;
+    }
     let mut rng = SplitMix64(options.seed);
     let mut objective = st.update();
     let done = |st: &State<'_>| match options.target {

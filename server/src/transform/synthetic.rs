@@ -148,6 +148,23 @@ pub fn hurricane(dims: [usize; 3], seed: u64) -> ResampledVolume {
     }
 }
 
+/// [`hurricane`] with white noise of ±`amplitude` added to every voxel of every modality
+/// (clamped to [0, 1]), like a sensor's noise floor: most voxels get their own vector, which is
+/// what a K-in-the-millions clustering needs to be tested on.
+pub fn noisy_hurricane(dims: [usize; 3], seed: u64, amplitude: f32) -> ResampledVolume {
+    let mut v = hurricane(dims, seed);
+    for (c, ch) in v.channels.iter_mut().enumerate() {
+        let s = hash(seed ^ (0xA5A5 + c as u64));
+        ch.data.par_iter_mut().enumerate().for_each(|(i, x)| {
+            let h = hash(s ^ i as u64);
+            let r = (h >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0;
+            *x = (*x + amplitude * r).clamp(0.0, 1.0);
+        });
+    }
+    v.name = format!("{}-noise-{amplitude}", v.name);
+    v
+}
+
 /// `modalities` soft blobs and shells on a `dims` grid: modality i is a sum of Gaussian blobs
 /// at its own positions plus a spherical shell, so the modalities are only partly
 /// correlated. Deterministic in `seed`.

@@ -202,3 +202,38 @@ fn bad_input_is_an_error_not_a_panic() {
     let none = ResampledVolume { channels: vec![], ..blobs([2, 2, 2], 1, 1) };
     assert!(matches!(transform(&none, &opts(4), &NoProgress), Err(TransformError::NoModalities)));
 }
+
+#[test]
+fn large_k_seeds_from_a_grid_and_keeps_the_invariants() {
+    // More than 65 536 clusters: grid seeding, 32-bit IDs.
+    let mut seed = 5u64;
+    let mut noise = |n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|_| {
+                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (seed >> 40) as f32 / (1u64 << 24) as f32
+            })
+            .collect()
+    };
+    let n = 64 * 64 * 32;
+    let v =
+        volume_of([64, 64, 32], vec![("a", noise(n), false), ("b", noise(n), false), ("c", noise(n), false)]);
+    let o = TransformOptions {
+        target: ClusterTarget::Clusters(70_000),
+        error_volume: false,
+        ..TransformOptions::default()
+    };
+    let (c, r) = run(&v, &o);
+    assert!(r.distinct_vectors > 70_000, "{}", r.distinct_vectors);
+    assert_eq!(c.clusters(), 70_000);
+    assert_eq!(c.ids.bytes_per_id(), 4);
+    assert!(c.ids.max_id() == Some(69_999));
+    // Every cluster has voxels, and the same run gives the same bytes.
+    let mut used = vec![false; 70_000];
+    for i in 0..c.ids.len() {
+        used[c.ids.get(i) as usize] = true;
+    }
+    assert!(used.iter().all(|&u| u));
+    assert!(r.nae < 0.01, "{}", r.nae);
+    assert_eq!(c.to_bytes().unwrap(), run(&v, &o).0.to_bytes().unwrap());
+}
