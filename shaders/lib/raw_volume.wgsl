@@ -1,0 +1,154 @@
+// Group 0 of the raw-volume passes (standard, reference): the volume uniform, the baked
+// transfer functions, the occupancy grid, and the modalities (one 3D texture each, unused
+// slots hold a 1x1x1 dummy) with `sample_modality` from the sampling variant the pipeline
+// was built with: "lib/raw_sampling.wgsl" resolves to raw_sampling_filtered.wgsl (r16unorm,
+// hardware trilinear) or raw_sampling_manual.wgsl (r16uint, trilinear from 8 textureLoads).
+// Label modalities are sampled nearest. Rust: render::volume_gpu::GpuVolume; CPU twin:
+// render::cpu_reference.
+
+@group(0) @binding(0) var<uniform> volume: VolumeInfo;
+@group(0) @binding(1) var tf_table: texture_2d<f32>;
+@group(0) @binding(2) var occupancy: texture_3d<u32>;
+// World position -> continuous voxel coordinates (voxel centres at integers).
+fn voxel_of(p: vec3<f32>) -> vec3<f32> {
+    return (p - volume.origin.xyz) / volume.spacing.xyz;
+}
+
+#include "lib/raw_sampling.wgsl"
+
+// Fused (rgb, alpha) of the visible modalities at voxel coordinates `pv` (alpha per
+// reference step, not yet corrected for the step length).
+fn classify(pv: vec3<f32>, mask: u32) -> vec4<f32> {
+    var f = fusion_begin();
+    for (var m = 0u; m < volume.dims.w; m++) {
+        if ((mask >> m) & 1u) != 0u {
+            f = fusion_add(f, tf_lookup(tf_table, m, sample_modality(m, pv)));
+        }
+    }
+    return fusion_end(f);
+}
+
+// Central differences one voxel apart of modality m's intensity (per voxel, x2).
+fn intensity_differences(m: u32, pv: vec3<f32>) -> vec3<f32> {
+    let gx = sample_modality(m, pv + vec3<f32>(1.0, 0.0, 0.0)) - sample_modality(m, pv - vec3<f32>(1.0, 0.0, 0.0));
+    let gy = sample_modality(m, pv + vec3<f32>(0.0, 1.0, 0.0)) - sample_modality(m, pv - vec3<f32>(0.0, 1.0, 0.0));
+    let gz = sample_modality(m, pv + vec3<f32>(0.0, 0.0, 1.0)) - sample_modality(m, pv - vec3<f32>(0.0, 0.0, 1.0));
+    return vec3<f32>(gx, gy, gz);
+}
+
+// Central differences one voxel apart of modality m's alpha (per voxel, x2): for label
+// modalities, whose intensities are class numbers.
+fn alpha_differences(m: u32, pv: vec3<f32>) -> vec3<f32> {
+    let ex = vec3<f32>(1.0, 0.0, 0.0);
+    let ey = vec3<f32>(0.0, 1.0, 0.0);
+    let ez = vec3<f32>(0.0, 0.0, 1.0);
+    let gx = tf_lookup(tf_table, m, sample_modality(m, pv + ex)).a - tf_lookup(tf_table, m, sample_modality(m, pv - ex)).a;
+    let gy = tf_lookup(tf_table, m, sample_modality(m, pv + ey)).a - tf_lookup(tf_table, m, sample_modality(m, pv - ey)).a;
+    let gz = tf_lookup(tf_table, m, sample_modality(m, pv + ez)).a - tf_lookup(tf_table, m, sample_modality(m, pv - ez)).a;
+    return vec3<f32>(gx, gy, gz);
+}
+
+// Fused colour and alpha (as `classify`) and the gradient of the fused alpha in world
+// units. Per modality: the TF's alpha slope times the central-difference gradient of the
+// intensity (chain rule; nothing more to fetch where the TF is flat), or for labels the
+// central difference of alpha itself; combined by the product rule of
+// 1 - alpha = prod(1 - alpha_i).
+struct Classified {
+    rgba: vec4<f32>,
+    grad: vec3<f32>,
+}
+
+fn classify_gradient(pv: vec3<f32>, mask: u32) -> Classified {
+    var f = fusion_begin();
+    var grad_transmit = vec3<f32>(0.0);
+    for (var m = 0u; m < volume.dims.w; m++) {
+        if ((mask >> m) & 1u) != 0u {
+            let s = tf_lookup_slope(tf_table, m, sample_modality(m, pv));
+            var ga = vec3<f32>(0.0);
+            if ((volume.flags.x >> m) & 1u) != 0u {
+                ga = alpha_differences(m, pv);
+            } else if s.slope != 0.0 {
+                ga = s.slope * intensity_differences(m, pv);
+            }
+            grad_transmit = grad_transmit * (1.0 - s.rgba.a) - f.transmit * ga;
+            f = fusion_add(f, s.rgba);
+        }
+    }
+    return Classified(fusion_end(f), -grad_transmit / (2.0 * volume.spacing.xyz));
+}
+
+// The brick holding the trilinear footprint of `pv`.
+fn brick_of(pv: vec3<f32>) -> vec3<u32> {
+    let top = volume.dims.xyz - vec3<u32>(1u);
+    let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
+    return min(vec3<u32>(floor(p)) / volume.bricks.w, volume.bricks.xyz - vec3<u32>(1u));
+}
+
+fn brick_occupied(b: vec3<u32>) -> bool {
+    return textureLoad(occupancy, vec3<i32>(b), 0).r != 0u;
+}
+
+// Ray parameter distance from `pv` to where the ray (voxel-space direction `dv`, inverse
+// `inv_dv`) leaves brick `b`.
+fn brick_exit(pv: vec3<f32>, dv: vec3<f32>, inv_dv: vec3<f32>, b: vec3<u32>) -> f32 {
+    let size = f32(volume.bricks.w);
+    let first = b == vec3<u32>(0u);
+    let last = b == volume.bricks.xyz - vec3<u32>(1u);
+    let lo = select(vec3<f32>(b) * size, vec3<f32>(-0.5), first);
+    let hi = select(vec3<f32>(b + vec3<u32>(1u)) * size, vec3<f32>(volume.dims.xyz) - vec3<f32>(0.5), last);
+    let t = select(lo - pv, hi - pv, dv >= vec3<f32>(0.0)) * inv_dv;
+    return max(min(min(t.x, t.y), t.z), 0.0);
+}
+
+// Index of the first sample at or after parameter `t_exit` on the lattice
+// t = t_start + (k + 0.5) * ds, at least k + 1 and at most n.
+fn next_sample_after(k: u32, n: u32, t_start: f32, ds: f32, t_exit: f32) -> u32 {
+    let kk = clamp(ceil((t_exit - t_start) / ds - 0.5), 0.0, f32(n));
+    return max(k + 1u, u32(kk));
+}
+
+// Transmittance from `p` towards the light along `dir` for `t_max`, marched with the view's
+// step rule and empty-space skipping. Returns (transmittance, samples taken).
+fn shadow_transmittance(p: vec3<f32>, dir: vec3<f32>, t_max: f32, mask: u32, step_voxels: f32) -> vec2<f32> {
+    let ds_ref = volume.spacing.w;
+    let hit = intersect_box(p, safe_inverse(dir), volume.box_min.xyz, volume.box_max.xyz);
+    let t_end = min(hit.y, t_max);
+    if t_end <= 0.0 {
+        return vec2<f32>(1.0, 0.0);
+    }
+    let steps = segment_steps(t_end, step_voxels * ds_ref);
+    let n = u32(steps.x);
+    let ds = steps.y;
+    let exponent = ds / ds_ref;
+    let dv = dir / volume.spacing.xyz;
+    let inv_dv = safe_inverse(dv);
+    let pv0 = voxel_of(p);
+    var trans = 1.0;
+    var samples = 0u;
+    var k = 0u;
+    var last_brick = vec3<u32>(0xffffffffu);
+    var occupied = false;
+    loop {
+        if k >= n || trans < SHADOW_TERMINATION {
+            break;
+        }
+        let t = (f32(k) + 0.5) * ds;
+        let pv = pv0 + dv * t;
+        let b = brick_of(pv);
+        if any(b != last_brick) {
+            occupied = brick_occupied(b);
+            last_brick = b;
+        }
+        if !occupied {
+            k = next_sample_after(k, n, 0.0, ds, t + brick_exit(pv, dv, inv_dv, b));
+            continue;
+        }
+        samples += 1u;
+        let a = classify(pv, mask).a;
+        if a > 0.0 {
+            trans *= 1.0 - correct_alpha(a, exponent);
+        }
+        k += 1u;
+    }
+    return vec2<f32>(trans, f32(samples));
+}
