@@ -108,7 +108,7 @@ impl Bars {
         bar.enable_steady_tick(Duration::from_millis(120));
         if let Ok(mut c) = self.current.lock() {
             if let Some(old) = c.take() {
-                old.finish();
+                old.abandon();
             }
             *c = Some(bar);
         }
@@ -122,11 +122,13 @@ impl Bars {
         }
     }
 
+    /// Leaves the bar where the phase stopped (`finish()` would jump to the end, and Lloyd
+    /// usually converges before its iteration limit).
     fn finish(&self) {
         if let Ok(mut c) = self.current.lock()
             && let Some(b) = c.take()
         {
-            b.finish();
+            b.abandon();
         }
     }
 }

@@ -740,14 +740,19 @@ pub fn plain_lloyd(
     if voxels == 0 || n == 0 {
         return PlainResult { centres: Vec::new(), ids: Vec::new(), iterations: 0 };
     }
+    // K voxels with distinct vectors (volumes repeat themselves: distinct voxels are not enough).
     let mut rng = SplitMix64(seed);
-    let mut chosen = std::collections::BTreeSet::new();
+    let mut seen = std::collections::HashSet::new();
+    let mut centres: Vec<f32> = Vec::with_capacity(k * n);
     let mut tries = 0;
-    while chosen.len() < k && tries < 100 * k {
-        chosen.insert(rng.below(voxels as u64) as usize);
+    while centres.len() < k * n && tries < 100 * k {
+        let v = rng.below(voxels as u64) as usize;
+        let vector: Vec<f32> = data.iter().map(|d| d[v]).collect();
+        if seen.insert(vector.iter().map(|x| x.to_bits()).collect::<Vec<u32>>()) {
+            centres.extend_from_slice(&vector);
+        }
         tries += 1;
     }
-    let mut centres: Vec<f32> = chosen.iter().flat_map(|&v| data.iter().map(move |d| d[v])).collect();
     let k = centres.len() / n;
     let mut ids = vec![0u32; voxels];
     let mut prev = f64::INFINITY;
@@ -820,7 +825,7 @@ pub fn plain_lloyd(
             .iter()
             .sum();
         progress.advance(1);
-        if prev - obj <= tolerance * prev {
+        if prev.is_finite() && prev - obj <= tolerance * prev {
             break;
         }
         prev = obj;

@@ -144,7 +144,14 @@ fn fast_and_plain_lloyd_reach_comparable_errors() {
     let v = blobs([20, 20, 12], 3, 4);
     let (_, fast) = run(&v, &opts(32));
     let (_, plain) = run(&v, &TransformOptions { algorithm: Algorithm::PlainLloyd, ..opts(32) });
+    assert!(plain.iterations > 2, "plain Lloyd ran {} iterations", plain.iterations);
+    assert_eq!((fast.clusters, plain.clusters), (32, 32));
     assert!(fast.nae < plain.nae * 1.25, "fast {} plain {}", fast.nae, plain.nae);
+    // Volumes repeat themselves: Forgy seeding still finds K distinct vectors.
+    let mut half_empty = blobs([20, 20, 12], 2, 4);
+    half_empty.channels.iter_mut().for_each(|c| c.data[..2400].iter_mut().for_each(|x| *x = 0.0));
+    let (_, plain) = run(&half_empty, &TransformOptions { algorithm: Algorithm::PlainLloyd, ..opts(32) });
+    assert_eq!(plain.clusters, 32);
 }
 
 #[test]
