@@ -62,7 +62,13 @@ export function tfsForModalities(modalities, prev = {}, suggested = {}) {
   modalities.forEach((m, i) => {
     const name = typeof m === 'string' ? m : m.name;
     if (prev[name]) out[name] = { points: withEndPoints(prev[name].points), visible: prev[name].visible !== false };
-    else if (suggested[name]?.points) out[name] = { points: withEndPoints(suggested[name].points), visible: true };
+    else if (suggested[name]?.points) {
+      const pts = withEndPoints(suggested[name].points);
+      // The server names invisible modalities (label volumes) with zero opacity: start them
+      // hidden, with a curve that shows something when they are turned on.
+      if (pts.every((p) => p[4] === 0)) out[name] = { points: labelCount(m) && m.labels ? labelPoints(labelCount(m)) : presetPoints(DEFAULT_PRESETS[i % DEFAULT_PRESETS.length]), visible: false };
+      else out[name] = { points: pts, visible: true };
+    }
     else if (m.labels && labelCount(m) > 0) out[name] = { points: labelPoints(labelCount(m)), visible: true };
     else out[name] = { points: presetPoints(DEFAULT_PRESETS[i % DEFAULT_PRESETS.length]), visible: true };
   });

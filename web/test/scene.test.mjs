@@ -127,3 +127,15 @@ test('a label modality gets a label transfer function', () => {
   assert.equal(t.labels.points.length, 2 + 2 * 7);
   assert.ok(t.huge.points.length < 2 + 2 * 7, 'too many labels: a colour map');
 });
+
+test('a modality the server suggests at zero opacity starts hidden, with a usable curve', () => {
+  const zero = { points: [[0, 1, 1, 1, 0], [1, 1, 1, 1, 0]] };
+  const t = sc.tfsForModalities([{ name: 'labels', labels: true, range: [0, 7] }, { name: 'CT' }], {}, { labels: zero, CT: zero });
+  assert.equal(t.labels.visible, false);
+  assert.ok(t.labels.points.some((p) => p[4] > 0));
+  assert.equal(t.CT.visible, false);
+  // Hidden is sent as zero opacity, as the server had it.
+  const s = sc.defaultState();
+  s.tfs = t;
+  assert.ok(sc.buildScene(s).transfer_functions.labels.points.every((p) => p[4] === 0));
+});
