@@ -30,14 +30,10 @@ fn render(r: &mut Renderer, v: &ResampledVolume, s: &Scene, a: Algorithm, w: u32
     f
 }
 
-/// Pixel of a world point in an orthographic view.
+/// Pixel of a world point.
 fn project_ortho(frame: &FrameUniform, p: Vec3) -> (f32, f32) {
-    let v = |a: [f32; 4]| Vec3::new(a[0], a[1], a[2]);
-    let d = p - v(frame.eye);
-    let sx = d.dot(v(frame.right)) / frame.right[3];
-    let sy = d.dot(v(frame.up)) / frame.up[3];
-    let (w, h) = (frame.size[0] as f32, frame.size[1] as f32);
-    ((sx + 1.0) * 0.5 * w - 0.5, (1.0 - sy) * 0.5 * h - 0.5)
+    let (x, y, _) = frame.project(p);
+    (x, y)
 }
 
 /// Mean linear RGB over pixels within `radius` of (cx, cy).

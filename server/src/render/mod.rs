@@ -24,7 +24,22 @@
 //!   its volumes.
 //! - [`Renderer`] owns layouts, a pipeline cache keyed by [`PipelineKey`], the uploaded
 //!   volumes ([`GpuVolume`], behind [`VolumeHandle`]s) and the per-frame buffers (reused while
-//!   the image size stays the same). It is meant to live on one render thread (the service's).
+//!   the image size stays the same). It is `Send` and meant to live on one render thread
+//!   (the service's); calls block until the GPU is done (polls time out after
+//!   `MMVI_GPU_TIMEOUT_SECS`, default 600 s).
+//! - Signatures: `GpuContext::new() -> Result<GpuContext>`,
+//!   `GpuContext::with_options(&GpuOptions)`, `Renderer::new(&GpuContext) -> Result<Renderer>`,
+//!   `Renderer::upload(&mut self, id: &str, &ResampledVolume) -> Result<VolumeHandle>`,
+//!   `Renderer::upload_clustered(&mut self, id: &str, &ClusteredVolume) -> Result<VolumeHandle>`,
+//!   `Renderer::render(&mut self, &VolumeHandle, &Scene, Algorithm, width: u32, height: u32)
+//!   -> Result<Frame>` (and `render_linear`, which also reads back linear RGB),
+//!   `Renderer::release(&mut self, &VolumeHandle) -> bool`, `Renderer::gpu_bytes(&self)`.
+//!   `Frame { width, height, rgba8, linear, stats: RenderStats { algorithm, width, height,
+//!   adapter, render_ms, samples, view_samples, shadow_samples, lights, volume_gpu_bytes,
+//!   frame_gpu_bytes } }`.
+//! - Errors ([`RenderError`]): bad input (`is_bad_input()`: scene field, image size, unknown
+//!   volume, too large for the adapter or the memory budget, `deferred` not available yet) is
+//!   the caller's to report; `is_device_lost()` means recreate; the rest are GPU failures.
 //! - [`Scene`] (`scene.rs`) is the one JSON shape of CLI, REST and WebSocket;
 //!   [`scene::merge`] applies partial updates (JSON merge patch). See `docs/scene.md`.
 //! - [`render_cpu`] (`cpu_reference.rs`) renders the same integral on the CPU (tiny sizes).

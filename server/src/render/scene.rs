@@ -515,6 +515,7 @@ mod tests {
         let end = start + doc[start..].find("```").unwrap();
         let s = Scene::from_json_str(&doc[start..end]).unwrap();
         assert_eq!(s.lights.len(), 2);
+        assert_eq!(s, Scene::from_json_str(include_str!("../../../docs/scene.json")).unwrap());
         s.check_modalities(&["CT".into(), "MRI".into(), "vessels".into(), "labels".into()]).unwrap();
     }
 

@@ -184,4 +184,95 @@ impl FrameUniform {
             (eye + right * (sx * hw) + up * (sy * hh), fwd)
         }
     }
+
+    /// Where world point `p` lands: (pixel x, pixel y, depth along the view direction), with
+    /// pixel centres at integers + 0.5 − 0.5 = integers (pixel (i, j) is centred at (i, j)).
+    /// The inverse of [`FrameUniform::camera_ray`].
+    pub fn project(&self, p: Vec3) -> (f32, f32, f32) {
+        let v = |a: [f32; 4]| Vec3::new(a[0], a[1], a[2]);
+        let d = p - v(self.eye);
+        let z = d.dot(v(self.forward));
+        let (hw, hh) = (self.right[3], self.up[3]);
+        let (sx, sy) = if self.eye[3] > 0.5 {
+            (d.dot(v(self.right)) / (z * hw), d.dot(v(self.up)) / (z * hh))
+        } else {
+            (d.dot(v(self.right)) / hw, d.dot(v(self.up)) / hh)
+        };
+        let (w, h) = (self.size[0] as f32, self.size[1] as f32);
+        ((sx + 1.0) * 0.5 * w - 0.5, (1.0 - sy) * 0.5 * h - 0.5, z)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid() -> ReferenceGrid {
+        ReferenceGrid { dims: [40, 30, 20], spacing: [1.0, 1.5, 2.0], origin: [-10.0, 5.0, 0.0] }
+    }
+
+    #[test]
+    fn camera_looks_at_the_centre_with_z_up() {
+        let mut s = Scene::default();
+        s.camera.azimuth_deg = 0.0;
+        s.camera.elevation_deg = 0.0;
+        let f = FrameUniform::new(&s, &grid(), 64, 48);
+        let (_, _, centre, radius) = bounds(&grid());
+        // On +x, looking towards -x; screen right = +y, up = +z.
+        assert!((Vec3::from_slice(&f.eye[..3]) - (centre + Vec3::X * 4.0 * radius)).length() < 1e-3);
+        assert!((Vec3::from_slice(&f.forward[..3]) + Vec3::X).length() < 1e-6);
+        assert!((Vec3::from_slice(&f.right[..3]) - Vec3::Y).length() < 1e-6);
+        assert!((Vec3::from_slice(&f.up[..3]) - Vec3::Z).length() < 1e-6);
+        // The centre projects to the image centre.
+        let (x, y, z) = f.project(centre);
+        assert!((x - 31.5).abs() < 1e-3 && (y - 23.5).abs() < 1e-3 && (z - 4.0 * radius).abs() < 1e-2);
+        // Straight down: still a valid frame.
+        s.camera.elevation_deg = 90.0;
+        let f = FrameUniform::new(&s, &grid(), 8, 8);
+        assert!((Vec3::from_slice(&f.forward[..3]) + Vec3::Z).length() < 1e-6);
+        assert!(Vec3::from_slice(&f.up[..3]).is_finite());
+    }
+
+    #[test]
+    fn project_inverts_camera_ray() {
+        for fov in [0.0, 35.0] {
+            let mut s = Scene::default();
+            s.camera.fov_y_deg = fov;
+            s.camera.azimuth_deg = 70.0;
+            s.camera.elevation_deg = -30.0;
+            let f = FrameUniform::new(&s, &grid(), 50, 30);
+            for (px, py) in [(0u32, 0u32), (49, 29), (20, 7)] {
+                let (o, d) = f.camera_ray(px, py);
+                let (x, y, _) = f.project(o + d * 37.0);
+                assert!(
+                    (x - px as f32).abs() < 1e-2 && (y - py as f32).abs() < 1e-2,
+                    "fov {fov}: ({x}, {y}) for ({px}, {py})"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn orthographic_view_is_as_high_as_the_sphere() {
+        let mut s = Scene::default();
+        s.camera.fov_y_deg = 0.0;
+        let f = FrameUniform::new(&s, &grid(), 100, 50);
+        let (_, _, _, radius) = bounds(&grid());
+        assert!((f.up[3] - radius).abs() < 1e-4 && (f.right[3] - 2.0 * radius).abs() < 1e-4);
+    }
+
+    #[test]
+    fn point_light_radiance_is_normalized_at_the_centre() {
+        let mut s = Scene::default();
+        s.lights[0].kind = LightKind::Point;
+        s.lights[0].distance = 2.0;
+        s.lights[0].intensity = 3.0;
+        let f = FrameUniform::new(&s, &grid(), 8, 8);
+        let (_, _, centre, radius) = bounds(&grid());
+        let l = f.lights[0];
+        let pos = Vec3::from_slice(&l.vector[..3]);
+        assert!(((pos - centre).length() - 2.0 * radius).abs() < 1e-3);
+        assert!((l.radiance[3] - (2.0 * radius).powi(2)).abs() < 1e-2);
+        assert!((l.radiance[0] - 3.0).abs() < 1e-6);
+    }
 }
