@@ -327,6 +327,7 @@ pub fn render_cpu(
             lights: scene.lights.len() as u32,
             volume_gpu_bytes: 0,
             frame_gpu_bytes: 0,
+            deferred: None,
         },
     })
 }

@@ -39,6 +39,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 pub mod cpu_reference;
+pub mod deferred;
 pub mod error;
 pub mod frame;
 pub mod gpu;
@@ -125,6 +126,9 @@ pub struct RenderStats {
     pub volume_gpu_bytes: u64,
     /// GPU bytes of this frame's buffers.
     pub frame_gpu_bytes: u64,
+    /// Per-pass figures of the deferred renderer.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deferred: Option<deferred::DeferredStats>,
 }
 
 /// A rendered image: 8-bit sRGB RGBA (alpha 255), rows top to bottom.
@@ -209,6 +213,8 @@ pub struct Renderer {
     volumes: HashMap<u64, GpuVolume>,
     next_key: u64,
     frame: Option<FrameResources>,
+    /// The deferred renderer's layouts, pipelines, clustered volumes and frame buffers.
+    deferred: deferred::DeferredState,
 }
 
 impl Renderer {
@@ -235,6 +241,7 @@ impl Renderer {
             volumes: HashMap::new(),
             next_key: 1,
             frame: None,
+            deferred: deferred::DeferredState::default(),
         })
     }
 
@@ -261,6 +268,7 @@ impl Renderer {
 
     /// Frees a volume's GPU memory. Returns whether it was loaded.
     pub fn release(&mut self, handle: &VolumeHandle) -> bool {
+        self.deferred.release(handle.key);
         self.volumes.remove(&handle.key).is_some()
     }
 
@@ -273,6 +281,7 @@ impl Renderer {
     pub fn gpu_bytes(&self) -> u64 {
         self.volumes.values().map(|v| v.gpu_bytes()).sum::<u64>()
             + self.frame.as_ref().map_or(0, |f| f.gpu_bytes())
+            + self.deferred.gpu_bytes()
     }
 
     /// Renders one frame. Errors name what is wrong (scene field, size, volume, GPU).
@@ -357,7 +366,7 @@ impl Renderer {
         let (pass, rows_per_dispatch) = match algorithm {
             Algorithm::Standard => (Pass::Standard, StandardPass::rows_per_dispatch(width, height)),
             Algorithm::Reference => (Pass::Reference, ReferencePass::rows_per_dispatch(width, height)),
-            Algorithm::Deferred => return Err(RenderError::NotAvailable { algorithm }),
+            Algorithm::Deferred => return self.render_deferred(handle, scene, width, height, keep_linear),
         };
         let ctx = self.ctx.clone();
         let volume = self
@@ -442,6 +451,7 @@ impl Renderer {
                 lights: scene.lights.len() as u32,
                 volume_gpu_bytes: volume_bytes,
                 frame_gpu_bytes: frame.gpu_bytes(),
+                deferred: None,
             },
         })
     }

@@ -17,8 +17,19 @@ pub const SOURCES: &[(&str, &str)] = &[
     ("lib/light.wgsl", include_str!("../../../shaders/lib/light.wgsl")),
     ("lib/output.wgsl", include_str!("../../../shaders/lib/output.wgsl")),
     ("lib/raw_volume.wgsl", include_str!("../../../shaders/lib/raw_volume.wgsl")),
+    ("lib/deferred_common.wgsl", include_str!("../../../shaders/lib/deferred_common.wgsl")),
+    ("lib/clustered.wgsl", include_str!("../../../shaders/lib/clustered.wgsl")),
+    ("lib/avf.wgsl", include_str!("../../../shaders/lib/avf.wgsl")),
+    ("lib/avf_query.wgsl", include_str!("../../../shaders/lib/avf_query.wgsl")),
+    ("lib/accum_fixed.wgsl", include_str!("../../../shaders/lib/accum_fixed.wgsl")),
+    ("lib/accum_float.wgsl", include_str!("../../../shaders/lib/accum_float.wgsl")),
     ("standard.wgsl", include_str!("../../../shaders/standard.wgsl")),
     ("reference.wgsl", include_str!("../../../shaders/reference.wgsl")),
+    ("deferred_preclassify.wgsl", include_str!("../../../shaders/deferred_preclassify.wgsl")),
+    ("deferred_visibility.wgsl", include_str!("../../../shaders/deferred_visibility.wgsl")),
+    ("deferred_entry.wgsl", include_str!("../../../shaders/deferred_entry.wgsl")),
+    ("deferred_light.wgsl", include_str!("../../../shaders/deferred_light.wgsl")),
+    ("deferred_resolve.wgsl", include_str!("../../../shaders/deferred_resolve.wgsl")),
 ];
 
 /// The shaders that are pipelines (the rest, under `lib/`, are only included).

@@ -1,0 +1,49 @@
+//! Stage 4, the light passes (paper §5.4, Algorithm 2): one compute pass per light, one
+//! invocation per light ray, front to back from the light with post-classification (8
+//! neighbouring IDs, trilinear weights on their intensities, optionally lowered by the
+//! per-voxel error). `exact` entry points (default): the ray starts where it enters the volume
+//! and only attenuates (opacity only, occupancy skipping) up to the nearest depth; `paper`:
+//! it starts at the nearest depth. In the band, each sample is projected into the camera, its
+//! visibility looked up in the four pixels of a bilinear splat (binary search, ends first),
+//! negligible ones skipped, the rest add
+//!
+//! ```text
+//! light_colour · intensity · T_l · shading · c · σΔs · v · (A_light / A_camera)
+//! ```
+//!
+//! with float atomics (`SHADER_FLOAT32_ATOMIC`) or fixed-point u32 `atomicAdd`. Shader:
+//! `shaders/deferred_light.wgsl` (+ `lib/accum_fixed.wgsl` or `lib/accum_float.wgsl`); CPU
+//! twin: [`super::cpu_twin::render_deferred_cpu`].
+
+use super::super::shader_lib::{self, IncludeError, SOURCES};
+
+/// The light pass: its shader, variants and dispatch.
+pub struct LightPass;
+
+impl LightPass {
+    pub const SHADER: &'static str = "deferred_light.wgsl";
+    pub const LABEL: &'static str = "LightPass::pipeline";
+    /// The accumulation library the shader includes (fixed point, validates everywhere).
+    pub const FIXED_ACCUM: &'static str = "lib/accum_fixed.wgsl";
+    pub const FLOAT_ACCUM: &'static str = "lib/accum_float.wgsl";
+
+    /// One invocation per light texel.
+    pub fn workgroups(side: u32) -> (u32, u32) {
+        (side.div_ceil(8), side.div_ceil(8))
+    }
+
+    /// The light pass's WGSL with float (`atomic<f32>`) or fixed-point accumulation.
+    pub fn shader_source(float_accum: bool) -> Result<String, IncludeError> {
+        if !float_accum {
+            return shader_lib::resolve(Self::SHADER);
+        }
+        let float = SOURCES
+            .iter()
+            .find(|(p, _)| *p == Self::FLOAT_ACCUM)
+            .map(|(_, s)| *s)
+            .ok_or_else(|| IncludeError::Unknown(Self::FLOAT_ACCUM.into()))?;
+        let sources: Vec<(&str, &str)> =
+            SOURCES.iter().map(|&(p, s)| if p == Self::FIXED_ACCUM { (p, float) } else { (p, s) }).collect();
+        shader_lib::resolve_in(&sources, Self::SHADER)
+    }
+}

@@ -1,0 +1,878 @@
+//! The deferred light-space renderer (issue #7; the paper's stages 2–4, DESIGN.md §5) on the
+//! clustered representation of stage 1.
+//!
+//! ```no_run
+//! use mmvi::render::{Algorithm, GpuContext, Renderer, Scene};
+//! # fn clustered() -> mmvi::transform::ClusteredVolume { unimplemented!() }
+//! let ctx = GpuContext::new()?;
+//! let mut renderer = Renderer::new(&ctx)?;
+//! // IDs + cluster table (and the decoded intensities, so that `standard` and `reference`
+//! // render the same data from the same handle).
+//! let handle = renderer.upload_clustered("demo", &clustered())?;
+//! let frame = renderer.render(&handle, &Scene::default(), Algorithm::Deferred, 256, 256)?;
+//! let stats = frame.stats.deferred.as_ref().unwrap();
+//! println!("{} light rays cast, {} skipped", stats.light_rays_cast, stats.light_rays_skipped);
+//! # Ok::<(), mmvi::render::RenderError>(())
+//! ```
+//!
+//! Per frame: pre-classification of the cluster table when the transfer functions changed
+//! ([`clustered_gpu`]), the visibility pass ([`visibility`]), per light the entry-point pass
+//! ([`entry_points`]) and the light pass ([`light_pass`]) into one accumulation buffer, the
+//! resolve ([`resolve`]). [`cpu_twin`] holds the CPU versions of all of them. `docs/deferred.md`
+//! explains the method, where it differs from the paper, and the measured error.
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use bytemuck::Zeroable;
+use serde::{Deserialize, Serialize};
+
+use super::gpu::GpuContext;
+use super::scene::{EntryPoints, MAX_LIGHTS, Scene};
+use super::shader_lib;
+use super::uniforms::FrameUniform;
+use super::volume_gpu::GpuVolume;
+use super::{Algorithm, Frame, RenderError, RenderStats, Renderer, Result, VolumeHandle, check_size};
+use crate::transform::ClusteredVolume;
+
+pub mod clustered_gpu;
+pub mod cpu_twin;
+pub mod entry_points;
+pub mod frame;
+pub mod light_pass;
+pub mod resolve;
+pub mod uniforms;
+pub mod visibility;
+
+pub use clustered_gpu::{ClusteredGpu, check_clustered};
+pub use cpu_twin::render_deferred_cpu;
+
+use entry_points::EntryPass;
+use frame::{DeferredFrame, FrameKey};
+use light_pass::LightPass;
+use resolve::{PreclassifyPass, ResolvePass};
+use uniforms::{
+    DFLAG_FLOAT_ACCUM, DFLAG_KEEP_LINEAR, DFLAG_PAPER_ENTRY, DeferredUniform, FrameGeometry, LightCamera,
+    LightSlot, SLOT_STRIDE, counter, fixed_point_scale, light_side, pixel_area,
+};
+use visibility::VisibilityPass;
+
+/// How the visibility pass classifies its samples.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum VisClassification {
+    /// Pre-classified nearest voxel: one ID fetch plus one fused-table fetch (the paper's).
+    #[default]
+    Pre,
+    /// Post-classified: 8 IDs, trilinear intensities, then the transfer functions (what the
+    /// light pass and the reference do).
+    Post,
+}
+
+/// How light contributions are accumulated.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Accumulation {
+    /// Float atomics where the adapter has `SHADER_FLOAT32_ATOMIC`, fixed point otherwise.
+    #[default]
+    Auto,
+    /// `atomic<f32>` add (an error where the adapter lacks the feature).
+    Float,
+    /// Fixed-point u32 `atomicAdd`.
+    FixedPoint,
+}
+
+/// Settings of the deferred renderer that are not part of the scene (the scene has
+/// `quality.layers`, `entry_points`, `light_oversampling` and `step_voxels`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DeferredOptions {
+    /// A visibility node is added when the accumulated opacity changed by more than this.
+    pub node_threshold: f32,
+    pub vis_classification: VisClassification,
+    pub accumulation: Accumulation,
+    /// Error-aware post-classification: trilinear weights × (1 − strength × voxel error);
+    /// 0 = off (plain trilinear, what the reference integrates).
+    pub error_aware_strength: f32,
+    /// Light samples whose visibility (times splat weight) is below this are skipped.
+    pub negligible_visibility: f32,
+    /// A light ray stops when its transmittance falls below this.
+    pub light_termination: f32,
+    /// Time each pass (timestamp queries, or one submission per pass with a CPU clock).
+    pub pass_timing: bool,
+    /// Read the visibility nodes, the last entry image and the accumulation buffer back
+    /// ([`Renderer::deferred_debug`]; tests).
+    pub debug_readback: bool,
+}
+
+impl Default for DeferredOptions {
+    fn default() -> Self {
+        DeferredOptions {
+            node_threshold: 0.01,
+            vis_classification: VisClassification::Pre,
+            accumulation: Accumulation::Auto,
+            error_aware_strength: 0.0,
+            negligible_visibility: 1e-3,
+            light_termination: 0.01,
+            pass_timing: true,
+            debug_readback: false,
+        }
+    }
+}
+
+fn option_err(field: &str, message: String) -> RenderError {
+    RenderError::Scene { field: format!("deferred.{field}"), message }
+}
+
+impl DeferredOptions {
+    pub fn validate(&self) -> Result<()> {
+        let check = |field: &str, v: f32, lo: f32, hi: f32| {
+            if !v.is_finite() || v < lo || v > hi {
+                Err(option_err(field, format!("{v} is out of range [{lo}, {hi}]")))
+            } else {
+                Ok(())
+            }
+        };
+        check("node_threshold", self.node_threshold, 0.0, 1.0)?;
+        check("error_aware_strength", self.error_aware_strength, 0.0, 100.0)?;
+        check("negligible_visibility", self.negligible_visibility, 0.0, 1.0)?;
+        check("light_termination", self.light_termination, 0.0, 1.0)
+    }
+}
+
+/// Time of one pass.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PassTime {
+    /// `preclassify`, `visibility`, `entry[l]`, `light[l]`, `resolve`.
+    pub pass: String,
+    pub ms: f64,
+}
+
+/// What a deferred frame did, pass by pass.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DeferredStats {
+    pub layers: u32,
+    pub entry_points: EntryPoints,
+    pub vis_classification: VisClassification,
+    /// `float` or `fixed-point`.
+    pub accumulation: String,
+    /// Side of the light images (texels).
+    pub light_image_side: u32,
+    /// Footprint radius of the entry points (texels).
+    pub entry_dilation: u32,
+    /// `timestamps`, `cpu` (one submission per pass) or `none`.
+    pub timing: String,
+    pub passes: Vec<PassTime>,
+    /// Whether the cluster table was pre-classified in this frame.
+    pub preclassified: bool,
+    pub visibility_samples: u64,
+    pub hit_pixels: u64,
+    pub node_merges: u64,
+    pub entry_texel_writes: u64,
+    pub light_rays_cast: u64,
+    pub light_rays_skipped: u64,
+    /// Light rays stopped by `T_l` below the termination threshold.
+    pub light_rays_terminated: u64,
+    /// Light samples before the nearest depth (opacity only).
+    pub attenuation_samples: u64,
+    /// Light samples between the nearest and farthest depth.
+    pub band_samples: u64,
+    /// Band samples splatted into the camera image.
+    pub splats: u64,
+    /// Band samples skipped for negligible visibility.
+    pub negligible_samples: u64,
+    /// light_rays_skipped / (cast + skipped).
+    pub skipped_share: f64,
+    /// GPU bytes of this frame's buffers (the same for any number of lights).
+    pub frame_gpu_bytes: u64,
+    /// Of which the visibility functions (W × H × L × 8).
+    pub visibility_bytes: u64,
+}
+
+/// Debug readback of the last deferred frame ([`DeferredOptions::debug_readback`]).
+#[derive(Clone, Debug)]
+pub struct DeferredDebug {
+    pub width: u32,
+    pub height: u32,
+    pub layers: u32,
+    /// W × H × L nodes (depth, transmittance), pixel-major.
+    pub nodes: Vec<[f32; 2]>,
+    /// The last light's entry image (inverted ordered nearest, ordered farthest).
+    pub entry: Vec<[u32; 2]>,
+    pub light_side: u32,
+    /// Linear light RGB per pixel (the accumulation buffer, decoded).
+    pub lights: Vec<[f32; 3]>,
+    pub light_cameras: Vec<LightCamera>,
+}
+
+/// Which deferred pipeline.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum DeferredPass {
+    Preclassify,
+    Visibility,
+    Entry,
+    Light,
+    Resolve,
+}
+
+/// Pipeline variants (bevy-style specialization).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct DeferredKey {
+    pub pass: DeferredPass,
+    pub gradient_shading: bool,
+    pub vis_post: bool,
+    pub error_aware: bool,
+    pub float_accum: bool,
+}
+
+impl DeferredKey {
+    /// The key with the flags that do not apply to `pass` cleared.
+    fn normalized(self) -> DeferredKey {
+        let p = self.pass;
+        DeferredKey {
+            pass: p,
+            gradient_shading: self.gradient_shading && p == DeferredPass::Light,
+            vis_post: self.vis_post && p == DeferredPass::Visibility,
+            error_aware: self.error_aware && matches!(p, DeferredPass::Visibility | DeferredPass::Light),
+            float_accum: self.float_accum && p == DeferredPass::Light,
+        }
+    }
+
+    fn shader(self) -> &'static str {
+        match self.pass {
+            DeferredPass::Preclassify => PreclassifyPass::SHADER,
+            DeferredPass::Visibility => VisibilityPass::SHADER,
+            DeferredPass::Entry => EntryPass::SHADER,
+            DeferredPass::Light => LightPass::SHADER,
+            DeferredPass::Resolve => ResolvePass::SHADER,
+        }
+    }
+
+    fn label(self) -> &'static str {
+        match self.pass {
+            DeferredPass::Preclassify => PreclassifyPass::LABEL,
+            DeferredPass::Visibility => VisibilityPass::LABEL,
+            DeferredPass::Entry => EntryPass::LABEL,
+            DeferredPass::Light => LightPass::LABEL,
+            DeferredPass::Resolve => ResolvePass::LABEL,
+        }
+    }
+
+    /// Values of the WGSL overrides the shader declares.
+    fn constants(self) -> Vec<(&'static str, f64)> {
+        let b = |v: bool| if v { 1.0 } else { 0.0 };
+        match self.pass {
+            DeferredPass::Preclassify => vec![("ERROR_AWARE", 0.0)],
+            DeferredPass::Visibility => {
+                vec![("ERROR_AWARE", b(self.error_aware)), ("VIS_POST", b(self.vis_post))]
+            }
+            DeferredPass::Light => {
+                vec![("ERROR_AWARE", b(self.error_aware)), ("GRADIENT_SHADING", b(self.gradient_shading))]
+            }
+            DeferredPass::Entry | DeferredPass::Resolve => vec![],
+        }
+    }
+}
+
+struct Layouts {
+    clustered: wgpu::BindGroupLayout,
+    frame: wgpu::BindGroupLayout,
+    pre: wgpu::PipelineLayout,
+    main: wgpu::PipelineLayout,
+}
+
+/// The deferred renderer's long-lived state inside a [`Renderer`]: layouts, the pipeline
+/// cache, the clustered volumes (by handle key), the per-frame buffers, the options.
+#[derive(Default)]
+pub struct DeferredState {
+    layouts: Option<Layouts>,
+    modules: HashMap<(&'static str, bool), wgpu::ShaderModule>,
+    pipelines: HashMap<DeferredKey, wgpu::ComputePipeline>,
+    volumes: HashMap<u64, ClusteredGpu>,
+    frame: Option<DeferredFrame>,
+    options: DeferredOptions,
+    debug: Option<DeferredDebug>,
+}
+
+impl DeferredState {
+    /// GPU bytes held beyond the [`GpuVolume`]s: fused tables, uniforms, frame buffers.
+    pub fn gpu_bytes(&self) -> u64 {
+        self.volumes.values().map(|v| v.bytes).sum::<u64>() + self.frame.as_ref().map_or(0, |f| f.gpu_bytes())
+    }
+
+    /// Forgets the clustered part of the volume with handle key `key`.
+    pub fn release(&mut self, key: u64) {
+        self.volumes.remove(&key);
+    }
+
+    fn layouts(&mut self, ctx: &GpuContext) -> Result<&Layouts> {
+        if self.layouts.is_none() {
+            let device = ctx.device();
+            let l = ctx.scoped("creating the deferred renderer's layouts", || {
+                let clustered = clustered_gpu::clustered_layout(device);
+                let frame = frame::frame_layout(device);
+                let pre = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                    label: Some("PreclassifyPass::layout"),
+                    bind_group_layouts: &[Some(&clustered)],
+                    immediate_size: 0,
+                });
+                let main = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                    label: Some("DeferredState::layout"),
+                    bind_group_layouts: &[Some(&clustered), Some(&frame)],
+                    immediate_size: 0,
+                });
+                Layouts { clustered, frame, pre, main }
+            })?;
+            self.layouts = Some(l);
+        }
+        self.layouts
+            .as_ref()
+            .ok_or_else(|| RenderError::Gpu { what: "deferred layouts".into(), message: "missing".into() })
+    }
+
+    fn pipeline(&mut self, ctx: &GpuContext, key: DeferredKey) -> Result<()> {
+        let key = key.normalized();
+        if self.pipelines.contains_key(&key) {
+            return Ok(());
+        }
+        self.layouts(ctx)?;
+        let shader = key.shader();
+        let mkey = (shader, key.float_accum);
+        if let std::collections::hash_map::Entry::Vacant(slot) = self.modules.entry(mkey) {
+            let text = if key.pass == DeferredPass::Light {
+                LightPass::shader_source(key.float_accum)
+            } else {
+                shader_lib::resolve(shader)
+            }
+            .map_err(|e| RenderError::Gpu { what: format!("loading {shader}"), message: e.to_string() })?;
+            let device = ctx.device();
+            let module = ctx.scoped(&format!("compiling {shader}"), || {
+                device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(shader),
+                    source: wgpu::ShaderSource::Wgsl(text.into()),
+                })
+            })?;
+            slot.insert(module);
+        }
+        let (Some(module), Some(layouts)) = (self.modules.get(&mkey), self.layouts.as_ref()) else {
+            return Err(RenderError::Gpu {
+                what: format!("compiling {shader}"),
+                message: "missing module".into(),
+            });
+        };
+        let layout = if key.pass == DeferredPass::Preclassify { &layouts.pre } else { &layouts.main };
+        let constants = key.constants();
+        let device = ctx.device();
+        let pipeline = ctx.scoped(&format!("creating {}", key.label()), || {
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(key.label()),
+                layout: Some(layout),
+                module,
+                entry_point: Some("main"),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants: &constants,
+                    ..Default::default()
+                },
+                cache: None,
+            })
+        })?;
+        self.pipelines.insert(key, pipeline);
+        Ok(())
+    }
+}
+
+/// The uniform of the deferred passes for one frame.
+#[allow(clippy::too_many_arguments)]
+pub fn deferred_uniform(
+    frame: &FrameUniform,
+    scene: &Scene,
+    options: &DeferredOptions,
+    geometry: &FrameGeometry,
+    cams: &[LightCamera],
+    layers: u32,
+    float_accum: bool,
+    keep_linear: bool,
+    counter_rows: u32,
+) -> DeferredUniform {
+    let mut flags = 0;
+    if scene.quality.entry_points == EntryPoints::Paper {
+        flags |= DFLAG_PAPER_ENTRY;
+    }
+    if float_accum {
+        flags |= DFLAG_FLOAT_ACCUM;
+    }
+    if keep_linear {
+        flags |= DFLAG_KEEP_LINEAR;
+    }
+    DeferredUniform {
+        config: [layers, geometry.side, flags, counter_rows],
+        params: [
+            options.node_threshold,
+            fixed_point_scale(frame, scene, geometry.centre, geometry.radius, geometry.ds_ref),
+            options.negligible_visibility,
+            options.light_termination,
+        ],
+        camera: [pixel_area(frame), geometry.depth_pad, geometry.view_pad, geometry.gate],
+        march: [geometry.light_step, 0.0, 0.0, 0.0],
+        extra: [geometry.dilation, 0, 0, 0],
+        cam: cams.first().copied().unwrap_or_else(LightCamera::zeroed),
+        light: frame.lights[0],
+    }
+}
+
+/// The tail of the deferred uniform that makes light `l` current.
+pub fn light_slot(du: &DeferredUniform, l: usize, cam: &LightCamera, frame: &FrameUniform) -> LightSlot {
+    LightSlot { extra: [du.extra[0], l as u32, 0, 0], cam: *cam, light: frame.lights[l.min(MAX_LIGHTS - 1)] }
+}
+
+/// Where a pass's timestamps go (query indices 2i, 2i + 1).
+fn timestamp_slot(pass: &str, light: usize) -> u32 {
+    match pass {
+        "preclassify" => 0,
+        "visibility" => 1,
+        "resolve" => 2,
+        "entry" => 3 + 2 * light as u32,
+        _ => 4 + 2 * light as u32,
+    }
+}
+
+impl Renderer {
+    /// Uploads a clustered volume (stage 1's output) for the deferred renderer: the ID volume,
+    /// the cluster table, the error volume, and — so that `standard` and `reference` render
+    /// the same data from the same handle, and for the occupancy grid — the decoded
+    /// intensities as raw modalities. Errors: a malformed volume, too many modalities,
+    /// dimensions or table over the adapter's limits, out of memory.
+    pub fn upload_clustered(&mut self, id: &str, cv: &ClusteredVolume) -> Result<VolumeHandle> {
+        check_clustered(cv)?;
+        let decoded = cv.decode_intensities();
+        let ctx = self.ctx.clone();
+        let mut v = GpuVolume::upload_raw(&ctx, &self.raw_layout, id, &decoded)?;
+        let layout = &self.deferred.layouts(&ctx)?.clustered;
+        let cg = ClusteredGpu::upload(&ctx, layout, &mut v, cv)?;
+        let key = self.next_key;
+        self.next_key += 1;
+        let handle = VolumeHandle {
+            key,
+            id: id.to_string(),
+            gpu_bytes: v.gpu_bytes() + cg.bytes,
+            modalities: v.modalities.clone(),
+            dims: v.grid.dims,
+        };
+        self.volumes.insert(key, v);
+        self.deferred.volumes.insert(key, cg);
+        Ok(handle)
+    }
+
+    /// Whether `handle` has a clustered representation (can be rendered `deferred`).
+    pub fn has_clustered(&self, handle: &VolumeHandle) -> bool {
+        self.deferred.volumes.contains_key(&handle.key)
+    }
+
+    pub fn deferred_options(&self) -> &DeferredOptions {
+        &self.deferred.options
+    }
+
+    /// Replaces the deferred renderer's options (validated).
+    pub fn set_deferred_options(&mut self, options: DeferredOptions) -> Result<()> {
+        options.validate()?;
+        self.deferred.options = options;
+        Ok(())
+    }
+
+    /// The debug readback of the last deferred frame ([`DeferredOptions::debug_readback`]).
+    pub fn deferred_debug(&self) -> Option<&DeferredDebug> {
+        self.deferred.debug.as_ref()
+    }
+
+    /// Renders one deferred frame (called by [`Renderer::render`] for [`Algorithm::Deferred`]).
+    pub(super) fn render_deferred(
+        &mut self,
+        handle: &VolumeHandle,
+        scene: &Scene,
+        width: u32,
+        height: u32,
+        keep_linear: bool,
+    ) -> Result<Frame> {
+        let start = Instant::now();
+        self.ctx.check_lost()?;
+        check_size(width, height)?;
+        scene.validate()?;
+        let opts = self.deferred.options.clone();
+        opts.validate()?;
+        let ctx = self.ctx.clone();
+        if !self.deferred.volumes.contains_key(&handle.key) {
+            return Err(if self.volumes.contains_key(&handle.key) {
+                RenderError::InvalidVolume {
+                    message: format!(
+                        "`{}` has no clustered representation; upload it with Renderer::upload_clustered \
+                         (or `mmvi transform` it) to render it deferred",
+                        handle.id
+                    ),
+                }
+            } else {
+                RenderError::UnknownVolume { id: handle.id.clone() }
+            });
+        }
+        let volume = self
+            .volumes
+            .get_mut(&handle.key)
+            .ok_or_else(|| RenderError::UnknownVolume { id: handle.id.clone() })?;
+        let tfs = scene.resolve_transfer_functions(&volume.modalities)?;
+        let mask = volume.set_transfer_functions(&ctx, &tfs);
+        let volume_bytes = volume.gpu_bytes();
+        let grid = volume.grid.clone();
+
+        let float_accum = match opts.accumulation {
+            Accumulation::Auto => ctx.has_float32_atomics(),
+            Accumulation::Float if !ctx.has_float32_atomics() => {
+                return Err(RenderError::Gpu {
+                    what: "choosing the light accumulation".into(),
+                    message: format!("adapter `{}` lacks SHADER_FLOAT32_ATOMIC", ctx.adapter_name()),
+                });
+            }
+            Accumulation::Float => true,
+            Accumulation::FixedPoint => false,
+        };
+        let layers = scene.quality.layers;
+        let n_lights = scene.lights.len().min(MAX_LIGHTS);
+        let timestamps = opts.pass_timing && ctx.has_timestamps();
+        let cpu_timing = opts.pass_timing && !timestamps;
+
+        let base_key = DeferredKey {
+            pass: DeferredPass::Visibility,
+            gradient_shading: scene.shading.gradient_shading > 0.0,
+            vis_post: opts.vis_classification == VisClassification::Post,
+            error_aware: opts.error_aware_strength > 0.0,
+            float_accum,
+        };
+        let keys = [
+            DeferredPass::Preclassify,
+            DeferredPass::Visibility,
+            DeferredPass::Entry,
+            DeferredPass::Light,
+            DeferredPass::Resolve,
+        ]
+        .map(|pass| DeferredKey { pass, ..base_key }.normalized());
+        for k in keys {
+            self.deferred.pipeline(&ctx, k)?;
+        }
+        let mut fu = FrameUniform::new(scene, &grid, width, height);
+        fu.misc[2] = mask;
+        let (_, _, centre, radius) = super::uniforms::bounds(&grid);
+        let side = light_side(&fu, centre, radius, scene.quality.light_oversampling);
+        let fkey =
+            FrameKey { width, height, layers, side, keep_linear, debug: opts.debug_readback, timestamps };
+        if self.deferred.frame.as_ref().is_none_or(|f| f.key != fkey) {
+            self.deferred.frame = None; // free the old buffers first
+            let layout = &self.deferred.layouts(&ctx)?.frame;
+            self.deferred.frame = Some(DeferredFrame::new(&ctx, layout, fkey)?);
+        }
+
+        let (geometry, cams) = FrameGeometry::new(&fu, &grid, side, scene.quality.step_voxels);
+        let DeferredState { pipelines, volumes, frame, .. } = &mut self.deferred;
+        let (Some(frame), Some(cg)) = (frame.as_ref(), volumes.get_mut(&handle.key)) else {
+            return Err(RenderError::Gpu {
+                what: "deferred frame".into(),
+                message: "missing buffers".into(),
+            });
+        };
+        let du = deferred_uniform(
+            &fu,
+            scene,
+            &opts,
+            &geometry,
+            &cams,
+            layers,
+            float_accum,
+            keep_linear,
+            frame.counter_rows,
+        );
+        let q = ctx.queue();
+        q.write_buffer(&frame.frame_uniform, 0, bytemuck::bytes_of(&fu));
+        q.write_buffer(&frame.deferred_uniform, 0, bytemuck::bytes_of(&du));
+        let mut slots = vec![0u8; (SLOT_STRIDE as usize) * MAX_LIGHTS];
+        for (l, cam) in cams.iter().enumerate().take(MAX_LIGHTS) {
+            let slot = light_slot(&du, l, cam, &fu);
+            let size = std::mem::size_of::<LightSlot>();
+            slots[l * SLOT_STRIDE as usize..][..size].copy_from_slice(bytemuck::bytes_of(&slot));
+        }
+        q.write_buffer(&frame.light_slots, 0, &slots);
+
+        let pipe = |pass: DeferredPass| {
+            pipelines.get(&DeferredKey { pass, ..base_key }.normalized()).ok_or_else(|| RenderError::Gpu {
+                what: "deferred pipelines".into(),
+                message: format!("{pass:?} missing"),
+            })
+        };
+        let (p_pre, p_vis, p_entry, p_light, p_resolve) = (
+            pipe(DeferredPass::Preclassify)?,
+            pipe(DeferredPass::Visibility)?,
+            pipe(DeferredPass::Entry)?,
+            pipe(DeferredPass::Light)?,
+            pipe(DeferredPass::Resolve)?,
+        );
+        let what = format!("rendering deferred {width}x{height}");
+        let ts = |pass: &str, light: usize| {
+            frame.queries.as_ref().map(|qs| {
+                let s = timestamp_slot(pass, light);
+                wgpu::ComputePassTimestampWrites {
+                    query_set: qs,
+                    beginning_of_pass_write_index: Some(2 * s),
+                    end_of_pass_write_index: Some(2 * s + 1),
+                }
+            })
+        };
+        let new_encoder = || {
+            ctx.device().create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("DeferredState::render"),
+            })
+        };
+        // The passes, in order; with CPU timing each is its own submission.
+        let mut cpu_times: Vec<PassTime> = Vec::new();
+        let mut encoder = new_encoder();
+        let mut flush = |encoder: &mut wgpu::CommandEncoder, name: String, t0: Instant| -> Result<()> {
+            if cpu_timing {
+                let done = std::mem::replace(encoder, new_encoder());
+                let sub = ctx.queue().submit([done.finish()]);
+                ctx.wait(sub, &what)?;
+                cpu_times.push(PassTime { pass: name, ms: t0.elapsed().as_secs_f64() * 1e3 });
+            }
+            Ok(())
+        };
+        let t0 = Instant::now();
+        let preclassified = cg.prepare(
+            &ctx,
+            &mut encoder,
+            p_pre,
+            &tfs,
+            mask,
+            opts.error_aware_strength,
+            ts("preclassify", 0),
+        );
+        if preclassified {
+            flush(&mut encoder, "preclassify".into(), t0)?;
+        }
+        let bg0 = &cg.bind_group;
+        let run = |encoder: &mut wgpu::CommandEncoder,
+                   label: &str,
+                   pipeline: &wgpu::ComputePipeline,
+                   groups: (u32, u32),
+                   tw: Option<wgpu::ComputePassTimestampWrites<'_>>| {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some(label),
+                timestamp_writes: tw,
+            });
+            pass.set_pipeline(pipeline);
+            pass.set_bind_group(0, bg0, &[]);
+            pass.set_bind_group(1, &frame.bind_group, &[]);
+            pass.dispatch_workgroups(groups.0, groups.1, 1);
+        };
+        let t0 = Instant::now();
+        encoder.clear_buffer(&frame.counters, 0, None);
+        encoder.clear_buffer(&frame.accum, 0, None);
+        run(
+            &mut encoder,
+            "VisibilityPass::dispatch",
+            p_vis,
+            VisibilityPass::workgroups(width, height),
+            ts("visibility", 0),
+        );
+        flush(&mut encoder, "visibility".into(), t0)?;
+        for l in 0..n_lights {
+            let t0 = Instant::now();
+            encoder.clear_buffer(&frame.entry, 0, None);
+            frame.select_light(&mut encoder, l);
+            run(
+                &mut encoder,
+                "EntryPass::dispatch",
+                p_entry,
+                EntryPass::workgroups(width, height),
+                ts("entry", l),
+            );
+            flush(&mut encoder, format!("entry[{l}]"), t0)?;
+            let t0 = Instant::now();
+            run(&mut encoder, "LightPass::dispatch", p_light, LightPass::workgroups(side), ts("light", l));
+            flush(&mut encoder, format!("light[{l}]"), t0)?;
+        }
+        let t0 = Instant::now();
+        run(
+            &mut encoder,
+            "ResolvePass::dispatch",
+            p_resolve,
+            ResolvePass::workgroups(width, height),
+            ts("resolve", 0),
+        );
+        frame.record_copies(&mut encoder);
+        let sub = ctx.queue().submit([encoder.finish()]);
+        ctx.wait(sub, &what)?;
+        if cpu_timing {
+            cpu_times.push(PassTime { pass: "resolve".into(), ms: t0.elapsed().as_secs_f64() * 1e3 });
+        }
+        let read = frame.read(&ctx)?;
+        ctx.take_errors(&what)?;
+
+        let passes = match &read.timestamps {
+            Some(t) => {
+                let period = ctx.queue().get_timestamp_period() as f64;
+                let dt = |s: u32| {
+                    let (a, b) = (
+                        t.get(2 * s as usize).copied().unwrap_or(0),
+                        t.get(2 * s as usize + 1).copied().unwrap_or(0),
+                    );
+                    b.saturating_sub(a) as f64 * period * 1e-6
+                };
+                let mut v = Vec::new();
+                if preclassified {
+                    v.push(PassTime { pass: "preclassify".into(), ms: dt(0) });
+                }
+                v.push(PassTime { pass: "visibility".into(), ms: dt(1) });
+                for l in 0..n_lights {
+                    v.push(PassTime { pass: format!("entry[{l}]"), ms: dt(timestamp_slot("entry", l)) });
+                    v.push(PassTime { pass: format!("light[{l}]"), ms: dt(timestamp_slot("light", l)) });
+                }
+                v.push(PassTime { pass: "resolve".into(), ms: dt(2) });
+                v
+            }
+            None => cpu_times,
+        };
+        let c = read.counters;
+        let cast = c[counter::RAYS_CAST];
+        let skipped = c[counter::RAYS_SKIPPED];
+        let light_samples = c[counter::ATTEN_SAMPLES] + c[counter::BAND_SAMPLES];
+        let stats = DeferredStats {
+            layers,
+            entry_points: scene.quality.entry_points,
+            vis_classification: opts.vis_classification,
+            accumulation: if float_accum { "float" } else { "fixed-point" }.into(),
+            light_image_side: side,
+            entry_dilation: geometry.dilation,
+            timing: if timestamps {
+                "timestamps"
+            } else if cpu_timing {
+                "cpu"
+            } else {
+                "none"
+            }
+            .into(),
+            passes,
+            preclassified,
+            visibility_samples: c[counter::VIS_SAMPLES],
+            hit_pixels: c[counter::VIS_HIT_PIXELS],
+            node_merges: c[counter::VIS_MERGES],
+            entry_texel_writes: c[counter::ENTRY_WRITES],
+            light_rays_cast: cast,
+            light_rays_skipped: skipped,
+            light_rays_terminated: c[counter::RAYS_TERMINATED],
+            attenuation_samples: c[counter::ATTEN_SAMPLES],
+            band_samples: c[counter::BAND_SAMPLES],
+            splats: c[counter::SPLATS],
+            negligible_samples: c[counter::NEGLIGIBLE],
+            skipped_share: if cast + skipped > 0 { skipped as f64 / (cast + skipped) as f64 } else { 0.0 },
+            frame_gpu_bytes: frame.gpu_bytes(),
+            visibility_bytes: frame.visibility_bytes(),
+        };
+        self.deferred.debug = read.debug.map(|(nodes, entry, accum)| {
+            let scale = du.params[1];
+            let lights = accum
+                .chunks_exact(3)
+                .map(|p| {
+                    std::array::from_fn(
+                        |i| if float_accum { f32::from_bits(p[i]) } else { p[i] as f32 / scale },
+                    )
+                })
+                .collect();
+            DeferredDebug {
+                width,
+                height,
+                layers,
+                nodes,
+                entry,
+                light_side: side,
+                lights,
+                light_cameras: cams.clone(),
+            }
+        });
+        Ok(Frame {
+            width,
+            height,
+            rgba8: read.rgba8,
+            linear: read.linear,
+            stats: RenderStats {
+                algorithm: Algorithm::Deferred,
+                width,
+                height,
+                adapter: ctx.adapter_name().to_string(),
+                render_ms: start.elapsed().as_secs_f64() * 1e3,
+                samples: stats.visibility_samples + light_samples,
+                view_samples: stats.visibility_samples,
+                shadow_samples: light_samples,
+                lights: scene.lights.len() as u32,
+                volume_gpu_bytes: volume_bytes,
+                frame_gpu_bytes: stats.frame_gpu_bytes,
+                deferred: Some(stats),
+            },
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn validate(name: &str, text: &str, caps: naga::valid::Capabilities) {
+        let module = naga::front::wgsl::parse_str(text)
+            .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string_with_path(text, name)));
+        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps)
+            .validate(&module)
+            .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string_with_path(text, name)));
+    }
+
+    /// Both accumulation variants of the light pass parse and validate (the float one needs
+    /// the float-atomics capability; shader_lib's own test covers the fixed-point one).
+    #[test]
+    fn light_pass_variants_validate() {
+        let fixed = LightPass::shader_source(false).unwrap();
+        assert!(fixed.contains("atomic<u32>") && !fixed.contains("atomic<f32>"));
+        validate("deferred_light.wgsl (fixed)", &fixed, naga::valid::Capabilities::default());
+        let float = LightPass::shader_source(true).unwrap();
+        assert!(float.contains("atomic<f32>"));
+        validate("deferred_light.wgsl (float)", &float, naga::valid::Capabilities::SHADER_FLOAT32_ATOMIC);
+    }
+
+    #[test]
+    fn every_deferred_shader_validates() {
+        for s in [
+            PreclassifyPass::SHADER,
+            VisibilityPass::SHADER,
+            EntryPass::SHADER,
+            LightPass::SHADER,
+            ResolvePass::SHADER,
+        ] {
+            validate(s, &shader_lib::resolve(s).unwrap(), naga::valid::Capabilities::default());
+        }
+    }
+
+    #[test]
+    fn keys_drop_flags_that_do_not_apply() {
+        let k = DeferredKey {
+            pass: DeferredPass::Entry,
+            gradient_shading: true,
+            vis_post: true,
+            error_aware: true,
+            float_accum: true,
+        };
+        let n = k.normalized();
+        assert!(!n.gradient_shading && !n.vis_post && !n.error_aware && !n.float_accum);
+        let l = DeferredKey { pass: DeferredPass::Light, ..k }.normalized();
+        assert!(l.gradient_shading && !l.vis_post && l.error_aware && l.float_accum);
+    }
+
+    #[test]
+    fn options_are_validated() {
+        assert!(DeferredOptions::default().validate().is_ok());
+        let bad = DeferredOptions { node_threshold: f32::NAN, ..Default::default() };
+        assert!(bad.validate().unwrap_err().to_string().contains("deferred.node_threshold"));
+        let bad = DeferredOptions { light_termination: 2.0, ..Default::default() };
+        assert!(bad.validate().is_err());
+    }
+}

@@ -1,0 +1,172 @@
+// Structs, constants and geometry shared by the deferred passes (issue #7, DESIGN.md §5).
+// Mirrored in Rust by server/src/render/deferred/uniforms.rs (DeferredUniform, LightCamera,
+// render::deferred::cpu_twin (projections).
+
+// Most visibility nodes per pixel (quality.layers is 7, 15, 31 or 63).
+const MAX_LAYERS: u32 = 63u;
+// Depth of the first node of a pixel whose ray hits nothing.
+const NO_HIT: f32 = 1e30;
+
+// DeferredInfo.config.z flags.
+const DFLAG_PAPER_ENTRY: u32 = 1u;
+const DFLAG_FLOAT_ACCUM: u32 = 2u;
+const DFLAG_KEEP_LINEAR: u32 = 4u;
+
+// Counter slots (DeferredInfo.config.w rows each; row = camera row or light-image row).
+const C_VIS_SAMPLES: u32 = 0u;
+const C_VIS_HIT_PIXELS: u32 = 1u;
+const C_VIS_MERGES: u32 = 2u;
+const C_ENTRY_WRITES: u32 = 3u;
+const C_RAYS_CAST: u32 = 4u;
+const C_RAYS_SKIPPED: u32 = 5u;
+const C_ATTEN_SAMPLES: u32 = 6u;
+const C_BAND_SAMPLES: u32 = 7u;
+const C_SPLATS: u32 = 8u;
+const C_NEGLIGIBLE: u32 = 9u;
+const C_RAYS_TERMINATED: u32 = 10u;
+const COUNTER_SLOTS: u32 = 11u;
+
+// Rust: LightCamera. The light's "camera": orthographic for a directional light, perspective
+// for a point light, framing the volume's bounding sphere.
+struct LightCamera {
+    // Directional (w = 0): centre of the light plane (outside the bounding sphere).
+    // Point (w = 1): the light's position.
+    origin: vec4<f32>,
+    // Unit direction of travel through the image centre; w = half extent of the image
+    // (world units for directional, tan(half angle) for point lights).
+    forward: vec4<f32>,
+    // Unit image right; w = texel footprint: world area (directional) or area on the unit
+    // plane (point; times cos^3 * distance^2 gives the ray's cross-section).
+    right: vec4<f32>,
+    // Unit image up; w unused.
+    up: vec4<f32>,
+}
+
+// Rust: DeferredUniform. `cam` and `light` are the light of the current entry and light pass:
+// render::deferred copies them in before each light's passes (the shaders never index a
+// light array with a run-time index, and the light passes bind no uniform beyond four: both
+// crashed lavapipe 22.3's compiler).
+struct DeferredInfo {
+    // layers L, light image side, flags (DFLAG_*), counter rows.
+    config: vec4<u32>,
+    // node threshold, fixed-point scale, negligible visibility, light-ray termination.
+    params: vec4<f32>,
+    // camera pixel footprint on the unit plane (pw * ph), light-depth pad (world),
+    // view-segment pad (world), splat gate tolerance (world).
+    camera: vec4<f32>,
+    // light-ray step (world; at most the reference step, at most a camera pixel at the
+    // volume centre), unused x 3.
+    march: vec4<f32>,
+    // entry-point dilation radius (texels), index of the current light, unused x 2.
+    extra: vec4<u32>,
+    cam: LightCamera,
+    light: LightInfo,
+}
+
+// IEEE float -> u32 whose unsigned order is the float order (atomicMin/Max on depths).
+fn ordered_from_f32(f: f32) -> u32 {
+    let b = bitcast<u32>(f);
+    if (b & 0x80000000u) != 0u {
+        return ~b;
+    }
+    return b | 0x80000000u;
+}
+
+fn f32_from_ordered(u: u32) -> f32 {
+    if (u & 0x80000000u) != 0u {
+        return bitcast<f32>(u & 0x7fffffffu);
+    }
+    return bitcast<f32>(~u);
+}
+
+// A world point seen from the camera: continuous pixel coordinates (pixel centres at
+// integers, row 0 at the top), the ray parameter of the pixel's ray (distance from the eye;
+// for orthographic views the distance from the image plane), the pixel's cross-section at
+// that point, and the view direction there.
+struct CameraPoint {
+    pix: vec2<f32>,
+    depth: f32,
+    area: f32,
+    view_dir: vec3<f32>,
+    ok: bool,
+}
+
+// Mirrors cpu_twin::project_camera. `pixel_area` = (2 half_w / W) (2 half_h / H).
+fn project_camera(eye: vec4<f32>, forward: vec4<f32>, right: vec4<f32>, up: vec4<f32>, size: vec2<u32>, pixel_area: f32, x: vec3<f32>) -> CameraPoint {
+    let v = x - eye.xyz;
+    let z = dot(v, forward.xyz);
+    var cp: CameraPoint;
+    cp.ok = true;
+    var sx = 0.0;
+    var sy = 0.0;
+    if eye.w > 0.5 {
+        if z <= 1e-6 {
+            cp.ok = false;
+            return cp;
+        }
+        let d = length(v);
+        sx = dot(v, right.xyz) / (z * right.w);
+        sy = dot(v, up.xyz) / (z * up.w);
+        let c = z / d;
+        cp.depth = d;
+        cp.area = d * d * pixel_area * c * c * c;
+        cp.view_dir = v / d;
+    } else {
+        sx = dot(v, right.xyz) / right.w;
+        sy = dot(v, up.xyz) / up.w;
+        cp.depth = z;
+        cp.area = pixel_area;
+        cp.view_dir = forward.xyz;
+    }
+    cp.pix = vec2<f32>((sx + 1.0) * 0.5 * f32(size.x) - 0.5, (1.0 - sy) * 0.5 * f32(size.y) - 0.5);
+    return cp;
+}
+
+// The light ray through the centre of light texel `t` of a `side` x `side` image, and the
+// ray's cross-section factor (multiply by distance^2 for point lights).
+struct LightRay {
+    origin: vec3<f32>,
+    dir: vec3<f32>,
+    // Directional: cross-section (world area). Point: solid angle of the texel.
+    footprint: f32,
+}
+
+// Mirrors cpu_twin::light_ray.
+fn light_ray(lc: LightCamera, t: vec2<u32>, side: u32) -> LightRay {
+    let sx = ((f32(t.x) + 0.5) / f32(side)) * 2.0 - 1.0;
+    let sy = 1.0 - ((f32(t.y) + 0.5) / f32(side)) * 2.0;
+    let h = lc.forward.w;
+    let offset = lc.right.xyz * (sx * h) + lc.up.xyz * (sy * h);
+    if lc.origin.w > 0.5 {
+        let dir = normalize(lc.forward.xyz + offset);
+        let c = dot(dir, lc.forward.xyz);
+        return LightRay(lc.origin.xyz, dir, lc.right.w * c * c * c);
+    }
+    return LightRay(lc.origin.xyz + offset, lc.forward.xyz, lc.right.w);
+}
+
+// A world point in the light image: continuous texel coordinates (x, y) and light depth (z,
+// the light ray's parameter); w = 1 when the point is in front of the light.
+// Mirrors cpu_twin::project_light.
+fn project_light(lc: LightCamera, side: u32, x: vec3<f32>) -> vec4<f32> {
+    let v = x - lc.origin.xyz;
+    let z = dot(v, lc.forward.xyz);
+    let h = lc.forward.w;
+    var sx = 0.0;
+    var sy = 0.0;
+    var depth = z;
+    var ok = 1.0;
+    if lc.origin.w > 0.5 {
+        if z <= 1e-6 {
+            return vec4<f32>(0.0, 0.0, 0.0, 0.0);
+        }
+        sx = dot(v, lc.right.xyz) / (z * h);
+        sy = dot(v, lc.up.xyz) / (z * h);
+        depth = length(v);
+    } else {
+        sx = dot(v, lc.right.xyz) / h;
+        sy = dot(v, lc.up.xyz) / h;
+    }
+    let s = f32(side);
+    return vec4<f32>((sx + 1.0) * 0.5 * s - 0.5, (1.0 - sy) * 0.5 * s - 0.5, depth, ok);
+}
