@@ -105,6 +105,7 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
     let height = frame.size.y;
     let pixel_area = deferred.camera.x;
     let v_eps = deferred.params.z;
+    let shade_gradient = GRADIENT_SHADING && frame.params.z > 0.0;
     let gate = deferred.camera.w;
     let tl_eps = deferred.params.w;
     let point_light = lc.origin.w > 0.5;
@@ -137,6 +138,8 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
             continue;
         }
         rc.band += 1u;
+        // The colour first (8 IDs); the gradient (6 more post-classified samples) only for
+        // samples that turn out visible. classify_gradient_post gives the same rgba.
         let c = classify_post(pv, mask);
         if c.a > 0.0 {
             let a = correct_alpha(c.a, exponent);
@@ -165,8 +168,8 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
                 if max(max(vw.x, vw.y), max(vw.z, vw.w)) > v_eps {
                     var normal = vec3<f32>(0.0);
                     var gw = 0.0;
-                    if GRADIENT_SHADING && frame.params.z > 0.0 {
-                        let grad = alpha_gradient_post(pv, mask);
+                    if shade_gradient {
+                        let grad = classify_gradient_post(pv, mask).grad;
                         gw = gradient_weight(length(grad), c.a, ds_ref, frame.params.z);
                         normal = normal_from_gradient(grad);
                     }

@@ -21,8 +21,12 @@ use mmvi::transform::{self, ClusterTarget, ClusteredVolume, NoProgress, Transfor
 use mmvi::volume::{self, ResampledVolume, manifest::ManifestEntry, phantom, resample};
 use serde_json::{Value, json};
 
+/// The CPU adapter with manual trilinear sampling in the raw passes: the reference then
+/// interpolates exactly as the deferred light pass does (8 loads, the same arithmetic).
 fn context() -> GpuContext {
-    match GpuContext::with_options(&GpuOptions::for_tests()) {
+    let opts =
+        GpuOptions { sampling: Some(mmvi::render::volume_gpu::Sampling::Manual), ..GpuOptions::for_tests() };
+    match GpuContext::with_options(&opts) {
         Ok(c) => c,
         Err(e) => panic!("no GPU context for the tests: {e}"),
     }

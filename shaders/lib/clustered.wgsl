@@ -1,7 +1,7 @@
 // Group 0 of the deferred passes: the clustered volume (DESIGN.md §3–4, paper §5.1): the grid
 // uniform, the baked transfer functions and the occupancy grid (the same as the raw passes
 // use), the ID volume (r16uint or r32uint), the cluster table (rgba16uint, four modalities per
-// texel, rows wrapped over the texture), the per-voxel error (r8uint, a 1x1x1 dummy when the
+// texel, rows wrapped over the texture), the per-voxel error (r8unorm, a 1x1x1 dummy when the
 // volume has none), and the pre-classified table (one fused RGBA per cluster, rebuilt by
 // deferred_preclassify.wgsl after every transfer-function change).
 // Rust: render::deferred::clustered_gpu::ClusteredGpu. Voxel helpers mirror
@@ -13,7 +13,7 @@
 @group(0) @binding(2) var occupancy: texture_3d<u32>;
 @group(0) @binding(3) var cluster_ids: texture_3d<u32>;
 @group(0) @binding(4) var cluster_table: texture_2d<u32>;
-@group(0) @binding(5) var cluster_error: texture_3d<u32>;
+@group(0) @binding(5) var cluster_error: texture_3d<f32>;
 @group(0) @binding(6) var<storage, read_write> fused_table: array<vec4<f32>>;
 @group(0) @binding(7) var<uniform> clusters: ClusterInfo;
 
@@ -21,7 +21,7 @@
 struct ClusterInfo {
     // K, clusters per texture line, texels per cluster (ceil(n / 4)), label-modality mask.
     shape: vec4<u32>,
-    // error per u8 step (normalized units), error-aware strength, 1 if an error volume is
+    // error per unit of the r8unorm texel (normalized units), error-aware strength, 1 if an error volume is
     // bound, unused.
     error: vec4<f32>,
     // visible-modality mask of the baked transfer functions, unused x 3.
@@ -102,7 +102,7 @@ fn nearest_intensities(pv: vec3<f32>) -> Intensities {
 
 // Per-voxel clustering error (normalized units) of voxel i.
 fn voxel_error(i: vec3<u32>) -> f32 {
-    return f32(textureLoad(cluster_error, vec3<i32>(i), 0).r) * clusters.error.x;
+    return textureLoad(cluster_error, vec3<i32>(i), 0).r * clusters.error.x;
 }
 
 // Post-classification input: the 8 neighbouring IDs, their table rows, trilinear weights
@@ -208,11 +208,61 @@ fn classify_pre(pv: vec3<f32>) -> vec4<f32> {
     return fused_table[cluster_of(i)];
 }
 
-// Gradient of the post-classified fused alpha (central differences one voxel apart), as
-// raw_volume.wgsl's alpha_gradient.
-fn alpha_gradient_post(pv: vec3<f32>, mask: u32) -> vec3<f32> {
-    let gx = classify_post(pv + vec3<f32>(1.0, 0.0, 0.0), mask).a - classify_post(pv - vec3<f32>(1.0, 0.0, 0.0), mask).a;
-    let gy = classify_post(pv + vec3<f32>(0.0, 1.0, 0.0), mask).a - classify_post(pv - vec3<f32>(0.0, 1.0, 0.0), mask).a;
-    let gz = classify_post(pv + vec3<f32>(0.0, 0.0, 1.0), mask).a - classify_post(pv - vec3<f32>(0.0, 0.0, 1.0), mask).a;
-    return vec3<f32>(gx, gy, gz) / (2.0 * volume.spacing.xyz);
+// Post-classified (rgb, alpha) and the gradient of the fused alpha in world units, as
+// raw_volume.wgsl's classify_gradient: per modality the TF's alpha slope times the central
+// difference (one voxel apart) of the post-classified intensity, or for labels the central
+// difference of alpha; combined by the product rule of 1 - alpha = prod(1 - alpha_i). The six
+// neighbouring samples are fetched only where some slope is non-zero (or a label is visible).
+struct PostGradient {
+    rgba: vec4<f32>,
+    grad: vec3<f32>,
+}
+
+fn classify_gradient_post(pv: vec3<f32>, mask: u32) -> PostGradient {
+    let x = post_intensities(pv, mask);
+    let labels = clusters.shape.w;
+    var need = false;
+    for (var m = 0u; m < volume.dims.w; m++) {
+        if ((mask >> m) & 1u) != 0u {
+            if ((labels >> m) & 1u) != 0u || tf_lookup_slope(tf_table, m, intensity(x, m)).slope != 0.0 {
+                need = true;
+            }
+        }
+    }
+    var xpx = x;
+    var xmx = x;
+    var xpy = x;
+    var xmy = x;
+    var xpz = x;
+    var xmz = x;
+    if need {
+        xpx = post_intensities(pv + vec3<f32>(1.0, 0.0, 0.0), mask);
+        xmx = post_intensities(pv - vec3<f32>(1.0, 0.0, 0.0), mask);
+        xpy = post_intensities(pv + vec3<f32>(0.0, 1.0, 0.0), mask);
+        xmy = post_intensities(pv - vec3<f32>(0.0, 1.0, 0.0), mask);
+        xpz = post_intensities(pv + vec3<f32>(0.0, 0.0, 1.0), mask);
+        xmz = post_intensities(pv - vec3<f32>(0.0, 0.0, 1.0), mask);
+    }
+    var f = fusion_begin();
+    var grad_transmit = vec3<f32>(0.0);
+    for (var m = 0u; m < volume.dims.w; m++) {
+        if ((mask >> m) & 1u) != 0u {
+            let s = tf_lookup_slope(tf_table, m, intensity(x, m));
+            var ga = vec3<f32>(0.0);
+            if ((labels >> m) & 1u) != 0u {
+                let gx = tf_lookup(tf_table, m, intensity(xpx, m)).a - tf_lookup(tf_table, m, intensity(xmx, m)).a;
+                let gy = tf_lookup(tf_table, m, intensity(xpy, m)).a - tf_lookup(tf_table, m, intensity(xmy, m)).a;
+                let gz = tf_lookup(tf_table, m, intensity(xpz, m)).a - tf_lookup(tf_table, m, intensity(xmz, m)).a;
+                ga = vec3<f32>(gx, gy, gz);
+            } else if s.slope != 0.0 {
+                let gx = intensity(xpx, m) - intensity(xmx, m);
+                let gy = intensity(xpy, m) - intensity(xmy, m);
+                let gz = intensity(xpz, m) - intensity(xmz, m);
+                ga = s.slope * vec3<f32>(gx, gy, gz);
+            }
+            grad_transmit = grad_transmit * (1.0 - s.rgba.a) - f.transmit * ga;
+            f = fusion_add(f, s.rgba);
+        }
+    }
+    return PostGradient(fusion_end(f), -grad_transmit / (2.0 * volume.spacing.xyz));
 }

@@ -9,15 +9,15 @@
 use super::super::gpu::GpuContext;
 use super::super::scene::TransferFunction;
 use super::super::uniforms::{MAX_MODALITIES, VolumeUniform};
-use super::super::volume_gpu::{ClusteredTextures, GpuVolume};
+use super::super::volume_gpu::GpuVolume;
 use super::super::{RenderError, Result};
 use super::uniforms::{ClusterUniform, MAX_TEXELS_PER_ROW};
-use crate::transform::{ClusterIds, ClusteredVolume};
+use crate::transform::ClusteredVolume;
 use crate::volume::ReferenceGrid;
 
 /// The grid uniform of a volume with `modalities` channels (what `GpuVolume` binds).
-pub fn volume_uniform(grid: &ReferenceGrid, modalities: usize) -> VolumeUniform {
-    VolumeUniform::new(grid, modalities)
+pub fn volume_uniform(grid: &ReferenceGrid, labels: &[bool]) -> VolumeUniform {
+    VolumeUniform::new(grid, labels)
 }
 
 /// Checks what the deferred passes need of a clustered volume: 1..=8 modalities, an ID per
@@ -91,7 +91,7 @@ pub fn clustered_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
             entry(2, tex(S::Uint, D::D3)),
             entry(3, tex(S::Uint, D::D3)),
             entry(4, tex(S::Uint, D::D2)),
-            entry(5, tex(S::Uint, D::D3)),
+            entry(5, tex(S::Float { filterable: false }, D::D3)),
             entry(
                 6,
                 B::Buffer {
@@ -105,54 +105,9 @@ pub fn clustered_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
     })
 }
 
-fn texture(
-    device: &wgpu::Device,
-    label: &str,
-    size: [u32; 3],
-    dimension: wgpu::TextureDimension,
-    format: wgpu::TextureFormat,
-) -> wgpu::Texture {
-    device.create_texture(&wgpu::TextureDescriptor {
-        label: Some(label),
-        size: wgpu::Extent3d { width: size[0], height: size[1], depth_or_array_layers: size[2] },
-        mip_level_count: 1,
-        sample_count: 1,
-        dimension,
-        format,
-        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-        view_formats: &[],
-    })
-}
-
-/// Writes `data` (x fastest) into a texture in z slabs of at most ~32 MiB.
-fn write_texture(queue: &wgpu::Queue, t: &wgpu::Texture, size: [u32; 3], bytes_per_texel: u32, data: &[u8]) {
-    let slice = (size[0] * size[1] * bytes_per_texel) as usize;
-    let slab = ((32usize << 20) / slice.max(1)).clamp(1, size[2] as usize);
-    let mut z = 0usize;
-    while z < size[2] as usize {
-        let nz = slab.min(size[2] as usize - z);
-        queue.write_texture(
-            wgpu::TexelCopyTextureInfo {
-                texture: t,
-                mip_level: 0,
-                origin: wgpu::Origin3d { x: 0, y: 0, z: z as u32 },
-                aspect: wgpu::TextureAspect::All,
-            },
-            &data[z * slice..(z + nz) * slice],
-            wgpu::TexelCopyBufferLayout {
-                offset: 0,
-                bytes_per_row: Some(size[0] * bytes_per_texel),
-                rows_per_image: Some(size[1]),
-            },
-            wgpu::Extent3d { width: size[0], height: size[1], depth_or_array_layers: nz as u32 },
-        );
-        z += nz;
-    }
-}
-
 /// The deferred renderer's part of a clustered volume: the fused table, the cluster uniform
-/// and bind group 0. The ID, table and error textures live in the [`GpuVolume`]'s
-/// `clustered` slot (so its `gpu_bytes` counts them).
+/// and bind group 0. The ID, table and error textures are the [`GpuVolume`]'s `clustered`
+/// slot (`Renderer::upload_clustered`); this is made from them at the first deferred frame.
 pub struct ClusteredGpu {
     pub clusters: u32,
     pub uniform: ClusterUniform,
@@ -161,82 +116,78 @@ pub struct ClusteredGpu {
     pub bind_group: wgpu::BindGroup,
     /// The transfer functions and error strength the fused table and uniform were made for.
     pub state: Option<(Vec<Option<TransferFunction>>, f32)>,
-    /// Bytes of the fused table and the uniform.
+    /// Bytes of the fused table, the uniform and the dummy error texture.
     pub bytes: u64,
+    _dummy_error: Option<wgpu::Texture>,
 }
 
 impl ClusteredGpu {
-    /// Uploads the ID volume, table and error of `cv` beside `volume` (the decoded
-    /// intensities on the same grid), and builds bind group 0.
-    pub fn upload(
-        ctx: &GpuContext,
-        layout: &wgpu::BindGroupLayout,
-        volume: &mut GpuVolume,
-        cv: &ClusteredVolume,
-    ) -> Result<ClusteredGpu> {
-        check_clustered(cv)?;
-        let limits = ctx.limits();
-        let dims = cv.grid.dims;
-        let max3 = limits.max_texture_dimension_3d as usize;
-        if dims.iter().any(|&d| d > max3) {
-            return Err(RenderError::DimsTooLarge { dims, limit: limits.max_texture_dimension_3d });
-        }
-        let max2 = limits.max_texture_dimension_2d;
-        let tex =
-            cv.table_texture(max2).map_err(|e| RenderError::InvalidVolume { message: e.to_string() })?;
-        if tex.height > max2 || tex.texels_per_row > MAX_TEXELS_PER_ROW {
+    /// Builds the fused table, the cluster uniform and bind group 0 over `volume`'s
+    /// clustered textures. Errors when the volume has none.
+    pub fn new(ctx: &GpuContext, layout: &wgpu::BindGroupLayout, volume: &GpuVolume) -> Result<ClusteredGpu> {
+        let Some(ct) = volume.clustered.as_ref() else {
             return Err(RenderError::InvalidVolume {
                 message: format!(
-                    "a cluster table of {} x {} texels ({} per cluster) does not fit the adapter's 2D limit of {max2}",
-                    tex.width, tex.height, tex.texels_per_row
+                    "`{}` has no clustered representation; upload it with Renderer::upload_clustered \
+                     (or `mmvi transform` it) to render it deferred",
+                    volume.id
+                ),
+            });
+        };
+        if ct.texels_per_row > MAX_TEXELS_PER_ROW || ct.clusters == 0 {
+            return Err(RenderError::InvalidVolume {
+                message: format!(
+                    "a cluster table of {} clusters × {} texels per row",
+                    ct.clusters, ct.texels_per_row
                 ),
             });
         }
-        let k = cv.clusters() as u64;
+        let k = ct.clusters as u64;
         let fused_bytes = k * 16;
         ctx.check_buffer("the pre-classified cluster table", fused_bytes)?;
-        let d = [dims[0] as u32, dims[1] as u32, dims[2] as u32];
         let labels =
-            cv.modalities.iter().enumerate().fold(0u32, |a, (i, m)| if m.labels { a | (1 << i) } else { a });
+            volume.labels.iter().enumerate().fold(0u32, |a, (i, &l)| if l { a | (1 << i) } else { a });
         let device = ctx.device();
         let queue = ctx.queue();
-        let (textures, gpu) = ctx.scoped("uploading the clustered volume", || {
-            let (format, bpt) = match &cv.ids {
-                ClusterIds::U16(_) => (wgpu::TextureFormat::R16Uint, 2),
-                ClusterIds::U32(_) => (wgpu::TextureFormat::R32Uint, 4),
-            };
-            let ids = texture(device, "ClusteredGpu::ids", d, wgpu::TextureDimension::D3, format);
-            write_texture(queue, &ids, d, bpt, cv.ids.as_bytes());
-            let tsize = [tex.width, tex.height, 1];
-            let table = texture(
-                device,
-                "ClusteredGpu::table",
-                tsize,
-                wgpu::TextureDimension::D2,
-                wgpu::TextureFormat::Rgba16Uint,
-            );
-            write_texture(queue, &table, tsize, 8, tex.as_bytes());
-            let (error, error_size) = match &cv.error {
-                Some(e) => (e, d),
-                None => (&crate::transform::ErrorVolume { scale: 0.0, data: vec![0u8] }, [1, 1, 1]),
-            };
-            let error_tex = texture(
-                device,
-                "ClusteredGpu::error",
-                error_size,
-                wgpu::TextureDimension::D3,
-                wgpu::TextureFormat::R8Uint,
-            );
-            write_texture(queue, &error_tex, error_size, 1, &error.data);
+        ctx.scoped("preparing the clustered volume for the deferred passes", || {
+            let dummy = ct.error.is_none().then(|| {
+                let t = device.create_texture(&wgpu::TextureDescriptor {
+                    label: Some("ClusteredGpu::no_error"),
+                    size: wgpu::Extent3d { width: 1, height: 1, depth_or_array_layers: 1 },
+                    mip_level_count: 1,
+                    sample_count: 1,
+                    dimension: wgpu::TextureDimension::D3,
+                    format: wgpu::TextureFormat::R8Unorm,
+                    usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+                    view_formats: &[],
+                });
+                queue.write_texture(
+                    wgpu::TexelCopyTextureInfo {
+                        texture: &t,
+                        mip_level: 0,
+                        origin: wgpu::Origin3d::ZERO,
+                        aspect: wgpu::TextureAspect::All,
+                    },
+                    &[0u8],
+                    wgpu::TexelCopyBufferLayout {
+                        offset: 0,
+                        bytes_per_row: Some(1),
+                        rows_per_image: Some(1),
+                    },
+                    wgpu::Extent3d { width: 1, height: 1, depth_or_array_layers: 1 },
+                );
+                t
+            });
             let fused = device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("ClusteredGpu::fused"),
                 size: fused_bytes.max(16),
                 usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
                 mapped_at_creation: false,
             });
+            // The error texture is r8unorm: a load gives value / 255; the error is value × error_scale.
             let uniform = ClusterUniform {
-                shape: [k as u32, tex.clusters_per_line, tex.texels_per_row, labels],
-                error: [error.scale / 255.0, 0.0, if cv.error.is_some() { 1.0 } else { 0.0 }, 0.0],
+                shape: [k as u32, ct.clusters_per_line, ct.texels_per_row, labels],
+                error: [255.0 * ct.error_scale, 0.0, if ct.error.is_some() { 1.0 } else { 0.0 }, 0.0],
                 state: [0; 4],
             };
             let uniform_buffer = device.create_buffer(&wgpu::BufferDescriptor {
@@ -247,53 +198,41 @@ impl ClusteredGpu {
             });
             queue.write_buffer(&uniform_buffer, 0, bytemuck::bytes_of(&uniform));
             let view = |t: &wgpu::Texture| t.create_view(&Default::default());
-            let (tf, occ, idv, tabv, errv) = (
-                view(&volume.tf_texture),
-                view(&volume.occupancy_texture),
-                view(&ids),
-                view(&table),
-                view(&error_tex),
-            );
+            let error_tex = ct.error.as_ref().or(dummy.as_ref());
+            let (tf, occ, idv, tabv) =
+                (view(&volume.tf_texture), view(&volume.occupancy_texture), view(&ct.ids), view(&ct.table));
+            let errv = error_tex.map(view);
             use wgpu::BindingResource::TextureView as T;
+            let mut entries = vec![
+                wgpu::BindGroupEntry { binding: 0, resource: volume.uniform_buffer.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 1, resource: T(&tf) },
+                wgpu::BindGroupEntry { binding: 2, resource: T(&occ) },
+                wgpu::BindGroupEntry { binding: 3, resource: T(&idv) },
+                wgpu::BindGroupEntry { binding: 4, resource: T(&tabv) },
+                wgpu::BindGroupEntry { binding: 6, resource: fused.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 7, resource: uniform_buffer.as_entire_binding() },
+            ];
+            if let Some(e) = &errv {
+                entries.push(wgpu::BindGroupEntry { binding: 5, resource: T(e) });
+            }
             let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("ClusteredGpu::bind_group"),
                 layout,
-                entries: &[
-                    wgpu::BindGroupEntry { binding: 0, resource: volume.uniform_buffer.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 1, resource: T(&tf) },
-                    wgpu::BindGroupEntry { binding: 2, resource: T(&occ) },
-                    wgpu::BindGroupEntry { binding: 3, resource: T(&idv) },
-                    wgpu::BindGroupEntry { binding: 4, resource: T(&tabv) },
-                    wgpu::BindGroupEntry { binding: 5, resource: T(&errv) },
-                    wgpu::BindGroupEntry { binding: 6, resource: fused.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 7, resource: uniform_buffer.as_entire_binding() },
-                ],
+                entries: &entries,
             });
-            let voxels = cv.ids.len() as u64;
-            let texture_bytes = voxels * bpt as u64
-                + tex.texels.len() as u64 * 8
-                + error_size.iter().map(|&s| s as u64).product::<u64>();
-            let textures = ClusteredTextures {
-                ids,
-                table,
-                error: Some(error_tex),
-                clusters: k as u32,
-                table_width: tex.width,
-                bytes: texture_bytes,
-            };
-            let gpu = ClusteredGpu {
+            ClusteredGpu {
                 clusters: k as u32,
                 uniform,
                 uniform_buffer,
                 fused,
                 bind_group,
                 state: None,
-                bytes: fused_bytes + std::mem::size_of::<ClusterUniform>() as u64,
-            };
-            (textures, gpu)
-        })?;
-        volume.clustered = Some(textures);
-        Ok(gpu)
+                bytes: fused_bytes
+                    + std::mem::size_of::<ClusterUniform>() as u64
+                    + dummy.as_ref().map_or(0, |_| 1),
+                _dummy_error: dummy,
+            }
+        })
     }
 
     /// Writes the uniform for `mask` and `error_strength` and, when the transfer functions or

@@ -10,7 +10,7 @@ use rayon::prelude::*;
 
 use super::super::cpu_reference::{
     correct_alpha, gradient_weight, intersect_box, light_sample, light_shading, normal_from_gradient,
-    safe_inverse, segment_steps, tf_lookup,
+    safe_inverse, segment_steps, tf_lookup, tf_lookup_slope,
 };
 use super::super::output::srgb8;
 use super::super::scene::{MAX_LIGHTS, Scene};
@@ -219,7 +219,7 @@ pub fn fused_table(volume: &ClusteredVolume, baked: &BakedTransferFunctions, mas
 impl<'a> ClusteredField<'a> {
     pub fn new(volume: &'a ClusteredVolume, baked: &'a BakedTransferFunctions, error_strength: f32) -> Self {
         let labels: Vec<bool> = volume.modalities.iter().map(|m| m.labels).collect();
-        let vol = super::clustered_gpu::volume_uniform(&volume.grid, labels.len());
+        let vol = super::clustered_gpu::volume_uniform(&volume.grid, &labels);
         let label_mask = labels.iter().enumerate().fold(0u32, |a, (i, &l)| if l { a | (1 << i) } else { a });
         let mask = baked.visible_mask;
         ClusteredField {
@@ -348,10 +348,40 @@ impl<'a> ClusteredField<'a> {
         self.fused[self.id(self.nearest_index(pv))]
     }
 
-    /// Mirrors `alpha_gradient_post`.
-    pub fn alpha_gradient_post(&self, pv: Vec3) -> Vec3 {
-        let a = |o: Vec3| self.classify_post(pv + o)[3] - self.classify_post(pv - o)[3];
-        Vec3::new(a(Vec3::X), a(Vec3::Y), a(Vec3::Z)) / (2.0 * v3(self.vol.spacing))
+    /// Mirrors `classify_gradient_post`: the gradient of the fused alpha (chain rule per
+    /// modality, alpha differences for labels, product rule across modalities).
+    pub fn gradient_post(&self, pv: Vec3) -> Vec3 {
+        let table = &self.baked.table;
+        let n = self.vol.dims[3] as usize;
+        let x = self.post_intensities(pv);
+        let visible = |m: usize| (self.mask >> m) & 1 != 0;
+        let label = |m: usize| (self.labels >> m) & 1 != 0;
+        let need = (0..n).any(|m| visible(m) && (label(m) || tf_lookup_slope(table, m, x[m]).1 != 0.0));
+        let around = |o: Vec3| {
+            if need { (self.post_intensities(pv + o), self.post_intensities(pv - o)) } else { (x, x) }
+        };
+        let (px, mx) = around(Vec3::X);
+        let (py, my) = around(Vec3::Y);
+        let (pz, mz) = around(Vec3::Z);
+        let mut transmit = 1.0f32;
+        let mut grad_transmit = Vec3::ZERO;
+        for m in 0..n {
+            if !visible(m) {
+                continue;
+            }
+            let (c, slope) = tf_lookup_slope(table, m, x[m]);
+            let ga = if label(m) {
+                let a = |v: &[f32; 8]| tf_lookup(table, m, v[m])[3];
+                Vec3::new(a(&px) - a(&mx), a(&py) - a(&my), a(&pz) - a(&mz))
+            } else if slope != 0.0 {
+                slope * Vec3::new(px[m] - mx[m], py[m] - my[m], pz[m] - mz[m])
+            } else {
+                Vec3::ZERO
+            };
+            grad_transmit = grad_transmit * (1.0 - c[3]) - transmit * ga;
+            transmit *= 1.0 - c[3];
+        }
+        -grad_transmit / (2.0 * v3(self.vol.spacing))
     }
 }
 
@@ -633,7 +663,7 @@ fn light_ray_contributions(
                 if vw.iter().cloned().fold(0.0, f32::max) > v_eps {
                     let (mut normal, mut gw) = (Vec3::ZERO, 0.0);
                     if frame.params[2] > 0.0 {
-                        let grad = field.alpha_gradient_post(pv);
+                        let grad = field.gradient_post(pv);
                         gw = gradient_weight(grad.length(), c[3], ds_ref, frame.params[2]);
                         normal = normal_from_gradient(grad);
                     }
@@ -701,7 +731,8 @@ pub fn render_deferred_cpu(
     scene.validate()?;
     check_clustered(volume)?;
     let names: Vec<String> = volume.modalities.iter().map(|m| m.name.clone()).collect();
-    let tfs = scene.resolve_transfer_functions(&names)?;
+    let labels: Vec<bool> = volume.modalities.iter().map(|m| m.labels).collect();
+    let tfs = scene.resolve_transfer_functions(&names, &labels)?;
     let baked = BakedTransferFunctions::bake(&tfs);
     let field = ClusteredField::new(volume, &baked, options.error_aware_strength);
     let mut frame = FrameUniform::new(scene, &volume.grid, width, height);

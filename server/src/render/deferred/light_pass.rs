@@ -15,7 +15,7 @@
 //! `shaders/deferred_light.wgsl` (+ `lib/accum_fixed.wgsl` or `lib/accum_float.wgsl`); CPU
 //! twin: [`super::cpu_twin::render_deferred_cpu`].
 
-use super::super::shader_lib::{self, IncludeError, SOURCES};
+use super::super::shader_lib::{self, IncludeError};
 
 /// The light pass: its shader, variants and dispatch.
 pub struct LightPass;
@@ -34,16 +34,10 @@ impl LightPass {
 
     /// The light pass's WGSL with float (`atomic<f32>`) or fixed-point accumulation.
     pub fn shader_source(float_accum: bool) -> Result<String, IncludeError> {
-        if !float_accum {
-            return shader_lib::resolve(Self::SHADER);
+        if float_accum {
+            shader_lib::resolve_variant(Self::SHADER, &[(Self::FIXED_ACCUM, Self::FLOAT_ACCUM)])
+        } else {
+            shader_lib::resolve(Self::SHADER)
         }
-        let float = SOURCES
-            .iter()
-            .find(|(p, _)| *p == Self::FLOAT_ACCUM)
-            .map(|(_, s)| *s)
-            .ok_or_else(|| IncludeError::Unknown(Self::FLOAT_ACCUM.into()))?;
-        let sources: Vec<(&str, &str)> =
-            SOURCES.iter().map(|&(p, s)| if p == Self::FIXED_ACCUM { (p, float) } else { (p, s) }).collect();
-        shader_lib::resolve_in(&sources, Self::SHADER)
     }
 }

@@ -9,6 +9,7 @@
 //! // IDs + cluster table (and the decoded intensities, so that `standard` and `reference`
 //! // render the same data from the same handle).
 //! let handle = renderer.upload_clustered("demo", &clustered())?;
+//! // The fused table and bind group are made at the first deferred frame.
 //! let frame = renderer.render(&handle, &Scene::default(), Algorithm::Deferred, 256, 256)?;
 //! let stats = frame.stats.deferred.as_ref().unwrap();
 //! println!("{} light rays cast, {} skipped", stats.light_rays_cast, stats.light_rays_skipped);
@@ -31,9 +32,7 @@ use super::gpu::GpuContext;
 use super::scene::{EntryPoints, MAX_LIGHTS, Scene};
 use super::shader_lib;
 use super::uniforms::FrameUniform;
-use super::volume_gpu::GpuVolume;
 use super::{Algorithm, Frame, RenderError, RenderStats, Renderer, Result, VolumeHandle, check_size};
-use crate::transform::ClusteredVolume;
 
 pub mod clustered_gpu;
 pub mod cpu_twin;
@@ -437,35 +436,9 @@ fn timestamp_slot(pass: &str, light: usize) -> u32 {
 }
 
 impl Renderer {
-    /// Uploads a clustered volume (stage 1's output) for the deferred renderer: the ID volume,
-    /// the cluster table, the error volume, and — so that `standard` and `reference` render
-    /// the same data from the same handle, and for the occupancy grid — the decoded
-    /// intensities as raw modalities. Errors: a malformed volume, too many modalities,
-    /// dimensions or table over the adapter's limits, out of memory.
-    pub fn upload_clustered(&mut self, id: &str, cv: &ClusteredVolume) -> Result<VolumeHandle> {
-        check_clustered(cv)?;
-        let decoded = cv.decode_intensities();
-        let ctx = self.ctx.clone();
-        let mut v = GpuVolume::upload_raw(&ctx, &self.raw_layout, id, &decoded)?;
-        let layout = &self.deferred.layouts(&ctx)?.clustered;
-        let cg = ClusteredGpu::upload(&ctx, layout, &mut v, cv)?;
-        let key = self.next_key;
-        self.next_key += 1;
-        let handle = VolumeHandle {
-            key,
-            id: id.to_string(),
-            gpu_bytes: v.gpu_bytes() + cg.bytes,
-            modalities: v.modalities.clone(),
-            dims: v.grid.dims,
-        };
-        self.volumes.insert(key, v);
-        self.deferred.volumes.insert(key, cg);
-        Ok(handle)
-    }
-
     /// Whether `handle` has a clustered representation (can be rendered `deferred`).
     pub fn has_clustered(&self, handle: &VolumeHandle) -> bool {
-        self.deferred.volumes.contains_key(&handle.key)
+        self.volumes.get(&handle.key).is_some_and(|v| v.clustered.is_some())
     }
 
     pub fn deferred_options(&self) -> &DeferredOptions {
@@ -501,23 +474,19 @@ impl Renderer {
         opts.validate()?;
         let ctx = self.ctx.clone();
         if !self.deferred.volumes.contains_key(&handle.key) {
-            return Err(if self.volumes.contains_key(&handle.key) {
-                RenderError::InvalidVolume {
-                    message: format!(
-                        "`{}` has no clustered representation; upload it with Renderer::upload_clustered \
-                         (or `mmvi transform` it) to render it deferred",
-                        handle.id
-                    ),
-                }
-            } else {
-                RenderError::UnknownVolume { id: handle.id.clone() }
-            });
+            let volume = self
+                .volumes
+                .get(&handle.key)
+                .ok_or_else(|| RenderError::UnknownVolume { id: handle.id.clone() })?;
+            let layout = &self.deferred.layouts(&ctx)?.clustered;
+            let cg = ClusteredGpu::new(&ctx, layout, volume)?;
+            self.deferred.volumes.insert(handle.key, cg);
         }
         let volume = self
             .volumes
             .get_mut(&handle.key)
             .ok_or_else(|| RenderError::UnknownVolume { id: handle.id.clone() })?;
-        let tfs = scene.resolve_transfer_functions(&volume.modalities)?;
+        let tfs = scene.resolve_transfer_functions(&volume.modalities, &volume.labels)?;
         let mask = volume.set_transfer_functions(&ctx, &tfs);
         let volume_bytes = volume.gpu_bytes();
         let grid = volume.grid.clone();

@@ -107,7 +107,7 @@ pub const SLOT_STRIDE: u64 = 256;
 pub struct ClusterUniform {
     /// K, clusters per texture line, texels per cluster, label-modality mask.
     pub shape: [u32; 4],
-    /// error per u8 step (normalized units), error-aware strength, 1 if an error volume is
+    /// error per unit of the r8unorm texel (normalized units), error-aware strength, 1 if an error volume is
     /// bound, unused.
     pub error: [f32; 4],
     /// visible-modality mask of the baked transfer functions, unused × 3.
