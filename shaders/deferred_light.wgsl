@@ -99,7 +99,7 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
     let dv = ray.dir / volume.spacing.xyz;
     let inv_dv = safe_inverse(dv);
     let pv0 = voxel_of(ray.origin + ray.dir * t_begin);
-    let mask = clusters.state.x;
+    let mask = visible_mask();
     let layers = deferred.config.x;
     let width = frame.size.x;
     let height = frame.size.y;

@@ -51,7 +51,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let dv = ray.dir / volume.spacing.xyz;
         let inv_dv = safe_inverse(dv);
         let pv0 = voxel_of(ray.origin + ray.dir * t0);
-        let mask = clusters.state.x;
+        let mask = visible_mask();
         var k = 0u;
         loop {
             if k >= n || trans < VIEW_TERMINATION {
@@ -69,7 +69,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             if VIS_POST {
                 s = classify_post(pv, mask);
             } else {
-                s = classify_pre(pv);
+                s = classify_pre(pv, mask);
             }
             if s.a > 0.0 {
                 let a = correct_alpha(s.a, exponent);

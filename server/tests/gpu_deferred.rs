@@ -527,15 +527,35 @@ fn gpu_deferred_more_layers_less_error() {
     assert!(naes.iter().all(|&n| n <= 0.01), "{naes:?}");
 }
 
-/// Bad requests give clear errors: a volume without a clustered representation, bad
-/// options, float atomics forced where absent is covered by the adapter check.
+/// A volume uploaded without a clustered representation renders deferred from its raw
+/// modalities (what the service's plain uploads get), against the reference as well as the
+/// clustered path does.
+#[test]
+fn gpu_deferred_renders_raw_volumes_too() {
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let v = mmvi::render::test_scenes::mini_phantom(24);
+    let raw = r.upload("raw", &v).unwrap();
+    assert!(!r.has_clustered(&raw));
+    let s = mini_scene();
+    let reference = r.render(&raw, &s, Algorithm::Reference, 48, 48).unwrap();
+    let f = r.render(&raw, &s, Algorithm::Deferred, 48, 48).unwrap();
+    save_compare("raw", &reference, &f);
+    let st = f.stats.deferred.as_ref().unwrap();
+    assert_eq!(st.source, "raw");
+    assert!(!st.preclassified);
+    let n = nae_rgba8(&reference.rgba8, &f.rgba8).unwrap();
+    eprintln!("raw source: NAE {n:.4} against the reference");
+    assert!(n <= 0.01, "NAE {n}");
+}
+
+/// Bad requests give clear errors: bad options, a malformed clustered volume, a released
+/// handle.
 #[test]
 fn gpu_deferred_bad_input_gives_clear_errors() {
     let ctx = context();
     let mut r = Renderer::new(&ctx).unwrap();
     let raw = r.upload("raw", &mmvi::render::test_scenes::mini_phantom(8)).unwrap();
-    let e = r.render(&raw, &Scene::default(), Algorithm::Deferred, 16, 16).unwrap_err().to_string();
-    assert!(e.contains("no clustered representation") && e.contains("upload_clustered"), "{e}");
     let e = r.set_deferred_options(opts(|o| o.node_threshold = -1.0)).unwrap_err().to_string();
     assert!(e.contains("deferred.node_threshold"), "{e}");
     let mut bad = mini();

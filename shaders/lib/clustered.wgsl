@@ -200,8 +200,14 @@ fn classify_post(pv: vec3<f32>, mask: u32) -> vec4<f32> {
     return fuse(post_intensities(pv, mask), mask);
 }
 
-// Pre-classified (rgb, alpha) of the nearest voxel: one ID fetch, one fused-table fetch.
-fn classify_pre(pv: vec3<f32>) -> vec4<f32> {
+// The visible-modality mask of the baked transfer functions.
+fn visible_mask() -> u32 {
+    return clusters.state.x;
+}
+
+// Pre-classified (rgb, alpha) of the nearest voxel: one ID fetch, one fused-table fetch (the
+// mask is baked into the table).
+fn classify_pre(pv: vec3<f32>, mask: u32) -> vec4<f32> {
     let top = volume.dims.xyz - vec3<u32>(1u);
     let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
     let i = min(vec3<u32>(floor(p + vec3<f32>(0.5))), top);

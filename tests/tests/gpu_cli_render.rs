@@ -90,7 +90,7 @@ fn gpu_cli_render_refuses_bad_input() {
         (vec!["--size".into(), "9000x10".into()], "8192"),
         (vec!["--size".into(), "0".into()], "out of range"),
         (vec!["--algorithm".into(), "fast".into()], "unknown algorithm"),
-        (vec!["--algorithm".into(), "deferred".into()], "issue #7"),
+        (vec!["--clusters".into(), "64".into()], "--algorithm deferred only"),
     ];
     for (extra, want) in cases {
         let mut args = vec!["render", "--demo", "--demo-size", "8", "-o", out];

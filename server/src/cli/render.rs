@@ -8,7 +8,7 @@ use clap::Args;
 use super::source::SourceArgs;
 use crate::render::output::{write_atomic, write_png};
 use crate::render::{Algorithm, GpuContext, MAX_IMAGE_SIDE, Renderer, Scene, VolumeHandle};
-use crate::transform::ClusteredVolume;
+use crate::transform::{self, ClusteredVolume};
 use crate::volume::ResampledVolume;
 
 #[derive(Debug, Args)]
@@ -22,9 +22,14 @@ pub struct RenderArgs {
     /// Scene JSON (docs/scene.md); without it the default scene.
     #[arg(long)]
     pub scene: Option<PathBuf>,
-    /// standard | reference (deferred arrives with issue #7).
+    /// standard | reference | deferred (deferred renders the clustered volume: a `--volume`
+    /// as it is, other data transformed on the fly with `--clusters` clusters).
     #[arg(long, default_value = "standard", value_parser = parse_algorithm)]
     pub algorithm: Algorithm,
+    /// Clusters for the on-the-fly transform of `--algorithm deferred` (default: one per
+    /// 128 voxels, in 256..=65536).
+    #[arg(long, value_name = "K")]
+    pub clusters: Option<usize>,
     /// Image size WxH (or N for N×N), each side 1..=8192.
     #[arg(long, default_value = "512x512", value_parser = parse_size)]
     pub size: (u32, u32),
@@ -102,6 +107,42 @@ impl Data {
     }
 }
 
+/// The default K of an on-the-fly transform: one cluster per 128 voxels (the paper's error
+/// figure of 0.0032 is at 134 voxels per cluster), in 256..=65536 (16-bit IDs).
+pub fn default_clusters(voxels: usize) -> usize {
+    (voxels / 128).clamp(256, 65536)
+}
+
+/// Clusters a resampled volume for the deferred renderer (weighted k-means, no weights,
+/// seed 0), reporting the time on stderr.
+pub fn cluster_on_the_fly(v: &ResampledVolume, clusters: Option<usize>) -> anyhow::Result<ClusteredVolume> {
+    let k = clusters.unwrap_or_else(|| default_clusters(v.grid.voxel_count()));
+    let opts =
+        transform::TransformOptions { target: transform::ClusterTarget::Clusters(k), ..Default::default() };
+    let start = std::time::Instant::now();
+    let (cv, report) =
+        transform::transform(v, &opts, &transform::NoProgress).context("transforming on the fly")?;
+    eprintln!(
+        "mmvi: transformed `{}` on the fly: K = {} ({} requested), NAE {:.4}, {:.1} s",
+        v.name,
+        report.clusters,
+        k,
+        report.nae,
+        start.elapsed().as_secs_f64()
+    );
+    Ok(cv)
+}
+
+impl Data {
+    /// The data as a clustered volume (transformed on the fly unless it is one).
+    pub fn into_clustered(self, clusters: Option<usize>) -> anyhow::Result<Data> {
+        Ok(match self {
+            Data::Resampled(v) => Data::Clustered(cluster_on_the_fly(&v, clusters)?),
+            c => c,
+        })
+    }
+}
+
 pub fn load_volume(source: &SourceArgs, mmvi: Option<&Path>) -> anyhow::Result<Data> {
     match mmvi {
         Some(p) => {
@@ -116,10 +157,12 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
         Some(p) => read_scene(p)?,
         None => Scene::default(),
     };
+    let mut volume = load_volume(&args.source, args.volume.as_deref())?;
     if args.algorithm == Algorithm::Deferred {
-        bail!("algorithm `deferred` is not available yet (issue #7); use standard or reference");
+        volume = volume.into_clustered(args.clusters)?;
+    } else if args.clusters.is_some() {
+        bail!("--clusters applies to --algorithm deferred only");
     }
-    let volume = load_volume(&args.source, args.volume.as_deref())?;
     scene.check_modalities(&volume.modality_names())?;
     let ctx = GpuContext::new()?;
     let mut renderer = Renderer::new(&ctx)?;
@@ -138,6 +181,26 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
         s.samples,
         args.output.display()
     );
+    if let Some(d) = &s.deferred {
+        let passes: Vec<String> = d.passes.iter().map(|p| format!("{} {:.1} ms", p.pass, p.ms)).collect();
+        eprintln!(
+            "  deferred: {} layers, {} entry points, light image {}², rays cast {} / skipped {} ({:.0}%), \
+             splats {}, frame GPU bytes {}; {} ({})",
+            d.layers,
+            serde_json::to_value(d.entry_points)
+                .ok()
+                .and_then(|v| v.as_str().map(String::from))
+                .unwrap_or_default(),
+            d.light_image_side,
+            d.light_rays_cast,
+            d.light_rays_skipped,
+            100.0 * d.skipped_share,
+            d.splats,
+            d.frame_gpu_bytes,
+            passes.join(", "),
+            d.timing
+        );
+    }
     if let Some(p) = &args.stats_json {
         let text = serde_json::to_string_pretty(&frame.stats)?;
         write_atomic(p, format!("{text}\n").as_bytes())?;

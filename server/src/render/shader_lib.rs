@@ -21,6 +21,7 @@ pub const SOURCES: &[(&str, &str)] = &[
     ("lib/raw_volume.wgsl", include_str!("../../../shaders/lib/raw_volume.wgsl")),
     ("lib/deferred_common.wgsl", include_str!("../../../shaders/lib/deferred_common.wgsl")),
     ("lib/clustered.wgsl", include_str!("../../../shaders/lib/clustered.wgsl")),
+    ("lib/deferred_raw.wgsl", include_str!("../../../shaders/lib/deferred_raw.wgsl")),
     ("lib/avf.wgsl", include_str!("../../../shaders/lib/avf.wgsl")),
     ("lib/avf_query.wgsl", include_str!("../../../shaders/lib/avf_query.wgsl")),
     ("lib/accum_fixed.wgsl", include_str!("../../../shaders/lib/accum_fixed.wgsl")),

@@ -32,6 +32,7 @@ use super::gpu::GpuContext;
 use super::scene::{EntryPoints, MAX_LIGHTS, Scene};
 use super::shader_lib;
 use super::uniforms::FrameUniform;
+use super::volume_gpu::Sampling;
 use super::{Algorithm, Frame, RenderError, RenderStats, Renderer, Result, VolumeHandle, check_size};
 
 pub mod clustered_gpu;
@@ -152,6 +153,9 @@ pub struct PassTime {
 pub struct DeferredStats {
     pub layers: u32,
     pub entry_points: EntryPoints,
+    /// `clustered` (ID volume + cluster table) or `raw` (a volume uploaded without one: the
+    /// modalities themselves, every sample post-classified).
+    pub source: String,
     pub vis_classification: VisClassification,
     /// `float` or `fixed-point`.
     pub accumulation: String,
@@ -222,6 +226,9 @@ pub struct DeferredKey {
     pub vis_post: bool,
     pub error_aware: bool,
     pub float_accum: bool,
+    /// `None`: the clustered volume (lib/clustered.wgsl); `Some(sampling)`: the raw
+    /// modalities of a volume uploaded without one (lib/deferred_raw.wgsl), sampled so.
+    pub raw: Option<Sampling>,
 }
 
 impl DeferredKey {
@@ -231,9 +238,12 @@ impl DeferredKey {
         DeferredKey {
             pass: p,
             gradient_shading: self.gradient_shading && p == DeferredPass::Light,
-            vis_post: self.vis_post && p == DeferredPass::Visibility,
-            error_aware: self.error_aware && matches!(p, DeferredPass::Visibility | DeferredPass::Light),
+            vis_post: self.vis_post && p == DeferredPass::Visibility && self.raw.is_none(),
+            error_aware: self.error_aware
+                && matches!(p, DeferredPass::Visibility | DeferredPass::Light)
+                && self.raw.is_none(),
             float_accum: self.float_accum && p == DeferredPass::Light,
+            raw: self.raw,
         }
     }
 
@@ -260,7 +270,7 @@ impl DeferredKey {
     /// Values of the WGSL overrides the shader declares.
     fn constants(self) -> Vec<(&'static str, f64)> {
         let b = |v: bool| if v { 1.0 } else { 0.0 };
-        match self.pass {
+        let mut c = match self.pass {
             DeferredPass::Preclassify => vec![("ERROR_AWARE", 0.0)],
             DeferredPass::Visibility => {
                 vec![("ERROR_AWARE", b(self.error_aware)), ("VIS_POST", b(self.vis_post))]
@@ -269,7 +279,24 @@ impl DeferredKey {
                 vec![("ERROR_AWARE", b(self.error_aware)), ("GRADIENT_SHADING", b(self.gradient_shading))]
             }
             DeferredPass::Entry | DeferredPass::Resolve => vec![],
+        };
+        if self.raw.is_some() {
+            c.retain(|(name, _)| *name != "ERROR_AWARE");
         }
+        c
+    }
+
+    /// The shader's WGSL with this key's variant includes.
+    pub fn source(self) -> Result<String, shader_lib::IncludeError> {
+        let mut aliases = Vec::new();
+        if let Some(sampling) = self.raw {
+            aliases.push(("lib/clustered.wgsl", "lib/deferred_raw.wgsl"));
+            aliases.push(sampling.include());
+        }
+        if self.float_accum {
+            aliases.push((LightPass::FIXED_ACCUM, LightPass::FLOAT_ACCUM));
+        }
+        shader_lib::resolve_variant(self.shader(), &aliases)
     }
 }
 
@@ -278,6 +305,8 @@ struct Layouts {
     frame: wgpu::BindGroupLayout,
     pre: wgpu::PipelineLayout,
     main: wgpu::PipelineLayout,
+    /// Group 0 = the raw passes' layout (volumes without a clustered representation).
+    raw: wgpu::PipelineLayout,
 }
 
 /// The deferred renderer's long-lived state inside a [`Renderer`]: layouts, the pipeline
@@ -285,7 +314,7 @@ struct Layouts {
 #[derive(Default)]
 pub struct DeferredState {
     layouts: Option<Layouts>,
-    modules: HashMap<(&'static str, bool), wgpu::ShaderModule>,
+    modules: HashMap<(&'static str, bool, Option<Sampling>), wgpu::ShaderModule>,
     pipelines: HashMap<DeferredKey, wgpu::ComputePipeline>,
     volumes: HashMap<u64, ClusteredGpu>,
     frame: Option<DeferredFrame>,
@@ -304,7 +333,7 @@ impl DeferredState {
         self.volumes.remove(&key);
     }
 
-    fn layouts(&mut self, ctx: &GpuContext) -> Result<&Layouts> {
+    fn layouts(&mut self, ctx: &GpuContext, raw_layout: &wgpu::BindGroupLayout) -> Result<&Layouts> {
         if self.layouts.is_none() {
             let device = ctx.device();
             let l = ctx.scoped("creating the deferred renderer's layouts", || {
@@ -320,7 +349,12 @@ impl DeferredState {
                     bind_group_layouts: &[Some(&clustered), Some(&frame)],
                     immediate_size: 0,
                 });
-                Layouts { clustered, frame, pre, main }
+                let raw = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                    label: Some("DeferredState::raw_layout"),
+                    bind_group_layouts: &[Some(raw_layout), Some(&frame)],
+                    immediate_size: 0,
+                });
+                Layouts { clustered, frame, pre, main, raw }
             })?;
             self.layouts = Some(l);
         }
@@ -329,21 +363,24 @@ impl DeferredState {
             .ok_or_else(|| RenderError::Gpu { what: "deferred layouts".into(), message: "missing".into() })
     }
 
-    fn pipeline(&mut self, ctx: &GpuContext, key: DeferredKey) -> Result<()> {
+    fn pipeline(
+        &mut self,
+        ctx: &GpuContext,
+        raw_layout: &wgpu::BindGroupLayout,
+        key: DeferredKey,
+    ) -> Result<()> {
         let key = key.normalized();
         if self.pipelines.contains_key(&key) {
             return Ok(());
         }
-        self.layouts(ctx)?;
+        self.layouts(ctx, raw_layout)?;
         let shader = key.shader();
-        let mkey = (shader, key.float_accum);
+        let mkey = (shader, key.float_accum, key.raw);
         if let std::collections::hash_map::Entry::Vacant(slot) = self.modules.entry(mkey) {
-            let text = if key.pass == DeferredPass::Light {
-                LightPass::shader_source(key.float_accum)
-            } else {
-                shader_lib::resolve(shader)
-            }
-            .map_err(|e| RenderError::Gpu { what: format!("loading {shader}"), message: e.to_string() })?;
+            let text = key.source().map_err(|e| RenderError::Gpu {
+                what: format!("loading {shader}"),
+                message: e.to_string(),
+            })?;
             let device = ctx.device();
             let module = ctx.scoped(&format!("compiling {shader}"), || {
                 device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -359,7 +396,11 @@ impl DeferredState {
                 message: "missing module".into(),
             });
         };
-        let layout = if key.pass == DeferredPass::Preclassify { &layouts.pre } else { &layouts.main };
+        let layout = match (key.pass, key.raw) {
+            (DeferredPass::Preclassify, _) => &layouts.pre,
+            (_, Some(_)) => &layouts.raw,
+            (_, None) => &layouts.main,
+        };
         let constants = key.constants();
         let device = ctx.device();
         let pipeline = ctx.scoped(&format!("creating {}", key.label()), || {
@@ -473,12 +514,25 @@ impl Renderer {
         let opts = self.deferred.options.clone();
         opts.validate()?;
         let ctx = self.ctx.clone();
-        if !self.deferred.volumes.contains_key(&handle.key) {
-            let volume = self
-                .volumes
-                .get(&handle.key)
-                .ok_or_else(|| RenderError::UnknownVolume { id: handle.id.clone() })?;
-            let layout = &self.deferred.layouts(&ctx)?.clustered;
+        let volume = self
+            .volumes
+            .get(&handle.key)
+            .ok_or_else(|| RenderError::UnknownVolume { id: handle.id.clone() })?;
+        // A volume without a clustered representation is rendered from its raw modalities.
+        let raw_source = match (&volume.clustered, &volume.raw_bind_group) {
+            (Some(_), _) => None,
+            (None, Some(_)) => Some(ctx.sampling()),
+            (None, None) => {
+                return Err(RenderError::InvalidVolume {
+                    message: format!(
+                        "`{}` has neither a clustered representation nor raw modalities",
+                        handle.id
+                    ),
+                });
+            }
+        };
+        if raw_source.is_none() && !self.deferred.volumes.contains_key(&handle.key) {
+            let layout = &self.deferred.layouts(&ctx, &self.raw_layout)?.clustered;
             let cg = ClusteredGpu::new(&ctx, layout, volume)?;
             self.deferred.volumes.insert(handle.key, cg);
         }
@@ -513,6 +567,7 @@ impl Renderer {
             vis_post: opts.vis_classification == VisClassification::Post,
             error_aware: opts.error_aware_strength > 0.0,
             float_accum,
+            raw: raw_source,
         };
         let keys = [
             DeferredPass::Preclassify,
@@ -523,7 +578,10 @@ impl Renderer {
         ]
         .map(|pass| DeferredKey { pass, ..base_key }.normalized());
         for k in keys {
-            self.deferred.pipeline(&ctx, k)?;
+            if k.pass == DeferredPass::Preclassify && raw_source.is_some() {
+                continue;
+            }
+            self.deferred.pipeline(&ctx, &self.raw_layout, k)?;
         }
         let mut fu = FrameUniform::new(scene, &grid, width, height);
         fu.misc[2] = mask;
@@ -533,18 +591,20 @@ impl Renderer {
             FrameKey { width, height, layers, side, keep_linear, debug: opts.debug_readback, timestamps };
         if self.deferred.frame.as_ref().is_none_or(|f| f.key != fkey) {
             self.deferred.frame = None; // free the old buffers first
-            let layout = &self.deferred.layouts(&ctx)?.frame;
+            let layout = &self.deferred.layouts(&ctx, &self.raw_layout)?.frame;
             self.deferred.frame = Some(DeferredFrame::new(&ctx, layout, fkey)?);
         }
 
         let (geometry, cams) = FrameGeometry::new(&fu, &grid, side, scene.quality.step_voxels);
         let DeferredState { pipelines, volumes, frame, .. } = &mut self.deferred;
-        let (Some(frame), Some(cg)) = (frame.as_ref(), volumes.get_mut(&handle.key)) else {
+        let Some(frame) = frame.as_ref() else {
             return Err(RenderError::Gpu {
                 what: "deferred frame".into(),
                 message: "missing buffers".into(),
             });
         };
+        let mut cg = volumes.get_mut(&handle.key);
+        let raw_group = self.volumes.get(&handle.key).and_then(|v| v.raw_bind_group.as_ref());
         let du = deferred_uniform(
             &fu,
             scene,
@@ -573,8 +633,8 @@ impl Renderer {
                 message: format!("{pass:?} missing"),
             })
         };
-        let (p_pre, p_vis, p_entry, p_light, p_resolve) = (
-            pipe(DeferredPass::Preclassify)?,
+        let p_pre = if raw_source.is_none() { Some(pipe(DeferredPass::Preclassify)?) } else { None };
+        let (p_vis, p_entry, p_light, p_resolve) = (
             pipe(DeferredPass::Visibility)?,
             pipe(DeferredPass::Entry)?,
             pipe(DeferredPass::Light)?,
@@ -609,19 +669,31 @@ impl Renderer {
             Ok(())
         };
         let t0 = Instant::now();
-        let preclassified = cg.prepare(
-            &ctx,
-            &mut encoder,
-            p_pre,
-            &tfs,
-            mask,
-            opts.error_aware_strength,
-            ts("preclassify", 0),
-        );
+        let preclassified = match (cg.as_deref_mut(), p_pre) {
+            (Some(cg), Some(p_pre)) => cg.prepare(
+                &ctx,
+                &mut encoder,
+                p_pre,
+                &tfs,
+                mask,
+                opts.error_aware_strength,
+                ts("preclassify", 0),
+            ),
+            _ => false,
+        };
         if preclassified {
             flush(&mut encoder, "preclassify".into(), t0)?;
         }
-        let bg0 = &cg.bind_group;
+        let bg0 = match (raw_source, cg.as_deref(), raw_group) {
+            (None, Some(cg), _) => &cg.bind_group,
+            (Some(_), _, Some(g)) => g,
+            _ => {
+                return Err(RenderError::Gpu {
+                    what: "deferred bind groups".into(),
+                    message: "missing".into(),
+                });
+            }
+        };
         let run = |encoder: &mut wgpu::CommandEncoder,
                    label: &str,
                    pipeline: &wgpu::ComputePipeline,
@@ -711,7 +783,12 @@ impl Renderer {
         let stats = DeferredStats {
             layers,
             entry_points: scene.quality.entry_points,
-            vis_classification: opts.vis_classification,
+            source: if raw_source.is_some() { "raw" } else { "clustered" }.into(),
+            vis_classification: if raw_source.is_some() {
+                VisClassification::Post
+            } else {
+                opts.vis_classification
+            },
             accumulation: if float_accum { "float" } else { "fixed-point" }.into(),
             light_image_side: side,
             entry_dilation: geometry.dilation,
@@ -796,29 +873,49 @@ mod tests {
             .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string_with_path(text, name)));
     }
 
-    /// Both accumulation variants of the light pass parse and validate (the float one needs
-    /// the float-atomics capability; shader_lib's own test covers the fixed-point one).
+    /// Every pipeline variant parses and validates: clustered or raw source (both sampling
+    /// variants), fixed-point or float accumulation (the float one needs the float-atomics
+    /// capability; shader_lib's own test covers the default sources).
     #[test]
-    fn light_pass_variants_validate() {
-        let fixed = LightPass::shader_source(false).unwrap();
-        assert!(fixed.contains("atomic<u32>") && !fixed.contains("atomic<f32>"));
-        validate("deferred_light.wgsl (fixed)", &fixed, naga::valid::Capabilities::default());
-        let float = LightPass::shader_source(true).unwrap();
-        assert!(float.contains("atomic<f32>"));
-        validate("deferred_light.wgsl (float)", &float, naga::valid::Capabilities::SHADER_FLOAT32_ATOMIC);
-    }
-
-    #[test]
-    fn every_deferred_shader_validates() {
-        for s in [
-            PreclassifyPass::SHADER,
-            VisibilityPass::SHADER,
-            EntryPass::SHADER,
-            LightPass::SHADER,
-            ResolvePass::SHADER,
-        ] {
-            validate(s, &shader_lib::resolve(s).unwrap(), naga::valid::Capabilities::default());
+    fn every_deferred_variant_validates() {
+        let passes = [
+            DeferredPass::Preclassify,
+            DeferredPass::Visibility,
+            DeferredPass::Entry,
+            DeferredPass::Light,
+            DeferredPass::Resolve,
+        ];
+        let mut count = 0;
+        for raw in [None, Some(Sampling::Filtered), Some(Sampling::Manual)] {
+            for float_accum in [false, true] {
+                for pass in passes {
+                    if pass == DeferredPass::Preclassify && raw.is_some() {
+                        continue;
+                    }
+                    let key = DeferredKey {
+                        pass,
+                        gradient_shading: true,
+                        vis_post: true,
+                        error_aware: true,
+                        float_accum,
+                        raw,
+                    }
+                    .normalized();
+                    let text = key.source().unwrap();
+                    let caps = if key.float_accum {
+                        assert!(text.contains("atomic<f32>"));
+                        naga::valid::Capabilities::SHADER_FLOAT32_ATOMIC
+                    } else {
+                        naga::valid::Capabilities::default()
+                    };
+                    validate(&format!("{key:?}"), &text, caps);
+                    count += 1;
+                }
+            }
         }
+        assert_eq!(count, 2 * 5 + 2 * 2 * 4);
+        assert!(LightPass::shader_source(false).unwrap().contains("atomic<u32>"));
+        assert!(LightPass::shader_source(true).unwrap().contains("atomic<f32>"));
     }
 
     #[test]
@@ -829,6 +926,7 @@ mod tests {
             vis_post: true,
             error_aware: true,
             float_accum: true,
+            raw: None,
         };
         let n = k.normalized();
         assert!(!n.gradient_shading && !n.vis_post && !n.error_aware && !n.float_accum);
