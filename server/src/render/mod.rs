@@ -54,6 +54,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 pub mod cpu_reference;
+pub mod deferred;
 pub mod error;
 pub mod frame;
 pub mod gpu;
@@ -140,6 +141,9 @@ pub struct RenderStats {
     pub volume_gpu_bytes: u64,
     /// GPU bytes of this frame's buffers.
     pub frame_gpu_bytes: u64,
+    /// Per-pass figures of the deferred renderer.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deferred: Option<deferred::DeferredStats>,
 }
 
 /// A rendered image: 8-bit sRGB RGBA (alpha 255), rows top to bottom.
@@ -234,6 +238,8 @@ pub struct Renderer {
     volumes: HashMap<u64, GpuVolume>,
     next_key: u64,
     frame: Option<FrameResources>,
+    /// The deferred renderer's layouts, pipelines, clustered volumes and frame buffers.
+    deferred: deferred::DeferredState,
 }
 
 impl Renderer {
@@ -261,6 +267,7 @@ impl Renderer {
             volumes: HashMap::new(),
             next_key: 1,
             frame: None,
+            deferred: deferred::DeferredState::default(),
         })
     }
 
@@ -283,6 +290,7 @@ impl Renderer {
         id: &str,
         volume: &crate::transform::ClusteredVolume,
     ) -> Result<VolumeHandle> {
+        deferred::check_clustered(volume)?;
         let v = GpuVolume::upload_clustered(&self.ctx, &self.raw_layout, self.ctx.sampling(), id, volume)?;
         Ok(self.insert(id, v))
     }
@@ -303,6 +311,7 @@ impl Renderer {
 
     /// Frees a volume's GPU memory. Returns whether it was loaded.
     pub fn release(&mut self, handle: &VolumeHandle) -> bool {
+        self.deferred.release(handle.key);
         self.volumes.remove(&handle.key).is_some()
     }
 
@@ -315,6 +324,7 @@ impl Renderer {
     pub fn gpu_bytes(&self) -> u64 {
         self.volumes.values().map(|v| v.gpu_bytes()).sum::<u64>()
             + self.frame.as_ref().map_or(0, |f| f.gpu_bytes())
+            + self.deferred.gpu_bytes()
     }
 
     /// Renders one frame. Errors name what is wrong (scene field, size, volume, GPU).
@@ -399,7 +409,7 @@ impl Renderer {
         let (pass, rows_per_dispatch) = match algorithm {
             Algorithm::Standard => (Pass::Standard, StandardPass::rows_per_dispatch(width, height)),
             Algorithm::Reference => (Pass::Reference, ReferencePass::rows_per_dispatch(width, height)),
-            Algorithm::Deferred => return Err(RenderError::NotAvailable { algorithm }),
+            Algorithm::Deferred => return self.render_deferred(handle, scene, width, height, keep_linear),
         };
         let ctx = self.ctx.clone();
         let volume = self
@@ -488,6 +498,7 @@ impl Renderer {
                 lights: scene.lights.len() as u32,
                 volume_gpu_bytes: volume_bytes,
                 frame_gpu_bytes: frame.gpu_bytes(),
+                deferred: None,
             },
         })
     }
