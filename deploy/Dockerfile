@@ -2,7 +2,11 @@
 # mmvi container: multi-stage build, slim runtime with the Vulkan loader, lavapipe as the CPU
 # fallback, and the NVIDIA container runtime's driver path for GPUs.
 #   docker build -f deploy/Dockerfile -t mmvi .
-#   docker run --gpus all -p 8080:8080 -v mmvi-data:/var/lib/mmvi/data mmvi
+#   docker run --gpus all -p 8080:8080 -v mmvi-data:/var/lib/mmvi/data \
+#     -v "$PWD/deploy/tokens.toml:/run/secrets/mmvi_tokens:ro" -e MMVI_TOKENS=/run/secrets/mmvi_tokens mmvi
+# The image listens on 0.0.0.0, which `mmvi serve` refuses without a tokens file: mount one
+# (compose and Kubernetes do) or, on a trusted isolated network only, add -e MMVI_INSECURE=1.
+# deploy/container-steps.sh rehearses these steps in a plain shell where Docker does not run.
 
 FROM rust:1.95-bookworm AS builder
 WORKDIR /src
