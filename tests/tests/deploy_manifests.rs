@@ -376,3 +376,20 @@ fn container_steps_script_refuses_bad_arguments_clearly() {
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("unknown argument `--frobnicate`"));
 }
+
+#[test]
+fn container_steps_script_reports_a_server_that_does_not_start_and_cleans_up() {
+    // `false serve` exits at once with status 1: the script must say so, not wait or hang.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cmd = Command::new(repo_root().join("deploy/container-steps.sh"));
+    cmd.args(["--bin", "/bin/false", "--port", &port.to_string(), "--timeout", "30"]);
+    cmd.env("TMPDIR", tmp.path());
+    let (status, out) = run_with_limit(cmd, tmp.path(), Duration::from_secs(60));
+    assert_eq!(status.code(), Some(1), "{out}");
+    assert!(out.contains("mmvi serve exited with status 1 before answering"), "{out}");
+    assert!(!out.contains("container-steps: OK"), "{out}");
+    let left: Vec<_> =
+        fs::read_dir(tmp.path()).unwrap().filter_map(Result::ok).map(|e| e.file_name()).collect();
+    assert!(left.iter().all(|n| n == "output.txt"), "the staging root was left behind: {left:?}");
+}
