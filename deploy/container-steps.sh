@@ -221,12 +221,12 @@ case "$health" in *'"status":"ok"'*) ;; *) die "the health answer does not say \
 
 step "tokens: /api/volumes without and with the secret's first token"
 base="http://127.0.0.1:$PORT"
-code=$(curl -s -o /dev/null -w '%{http_code}' "$base/api/volumes")
+code=$(curl -s -o /dev/null -w '%{http_code}' "$base/api/volumes") || true
 echo "without a token: $code"
 [ "$code" = 401 ] || die "/api/volumes without a token answered $code, not 401: the tokens secret is not in force"
 token=$(sed -n 's/^[[:space:]]*token[[:space:]]*=[[:space:]]*"\(.*\)"[[:space:]]*$/\1/p' "$TOKENS" | head -n1)
 if [ -n "$token" ]; then
-  code=$(curl -s -o /dev/null -w '%{http_code}' -H "Authorization: Bearer $token" "$base/api/volumes")
+  code=$(curl -s -o /dev/null -w '%{http_code}' -H "Authorization: Bearer $token" "$base/api/volumes") || true
   echo "with the first token: $code"
   [ "$code" = 200 ] || die "/api/volumes with the first token of $TOKENS answered $code, not 200"
 fi
