@@ -19,6 +19,7 @@ import {
   importDocument,
   LAYER_CHOICES,
   OVERSAMPLING_CHOICES,
+  pickAlgorithm,
   readJsonFile,
   stateFromHash,
   tfsForModalities,
@@ -383,9 +384,10 @@ function adoptVolume(meta) {
   const suggested = meta.defaultScene?.transfer_functions || {};
   s.tfs = tfsForModalities(meta.modalities, {}, suggested);
   const h = app.pendingHash;
-  if (h && (!h.volume || h.volume === meta.id)) s = stateFromHash(s, h);
+  const fromHash = h && (!h.volume || h.volume === meta.id);
+  if (fromHash) s = stateFromHash(s, h);
   app.pendingHash = null;
-  if (meta.algorithms && !meta.algorithms.includes(s.algorithm)) s.algorithm = meta.defaultAlgorithm && meta.algorithms.includes(meta.defaultAlgorithm) ? meta.defaultAlgorithm : meta.algorithms[0];
+  s.algorithm = pickAlgorithm(s.algorithm, meta, { first, requested: fromHash ? h.algorithm : null });
   app.state = s;
   buildEditors();
   syncPanels();

@@ -10,6 +10,21 @@ import { defaultCamera, isPanned, LIMITS, wrapDeg } from './orbit.js';
 import { hiddenPoints, labelPoints, normalizePoints, presetPoints, roundPoints, withEndPoints } from './tf.js';
 
 export const ALGORITHMS = ['deferred', 'standard', 'reference'];
+
+/**
+ * The algorithm to render with once a volume's metadata is known: the one the user asked for
+ * (`requested`, from a shared link) when the server offers it; on the first volume of a page
+ * the server's default (`ready.algorithm`, deferred when it is built); later the current one
+ * while it is offered; otherwise the server's default, or its first.
+ */
+export function pickAlgorithm(current, meta, { first = false, requested = null } = {}) {
+  const offered = Array.isArray(meta?.algorithms) ? meta.algorithms : null;
+  const ok = (a) => typeof a === 'string' && (!offered || offered.includes(a));
+  if (ok(requested)) return requested;
+  const fallback = ok(meta?.defaultAlgorithm) ? meta.defaultAlgorithm : offered?.[0] ?? current;
+  if (first) return fallback;
+  return ok(current) ? current : fallback;
+}
 export const LAYER_CHOICES = [7, 15, 31, 63];
 export const OVERSAMPLING_CHOICES = [0.5, 1, 2, 4];
 export const ENTRY_POINT_MODES = ['exact', 'paper'];

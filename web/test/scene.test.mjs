@@ -139,3 +139,21 @@ test('a modality the server suggests at zero opacity starts hidden, with a usabl
   s.tfs = t;
   assert.ok(sc.buildScene(s).transfer_functions.labels.points.every((p) => p[4] === 0));
 });
+
+test('pickAlgorithm: the server default first, a shared link wins, an unoffered one is replaced', () => {
+  const meta = { algorithms: ['deferred', 'standard', 'reference'], defaultAlgorithm: 'deferred' };
+  // First volume of the page: the server's default, whatever the state held.
+  assert.equal(sc.pickAlgorithm('standard', meta, { first: true }), 'deferred');
+  assert.equal(sc.pickAlgorithm('deferred', { ...meta, defaultAlgorithm: 'standard' }, { first: true }), 'standard');
+  // A link that names an offered algorithm wins; one that is not offered does not.
+  assert.equal(sc.pickAlgorithm('deferred', meta, { first: true, requested: 'reference' }), 'reference');
+  const noDeferred = { algorithms: ['standard', 'reference'], defaultAlgorithm: 'standard' };
+  assert.equal(sc.pickAlgorithm('deferred', noDeferred, { first: true, requested: 'deferred' }), 'standard');
+  // Later volumes keep the user's choice while it is offered.
+  assert.equal(sc.pickAlgorithm('reference', meta, { first: false }), 'reference');
+  assert.equal(sc.pickAlgorithm('deferred', noDeferred, { first: false }), 'standard');
+  // No default named: the first offered; nothing known: the current one.
+  assert.equal(sc.pickAlgorithm('deferred', { algorithms: ['standard'] }, { first: true }), 'standard');
+  assert.equal(sc.pickAlgorithm('deferred', {}, { first: true }), 'deferred');
+  assert.equal(sc.pickAlgorithm('deferred', null, {}), 'deferred');
+});
