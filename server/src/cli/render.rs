@@ -107,21 +107,14 @@ impl Data {
     }
 }
 
-/// The default K of an on-the-fly transform: one cluster per 128 voxels (the paper's error
-/// figure of 0.0032 is at 134 voxels per cluster), in 256..=65536 (16-bit IDs).
-pub fn default_clusters(voxels: usize) -> usize {
-    (voxels / 128).clamp(256, 65536)
-}
+use transform::default_clusters;
 
-/// Clusters a resampled volume for the deferred renderer (weighted k-means, no weights,
-/// seed 0), reporting the time on stderr.
+/// Clusters a resampled volume for the deferred renderer
+/// ([`transform::cluster_for_rendering`]), reporting the time on stderr.
 pub fn cluster_on_the_fly(v: &ResampledVolume, clusters: Option<usize>) -> anyhow::Result<ClusteredVolume> {
     let k = clusters.unwrap_or_else(|| default_clusters(v.grid.voxel_count()));
-    let opts =
-        transform::TransformOptions { target: transform::ClusterTarget::Clusters(k), ..Default::default() };
     let start = std::time::Instant::now();
-    let (cv, report) =
-        transform::transform(v, &opts, &transform::NoProgress).context("transforming on the fly")?;
+    let (cv, report) = transform::cluster_for_rendering(v, Some(k)).context("transforming on the fly")?;
     eprintln!(
         "mmvi: transformed `{}` on the fly: K = {} ({} requested), NAE {:.4}, {:.1} s",
         v.name,

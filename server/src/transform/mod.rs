@@ -243,6 +243,25 @@ fn validate_volume(volume: &ResampledVolume) -> Result<(), TransformError> {
     Ok(())
 }
 
+/// The default K of an on-the-fly transform (the deferred renderer on data that has no
+/// `.mmvi`): one cluster per 128 voxels (the paper's error figure of 0.0032 is at 134 voxels
+/// per cluster), in 256..=65536 (16-bit IDs).
+pub fn default_clusters(voxels: usize) -> usize {
+    (voxels / 128).clamp(256, 65536)
+}
+
+/// Transforms `volume` for the deferred renderer with the default options and `clusters`
+/// clusters ([`default_clusters`] when `None`): what `mmvi render --algorithm deferred` and
+/// the service do with data that comes without a `.mmvi`.
+pub fn cluster_for_rendering(
+    volume: &ResampledVolume,
+    clusters: Option<usize>,
+) -> Result<(ClusteredVolume, TransformReport), TransformError> {
+    let k = clusters.unwrap_or_else(|| default_clusters(volume.grid.voxel_count()));
+    let options = TransformOptions { target: ClusterTarget::Clusters(k), ..Default::default() };
+    transform(volume, &options, &NoProgress)
+}
+
 /// Stage 1: weights, merge, cluster, and the clustered volume with its error report.
 pub fn transform(
     volume: &ResampledVolume,
