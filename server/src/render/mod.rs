@@ -295,6 +295,29 @@ impl Renderer {
         Ok(self.insert(id, v))
     }
 
+    /// Uploads a volume with its clustered representation: the raw modalities of `raw` for
+    /// `standard` and `reference`, the ID volume + cluster table of `clustered` (on the same
+    /// grid, with the same modalities) for the deferred passes. For data transformed on the
+    /// fly ([`crate::transform::cluster_for_rendering`]); a `.mmvi` alone is
+    /// [`Renderer::upload_clustered`].
+    pub fn upload_with_clusters(
+        &mut self,
+        id: &str,
+        raw: &ResampledVolume,
+        clustered: &crate::transform::ClusteredVolume,
+    ) -> Result<VolumeHandle> {
+        deferred::check_clustered(clustered)?;
+        let v = GpuVolume::upload_with_clusters(
+            &self.ctx,
+            &self.raw_layout,
+            self.ctx.sampling(),
+            id,
+            raw,
+            clustered,
+        )?;
+        Ok(self.insert(id, v))
+    }
+
     fn insert(&mut self, id: &str, v: GpuVolume) -> VolumeHandle {
         let key = self.next_key;
         self.next_key += 1;

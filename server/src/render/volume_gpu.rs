@@ -630,6 +630,59 @@ impl GpuVolume {
         Ok(v)
     }
 
+    /// Uploads the raw modalities of `raw` (for `standard` and `reference`) and the ID volume +
+    /// cluster table of `cv`, its clustered representation (for the deferred passes): data
+    /// transformed on the fly, where the ray casters should keep sampling the originals.
+    /// `cv` must be on `raw`'s grid with the same modalities.
+    pub fn upload_with_clusters(
+        ctx: &GpuContext,
+        layout: &wgpu::BindGroupLayout,
+        sampling: Sampling,
+        id: &str,
+        raw: &ResampledVolume,
+        cv: &ClusteredVolume,
+    ) -> Result<GpuVolume> {
+        ctx.check_lost()?;
+        let invalid = |message: String| RenderError::InvalidVolume { message };
+        if cv.grid.dims != raw.grid.dims
+            || cv.grid.spacing != raw.grid.spacing
+            || cv.grid.origin != raw.grid.origin
+        {
+            return Err(invalid(format!(
+                "`{id}`: the clustered grid {:?} is not the raw grid {:?}",
+                cv.grid.dims, raw.grid.dims
+            )));
+        }
+        let raw_names: Vec<&str> = raw.channels.iter().map(|c| c.name.as_str()).collect();
+        let cv_names: Vec<&str> = cv.modalities.iter().map(|m| m.name.as_str()).collect();
+        if raw_names != cv_names {
+            return Err(invalid(format!(
+                "`{id}`: the clustered modalities {cv_names:?} are not the raw ones {raw_names:?}"
+            )));
+        }
+        if cv.ids.len() != cv.grid.voxel_count() {
+            return Err(invalid(format!(
+                "`{}`: {} IDs for a grid of {:?}",
+                cv.name,
+                cv.ids.len(),
+                cv.grid.dims
+            )));
+        }
+        let needed = raw.grid.voxel_count() as u64 * raw.channels.len() as u64 * BYTES_PER_VOXEL
+            + ClusteredTextures::bytes_of(cv);
+        if needed > ctx.memory_budget() {
+            return Err(RenderError::OverMemoryBudget {
+                needed_mib: needed as f64 / (1u64 << 20) as f64,
+                budget_mib: ctx.memory_budget() as f64 / (1u64 << 20) as f64,
+                dims: raw.grid.dims,
+                modalities: raw.channels.len(),
+            });
+        }
+        let mut v = GpuVolume::upload_raw(ctx, layout, sampling, id, raw)?;
+        v.clustered = Some(ClusteredTextures::upload(ctx, cv)?);
+        Ok(v)
+    }
+
     /// GPU bytes held by this volume (textures and uniforms).
     pub fn gpu_bytes(&self) -> u64 {
         self.bytes + self.clustered.as_ref().map_or(0, |c| c.bytes)
