@@ -1,11 +1,13 @@
 //! The real renderer (`crate::render`) behind the render thread's [`RenderBackend`] trait, and
 //! its scene vocabulary ([`RenderSceneModel`], the `Scene` of `docs/scene.md`).
 //!
-//! Volumes are uploaded as their resampled modalities; `.mmvi` volumes as their ID volume and
-//! cluster table (with the decoded intensities the ray casters sample). The algorithms offered
-//! are those the renderer can run: at start-up a 1×1 frame of a 2³ volume is tried with each,
-//! so an algorithm that is not built yet (the deferred renderer, issue #7) is not advertised,
-//! and appears by itself once it is. A lost device is recreated, and every volume is uploaded again on next use.
+//! Volumes are uploaded as their resampled modalities plus, where they have one, their
+//! clustered representation (ID volume and cluster table), which the deferred renderer draws:
+//! `.mmvi` volumes (the ray casters then sample the decoded intensities) and the demo and
+//! manifest volumes, clustered on load (`volumes.rs`; the ray casters sample the originals).
+//! The algorithms offered are those the renderer can run: at start-up a 1×1 frame of a 2³
+//! volume is tried with each, so an algorithm that is not built is not advertised. The
+//! default is the first available of deferred (the paper's method), standard, reference. A lost device is recreated, and every volume is uploaded again on next use.
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -132,8 +134,11 @@ impl RenderBackend for GpuBackend {
 
     fn upload(&mut self, volume: &VolumeData) -> Result<u64, BackendError> {
         let uploaded = match (&volume.clustered, &volume.content) {
-            // A .mmvi volume: decoded intensities plus the ID volume and cluster table.
-            (Some(c), _) => self.renderer.upload_clustered(&volume.meta.id, c),
+            // The intensities (a .mmvi's decoded ones; the originals of a volume clustered on
+            // load) plus the ID volume and cluster table for the deferred renderer.
+            (Some(c), VolumeContent::Resampled(v)) => {
+                self.renderer.upload_with_clusters(&volume.meta.id, v, c)
+            }
             (None, VolumeContent::Resampled(v)) => self.renderer.upload(&volume.meta.id, v),
         };
         let handle = match uploaded {

@@ -80,8 +80,15 @@ pub struct VolumeMeta {
     pub bounds_min: [f64; 3],
     pub bounds_max: [f64; 3],
     pub voxels: u64,
-    /// Clusters of a `.mmvi` volume (its intensities are the clustered approximation).
+    /// Clusters of the volume's clustered representation (what the deferred renderer
+    /// draws): a `.mmvi`'s (whose intensities are then the clustered approximation), or those
+    /// of the on-the-fly transform of the demo and manifest volumes at load (whose raw
+    /// intensities stay what `standard` and `reference` draw). None: raw only.
     pub clusters: Option<u64>,
+    /// NAE of the on-the-fly transform (mean |raw − clustered| over voxels and modalities);
+    /// None for `.mmvi` volumes and volumes without clusters.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cluster_nae: Option<f64>,
     pub modalities: Vec<ModalityMeta>,
 }
 
@@ -135,6 +142,7 @@ impl VolumeData {
             bounds_max,
             voxels: v.grid.voxel_count() as u64,
             clusters: None,
+            cluster_nae: None,
             modalities,
         };
         let mut h = fnv1a(format!("{:?}{:?}{:?}", v.grid.dims, v.grid.spacing, v.grid.origin).as_bytes());
@@ -152,6 +160,18 @@ impl VolumeData {
             host_bytes,
             clustered: None,
         }
+    }
+
+    /// Adds the clustered representation of an on-the-fly transform (same grid, same
+    /// modalities) to a resampled volume.
+    pub fn with_clusters(mut self, c: ClusteredVolume, nae: f64) -> VolumeData {
+        let mut meta = (*self.meta).clone();
+        meta.clusters = Some(c.clusters() as u64);
+        meta.cluster_nae = Some(nae);
+        self.meta = Arc::new(meta);
+        self.host_bytes += (c.ids.len() * c.ids.bytes_per_id() + c.table.rows.len() * 2) as u64;
+        self.clustered = Some(Arc::new(c));
+        self
     }
 
     /// A `.mmvi` volume: its clustered intensities decoded onto the grid, plus the clusters.
@@ -537,7 +557,42 @@ fn load(key: VolumeKey, id: &str, source: &Source, max_voxels: u64) -> Result<Vo
         }
         Source::Mmvi(p) => return Ok(VolumeData::from_clustered(key, id, ClusteredVolume::load(p)?)),
     };
-    Ok(VolumeData::from_resampled(key, id, source.kind(), resampled))
+    // The demo and manifest volumes have no clusters of their own: transform them here, so
+    // that the deferred renderer draws the clustered representation (the paper's method)
+    // rather than falling back to the raw modalities. Volumes given in memory stay raw.
+    let clustered = match source {
+        Source::Demo { .. } | Source::Manifest(_) => cluster_on_load(id, &resampled),
+        _ => None,
+    };
+    let data = VolumeData::from_resampled(key, id, source.kind(), resampled);
+    Ok(match clustered {
+        Some((c, nae)) => data.with_clusters(c, nae),
+        None => data,
+    })
+}
+
+/// The on-the-fly transform of a volume at load ([`crate::transform::cluster_for_rendering`],
+/// the default K of `mmvi render --algorithm deferred`), logged. A failure is logged and
+/// leaves the volume raw (the deferred renderer then samples the modalities themselves).
+fn cluster_on_load(id: &str, v: &ResampledVolume) -> Option<(ClusteredVolume, f64)> {
+    let t0 = std::time::Instant::now();
+    match crate::transform::cluster_for_rendering(v, None) {
+        Ok((c, report)) => {
+            tracing::info!(
+                volume = id,
+                clusters = report.clusters,
+                voxels_per_cluster = report.voxels_per_cluster,
+                nae = report.nae,
+                ms = t0.elapsed().as_millis() as u64,
+                "clustered on load for the deferred renderer"
+            );
+            Some((c, report.nae))
+        }
+        Err(e) => {
+            tracing::warn!(volume = id, "clustering on load failed, the volume stays raw: {e}");
+            None
+        }
+    }
 }
 
 #[cfg(test)]
