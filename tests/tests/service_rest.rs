@@ -282,3 +282,63 @@ async fn service_rest_cors_is_off_by_default_and_on_for_listed_origins() {
     assert_eq!(other.header("access-control-allow-origin"), None);
     srv.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn gpu_service_rest_deferred_is_the_default_and_renders_the_clustered_demo() {
+    let srv = TestServer::start_gpu(test_config()).await;
+    let h = get(srv.addr, "/api/health", None).await.json();
+    assert_eq!(h["default_algorithm"], "deferred", "{h}");
+    assert_eq!(h["algorithms"], json!(["deferred", "standard", "reference"]));
+
+    let v = get(srv.addr, "/api/volumes/demo", None).await;
+    assert_eq!(v.status, 200, "{}", v.text());
+    let v = v.json();
+    assert_eq!(v["default_algorithm"], "deferred");
+    assert_eq!(v["algorithms"], json!(["deferred", "standard", "reference"]));
+    assert!(
+        v["clusters"].as_u64().is_some_and(|k| (2..=256).contains(&k)),
+        "clustered on load: {}",
+        v["clusters"]
+    );
+
+    let render = |body: Value| {
+        let addr = srv.addr;
+        async move { post_json(addr, "/api/render", None, &body).await }
+    };
+    // Named and left out: both deferred, on the clusters, with the counters in x-mmvi-stats.
+    for body in [
+        json!({ "volume": "demo", "width": 40, "height": 32, "format": "png", "algorithm": "deferred" }),
+        json!({ "volume": "demo", "width": 40, "height": 32, "format": "png" }),
+    ] {
+        let r = render(body.clone()).await;
+        assert_eq!(r.status, 200, "{body}: {}", r.text());
+        assert_eq!(r.header("x-mmvi-algorithm"), Some("deferred"), "{body}");
+        let img = image::load_from_memory(&r.body).unwrap().to_rgba8();
+        assert_eq!(img.dimensions(), (40, 32));
+        assert!(img.pixels().any(|p| p.0[..3] != img.get_pixel(0, 0).0[..3]), "the phantom shows up");
+        let stats: Value = serde_json::from_str(r.header("x-mmvi-stats").expect("x-mmvi-stats")).unwrap();
+        assert_eq!(stats["algorithm"], "deferred");
+        let d = &stats["deferred"];
+        assert_eq!(d["source"], "clustered", "{d}");
+        assert!(d["light_rays_cast"].as_u64().unwrap() > 0, "{d}");
+        assert!(d["light_rays_skipped"].as_u64().is_some(), "{d}");
+        assert_eq!(d["visibility_bytes"], 40 * 32 * 31 * 8);
+    }
+    // The scene's quality fields reach it.
+    let r = render(json!({ "volume": "demo", "width": 40, "height": 32, "format": "png",
+                           "scene": { "quality": { "layers": 15, "entry_points": "paper" } } }))
+    .await;
+    assert_eq!(r.status, 200, "{}", r.text());
+    let stats: Value = serde_json::from_str(r.header("x-mmvi-stats").unwrap()).unwrap();
+    assert_eq!(stats["deferred"]["layers"], 15);
+    assert_eq!(stats["deferred"]["entry_points"], "paper");
+    assert_eq!(stats["deferred"]["visibility_bytes"], 40 * 32 * 15 * 8);
+    // An out-of-range layer count is a clear 400, not a panic.
+    let r = render(json!({ "volume": "demo", "width": 40, "height": 32,
+                           "scene": { "quality": { "layers": 30 } } }))
+    .await;
+    assert_eq!(r.status, 400, "{}", r.text());
+    assert_eq!(r.error_code(), "invalid");
+    assert!(r.text().contains("layers"), "{}", r.text());
+    srv.shutdown().await;
+}

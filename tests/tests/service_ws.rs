@@ -422,3 +422,92 @@ async fn service_ws_a_scene_message_may_change_only_the_algorithm() {
     assert_ne!(a, b, "the test backend's picture depends on the algorithm");
     srv.shutdown().await;
 }
+
+/// Reads until the still showing scene version `seq` or later and the `stats` message of that
+/// same frame have both arrived (the stats may come before or after the frame).
+async fn still_and_stats(c: &mut WsClient, seq: u64) -> (Frame, Value) {
+    let mut still: Option<Frame> = None;
+    let mut stats: Vec<Value> = Vec::new();
+    loop {
+        if let Some(f) = &still
+            && let Some(s) = stats.iter().find(|s| s["frame"] == f.header["frame"])
+        {
+            return (still.take().unwrap(), s.clone());
+        }
+        match c.next().await {
+            Event::Frame(f) if f.still() && f.scene_seq() >= seq => still = Some(f),
+            Event::Frame(_) => {}
+            Event::Text(v) if v["type"] == "stats" => stats.push(v),
+            Event::Text(v) if v["type"] == "error" => panic!("error while waiting for a still: {v}"),
+            Event::Text(_) => {}
+            Event::Closed(code) => panic!("closed ({code:?}) while waiting for a still"),
+        }
+    }
+}
+
+/// The deferred figures of a `stats` message, checked for a frame of `w`×`h` with `layers`
+/// visibility nodes and one light on the clustered representation.
+fn check_deferred_stats(stats: &Value, w: u64, h: u64, layers: u64, entry_points: &str) {
+    assert_eq!(stats["algorithm"], "deferred", "{stats}");
+    let r = &stats["renderer"];
+    assert_eq!(r["algorithm"], "deferred", "the renderer's own stats name it: {r}");
+    let d = &r["deferred"];
+    assert!(d.is_object(), "the deferred renderer's figures ride along: {r}");
+    assert_eq!(d["source"], "clustered", "the demo is drawn from its clusters, not the raw modalities: {d}");
+    assert_eq!(d["layers"], layers);
+    assert_eq!(d["entry_points"], entry_points);
+    let n = |k: &str| d[k].as_u64().unwrap_or_else(|| panic!("`{k}` is a count: {d}"));
+    let side = n("light_image_side");
+    assert!(side >= w.max(h), "the light image (oversampling 2 by default) is at least the frame: {side}");
+    assert!(n("light_rays_cast") > 0, "the phantom is lit: {d}");
+    assert_eq!(
+        n("light_rays_cast") + n("light_rays_skipped"),
+        side * side,
+        "every light texel is cast or skipped"
+    );
+    assert!(n("light_rays_skipped") > 0, "texels outside the visible band cast no ray (Observation 2): {d}");
+    assert!(n("visibility_samples") > 0 && n("band_samples") > 0 && n("splats") > 0, "{d}");
+    assert_eq!(n("visibility_bytes"), w * h * layers * 8, "W×H×L×8 bytes of visibility");
+    assert!(n("frame_gpu_bytes") >= n("visibility_bytes"));
+    let passes: Vec<&str> =
+        d["passes"].as_array().unwrap().iter().map(|p| p["pass"].as_str().unwrap()).collect();
+    for p in ["visibility", "entry[0]", "light[0]", "resolve"] {
+        assert!(passes.contains(&p), "pass `{p}` is timed: {passes:?}");
+    }
+    assert!(d["passes"].as_array().unwrap().iter().all(|p| p["ms"].as_f64().is_some_and(|ms| ms >= 0.0)));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn gpu_service_ws_default_is_deferred_on_the_clustered_demo_and_stats_carry_its_counters() {
+    let srv = TestServer::start_gpu(test_config()).await;
+    let mut c = WsClient::connect(&srv.ws_url()).await;
+    let ready = c.hello(json!({ "type": "hello", "volume": "demo", "width": 48, "height": 40 })).await;
+    assert_eq!(ready["algorithm"], "deferred", "a hello without `algorithm` gets the paper's method");
+    assert_eq!(ready["algorithms"], json!(["deferred", "standard", "reference"]));
+    // 32³ voxels, one cluster per 128 voxels, at least 256.
+    let k = ready["volume"]["clusters"].as_u64().expect("the demo is clustered on load");
+    assert!((2..=256).contains(&k), "{k} clusters");
+    let nae = ready["volume"]["cluster_nae"].as_f64().expect("the on-the-fly transform's error");
+    assert!(nae > 0.0 && nae < 0.05, "NAE {nae}");
+
+    let (still, stats) = still_and_stats(&mut c, 1).await;
+    assert_eq!(still.header["algorithm"], "deferred", "the frame header names the algorithm");
+    assert_eq!((still.decode().width(), still.decode().height()), (48, 40));
+    check_deferred_stats(&stats, 48, 40, 31, "exact");
+
+    // The quality fields reach the deferred renderer; a scene message without `algorithm`
+    // keeps rendering with deferred.
+    c.send(&json!({ "type": "scene", "scene": { "quality": { "layers": 7, "entry_points": "paper" } } }))
+        .await;
+    let (still, stats) = still_and_stats(&mut c, 2).await;
+    assert_eq!(still.header["algorithm"], "deferred");
+    check_deferred_stats(&stats, 48, 40, 7, "paper");
+
+    // Standard has none of the deferred figures.
+    c.send(&json!({ "type": "scene", "algorithm": "standard" })).await;
+    let (still, stats) = still_and_stats(&mut c, 3).await;
+    assert_eq!(still.header["algorithm"], "standard");
+    assert_eq!(stats["renderer"]["algorithm"], "standard");
+    assert!(stats["renderer"].get("deferred").is_none(), "{}", stats["renderer"]);
+    srv.shutdown().await;
+}

@@ -150,6 +150,9 @@ pub async fn get_volume(
     let v = state.registry.get(&id).await?;
     let mut meta = serde_json::to_value(&*v.meta).map_err(|e| ApiError::Internal(e.to_string()))?;
     meta["default_scene"] = state.render.scene_model().default_scene(&v.meta);
+    let info = state.render.info();
+    meta["algorithms"] = json!(info.algorithms);
+    meta["default_algorithm"] = json!(info.default_algorithm);
     Ok(Json(meta))
 }
 
@@ -245,6 +248,8 @@ pub async fn render(
         .render_once(volume, Arc::new(scene), algorithm.clone(), width, height, state.config.max_render_queue)
         .await?;
     let out = done.result.map_err(|e| ApiError::Render(e.to_string()))?;
+    // The renderer's counters (the deferred renderer's per-pass figures included), compact.
+    let stats = serde_json::to_string(&out.stats).unwrap_or_default();
     let (bytes, encode_time) =
         tokio::task::spawn_blocking(move || encode::encode(&out.image, format, quality))
             .await
@@ -265,6 +270,7 @@ pub async fn render(
         ("x-mmvi-encode-ms", ms(encode_time)),
         ("x-mmvi-queue-ms", ms(done.queue_time)),
         ("x-mmvi-algorithm", algorithm),
+        ("x-mmvi-stats", stats),
     ] {
         if let Ok(v) = HeaderValue::from_str(&value) {
             h.insert(name, v);

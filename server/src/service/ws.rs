@@ -156,7 +156,7 @@ impl Bucket {
 }
 
 /// What a frame in flight was asked for.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 struct FrameMeta {
     frame: u64,
     /// The scene version it shows (count of accepted scene/resize messages).
@@ -166,6 +166,8 @@ struct FrameMeta {
     height: u32,
     format: Format,
     quality: u8,
+    /// The algorithm that renders it.
+    algorithm: String,
 }
 
 struct Encoded {
@@ -597,6 +599,7 @@ impl Session {
             height,
             format,
             quality,
+            algorithm: self.algorithm.clone(),
         };
         self.next_frame += 1;
         if still {
@@ -667,6 +670,7 @@ impl Session {
             "queue_ms": ms(e.queue_time),
             "still": e.meta.still,
             "scene_seq": e.meta.scene_seq,
+            "algorithm": e.meta.algorithm,
         })
         .to_string();
         let mut msg = Vec::with_capacity(4 + header.len() + bytes.len());
@@ -687,6 +691,7 @@ impl Session {
                 "type": "stats",
                 "frame": e.meta.frame,
                 "still": e.meta.still,
+                "algorithm": e.meta.algorithm,
                 "width": e.meta.width,
                 "height": e.meta.height,
                 "bytes": n,
