@@ -574,3 +574,40 @@ fn gpu_deferred_bad_input_gives_clear_errors() {
     let e = r.render(&h, &Scene::default(), Algorithm::Deferred, 16, 16).unwrap_err();
     assert!(matches!(e, mmvi::render::RenderError::UnknownVolume { .. }), "{e}");
 }
+
+/// A volume uploaded with its on-the-fly clusters (`upload_with_clusters`, what the service
+/// does for the demo and manifests): deferred draws the clusters as from a `.mmvi` upload,
+/// standard and reference the original modalities as from a raw upload; a clustered volume
+/// on another grid or with other modalities is refused with a clear error.
+#[test]
+fn gpu_deferred_upload_with_clusters_keeps_the_originals_for_the_ray_casters() {
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let v = mmvi::render::test_scenes::mini_phantom(24);
+    let cv = cluster(&v, 256);
+    let both = r.upload_with_clusters("both", &v, &cv).unwrap();
+    let raw = r.upload("raw", &v).unwrap();
+    let clustered = r.upload_clustered("clustered", &cv).unwrap();
+    assert!(r.has_clustered(&both));
+    let s = mini_scene();
+    for a in [Algorithm::Standard, Algorithm::Reference] {
+        let f = r.render(&both, &s, a, 32, 32).unwrap();
+        let g = r.render(&raw, &s, a, 32, 32).unwrap();
+        assert_eq!(f.rgba8, g.rgba8, "{a} renders the original modalities");
+        let decoded = r.render(&clustered, &s, a, 32, 32).unwrap();
+        assert_ne!(decoded.rgba8, g.rgba8, "{a}: a .mmvi upload draws the decoded clusters instead");
+    }
+    let f = r.render(&both, &s, Algorithm::Deferred, 32, 32).unwrap();
+    let g = r.render(&clustered, &s, Algorithm::Deferred, 32, 32).unwrap();
+    assert_eq!(f.stats.deferred.as_ref().unwrap().source, "clustered");
+    let n = nae_rgba8(&f.rgba8, &g.rgba8).unwrap();
+    assert!(n <= 1e-3, "deferred draws the clusters as from a .mmvi upload: NAE {n}");
+
+    let small = mmvi::render::test_scenes::mini_phantom(16);
+    let e = r.upload_with_clusters("bad", &small, &cv).unwrap_err().to_string();
+    assert!(e.contains("grid"), "{e}");
+    let mut renamed = v.clone();
+    renamed.channels[0].name = "other".into();
+    let e = r.upload_with_clusters("bad", &renamed, &cv).unwrap_err().to_string();
+    assert!(e.contains("modalities"), "{e}");
+}
