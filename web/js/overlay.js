@@ -104,12 +104,25 @@ export function overlayRows(s, server = {}) {
     ['frame', formatBytes(s.bytes)],
     ['size', s.width ? `${s.width}×${s.height} ${s.format || ''}${s.still ? ' · still' : ''}` : '–'],
   ];
-  const names = { renderer: 'renderer', adapter: 'adapter', queue_depth: 'queue', queue: 'queue', queue_ms: 'queued', frames_dropped: 'dropped', sessions: 'sessions' };
+  const names = {
+    renderer: 'renderer',
+    adapter: 'adapter',
+    queue_depth: 'queue',
+    queue: 'queue',
+    queue_ms: 'queued',
+    frames_dropped: 'dropped',
+    sessions: 'sessions',
+    algorithm: 'algorithm',
+    light_rays: 'light rays',
+    passes: 'passes (ms)',
+    frame_gpu_bytes: 'GPU frame',
+  };
   const seen = new Set();
   for (const [k, label] of Object.entries(names)) {
-    if (server[k] === undefined || seen.has(label)) continue;
+    if (server[k] === undefined || server[k] === null || seen.has(label)) continue;
     seen.add(label);
-    rows.push([label, k === 'queue_ms' ? ms(+server[k]) : String(server[k])]);
+    const v = server[k];
+    rows.push([label, k === 'queue_ms' ? ms(+v) : k === 'frame_gpu_bytes' ? formatBytes(+v) : String(v)]);
   }
   return rows;
 }

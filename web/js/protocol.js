@@ -182,11 +182,29 @@ export function normalizeVolumeList(json) {
   });
 }
 
-/** Frame statistics from a `stats` message, whatever subset the server sends. */
+/**
+ * Frame statistics from a `stats` message, whatever subset the server sends: its numbers and
+ * strings, plus, from `renderer.deferred` (docs/deferred.md), `light_rays` ("N cast · M
+ * skipped"), `passes` ("visibility 9.1 · light[0] 25.3 …", ms) and `frame_gpu_bytes`. These
+ * three are null for a frame of another algorithm, so that they do not linger.
+ */
 export function normalizeStats(m) {
   const out = {};
   for (const [k, v] of Object.entries(m || {})) {
     if (k !== 'type' && (typeof v === 'number' || typeof v === 'string')) out[k] = v;
+  }
+  const r = m && typeof m.renderer === 'object' && m.renderer !== null ? m.renderer : null;
+  if (r) {
+    const d = typeof r.deferred === 'object' && r.deferred !== null ? r.deferred : null;
+    const num = (x) => (typeof x === 'number' && Number.isFinite(x) ? x : null);
+    const cast = num(d?.light_rays_cast);
+    const skipped = num(d?.light_rays_skipped);
+    out.light_rays = cast !== null && skipped !== null ? `${cast} cast · ${skipped} skipped` : null;
+    const passes = Array.isArray(d?.passes)
+      ? d.passes.filter((p) => p && typeof p.pass === 'string' && num(p.ms) !== null).map((p) => `${p.pass} ${p.ms.toFixed(1)}`)
+      : [];
+    out.passes = passes.length ? passes.join(' · ') : null;
+    out.frame_gpu_bytes = num(d?.frame_gpu_bytes);
   }
   return out;
 }

@@ -166,3 +166,38 @@ test('frame stats: fps, latency, last frame', () => {
   assert.deepEqual(r2.slice(6), [['queue', '2'], ['queued', '3.3 ms'], ['dropped', '1']]);
   assert.equal(formatBytes(3 * 1024 * 1024), '3.00 MiB');
 });
+
+test('normalizeStats: the deferred counters of renderer.deferred, cleared for other algorithms', () => {
+  const deferred = {
+    type: 'stats', frame: 3, still: true, algorithm: 'deferred', render_ms: 40,
+    renderer: {
+      algorithm: 'deferred', samples: 10,
+      deferred: {
+        light_rays_cast: 310, light_rays_skipped: 714, frame_gpu_bytes: 3 * 1024 * 1024,
+        passes: [{ pass: 'visibility', ms: 9.14 }, { pass: 'light[0]', ms: 25.3 }, { pass: 'bad' }],
+      },
+    },
+  };
+  const s = p.normalizeStats(deferred);
+  assert.equal(s.algorithm, 'deferred');
+  assert.equal(s.render_ms, 40);
+  assert.equal(s.renderer, undefined, 'the renderer object is not the renderer name');
+  assert.equal(s.light_rays, '310 cast · 714 skipped');
+  assert.equal(s.passes, 'visibility 9.1 · light[0] 25.3');
+  assert.equal(s.frame_gpu_bytes, 3 * 1024 * 1024);
+  const fs = new FrameStats(2000);
+  fs.serverStats({ renderer: 'mmvi renderer on llvmpipe' });
+  fs.serverStats(s);
+  const rows = overlayRows(fs.summary(0), fs.server);
+  assert.ok(rows.some(([k, v]) => k === 'light rays' && v === '310 cast · 714 skipped'), JSON.stringify(rows));
+  assert.ok(rows.some(([k, v]) => k === 'GPU frame' && v === '3.00 MiB'));
+  assert.ok(rows.some(([k, v]) => k === 'renderer' && v === 'mmvi renderer on llvmpipe'));
+  // A standard frame afterwards: the deferred rows go.
+  fs.serverStats(p.normalizeStats({ type: 'stats', algorithm: 'standard', renderer: { algorithm: 'standard', samples: 5 } }));
+  const after = overlayRows(fs.summary(0), fs.server);
+  assert.ok(!after.some(([k]) => k === 'light rays' || k === 'passes (ms)' || k === 'GPU frame'), JSON.stringify(after));
+  assert.ok(after.some(([k, v]) => k === 'algorithm' && v === 'standard'));
+  // Garbage is ignored, not thrown.
+  assert.deepEqual(p.normalizeStats({ renderer: { deferred: { light_rays_cast: 'x', passes: 'y' } } }), { light_rays: null, passes: null, frame_gpu_bytes: null });
+  assert.deepEqual(p.normalizeStats(null), {});
+});
