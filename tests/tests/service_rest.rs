@@ -342,3 +342,51 @@ async fn gpu_service_rest_deferred_is_the_default_and_renders_the_clustered_demo
     assert!(r.text().contains("layers"), "{}", r.text());
     srv.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn gpu_service_rest_a_manifest_in_the_data_dir_is_clustered_on_load_for_deferred() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = data_dir_in(&tmp);
+    // A 16³ u8 volume: a soft ball (distinct values for the clusters to share).
+    let n = 16usize;
+    let c = (n as f32 - 1.0) / 2.0;
+    let mut raw = Vec::with_capacity(n * n * n);
+    for k in 0..n {
+        for j in 0..n {
+            for i in 0..n {
+                let d = ((i as f32 - c).powi(2) + (j as f32 - c).powi(2) + (k as f32 - c).powi(2)).sqrt();
+                raw.push((255.0 * (1.0 - d / (c + 1.0)).clamp(0.0, 1.0)) as u8);
+            }
+        }
+    }
+    std::fs::write(dir.join("ball.raw"), &raw).unwrap();
+    std::fs::write(
+        dir.join("ball.toml"),
+        "name = \"ball\"\n[[modality]]\nname = \"density\"\npath = \"ball.raw\"\ndims = [16, 16, 16]\ntype = \"u8\"\nspacing = [1.0, 1.0, 1.0]\n",
+    )
+    .unwrap();
+    let mut cfg = test_config();
+    cfg.data_dir = Some(dir);
+    let srv = TestServer::start_gpu(cfg).await;
+    let v = get(srv.addr, "/api/volumes/ball", None).await;
+    assert_eq!(v.status, 200, "{}", v.text());
+    let v = v.json();
+    assert_eq!(v["source"], "manifest");
+    let k = v["clusters"].as_u64().expect("a manifest volume is clustered on load");
+    assert!((2..=256).contains(&k), "{k} clusters for 4096 voxels");
+    assert!(v["cluster_nae"].as_f64().is_some_and(|e| (0.0..0.05).contains(&e)), "{}", v["cluster_nae"]);
+    let r = post_json(
+        srv.addr,
+        "/api/render",
+        None,
+        &json!({ "volume": "ball", "width": 32, "height": 32, "format": "png",
+                 "scene": { "transfer_functions": { "density": { "points": [[0.0, 1.0, 1.0, 1.0, 0.0], [1.0, 1.0, 0.9, 0.8, 0.6]] } } } }),
+    )
+    .await;
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(r.header("x-mmvi-algorithm"), Some("deferred"));
+    let stats: Value = serde_json::from_str(r.header("x-mmvi-stats").unwrap()).unwrap();
+    assert_eq!(stats["deferred"]["source"], "clustered", "{stats}");
+    assert!(stats["deferred"]["light_rays_cast"].as_u64().unwrap() > 0, "{stats}");
+    srv.shutdown().await;
+}
