@@ -151,7 +151,11 @@ pub struct PassTime {
 /// What a deferred frame did, pass by pass.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DeferredStats {
+    /// Visibility layers used: `quality.layers`, or fewer where the W × H × L × 8-byte
+    /// visibility buffer would exceed the adapter's buffer limits (see [`fit_layers`]).
     pub layers: u32,
+    /// `quality.layers` as the scene asked.
+    pub layers_requested: u32,
     pub entry_points: EntryPoints,
     /// `clustered` (ID volume + cluster table) or `raw` (a volume uploaded without one: the
     /// modalities themselves, every sample post-classified).
@@ -476,6 +480,20 @@ fn timestamp_slot(pass: &str, light: usize) -> u32 {
     }
 }
 
+/// The visibility layer count a `width` × `height` frame gets: `requested`, or else the
+/// largest of 63/31/15/7 below it whose W × H × L × 8-byte buffer fits the adapter's
+/// `max_storage_buffer_binding_size` and `max_buffer_size` (lavapipe allows 128 MiB: 31
+/// layers up to about 735², 7 layers at 1920×1080). When not even 7 fit, `requested`, so
+/// that allocating the frame fails with the limit named.
+pub fn fit_layers(requested: u32, width: u32, height: u32, limits: &wgpu::Limits) -> u32 {
+    let cap = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+    let fits = |l: u32| VisibilityPass::node_bytes(width, height, l) <= cap;
+    if fits(requested) {
+        return requested;
+    }
+    [63, 31, 15, 7].into_iter().filter(|&l| l < requested).find(|&l| fits(l)).unwrap_or(requested)
+}
+
 impl Renderer {
     /// Whether `handle` has a clustered representation (can be rendered `deferred`).
     pub fn has_clustered(&self, handle: &VolumeHandle) -> bool {
@@ -556,7 +574,16 @@ impl Renderer {
             Accumulation::Float => true,
             Accumulation::FixedPoint => false,
         };
-        let layers = scene.quality.layers;
+        let layers = fit_layers(scene.quality.layers, width, height, ctx.limits());
+        if layers != scene.quality.layers {
+            tracing::info!(
+                requested = scene.quality.layers,
+                layers,
+                width,
+                height,
+                "deferred: fewer visibility layers, so that the visibility buffer fits the adapter's buffer limits"
+            );
+        }
         let n_lights = scene.lights.len().min(MAX_LIGHTS);
         let timestamps = opts.pass_timing && ctx.has_timestamps();
         let cpu_timing = opts.pass_timing && !timestamps;
@@ -782,6 +809,7 @@ impl Renderer {
         let light_samples = c[counter::ATTEN_SAMPLES] + c[counter::BAND_SAMPLES];
         let stats = DeferredStats {
             layers,
+            layers_requested: scene.quality.layers,
             entry_points: scene.quality.entry_points,
             source: if raw_source.is_some() { "raw" } else { "clustered" }.into(),
             vis_classification: if raw_source.is_some() {
@@ -864,6 +892,28 @@ impl Renderer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fit_layers_keeps_the_request_when_it_fits_and_steps_down_otherwise() {
+        let lavapipe = wgpu::Limits {
+            max_storage_buffer_binding_size: 128 << 20,
+            max_buffer_size: 1 << 30,
+            ..wgpu::Limits::default()
+        };
+        assert_eq!(fit_layers(31, 512, 512, &lavapipe), 31);
+        assert_eq!(fit_layers(63, 256, 256, &lavapipe), 63);
+        // 1024² × 31 × 8 = 248 MiB > 128 MiB; 15 layers = 120 MiB fit.
+        assert_eq!(fit_layers(31, 1024, 1024, &lavapipe), 15);
+        assert_eq!(fit_layers(63, 1280, 800, &lavapipe), 15);
+        assert_eq!(fit_layers(31, 1920, 1080, &lavapipe), 7);
+        // Never more than asked, and nothing fits at 4096²: the request stands (and the
+        // frame allocation names the limit).
+        assert_eq!(fit_layers(7, 1024, 1024, &lavapipe), 7);
+        assert_eq!(fit_layers(31, 4096, 4096, &lavapipe), 31);
+        // max_buffer_size counts too.
+        let small = wgpu::Limits { max_buffer_size: 64 << 20, ..lavapipe };
+        assert_eq!(fit_layers(31, 1024, 1024, &small), 7);
+    }
 
     fn validate(name: &str, text: &str, caps: naga::valid::Capabilities) {
         let module = naga::front::wgsl::parse_str(text)
