@@ -3,7 +3,7 @@
 //! ```sh
 //! cargo run --release -p mmvi-tests --bin bench-service -- \
 //!     [--sessions 1,4,8] [--seconds 20] [--rate 30] [--size 128] [--demo-size 64] [--encode-size 512]
-//!     [--encode-reps 20] [--url ws://HOST:PORT/ws] [--json]
+//!     [--encode-reps 20] [--url ws://HOST:PORT/ws] [--algorithm standard|deferred|reference] [--json]
 //! ```
 //!
 //! Without `--url` it starts the service in-process on 127.0.0.1 (port 0) with the default
@@ -34,6 +34,7 @@ struct Args {
     encode_size: u32,
     encode_reps: usize,
     url: Option<String>,
+    algorithm: Option<String>,
     json: bool,
 }
 
@@ -47,6 +48,7 @@ fn parse_args() -> Result<Args, String> {
         encode_size: 512,
         encode_reps: 20,
         url: None,
+        algorithm: None,
         json: false,
     };
     let mut it = std::env::args().skip(1);
@@ -67,6 +69,7 @@ fn parse_args() -> Result<Args, String> {
             "--encode-size" => a.encode_size = num(val()?)? as u32,
             "--encode-reps" => a.encode_reps = num(val()?)? as usize,
             "--url" => a.url = Some(val()?),
+            "--algorithm" => a.algorithm = Some(val()?),
             "--json" => a.json = true,
             "-h" | "--help" => {
                 println!("see the comment at the top of tests/bench/service.rs");
@@ -94,15 +97,28 @@ struct SessionStats {
 /// One session: updates at `rate` per second for `seconds` (a user dragging the camera, open
 /// loop: input does not wait for frames), every frame recorded with its latency from the
 /// scene message it shows.
-async fn session(url: String, size: u32, seconds: f64, rate: f64, index: usize) -> SessionStats {
+async fn session(
+    url: String,
+    size: u32,
+    seconds: f64,
+    rate: f64,
+    index: usize,
+    algorithm: Option<String>,
+) -> SessionStats {
     use futures_util::{SinkExt, StreamExt};
     use tokio_tungstenite::tungstenite::Message;
     let mut c = WsClient::connect(&url).await;
     c.hello(json!({"type": "hello", "volume": "demo", "width": size, "height": size})).await;
+    let mut versions = 2; // 0 and 1 (hello)
+    if let Some(a) = &algorithm {
+        c.frames_until_still(1).await;
+        c.send(&json!({"type": "scene", "scene": {}, "algorithm": a})).await;
+        versions += 1;
+    }
     c.frames_until_still(1).await; // warm: the first frame compiles pipelines, uploads the volume
     let (mut tx, mut rx) = c.ws.split();
     let mut st = SessionStats::default();
-    let mut sent_at: Vec<Instant> = vec![Instant::now(), Instant::now()]; // versions 0 and 1 (hello)
+    let mut sent_at: Vec<Instant> = vec![Instant::now(); versions];
     let mut tick = tokio::time::interval(std::time::Duration::from_secs_f64(1.0 / rate));
     let t0 = Instant::now();
     let end = t0 + std::time::Duration::from_secs_f64(seconds);
@@ -111,7 +127,10 @@ async fn session(url: String, size: u32, seconds: f64, rate: f64, index: usize) 
             _ = tick.tick(), if Instant::now() < end => {
                 let seq = sent_at.len() as f64;
                 let azimuth = (index as f64 * 45.0 + seq * 2.0) % 360.0;
-                let m = json!({"type": "scene", "scene": {"camera": {"azimuth_deg": azimuth}}});
+                let mut m = json!({"type": "scene", "scene": {"camera": {"azimuth_deg": azimuth}}});
+                if let Some(a) = &algorithm {
+                    m["algorithm"] = json!(a);
+                }
                 sent_at.push(Instant::now());
                 tx.send(Message::Text(m.to_string().into())).await.expect("send");
             }
@@ -124,7 +143,7 @@ async fn session(url: String, size: u32, seconds: f64, rate: f64, index: usize) 
                     }
                     st.frames += 1;
                     let seq = f.scene_seq() as usize;
-                    if seq >= 2 && seq < sent_at.len() {
+                    if seq >= versions && seq < sent_at.len() {
                         st.latencies_ms.push(now.duration_since(sent_at[seq]).as_secs_f64() * 1e3);
                     }
                     st.render_ms.push(f.header["render_ms"].as_f64().unwrap_or(0.0));
@@ -208,7 +227,16 @@ async fn main() {
     let mut rows = Vec::new();
     for &n in &args.sessions {
         let tasks: Vec<_> = (0..n)
-            .map(|i| tokio::spawn(session(url.clone(), args.size, args.seconds, args.rate, i)))
+            .map(|i| {
+                tokio::spawn(session(
+                    url.clone(),
+                    args.size,
+                    args.seconds,
+                    args.rate,
+                    i,
+                    args.algorithm.clone(),
+                ))
+            })
             .collect();
         let mut all = Vec::new();
         for t in tasks {
@@ -244,7 +272,9 @@ async fn main() {
             addr,
             "/api/render",
             None,
-            &json!({"volume": "demo", "width": s, "height": s, "format": "png"}),
+            // `standard`: the image only feeds the encoders, and a 512² deferred frame on
+            // lavapipe would outlast the client's HTTP timeout.
+            &json!({"volume": "demo", "width": s, "height": s, "format": "png", "algorithm": "standard"}),
         )
         .await;
         assert_eq!(r.status, 200, "{}", r.text());

@@ -18,7 +18,7 @@ use serde_json::Value;
 use super::backend::{
     BackendError, BackendFactory, BackendInfo, RenderBackend, RenderOutput, SceneError, SceneModel,
 };
-use super::volumes::{VolumeContent, VolumeData, VolumeKey, VolumeMeta};
+use super::volumes::{SourceKind, VolumeContent, VolumeData, VolumeKey, VolumeMeta};
 use crate::render::scene::TransferFunction;
 use crate::render::{Algorithm, GpuContext, GpuOptions, RenderError, Renderer, Scene, VolumeHandle, scene};
 use crate::volume::{Channel, ReferenceGrid, ResampledVolume, VoxelType};
@@ -187,8 +187,28 @@ impl RenderBackend for GpuBackend {
 /// viewers see (and edit) what is drawn.
 pub struct RenderSceneModel;
 
+/// The built-in demo's curated scene (`docs/demo-scene.json`): a translucent skull, the
+/// vessel tree in red, the MRI-only lesion (from the label volume) in yellow, the ventricles
+/// faintly blue, one warm-white key light (one light pass: lavapipe stays interactive), so that a first look at the
+/// phantom shows its inner structures and their shadows rather than an opaque shell.
+pub const DEMO_SCENE_JSON: &str = include_str!("../../../docs/demo-scene.json");
+
+/// [`DEMO_SCENE_JSON`] for `volume` when it is the built-in phantom (its four modalities by
+/// name), else None.
+pub fn demo_scene(volume: &VolumeMeta) -> Option<Value> {
+    let names: Vec<&str> = volume.modalities.iter().map(|m| m.name.as_str()).collect();
+    if volume.source != SourceKind::Demo || names != ["CT", "MRI", "vessels", "labels"] {
+        return None;
+    }
+    let scene = Scene::from_json_str(DEMO_SCENE_JSON).ok()?;
+    Some(scene.to_value())
+}
+
 impl SceneModel for RenderSceneModel {
     fn default_scene(&self, volume: &VolumeMeta) -> Value {
+        if let Some(scene) = demo_scene(volume) {
+            return scene;
+        }
         let names: Vec<String> = volume.modalities.iter().map(|m| m.name.clone()).collect();
         let labels: Vec<bool> = volume.modalities.iter().map(|m| m.labels).collect();
         let mut s = Scene::default();
