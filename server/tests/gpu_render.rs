@@ -332,9 +332,9 @@ fn gpu_bad_input_gives_clear_errors() {
         let e = r.render(&handle, &ok, Algorithm::Standard, w, h).unwrap_err();
         assert!(matches!(e, RenderError::ImageSize { .. }), "{e}");
     }
-    // Deferred is not there yet.
-    let e = r.render(&handle, &ok, Algorithm::Deferred, 16, 16).unwrap_err();
-    assert!(matches!(e, RenderError::NotAvailable { .. }) && e.to_string().contains("issue #7"), "{e}");
+    // Deferred renders a volume uploaded raw from its modalities.
+    let f = r.render(&handle, &ok, Algorithm::Deferred, 16, 16).unwrap();
+    assert_eq!(f.stats.deferred.as_ref().map(|d| d.source.as_str()), Some("raw"));
     // A released handle.
     r.release(&handle);
     let e = r.render(&handle, &ok, Algorithm::Standard, 16, 16).unwrap_err();

@@ -30,7 +30,9 @@ pub enum RenderError {
     Scene { field: String, message: String },
     #[error("image size {width}x{height} is out of range: each side must be in 1..={max}")]
     ImageSize { width: u32, height: u32, max: u32 },
-    #[error("algorithm `{algorithm}` is not available yet (the deferred renderer is issue #7)")]
+    #[error(
+        "algorithm `{algorithm}` is not available in this renderer (the CPU renderer draws `reference` and `standard` only)"
+    )]
     NotAvailable { algorithm: Algorithm },
     #[error("volume handle `{id}` is not loaded in this renderer (released, or from another one)")]
     UnknownVolume { id: String },

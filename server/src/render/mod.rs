@@ -1,6 +1,6 @@
 //! The GPU renderers: headless wgpu context, scene model, volume upload, the `standard` ray
 //! caster and the exact `reference` (single scattering with shadow rays), plus a CPU twin of
-//! both. The `deferred` renderer of the paper (issue #7) builds on this module.
+//! both; the paper's `deferred` renderer lives in [`deferred`] and builds on them.
 //!
 //! # Public API
 //!
@@ -38,7 +38,7 @@
 //!   adapter, render_ms, samples, view_samples, shadow_samples, lights, volume_gpu_bytes,
 //!   frame_gpu_bytes } }`.
 //! - Errors ([`RenderError`]): bad input (`is_bad_input()`: scene field, image size, unknown
-//!   volume, too large for the adapter or the memory budget, `deferred` not available yet) is
+//!   volume, too large for the adapter or the memory budget, an algorithm a renderer lacks) is
 //!   the caller's to report; `is_device_lost()` means recreate; the rest are GPU failures.
 //! - [`Scene`] (`scene.rs`) is the one JSON shape of CLI, REST and WebSocket;
 //!   [`scene::merge`] applies partial updates (JSON merge patch). See `docs/scene.md`.
@@ -90,7 +90,7 @@ pub enum Algorithm {
     Standard,
     /// Single scattering with a shadow ray per sample and light: the ground truth.
     Reference,
-    /// The paper's deferred light-space method (issue #7; not available yet).
+    /// The paper's deferred light-space method (`deferred/`, docs/deferred.md).
     Deferred,
 }
 
