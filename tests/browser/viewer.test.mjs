@@ -12,9 +12,10 @@
 //   MMVI_SERVE_ARGS       extra arguments for `mmvi serve --demo` (default "--demo-size 64", a
 //                         smaller phantom for the same reason; set it to "" for the full one)
 //   CHROMIUM              the browser (default /usr/bin/chromium)
-//   MMVI_BROWSER_TIMEOUT_MS  how long to wait for a frame (default 240000: on lavapipe the
-//                         reference renderer, used for the light step until deferred exists,
-//                         takes one to two minutes per still on a busy 2-core machine)
+//   MMVI_BROWSER_TIMEOUT_MS  how long to wait for a frame (default 240000: on lavapipe a
+//                         deferred still with lights takes tens of seconds on a busy 2-core
+//                         machine; the page starts on `standard` (#a=standard) and switches to
+//                         deferred for the light step)
 //   MMVI_BROWSER_SCALE    the page's resolution setting (?scale=) during the test (default 0.2:
 //                         lavapipe renders on the CPU, and the test is about the page, not pixels)
 
@@ -278,7 +279,9 @@ for (const vp of VIEWPORTS) {
     });
 
     test('the page loads and a frame appears', STEP_TIMEOUT, async () => {
-      await page.goto(`${server.url}?scale=${SCALE}`);
+      // `#a=standard`: the fast renderer for the steps that need no lights (the server's
+      // default, deferred, is used for the light step below).
+      await page.goto(`${server.url}?scale=${SCALE}#a=standard`);
       await settled(page, FRESH, 'after loading the page');
       assert.equal(await page.locator('#res-scale').inputValue(), String(SCALE), 'the resolution setting follows ?scale=');
       const sig = await signature(page);
