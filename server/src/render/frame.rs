@@ -2,8 +2,6 @@
 //! RGBA8 and linear outputs, the per-row sample counters) and their readback. Reused while
 //! the image size stays the same (rerun's Renderer/DrawData split).
 
-use std::sync::mpsc;
-
 use super::gpu::GpuContext;
 use super::uniforms::FrameUniform;
 use super::{RenderError, Result};
@@ -163,46 +161,23 @@ impl FrameResources {
         if let Some(r) = &self.read_linear {
             bufs.push(r);
         }
-        let (tx, rx) = mpsc::channel();
-        for (i, b) in bufs.iter().enumerate() {
-            let tx = tx.clone();
-            b.map_async(wgpu::MapMode::Read, .., move |r| {
-                let _ = tx.send((i, r.is_ok()));
-            });
-        }
-        drop(tx);
-        let r =
-            ctx.device().poll(wgpu::PollType::Wait { submission_index: None, timeout: Some(ctx.timeout()) });
-        ctx.check_lost()?;
-        if let Err(wgpu::PollError::Timeout) = r {
-            return Err(RenderError::Timeout {
-                what: "reading the frame back".into(),
-                secs: ctx.timeout().as_secs(),
-            });
-        }
-        let results: Vec<(usize, bool)> = rx.iter().collect();
-        if results.len() != bufs.len() || results.iter().any(|(_, ok)| !ok) {
-            ctx.take_errors("mapping the frame buffers")?;
-            return Err(RenderError::Gpu {
-                what: "mapping the frame buffers".into(),
-                message: "map_async failed".into(),
-            });
-        }
+        let mut data = ctx.read_buffers(&bufs, "the frame")?.into_iter();
         let pixels = self.width as usize * self.height as usize;
-        let read = |b: &wgpu::Buffer, len: usize| -> Result<Vec<u8>> {
-            let view = b.get_mapped_range(..).map_err(|e| RenderError::Gpu {
-                what: "reading the frame back".into(),
-                message: e.to_string(),
-            })?;
-            let v = view[..len].to_vec();
-            drop(view);
-            b.unmap();
+        let mut read = |len: usize| -> Result<Vec<u8>> {
+            let mut v = data.next().unwrap_or_default();
+            if v.len() < len {
+                return Err(RenderError::Gpu {
+                    what: "reading the frame back".into(),
+                    message: format!("a readback buffer holds {} bytes, {len} expected", v.len()),
+                });
+            }
+            v.truncate(len);
             Ok(v)
         };
-        let rgba8 = read(&self.read_rgba8, pixels * 4)?;
-        let counters = read(&self.read_counters, self.height as usize * 8)?;
+        let rgba8 = read(pixels * 4)?;
+        let counters = read(self.height as usize * 8)?;
         let linear = match &self.read_linear {
-            Some(b) => Some(bytemuck::pod_collect_to_vec::<u8, f32>(&read(b, pixels * 16)?)),
+            Some(_) => Some(bytemuck::pod_collect_to_vec::<u8, f32>(&read(pixels * 16)?)),
             None => None,
         };
         let counts: Vec<u32> = bytemuck::pod_collect_to_vec(&counters);

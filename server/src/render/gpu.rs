@@ -6,7 +6,7 @@
 //! virtual, then CPU (lavapipe), Vulkan before other backends. Tests prefer the CPU adapter
 //! ([`GpuOptions::for_tests`]) for repeatable images.
 
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, mpsc};
 use std::time::Duration;
 
 use super::volume_gpu::Sampling;
@@ -399,6 +399,47 @@ impl GpuContext {
             });
         }
         Ok(())
+    }
+
+    /// Maps readback buffers whose copies were submitted, waits for the GPU (up to the poll
+    /// timeout) and returns each buffer's bytes, unmapping it again. `what` names the frame
+    /// in errors ("the frame", "the deferred frame").
+    pub fn read_buffers(&self, bufs: &[&wgpu::Buffer], what: &str) -> Result<Vec<Vec<u8>>> {
+        let (tx, rx) = mpsc::channel();
+        for (i, b) in bufs.iter().enumerate() {
+            let tx = tx.clone();
+            b.map_async(wgpu::MapMode::Read, .., move |r| {
+                let _ = tx.send((i, r.is_ok()));
+            });
+        }
+        drop(tx);
+        let r = self
+            .device()
+            .poll(wgpu::PollType::Wait { submission_index: None, timeout: Some(self.timeout()) });
+        self.check_lost()?;
+        if let Err(wgpu::PollError::Timeout) = r {
+            return Err(RenderError::Timeout {
+                what: format!("reading {what} back"),
+                secs: self.timeout().as_secs(),
+            });
+        }
+        let results: Vec<(usize, bool)> = rx.iter().collect();
+        if results.len() != bufs.len() || results.iter().any(|(_, ok)| !ok) {
+            let mapping = format!("mapping {what}'s buffers");
+            self.take_errors(&mapping)?;
+            return Err(RenderError::Gpu { what: mapping, message: "map_async failed".into() });
+        }
+        let mut out = Vec::with_capacity(bufs.len());
+        for b in bufs {
+            let view = b.get_mapped_range(..).map_err(|e| RenderError::Gpu {
+                what: format!("reading {what} back"),
+                message: e.to_string(),
+            })?;
+            out.push(view.to_vec());
+            drop(view);
+            b.unmap();
+        }
+        Ok(out)
     }
 
     /// Checks a storage buffer size against `max_storage_buffer_binding_size` and

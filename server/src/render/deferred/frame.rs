@@ -3,12 +3,10 @@
 //! accumulation buffer are reused by every light pass, the per-light uniforms have a fixed
 //! [`MAX_LIGHTS`] slots, so a frame's GPU bytes are the same with 1 light or 16.
 
-use std::sync::mpsc;
-
 use super::super::gpu::GpuContext;
 use super::super::scene::MAX_LIGHTS;
 use super::super::uniforms::FrameUniform;
-use super::super::{RenderError, Result};
+use super::super::Result;
 use super::uniforms::{DeferredUniform, LIGHT_SLOT_OFFSET, LightSlot, SLOT_STRIDE, counter};
 use super::visibility::VisibilityPass;
 
@@ -307,7 +305,7 @@ impl DeferredFrame {
         bufs.extend(self.read_linear.iter());
         bufs.extend(self.read_queries.iter());
         bufs.extend(self.read_debug.iter().flatten());
-        let data = read_buffers(ctx, &bufs)?;
+        let data = ctx.read_buffers(&bufs, "the deferred frame")?;
         let pixels = self.key.width as usize * self.key.height as usize;
         let mut it = data.into_iter();
         let mut next = || it.next().unwrap_or_default();
@@ -338,44 +336,4 @@ impl DeferredFrame {
         });
         Ok(FrameReadback { rgba8, linear, counters, timestamps, debug })
     }
-}
-
-/// Maps `bufs` for reading (after their copies were submitted), waits, and returns their
-/// contents.
-pub fn read_buffers(ctx: &GpuContext, bufs: &[&wgpu::Buffer]) -> Result<Vec<Vec<u8>>> {
-    let (tx, rx) = mpsc::channel();
-    for (i, b) in bufs.iter().enumerate() {
-        let tx = tx.clone();
-        b.map_async(wgpu::MapMode::Read, .., move |r| {
-            let _ = tx.send((i, r.is_ok()));
-        });
-    }
-    drop(tx);
-    let r = ctx.device().poll(wgpu::PollType::Wait { submission_index: None, timeout: Some(ctx.timeout()) });
-    ctx.check_lost()?;
-    if let Err(wgpu::PollError::Timeout) = r {
-        return Err(RenderError::Timeout {
-            what: "reading the deferred frame back".into(),
-            secs: ctx.timeout().as_secs(),
-        });
-    }
-    let results: Vec<(usize, bool)> = rx.iter().collect();
-    if results.len() != bufs.len() || results.iter().any(|(_, ok)| !ok) {
-        ctx.take_errors("mapping the deferred frame buffers")?;
-        return Err(RenderError::Gpu {
-            what: "mapping the deferred frame buffers".into(),
-            message: "map_async failed".into(),
-        });
-    }
-    let mut out = Vec::with_capacity(bufs.len());
-    for b in bufs {
-        let view = b.get_mapped_range(..).map_err(|e| RenderError::Gpu {
-            what: "reading the deferred frame back".into(),
-            message: e.to_string(),
-        })?;
-        out.push(view.to_vec());
-        drop(view);
-        b.unmap();
-    }
-    Ok(out)
 }
