@@ -3,10 +3,10 @@
 //! accumulation buffer are reused by every light pass, the per-light uniforms have a fixed
 //! [`MAX_LIGHTS`] slots, so a frame's GPU bytes are the same with 1 light or 16.
 
+use super::super::Result;
 use super::super::gpu::GpuContext;
 use super::super::scene::MAX_LIGHTS;
 use super::super::uniforms::FrameUniform;
-use super::super::Result;
 use super::uniforms::{DeferredUniform, LIGHT_SLOT_OFFSET, LightSlot, SLOT_STRIDE, counter};
 use super::visibility::VisibilityPass;
 
