@@ -11,8 +11,8 @@
 #include "lib/ray.wgsl"
 #include "lib/deferred_common.wgsl"
 
-@group(1) @binding(0) var<uniform> frame: FrameInfo;
-@group(1) @binding(1) var<uniform> deferred: DeferredInfo;
+@group(1) @binding(0) var<storage, read> frame: FrameInfo;
+@group(1) @binding(1) var<storage, read> deferred: DeferredInfo;
 @group(1) @binding(3) var<storage, read_write> nodes: array<vec2<f32>>;
 @group(1) @binding(6) var<storage, read_write> entry: array<atomic<u32>>;
 @group(1) @binding(7) var<storage, read_write> counters: array<atomic<u32>>;

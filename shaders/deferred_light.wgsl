@@ -27,8 +27,8 @@
 // Pipeline variant: compile the gradient code in or out.
 override GRADIENT_SHADING: bool = true;
 
-@group(1) @binding(0) var<uniform> frame: FrameInfo;
-@group(1) @binding(1) var<uniform> deferred: DeferredInfo;
+@group(1) @binding(0) var<storage, read> frame: FrameInfo;
+@group(1) @binding(1) var<storage, read> deferred: DeferredInfo;
 @group(1) @binding(3) var<storage, read_write> nodes: array<vec2<f32>>;
 @group(1) @binding(6) var<storage, read_write> entry: array<u32>;
 @group(1) @binding(7) var<storage, read_write> counters: array<atomic<u32>>;

@@ -8,8 +8,8 @@
 #include "lib/output.wgsl"
 #include "lib/deferred_common.wgsl"
 
-@group(1) @binding(0) var<uniform> frame: FrameInfo;
-@group(1) @binding(1) var<uniform> deferred: DeferredInfo;
+@group(1) @binding(0) var<storage, read> frame: FrameInfo;
+@group(1) @binding(1) var<storage, read> deferred: DeferredInfo;
 @group(1) @binding(4) var<storage, read_write> base: array<vec4<f32>>;
 @group(1) @binding(5) var<storage, read_write> accum: array<u32>;
 @group(1) @binding(8) var<storage, read_write> out_rgba8: array<u32>;

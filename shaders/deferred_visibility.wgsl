@@ -19,8 +19,8 @@
 // pre-classified nearest voxel.
 override VIS_POST: bool = false;
 
-@group(1) @binding(0) var<uniform> frame: FrameInfo;
-@group(1) @binding(1) var<uniform> deferred: DeferredInfo;
+@group(1) @binding(0) var<storage, read> frame: FrameInfo;
+@group(1) @binding(1) var<storage, read> deferred: DeferredInfo;
 @group(1) @binding(3) var<storage, read_write> nodes: array<vec2<f32>>;
 @group(1) @binding(4) var<storage, read_write> base: array<vec4<f32>>;
 @group(1) @binding(7) var<storage, read_write> counters: array<atomic<u32>>;

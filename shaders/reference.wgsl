@@ -16,7 +16,7 @@
 // Pipeline variant: compile the gradient code in or out (PipelineKey::gradient_shading).
 override GRADIENT_SHADING: bool = true;
 
-@group(1) @binding(0) var<uniform> frame: FrameInfo;
+@group(1) @binding(0) var<storage, read> frame: FrameInfo;
 @group(1) @binding(1) var<storage, read_write> out_rgba8: array<u32>;
 @group(1) @binding(2) var<storage, read_write> out_linear: array<vec4<f32>>;
 // Per image row: view samples, shadow samples.

@@ -8,14 +8,14 @@
 // lib/raw_volume.wgsl; post-classification gives the numbers of its `classify` on the decoded
 // intensities (same trilinear arithmetic, nearest for label modalities).
 
-@group(0) @binding(0) var<uniform> volume: VolumeInfo;
+@group(0) @binding(0) var<storage, read> volume: VolumeInfo;
 @group(0) @binding(1) var tf_table: texture_2d<f32>;
 @group(0) @binding(2) var occupancy: texture_3d<u32>;
 @group(0) @binding(3) var cluster_ids: texture_3d<u32>;
 @group(0) @binding(4) var cluster_table: texture_2d<u32>;
 @group(0) @binding(5) var cluster_error: texture_3d<f32>;
 @group(0) @binding(6) var<storage, read_write> fused_table: array<vec4<f32>>;
-@group(0) @binding(7) var<uniform> clusters: ClusterInfo;
+@group(0) @binding(7) var<storage, read> clusters: ClusterInfo;
 
 // Rust: ClusterUniform.
 struct ClusterInfo {

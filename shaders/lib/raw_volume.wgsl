@@ -6,7 +6,7 @@
 // Label modalities are sampled nearest. Rust: render::volume_gpu::GpuVolume; CPU twin:
 // render::cpu_reference.
 
-@group(0) @binding(0) var<uniform> volume: VolumeInfo;
+@group(0) @binding(0) var<storage, read> volume: VolumeInfo;
 @group(0) @binding(1) var tf_table: texture_2d<f32>;
 @group(0) @binding(2) var occupancy: texture_3d<u32>;
 // World position -> continuous voxel coordinates (voxel centres at integers).

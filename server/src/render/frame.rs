@@ -25,7 +25,7 @@ pub fn frame_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
                 binding: 0,
                 visibility: wgpu::ShaderStages::COMPUTE,
                 ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Uniform,
+                    ty: wgpu::BufferBindingType::Storage { read_only: true },
                     has_dynamic_offset: false,
                     min_binding_size: wgpu::BufferSize::new(std::mem::size_of::<FrameUniform>() as u64),
                 },
@@ -92,7 +92,7 @@ impl FrameResources {
                 device,
                 "FrameResources::uniform",
                 std::mem::size_of::<FrameUniform>() as u64,
-                U::UNIFORM | U::COPY_DST,
+                U::STORAGE | U::COPY_DST,
             );
             let rgba8 = buffer(device, "FrameResources::rgba8", rgba8_bytes, U::STORAGE | U::COPY_SRC);
             let linear = buffer(device, "FrameResources::linear", linear_bytes, U::STORAGE | U::COPY_SRC);

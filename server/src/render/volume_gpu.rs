@@ -395,7 +395,7 @@ pub fn raw_volume_layout(device: &wgpu::Device, sampling: Sampling) -> wgpu::Bin
             binding: 0,
             visibility: wgpu::ShaderStages::COMPUTE,
             ty: wgpu::BindingType::Buffer {
-                ty: wgpu::BufferBindingType::Uniform,
+                ty: wgpu::BufferBindingType::Storage { read_only: true },
                 has_dynamic_offset: false,
                 min_binding_size: wgpu::BufferSize::new(std::mem::size_of::<VolumeUniform>() as u64),
             },
@@ -539,7 +539,7 @@ impl GpuVolume {
             let uniform_buffer = device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("GpuVolume::uniform"),
                 size: std::mem::size_of::<VolumeUniform>() as u64,
-                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             });
             ctx.queue().write_buffer(&uniform_buffer, 0, bytemuck::bytes_of(&uniform));

@@ -79,7 +79,7 @@ pub fn clustered_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
     let tex =
         |sample_type: S, view_dimension: D| B::Texture { sample_type, view_dimension, multisampled: false };
     let uniform = |size: usize| B::Buffer {
-        ty: wgpu::BufferBindingType::Uniform,
+        ty: wgpu::BufferBindingType::Storage { read_only: true },
         has_dynamic_offset: false,
         min_binding_size: wgpu::BufferSize::new(size as u64),
     };
@@ -193,7 +193,7 @@ impl ClusteredGpu {
             let uniform_buffer = device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("ClusteredGpu::uniform"),
                 size: std::mem::size_of::<ClusterUniform>() as u64,
-                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             });
             queue.write_buffer(&uniform_buffer, 0, bytemuck::bytes_of(&uniform));

@@ -16,11 +16,16 @@ pub const TIMED_PASSES: u32 = 3 + 2 * MAX_LIGHTS as u32;
 
 /// The layout of group 1 of the deferred passes (`shaders/deferred_*.wgsl`).
 pub fn frame_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
+    // The frame's parameters are read-only *storage* buffers, not uniforms: lavapipe (Mesa
+    // 22.3) inlines uniform values into the shader and JIT-compiles a new variant whenever a
+    // uniform buffer is bound, without ever freeing the machine code: ~1 MB per pass per
+    // frame, the leak of docs/operations.md's "memory" section. Storage buffers are not
+    // inlined; on GPUs both are plain loads.
     let uniform = |binding: u32, size: usize| wgpu::BindGroupLayoutEntry {
         binding,
         visibility: wgpu::ShaderStages::COMPUTE,
         ty: wgpu::BindingType::Buffer {
-            ty: wgpu::BufferBindingType::Uniform,
+            ty: wgpu::BufferBindingType::Storage { read_only: true },
             has_dynamic_offset: false,
             min_binding_size: wgpu::BufferSize::new(size as u64),
         },
@@ -141,13 +146,13 @@ impl DeferredFrame {
                 device,
                 "DeferredFrame::frame_uniform",
                 std::mem::size_of::<FrameUniform>() as u64,
-                U::UNIFORM | U::COPY_DST,
+                U::STORAGE | U::COPY_DST,
             );
             let deferred_uniform = buffer(
                 device,
                 "DeferredFrame::deferred_uniform",
                 std::mem::size_of::<DeferredUniform>() as u64,
-                U::UNIFORM | U::COPY_DST,
+                U::STORAGE | U::COPY_DST,
             );
             let light_slots = buffer(
                 device,
