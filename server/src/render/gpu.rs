@@ -12,6 +12,19 @@ use std::time::Duration;
 use super::volume_gpu::Sampling;
 use super::{RenderError, Result};
 
+/// Live GPU objects of a device ([`GpuContext::live_objects`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct LiveGpuObjects {
+    pub buffers: u64,
+    pub textures: u64,
+    pub bind_groups: u64,
+    pub query_sets: u64,
+    /// Device memory allocated for buffers.
+    pub buffer_bytes: u64,
+    /// Device memory allocated for textures.
+    pub texture_bytes: u64,
+}
+
 /// Seconds a device poll waits by default (`MMVI_GPU_TIMEOUT_SECS` overrides).
 pub const DEFAULT_TIMEOUT_SECS: u64 = 600;
 /// GPU memory budget when nothing better is known (discrete GPUs), in MiB.
@@ -265,6 +278,21 @@ impl GpuContext {
 
     pub fn queue(&self) -> &wgpu::Queue {
         &self.queue
+    }
+
+    /// The GPU objects and bytes alive on the device, as wgpu counts them (its `counters`
+    /// feature): what the memory test and `GET /metrics` watch for growth.
+    pub fn live_objects(&self) -> LiveGpuObjects {
+        let c = self.device.get_internal_counters().hal;
+        let n = |v: isize| v.max(0) as u64;
+        LiveGpuObjects {
+            buffers: n(c.buffers.read()),
+            textures: n(c.textures.read()),
+            bind_groups: n(c.bind_groups.read()),
+            query_sets: n(c.query_sets.read()),
+            buffer_bytes: n(c.buffer_memory.read()),
+            texture_bytes: n(c.texture_memory.read()),
+        }
     }
 
     /// The adapter's name (e.g. `llvmpipe (LLVM 15.0.6, 256 bits)`).

@@ -69,7 +69,7 @@ pub mod volume_gpu;
 
 pub use cpu_reference::render_cpu;
 pub use error::{RenderError, Result};
-pub use gpu::{GpuContext, GpuOptions};
+pub use gpu::{GpuContext, GpuOptions, LiveGpuObjects};
 pub use scene::Scene;
 pub use volume_gpu::{GpuVolume, Sampling};
 

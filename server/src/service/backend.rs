@@ -112,6 +112,12 @@ pub trait RenderBackend: Send {
 
     /// All GPU memory the backend holds (volumes, per-frame buffers), for `/metrics`.
     fn gpu_bytes(&self) -> u64;
+
+    /// What the device itself reports alive (buffers, textures, their bytes), for `/metrics`;
+    /// `None` where the backend has no device.
+    fn live_gpu_objects(&self) -> Option<crate::render::LiveGpuObjects> {
+        None
+    }
 }
 
 /// Builds the backend on the render thread (GPU contexts like to be created where they live).

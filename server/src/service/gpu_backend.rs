@@ -180,6 +180,10 @@ impl RenderBackend for GpuBackend {
     fn gpu_bytes(&self) -> u64 {
         self.renderer.gpu_bytes()
     }
+
+    fn live_gpu_objects(&self) -> Option<crate::render::LiveGpuObjects> {
+        Some(self.renderer.context().live_objects())
+    }
 }
 
 /// The renderer's scene (`crate::render::Scene`, `docs/scene.md`) as the service's scene

@@ -68,6 +68,10 @@ pub struct Metrics {
     pub gpu_bytes: AtomicU64,
     pub gpu_volume_bytes: AtomicU64,
     pub gpu_volumes: AtomicU64,
+    /// Buffers / textures alive on the device and their device memory (wgpu's own counts).
+    pub gpu_live_buffers: AtomicU64,
+    pub gpu_live_textures: AtomicU64,
+    pub gpu_device_bytes: AtomicU64,
     pub gpu_evictions_total: AtomicU64,
     pub jobs_running: AtomicU64,
     pub jobs_succeeded_total: AtomicU64,
@@ -76,6 +80,16 @@ pub struct Metrics {
     pub ws_messages_total: AtomicU64,
     pub ws_errors_total: AtomicU64,
     pub ws_rate_limited_total: AtomicU64,
+}
+
+/// The process's resident memory (RSS) in bytes, from `VmRSS` in `/proc/self/status` (Linux;
+/// `None` elsewhere). Read at every scrape of `/metrics`; the memory test and the soak bench
+/// watch it.
+pub fn process_resident_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
 }
 
 pub fn inc(c: &AtomicU64) {
@@ -183,6 +197,30 @@ impl Metrics {
             "gauge",
             "GPU memory held by the renderer (volumes and frame buffers).",
             &[("", g(&self.gpu_bytes))],
+        );
+        one(
+            &mut o,
+            "mmvi_gpu_device_bytes",
+            "gauge",
+            "Device memory of the buffers and textures alive on the GPU, as the driver layer (wgpu) counts it.",
+            &[("", g(&self.gpu_device_bytes))],
+        );
+        one(
+            &mut o,
+            "mmvi_gpu_live_objects",
+            "gauge",
+            "GPU objects alive on the device, by kind.",
+            &[
+                ("kind=\"buffer\"", g(&self.gpu_live_buffers)),
+                ("kind=\"texture\"", g(&self.gpu_live_textures)),
+            ],
+        );
+        one(
+            &mut o,
+            "mmvi_process_resident_bytes",
+            "gauge",
+            "Resident memory (RSS) of the mmvi process.",
+            &[("", process_resident_bytes().unwrap_or(0))],
         );
         one(
             &mut o,

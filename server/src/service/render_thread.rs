@@ -321,6 +321,11 @@ impl Gpu {
         metrics::set(&metrics.gpu_bytes, self.backend.gpu_bytes());
         metrics::set(&metrics.gpu_volume_bytes, self.resident_bytes());
         metrics::set(&metrics.gpu_volumes, self.resident.len() as u64);
+        if let Some(live) = self.backend.live_gpu_objects() {
+            metrics::set(&metrics.gpu_live_buffers, live.buffers);
+            metrics::set(&metrics.gpu_live_textures, live.textures);
+            metrics::set(&metrics.gpu_device_bytes, live.buffer_bytes + live.texture_bytes);
+        }
     }
 }
 
