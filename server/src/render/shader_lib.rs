@@ -161,6 +161,19 @@ mod tests {
         assert_eq!(on_disk, embedded);
     }
 
+    /// No shader reads a uniform buffer: lavapipe (Mesa 22.3) inlines uniform values into a
+    /// freshly compiled shader variant at every bind and never frees the machine code (the
+    /// deferred renderer leaked ~2.5 MB a frame that way). Parameters are `var<storage, read>`.
+    #[test]
+    fn no_shader_reads_a_uniform_buffer() {
+        for (path, text) in SOURCES {
+            assert!(
+                !text.contains("var<uniform>"),
+                "{path} declares a var<uniform>; use var<storage, read> (see docs/operations.md, sizing)"
+            );
+        }
+    }
+
     /// Parses and validates every pipeline shader with naga (shaders compile lazily; a broken
     /// one would otherwise only fail when someone reaches its path).
     #[test]
