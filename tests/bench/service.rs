@@ -6,6 +6,15 @@
 //!     [--encode-reps 20] [--url ws://HOST:PORT/ws] [--algorithm standard|deferred|reference] [--json]
 //! ```
 //!
+//! `--scenario soak --minutes T` (issue #21) instead runs N sessions (the largest of
+//! `--sessions`) for T minutes, each sending a seeded random mix of valid scene updates
+//! (camera, lights that come, go and change colour, algorithm switches) and invalid messages
+//! (bad JSON, NaN, unknown fields, out-of-range numbers, unknown types), plus one REST client
+//! rendering valid and invalid requests, and samples the server's `mmvi_process_resident_bytes`
+//! and `mmvi_gpu_device_bytes` from `/metrics` every 15 s. It prints frames per session, the
+//! refusals (expected: the invalid inputs), the failures (a session closed, a 5xx), and the
+//! resident memory at the start, after the first minute and at the end.
+//!
 //! Without `--url` it starts the service in-process on 127.0.0.1 (port 0) with the default
 //! renderer (`MMVI_ADAPTER` picks the adapter; lavapipe without a GPU) and the demo phantom.
 //!
@@ -36,6 +45,8 @@ struct Args {
     url: Option<String>,
     algorithm: Option<String>,
     json: bool,
+    scenario: String,
+    minutes: f64,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -50,6 +61,8 @@ fn parse_args() -> Result<Args, String> {
         url: None,
         algorithm: None,
         json: false,
+        scenario: "drag".into(),
+        minutes: 10.0,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -71,12 +84,20 @@ fn parse_args() -> Result<Args, String> {
             "--url" => a.url = Some(val()?),
             "--algorithm" => a.algorithm = Some(val()?),
             "--json" => a.json = true,
+            "--scenario" => a.scenario = val()?,
+            "--minutes" => a.minutes = num(val()?)?,
             "-h" | "--help" => {
                 println!("see the comment at the top of tests/bench/service.rs");
                 std::process::exit(0);
             }
             other => return Err(format!("unknown argument {other}")),
         }
+    }
+    if !matches!(a.scenario.as_str(), "drag" | "soak") {
+        return Err(format!("--scenario {}: drag or soak", a.scenario));
+    }
+    if !(a.minutes > 0.0) {
+        return Err("--minutes must be positive".into());
     }
     if a.sessions.is_empty() || a.sessions.contains(&0) || a.size == 0 || a.seconds <= 0.0 || a.rate <= 0.0 {
         return Err("sessions, size and seconds must be positive".into());
@@ -181,6 +202,209 @@ fn mean(v: &[f64]) -> f64 {
     if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 }
 }
 
+/// A small deterministic generator (the soak's inputs are the same for a seed).
+struct Lcg(u64);
+
+impl Lcg {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 >> 33
+    }
+    fn below(&mut self, n: u64) -> u64 {
+        self.next() % n.max(1)
+    }
+    fn unit(&mut self) -> f64 {
+        self.below(1 << 20) as f64 / (1u64 << 20) as f64
+    }
+}
+
+/// One random message of the soak: mostly valid scene updates, about one in six invalid.
+fn soak_message(r: &mut Lcg) -> (String, bool) {
+    let invalid = [
+        r#"{"type": "scene", "scene": {"camera": {"azimuth_deg": "NaN"}}}"#.to_string(),
+        r#"{"type": "scene", "scene": {"camera": {"distance": -5}}}"#.to_string(),
+        r#"{"type": "scene", "scene": {"no_such_field": 1}}"#.to_string(),
+        r#"{"type": "scene", "scene": {"lights": [{"type": "directional", "intensity": 1e30}]}}"#.to_string(),
+        r#"{"type": "warp", "speed": 9}"#.to_string(),
+        "{not json".to_string(),
+        r#"{"type": "resize", "width": 100000, "height": 3}"#.to_string(),
+        r#"{"type": "scene", "scene": {}, "algorithm": "raytrace"}"#.to_string(),
+    ];
+    if r.below(6) == 0 {
+        return (invalid[r.below(invalid.len() as u64) as usize].clone(), false);
+    }
+    let m = match r.below(10) {
+        0..=5 => json!({"type": "scene", "scene": {"camera": {
+            "azimuth_deg": r.unit() * 360.0, "elevation_deg": r.unit() * 80.0 - 40.0,
+            "distance": 3.0 + r.unit() * 2.0}}}),
+        6 | 7 => {
+            let n = r.below(4);
+            let lights: Vec<Value> = (0..n)
+                .map(|_| json!({"type": "directional", "azimuth_deg": r.unit() * 360.0,
+                    "elevation_deg": r.unit() * 90.0 - 45.0,
+                    "color": [r.unit(), r.unit(), r.unit()], "intensity": 0.5 + r.unit()}))
+                .collect();
+            json!({"type": "scene", "scene": {"lights": lights}})
+        }
+        8 => json!({"type": "scene", "scene": {},
+            "algorithm": if r.below(4) == 0 { "standard" } else { "deferred" }}),
+        _ => json!({"type": "still"}),
+    };
+    (m.to_string(), true)
+}
+
+#[derive(Default)]
+struct SoakStats {
+    frames: u64,
+    refused: u64,
+    failures: Vec<String>,
+}
+
+async fn soak_session(url: String, size: u32, seconds: f64, rate: f64, index: usize) -> SoakStats {
+    use futures_util::{SinkExt, StreamExt};
+    use tokio_tungstenite::tungstenite::Message;
+    let mut st = SoakStats::default();
+    let mut c = WsClient::connect(&url).await;
+    c.hello(json!({"type": "hello", "volume": "demo", "width": size, "height": size})).await;
+    let (mut tx, mut rx) = c.ws.split();
+    let mut r = Lcg(0x5eed + index as u64);
+    let mut tick = tokio::time::interval(std::time::Duration::from_secs_f64(1.0 / rate));
+    let end = Instant::now() + std::time::Duration::from_secs_f64(seconds);
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {
+                if Instant::now() >= end {
+                    break;
+                }
+                let (m, _valid) = soak_message(&mut r);
+                if let Err(e) = tx.send(Message::Text(m.into())).await {
+                    st.failures.push(format!("session {index}: send: {e}"));
+                    break;
+                }
+            }
+            msg = rx.next() => match msg {
+                Some(Ok(Message::Binary(_))) => st.frames += 1,
+                Some(Ok(Message::Text(t))) => {
+                    let v: Value = serde_json::from_str(t.as_str()).unwrap_or(Value::Null);
+                    if v["type"] == "error" {
+                        if v["code"] == "internal" {
+                            st.failures.push(format!("session {index}: {v}"));
+                        } else {
+                            st.refused += 1;
+                        }
+                    }
+                }
+                Some(Ok(Message::Close(f))) => {
+                    st.failures.push(format!("session {index} closed by the server: {f:?}"));
+                    break;
+                }
+                Some(Ok(_)) => {}
+                Some(Err(e)) => {
+                    st.failures.push(format!("session {index}: {e}"));
+                    break;
+                }
+                None => {
+                    st.failures.push(format!("session {index}: connection ended"));
+                    break;
+                }
+            },
+        }
+    }
+    st
+}
+
+/// REST renders during the soak: valid ones and bad ones (each must be a 4xx, never a 5xx
+/// other than 503 overload).
+async fn soak_rest(addr: std::net::SocketAddr, seconds: f64) -> SoakStats {
+    let mut st = SoakStats::default();
+    let mut r = Lcg(0xbeef);
+    let end = Instant::now() + std::time::Duration::from_secs_f64(seconds);
+    while Instant::now() < end {
+        let body = match r.below(4) {
+            0 => json!({"volume": "demo", "width": 64, "height": 64, "scene": {"camera": {"azimuth_deg": "x"}}}),
+            1 => json!({"volume": "no-such-volume", "width": 64, "height": 64}),
+            _ => json!({"volume": "demo", "width": 64, "height": 64, "format": "png",
+                "scene": {"camera": {"azimuth_deg": r.unit() * 360.0}}}),
+        };
+        let resp = post_json(addr, "/api/render", None, &body).await;
+        match resp.status {
+            200 => st.frames += 1,
+            503 => st.refused += 1,
+            s if (400..500).contains(&s) => st.refused += 1,
+            s => st.failures.push(format!("REST render answered {s}: {}", resp.text())),
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+    }
+    st
+}
+
+fn metric(text: &str, name: &str) -> Option<f64> {
+    text.lines().find(|l| l.starts_with(name) && l[name.len()..].starts_with(' ')).and_then(|l| {
+        l.split_whitespace().nth(1).and_then(|v| v.parse().ok())
+    })
+}
+
+async fn soak(args: &Args, url: &str, addr: std::net::SocketAddr) {
+    let n = *args.sessions.iter().max().unwrap_or(&1);
+    let seconds = args.minutes * 60.0;
+    eprintln!("bench-service: soak, {n} sessions + 1 REST client for {:.1} min", args.minutes);
+    let tasks: Vec<_> =
+        (0..n).map(|i| tokio::spawn(soak_session(url.to_string(), args.size, seconds, args.rate, i))).collect();
+    let rest = tokio::spawn(soak_rest(addr, seconds));
+    let t0 = Instant::now();
+    let mut samples: Vec<(f64, f64, f64)> = Vec::new();
+    loop {
+        let m = mmvi_tests::service::get(addr, "/metrics", None).await.text();
+        let rss = metric(&m, "mmvi_process_resident_bytes").unwrap_or(f64::NAN) / 1e6;
+        let gpu = metric(&m, "mmvi_gpu_device_bytes").unwrap_or(f64::NAN) / 1e6;
+        let t = t0.elapsed().as_secs_f64();
+        eprintln!("  t {t:6.0} s  rss {rss:7.1} MB  gpu device {gpu:7.1} MB");
+        samples.push((t, rss, gpu));
+        if t >= seconds {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_secs_f64(15f64.min(seconds - t + 0.01))).await;
+    }
+    let mut all = Vec::new();
+    for t in tasks {
+        all.push(t.await.expect("soak session"));
+    }
+    let rest = rest.await.expect("soak REST client");
+    let frames: Vec<u64> = all.iter().map(|s| s.frames).collect();
+    let failures: Vec<&String> = all.iter().chain([&rest]).flat_map(|s| s.failures.iter()).collect();
+    let at = |t: f64| samples.iter().find(|s| s.0 >= t).or(samples.last()).map_or(f64::NAN, |s| s.1);
+    let (start, minute, end) = (at(0.0), at(60.0), samples.last().map_or(f64::NAN, |s| s.1));
+    let row = json!({
+        "scenario": "soak", "sessions": n, "minutes": args.minutes, "size": args.size, "rate": args.rate,
+        "frames_per_session_min": frames.iter().min(), "frames_per_session_max": frames.iter().max(),
+        "frames_total": frames.iter().sum::<u64>(), "rest_frames": rest.frames,
+        "refused": all.iter().map(|s| s.refused).sum::<u64>() + rest.refused,
+        "failures": failures.len(), "first_failures": failures.iter().take(5).collect::<Vec<_>>(),
+        "rss_mb_start": start, "rss_mb_after_1min": minute, "rss_mb_end": end,
+        "rss_end_over_1min": end / minute,
+        "samples": samples.iter().map(|s| json!({"t_s": s.0, "rss_mb": s.1, "gpu_device_mb": s.2})).collect::<Vec<_>>(),
+    });
+    if args.json {
+        println!("{row}");
+    } else {
+        println!("| sessions | minutes | frames per session (min / max) | REST frames | refused | failures | RSS start / 1 min / end (MB) | end ÷ 1 min |");
+        println!("|---|---|---|---|---|---|---|---|");
+        println!(
+            "| {n} | {:.0} | {} / {} | {} | {} | {} | {start:.0} / {minute:.0} / {end:.0} | {:.3} |",
+            args.minutes,
+            frames.iter().min().unwrap_or(&0),
+            frames.iter().max().unwrap_or(&0),
+            rest.frames,
+            row["refused"],
+            failures.len(),
+            end / minute
+        );
+        for f in failures.iter().take(5) {
+            println!("failure: {f}");
+        }
+    }
+}
+
 #[tokio::main(flavor = "multi_thread")]
 async fn main() {
     let args = match parse_args() {
@@ -223,6 +447,18 @@ async fn main() {
         "bench-service: {url}, renderer {renderer}, frame {0}x{0}, demo {1}³",
         args.size, args.demo_size
     );
+
+    if args.scenario == "soak" {
+        let Some(addr) = http_addr else {
+            eprintln!("bench-service: the soak needs the server's HTTP address (/metrics)");
+            std::process::exit(2);
+        };
+        soak(&args, &url, addr).await;
+        if let Some(s) = server {
+            s.shutdown().await;
+        }
+        return;
+    }
 
     let mut rows = Vec::new();
     for &n in &args.sessions {
