@@ -53,6 +53,9 @@ class Server:
         self.log = log
         full_env = {**os.environ, "MMVI_ADAPTER": os.environ.get("MMVI_ADAPTER", "llvmpipe"), **(env or {})}
         full_env.setdefault("RUST_LOG", "info,tower_http=warn")
+        # A loaded CPU renderer compiles its pipelines slowly on the first frame: no request
+        # timeouts in tests (the suite's own timeouts are generous too).
+        full_env.setdefault("MMVI_REQUEST_TIMEOUT_SECS", "1800")
         cmd = [str(mmvi_bin()), "serve", "--listen", "127.0.0.1:0", "--data-dir", str(data_dir), *args]
         self._log_file = open(log, "wb")
         self.proc = subprocess.Popen(
@@ -126,5 +129,5 @@ def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 @pytest.fixture()
 def client(server: Server) -> Iterator[Client]:
-    with Client(server.url, timeout=120) as c:
+    with Client(server.url, timeout=900) as c:
         yield c

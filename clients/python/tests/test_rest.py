@@ -49,7 +49,7 @@ def test_render_is_the_servers_png_byte_for_byte(server, client: Client) -> None
     raw = httpx.post(
         server.url + "/api/render",
         json={"volume": "demo", "scene": TWO_LIGHTS, "width": SIZE[0], "height": SIZE[1]},
-        timeout=120,
+        timeout=900,
     )
     assert raw.status_code == 200 and raw.headers["content-type"] == "image/png"
     assert frame.data == raw.content
@@ -172,7 +172,8 @@ def test_every_server_error_code_has_its_class() -> None:
     proto = (REPO / "docs/protocol.md").read_text()
     codes = set(re.findall(r'=> "([a-z_]+)"', rust))
     codes |= set(re.findall(r'self\.error\(\s*"([a-z_]+)"', ws))
-    codes |= set(re.findall(r"^\| `([a-z_]+)` \|", proto, flags=re.M))
+    table = proto.split("| code | when | connection |", 1)[1].split("\n\n", 1)[0]
+    codes |= set(re.findall(r"^\| `([a-z_]+)` \|", table, flags=re.M))
     assert {"volume_not_found", "unauthorized", "frame_too_large", "bad_json", "hello_timeout"} <= codes
     missing = sorted(codes - set(mc.ERROR_CLASSES))
     assert not missing, f"no exception class for {missing}"

@@ -419,7 +419,7 @@ def validate(scene: Mapping[str, Any], modalities: Sequence[str] | None = None) 
 
 def _plain(v: Any) -> Any:
     if isinstance(v, np.floating):
-        return float(str(v))  # the shortest f32 text, as the server writes it
+        return float(v)  # the f32's exact value, as the server writes it
     if isinstance(v, dict):
         return {k: _plain(x) for k, x in v.items()}
     if isinstance(v, list):

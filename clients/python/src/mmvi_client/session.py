@@ -24,7 +24,7 @@ import time
 from collections.abc import Iterator, Mapping
 from typing import TYPE_CHECKING, Any
 
-from websockets.exceptions import ConnectionClosed
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from .errors import MmviError, SessionClosed, error_for
@@ -42,6 +42,18 @@ PROTOCOL_VERSION = 1
 
 #: Errors that answer a refused ``scene`` or ``resize`` (the scene version did not advance).
 _REFUSALS = {"invalid", "frame_too_large", "bad_json", "bad_request", "message_too_large", "volume_not_found"}
+
+
+def _upgrade_error(e: InvalidStatus) -> MmviError:
+    status = e.response.status_code
+    try:
+        err = json.loads(e.response.body or b"")["error"]
+        code, message = str(err["code"]), str(err["message"])
+    except Exception:
+        code = {401: "unauthorized", 403: "forbidden", 503: "overloaded"}.get(status, "bad_request")
+        message = f"the server refused the WebSocket upgrade with HTTP {status}"
+    retry = e.response.headers.get("Retry-After")
+    return error_for(code, message, status=status, retry_after=float(retry) if retry and retry.isdigit() else None)
 
 
 class Session:
@@ -84,13 +96,19 @@ class Session:
         self._closed: SessionClosed | None = None
         url = client.url.replace("https://", "wss://", 1).replace("http://", "ws://", 1) + "/ws"
         headers = {"Authorization": f"Bearer {client.token}"} if client.token else None
-        self._ws = connect(
-            url,
-            additional_headers=headers,
-            open_timeout=self.timeout,
-            max_size=1 << 28,
-            compression=None,
-        )
+        try:
+            # Entered by hand (websockets wants a context manager); left in close().
+            self._cm = connect(
+                url,
+                additional_headers=headers,
+                open_timeout=self.timeout,
+                max_size=1 << 28,
+                compression=None,
+            )
+            self._ws = self._cm.__enter__()
+        except InvalidStatus as e:
+            # Refused before the upgrade (a wrong token, the session limit): the REST error.
+            raise _upgrade_error(e) from None
         hello: dict[str, Any] = {
             "type": "hello",
             "protocol": PROTOCOL_VERSION,
@@ -122,7 +140,7 @@ class Session:
     def close(self) -> None:
         """Closes the connection (1000)."""
         try:
-            self._ws.close()
+            self._cm.__exit__(None, None, None)
         except Exception:
             pass
         if self._closed is None:
