@@ -33,7 +33,7 @@ def mmvi_bin() -> Path:
     return p
 
 
-def test_data_dir() -> Path:
+def find_test_data() -> Path:
     """Where the real test volumes are (the rule of the repository's tests)."""
     env = os.environ.get("MMVI_TEST_DATA")
     candidates = [Path(env)] if env else [REPO / ".cache" / "test-data", REPO.parent / "shared" / "data"]

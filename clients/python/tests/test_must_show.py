@@ -9,7 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from conftest import test_data_dir
+from conftest import find_test_data
 
 SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "must_show.py"
 
@@ -17,7 +17,7 @@ SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "must_show.py"
 def test_must_show(server, tmp_path: Path) -> None:
     out = tmp_path / "out"
     r = subprocess.run(
-        [sys.executable, str(SCRIPT), "--url", server.url, "--data", str(test_data_dir()), "--out", str(out),
+        [sys.executable, str(SCRIPT), "--url", server.url, "--data", str(find_test_data()), "--out", str(out),
          "--size", "64", "--clusters", "512"],
         capture_output=True,
         text=True,

@@ -10,7 +10,7 @@ import pytest
 import mmvi_client as mc
 from mmvi_client import Client
 
-from conftest import test_data_dir
+from conftest import find_test_data
 
 BRAIN = "brain1_image.nrrd"
 LESION = "brain1_label.nrrd"
@@ -31,7 +31,7 @@ def listed(client: Client) -> set[str]:
 
 
 def test_upload_with_progress_then_render_and_delete(client: Client) -> None:
-    data = test_data_dir()
+    data = find_test_data()
     events: list[tuple[str, float, float, str]] = []
     job = client.upload(
         "brain1",
@@ -64,7 +64,7 @@ def test_upload_with_progress_then_render_and_delete(client: Client) -> None:
 
 
 def test_corrupt_file_fails_the_job_and_keeps_nothing(client: Client, server) -> None:
-    good = (test_data_dir() / BRAIN).read_bytes()
+    good = (find_test_data() / BRAIN).read_bytes()
     # A gzip NRRD cut in the middle of its data.
     cut = good[: len(good) // 2]
     job = client.upload("cut", {BRAIN: cut}, progress=False)
@@ -92,7 +92,7 @@ def test_refused_before_a_job_starts(client: Client) -> None:
 
 
 def test_cancel_a_queued_job(client: Client) -> None:
-    data = test_data_dir()
+    data = find_test_data()
     # Jobs run one at a time: the second waits behind the first and is cancelled while queued.
     first = client.upload("slow", [data / "ch2.nii.gz"], clusters=4096, progress=False)
     raw = gzip.compress(b"")  # never read: the job is cancelled first
