@@ -60,3 +60,14 @@ def test_volumes_and_health(server, capsys) -> None:
     assert "demo" in [v["id"] for v in json.loads(capsys.readouterr().out)]
     assert main(["health", "--url", server.url]) == 0
     assert json.loads(capsys.readouterr().out)["status"] == "ok"
+
+
+def test_unreachable_server_exits_1(tmp_path: Path, capsys) -> None:
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    rc = main(["health", "--url", f"http://127.0.0.1:{port}", "--timeout", "5"])
+    assert rc == 1
+    assert f"127.0.0.1:{port}" in capsys.readouterr().err

@@ -64,6 +64,7 @@ def test_upload_with_progress_then_render_and_delete(client: Client) -> None:
 
 
 def test_corrupt_file_fails_the_job_and_keeps_nothing(client: Client, server) -> None:
+    before = sorted(p.name for p in server.data_dir.iterdir())
     good = (find_test_data() / BRAIN).read_bytes()
     # A gzip NRRD cut in the middle of its data.
     cut = good[: len(good) // 2]
@@ -73,7 +74,7 @@ def test_corrupt_file_fails_the_job_and_keeps_nothing(client: Client, server) ->
     assert BRAIN in e.value.message, e.value.message
     assert e.value.job["state"] == "failed"
     assert "cut" not in listed(client)
-    assert sorted(p.name for p in server.data_dir.iterdir() if not p.name.startswith(".")) == []
+    assert sorted(p.name for p in server.data_dir.iterdir()) == before, "no file, no temporary folder left"
 
 
 def test_refused_before_a_job_starts(client: Client) -> None:

@@ -24,10 +24,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import httpx
+
 from . import __version__
 from .client import Client
 from .errors import MmviError
-from .scene import Scene, SceneError, write_atomic
+from .scene import Scene, SceneError
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -167,12 +169,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except MmviError as e:
         print(f"mmvi-client: {e}", file=sys.stderr)
         return 1
-    except OSError as e:
-        print(f"mmvi-client: {e}", file=sys.stderr)
+    except (OSError, httpx.HTTPError) as e:
+        print(f"mmvi-client: {args.url}: {e}", file=sys.stderr)
         return 1
 
 
+__all__ = ["main", "parser"]
+
 if __name__ == "__main__":
     sys.exit(main())
-
-__all__ = ["main", "parser", "write_atomic"]

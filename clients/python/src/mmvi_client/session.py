@@ -196,10 +196,11 @@ class Session:
     def still(self, timeout: float | None = None) -> Frame:
         """Asks for a full-quality still of the current scene and returns it (with its
         ``stats``). ``timeout`` defaults to the client's."""
+        t = self.timeout if timeout is None else timeout
         self._send({"type": "still"})
-        frame = self.next_frame(timeout, after=self.scene_seq, still=True)
+        frame = self.next_frame(t, after=self.scene_seq, still=True)
         if frame.stats is None:
-            self._wait_stats(frame, timeout)
+            self._wait_stats(frame, t)
         return frame
 
     # -- receiving ------------------------------------------------------------------------
@@ -234,9 +235,8 @@ class Session:
         """The next ``n`` frames."""
         return [self.next_frame(timeout) for _ in range(n)]
 
-    def _wait_stats(self, frame: Frame, timeout: float | None) -> None:
-        t = self.timeout if timeout is None else timeout
-        deadline = time.monotonic() + t
+    def _wait_stats(self, frame: Frame, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
         n = int(frame.header["frame"])
         while frame.stats is None:
             if n in self._stats:
