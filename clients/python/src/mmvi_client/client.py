@@ -7,7 +7,7 @@ import os
 import secrets
 import time
 import urllib.parse
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Union
 
@@ -360,7 +360,7 @@ class _Multipart:
         self.sep = f"--{boundary}\r\n".encode()
         self.end = f"--{boundary}--\r\n".encode()
         self.length = sum(len(self.sep) + len(p.head) + p.size + 2 for p in parts) + len(self.end)
-        self.on_progress = lambda sent: None
+        self.on_progress: Callable[[int], None] = lambda sent: None
 
     def __iter__(self) -> Iterator[bytes]:
         sent = 0

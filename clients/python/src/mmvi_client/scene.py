@@ -92,7 +92,7 @@ class SceneError(Invalid, ValueError):
         return f"scene: {self.field}: {self.reason}" if self.field else f"scene: {self.reason}"
 
 
-def _f32(v: float) -> np.float32:
+def _f32(v: float | np.floating[Any]) -> np.float32:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return np.float32(v)
