@@ -25,6 +25,7 @@ def test_must_show(server, tmp_path: Path) -> None:
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     assert r.returncode == 0, r.stdout + r.stderr
+    print(r.stdout)  # the script's report (pytest -s shows it)
     lines = [line for line in r.stdout.splitlines() if line[:2] in ("1.", "2.", "3.")]
     assert len(lines) == 3, r.stdout
     assert "byte for byte" in lines[0]
