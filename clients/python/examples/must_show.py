@@ -22,6 +22,7 @@ import argparse
 import io
 import os
 import sys
+import time
 from pathlib import Path
 
 import httpx
@@ -100,8 +101,11 @@ def main() -> int:
 
     # 2. Upload the Colin27 trio with progress, wait, render.
     files = [data / "ch2.nii.gz", data / "ch2bet.nii.gz", data / "aal.nii.gz"]
+    t0 = time.monotonic()
     job = c.upload(args.volume_id, files, manifest=MANIFEST, clusters=args.clusters, progress=not args.no_progress)
+    t1 = time.monotonic()
     job.wait()
+    t2 = time.monotonic()
     meta = c.volume(args.volume_id)
     names = [m["name"] for m in meta["modalities"]]
     assert names == ["T1", "brain", "atlas"], names
@@ -110,7 +114,7 @@ def main() -> int:
     visible = int((colin.array()[:, :, :3].max(axis=2) > 30).sum())
     assert visible > 0, "the head is visible"
     print(f"2. uploaded {sum(f.stat().st_size for f in files)} bytes as `{args.volume_id}` "
-          f"(job {job.id}: {job.info['state']}); grid {meta['dims']}, K = {meta['clusters']}; "
+          f"in {t1 - t0:.1f} s (job {job.id}: {job.info['state']} after {t2 - t1:.1f} s more); grid {meta['dims']}, K = {meta['clusters']}; "
           f"rendered {colin.width}x{colin.height}, {visible} lit pixels")
 
     # 3. Ten frames from a session while a light turns once around.
