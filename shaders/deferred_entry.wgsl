@@ -1,4 +1,4 @@
-// Stage 3, light entry points (paper §5.3; DESIGN.md §5), in a compute pass (wgpu has no
+// Stage 3, light entry points (paper §5.3; docs/deferred.md), in a compute pass (wgpu has no
 // geometry shaders): per camera pixel with a hit, the visible segment [first hit, last hit]
 // of its ray (padded by one view step at both ends) is walked in steps of at most one light
 // texel; every texel it crosses keeps the nearest and the farthest light depth (padded by

@@ -1,4 +1,4 @@
-// Stage 4, one light pass (paper §5.4, Algorithm 2; DESIGN.md §5): one invocation per light
+// Stage 4, one light pass (paper §5.4, Algorithm 2; docs/deferred.md): one invocation per light
 // ray (light-image texel), front to back from the light, post-classification of the
 // clustered volume. Texels whose (2r+1)^2 neighbourhood the entry pass left untouched cast no
 // ray. `exact` entry points: the ray starts where it enters the volume and only attenuates

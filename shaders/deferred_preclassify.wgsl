@@ -1,4 +1,4 @@
-// Pre-classification (DESIGN.md §4, paper §5.4 "data access"): after every transfer-function
+// Pre-classification (docs/architecture.md, paper §5.4 "data access"): after every transfer-function
 // change, fuse each cluster's row of intensities into one RGBA (alpha per reference step),
 // so that a pre-classified sample is one ID fetch plus one fetch of this table.
 // Rust: render::deferred::clustered_gpu::ClusteredGpu::preclassify; CPU twin:

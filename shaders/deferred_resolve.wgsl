@@ -1,4 +1,4 @@
-// Resolve (DESIGN.md §5): lights (the accumulation buffer, fixed point or float) + the base
+// Resolve (docs/deferred.md): lights (the accumulation buffer, fixed point or float) + the base
 // colour of the visibility pass (ambient composite + background), clamped and encoded to
 // 8-bit sRGB as the reference does (lib/output.wgsl). With DFLAG_KEEP_LINEAR the linear
 // result (and coverage) replaces the base colour for readback.

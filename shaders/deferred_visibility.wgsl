@@ -1,4 +1,4 @@
-// Stage 2, the visibility pass (paper §5.2, Algorithm 1; DESIGN.md §5): per camera pixel,
+// Stage 2, the visibility pass (paper §5.2, Algorithm 1; docs/deferred.md): per camera pixel,
 // march the view ray front to back with the step and lattice of the reference renderer,
 // classify each sample (pre-classified: one ID fetch + one fused-table fetch, the paper's
 // choice; or post-classified, pipeline variant VIS_POST), and record the approximate

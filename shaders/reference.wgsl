@@ -1,4 +1,4 @@
-// The reference renderer (DESIGN.md §5): single scattering with a shadow ray per view sample
+// The reference renderer (docs/scene.md, "What the renderers compute"): single scattering with a shadow ray per view sample
 // per light, same classification, fusion and shading as every other pass. Slow on purpose.
 // Per view sample: T * alpha' * c * (ambient + sum_l L_l * T_l * phi_l); behind the volume:
 // T * background.

@@ -1,4 +1,4 @@
-// The standard renderer (DESIGN.md §5): multimodal ray casting of the raw modalities, front
+// The standard renderer (docs/scene.md, "What the renderers compute"): multimodal ray casting of the raw modalities, front
 // to back, fusion and opacity correction, early ray termination, empty-space skipping over
 // the occupancy grid, optional headlight gradient shading. No shadows.
 // Rust: render::standard::StandardPass; CPU twin: render::cpu_reference (Algorithm::Standard).

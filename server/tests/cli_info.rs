@@ -48,14 +48,15 @@ fn rows(v: &Value) -> [[f64; 4]; 4] {
     })
 }
 
-/// The shared data set (`../shared/data` beside the repository); fails clearly when missing.
-fn shared_data(name: &str) -> PathBuf {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data").join(name);
-    assert!(
-        p.exists(),
-        "shared test data {} is missing: expected the read-only data set at ../shared/data",
-        p.display()
-    );
+/// The real test data (`$MMVI_TEST_DATA`, else `<repo>/.cache/test-data`, filled by
+/// `scripts/fetch-test-data`; docs/test-data.md); fails naming the fetch script when missing.
+fn test_data(name: &str) -> PathBuf {
+    let dir = match std::env::var_os("MMVI_TEST_DATA") {
+        Some(d) if !d.is_empty() => PathBuf::from(d),
+        _ => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.cache/test-data"),
+    };
+    let p = dir.join(name);
+    assert!(p.is_file(), "test data file {} is missing: run scripts/fetch-test-data", p.display());
     p
 }
 
@@ -159,7 +160,7 @@ struct Expect {
     ras_affine: [[f64; 4]; 4],
 }
 
-/// `../shared/data/README.md`, table by table.
+/// `docs/test-data.md`, table by table.
 fn readme() -> Vec<Expect> {
     let colin = diag([1.0; 3], [-90.0, -125.0, -71.0]);
     let lps = diag([0.78125, -0.78125, 6.5], [-99.609375, 99.609375, -78.0]);
@@ -207,7 +208,7 @@ fn readme() -> Vec<Expect> {
 #[test]
 fn info_json_reports_each_shared_file_as_the_data_readme_says() {
     for x in readme() {
-        let path = shared_data(x.file);
+        let path = test_data(x.file);
         let v = ok_json(&["info", "--json", path.to_str().expect("utf-8 path")]);
         let mods = v["modalities"].as_array().expect("modalities");
         assert_eq!(mods.len(), 1, "{}", x.file);
@@ -240,7 +241,7 @@ fn info_json_reports_each_shared_file_as_the_data_readme_says() {
 
 #[test]
 fn info_table_of_a_shared_file() {
-    let p = shared_data("brain1_image.nrrd");
+    let p = test_data("brain1_image.nrrd");
     let out = mmvi(&["info", p.to_str().expect("utf-8")]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let s = String::from_utf8_lossy(&out.stdout);
@@ -263,8 +264,8 @@ fn info_of_a_manifest_of_two_grids_covers_both() {
     let manifest = dir.path().join("two.toml");
     let text = format!(
         "name = \"two\"\n[[modality]]\nname = \"T1\"\npath = {:?}\n[[modality]]\nname = \"lesion\"\npath = {:?}\n",
-        shared_data("ch2.nii.gz"),
-        shared_data("brain1_image.nrrd")
+        test_data("ch2.nii.gz"),
+        test_data("brain1_image.nrrd")
     );
     std::fs::write(&manifest, text).expect("write manifest");
     let v = ok_json(&["info", "--json", "--manifest", manifest.to_str().expect("utf-8")]);
@@ -298,7 +299,7 @@ fn bad_inputs_exit_with_2_and_name_the_file() {
     // ch2 without gzip, cut after the header and a few slices.
     let mut nii = Vec::new();
     std::io::Read::read_to_end(
-        &mut flate2::read::GzDecoder::new(std::fs::File::open(shared_data("ch2.nii.gz")).expect("open ch2")),
+        &mut flate2::read::GzDecoder::new(std::fs::File::open(test_data("ch2.nii.gz")).expect("open ch2")),
         &mut nii,
     )
     .expect("gunzip ch2");

@@ -85,16 +85,23 @@ fn demo() -> &'static ClusteredVolume {
     })
 }
 
-/// The ch2 / ch2bet / aal manifest of the shared data, downsampled to about 48³ voxels.
+/// The real test data (`$MMVI_TEST_DATA`, else `<repo>/.cache/test-data`, filled by
+/// `scripts/fetch-test-data`; docs/test-data.md); fails naming the fetch script when missing.
+fn test_data(name: &str) -> PathBuf {
+    let dir = match std::env::var_os("MMVI_TEST_DATA") {
+        Some(d) if !d.is_empty() => PathBuf::from(d),
+        _ => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.cache/test-data"),
+    };
+    let p = dir.join(name);
+    assert!(p.is_file(), "test data file {} is missing: run scripts/fetch-test-data", p.display());
+    p
+}
+
+/// The ch2 / ch2bet / aal manifest of the test data, downsampled to about 48³ voxels.
 fn colin() -> &'static ClusteredVolume {
     static V: OnceLock<ClusteredVolume> = OnceLock::new();
     V.get_or_init(|| {
-        let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
-        assert!(
-            data.join("ch2.nii.gz").exists(),
-            "shared test data {} is missing: tests expect the read-only data set at ../shared/data beside the repository",
-            data.display()
-        );
+        let data = test_data("ch2.nii.gz").parent().expect("data folder").to_path_buf();
         let dir = tempfile::tempdir().expect("temp dir");
         let entry = |name: &str, file: &str, labels: bool| ManifestEntry {
             name: name.into(),
@@ -106,11 +113,16 @@ fn colin() -> &'static ClusteredVolume {
         volume::manifest::write_manifest(
             &path,
             "colin27",
-            &[entry("T1", "ch2.nii.gz", false), entry("brain", "ch2bet.nii.gz", false), entry("atlas", "aal.nii.gz", true)],
+            &[
+                entry("T1", "ch2.nii.gz", false),
+                entry("brain", "ch2bet.nii.gz", false),
+                entry("atlas", "aal.nii.gz", true),
+            ],
         )
         .expect("write the manifest");
         let budget = 48 * 48 * 48;
-        let mv = volume::manifest::load_manifest(&path, resample::DEFAULT_MAX_VOXELS).expect("load the manifest");
+        let mv =
+            volume::manifest::load_manifest(&path, resample::DEFAULT_MAX_VOXELS).expect("load the manifest");
         let v = resample::to_reference(&mv, budget).expect("resample the manifest");
         cluster(&v, 2048)
     })
@@ -238,7 +250,7 @@ fn gpu_deferred_nae_vs_reference_demo() {
     check_table("demo", &table);
 }
 
-/// The same on the ch2 / ch2bet / aal manifest of the shared data.
+/// The same on the ch2 / ch2bet / aal manifest of the test data.
 #[test]
 fn gpu_deferred_nae_vs_reference_colin() {
     let ctx = context();

@@ -1,4 +1,4 @@
-//! The reference grid on the real shared volumes: two grids in one world (`ch2` +
+//! The reference grid on the real test volumes: two grids in one world (`ch2` +
 //! `brain1_image`), and three files on one grid (`ch2`, `ch2bet`, `aal`) that must copy exactly.
 
 use std::path::PathBuf;
@@ -8,24 +8,24 @@ use mmvi::volume::manifest::load_manifest;
 use mmvi::volume::resample::{DEFAULT_MAX_VOXELS, reference_grid, resample};
 use mmvi::volume::{Channel, Modality, MultiVolume, ReferenceGrid};
 
-/// The shared data set (`../shared/data` beside the repository); fails clearly when missing.
-fn shared_data(name: &str) -> PathBuf {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data").join(name);
-    assert!(
-        p.exists(),
-        "shared test data {} is missing: expected the read-only data set at ../shared/data",
-        p.display()
-    );
+/// The real test data (`$MMVI_TEST_DATA`, else `<repo>/.cache/test-data`, filled by
+/// `scripts/fetch-test-data`; docs/test-data.md); fails naming the fetch script when missing.
+fn test_data(name: &str) -> PathBuf {
+    let dir = match std::env::var_os("MMVI_TEST_DATA") {
+        Some(d) if !d.is_empty() => PathBuf::from(d),
+        _ => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.cache/test-data"),
+    };
+    let p = dir.join(name);
+    assert!(p.is_file(), "test data file {} is missing: run scripts/fetch-test-data", p.display());
     p
 }
 
-/// A manifest in a temporary folder naming shared files by absolute path.
+/// A manifest in a temporary folder naming test data files by absolute path.
 fn load(entries: &[(&str, &str, bool)]) -> MultiVolume {
     let dir = tempfile::tempdir().expect("tempdir");
     let mut text = String::from("name = \"test\"\n");
     for (name, file, labels) in entries {
-        text +=
-            &format!("[[modality]]\nname = {name:?}\npath = {:?}\nlabels = {labels}\n", shared_data(file));
+        text += &format!("[[modality]]\nname = {name:?}\npath = {:?}\nlabels = {labels}\n", test_data(file));
     }
     let manifest = dir.path().join("set.toml");
     std::fs::write(&manifest, text).expect("write manifest");

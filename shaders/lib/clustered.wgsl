@@ -1,4 +1,4 @@
-// Group 0 of the deferred passes: the clustered volume (DESIGN.md §3–4, paper §5.1): the grid
+// Group 0 of the deferred passes: the clustered volume (docs/deferred.md, paper §5.1): the grid
 // uniform, the baked transfer functions and the occupancy grid (the same as the raw passes
 // use), the ID volume (r16uint or r32uint), the cluster table (rgba16uint, four modalities per
 // texel, rows wrapped over the texture), the per-voxel error (r8unorm, a 1x1x1 dummy when the

@@ -1,4 +1,4 @@
-// Structs, constants and geometry shared by the deferred passes (issue #7, DESIGN.md §5).
+// Structs, constants and geometry shared by the deferred passes (docs/deferred.md).
 // Mirrored in Rust by server/src/render/deferred/uniforms.rs (DeferredUniform, LightCamera,
 // render::deferred::cpu_twin (projections).
 

@@ -1,4 +1,4 @@
-// Fusion (accumulation-level intermixing, DESIGN.md §4) and opacity correction.
+// Fusion (accumulation-level intermixing; docs/scene.md, "What the renderers compute") and opacity correction.
 // Mirrored by cpu_reference::Fusion.
 
 struct Fusion {

@@ -1,4 +1,4 @@
-//! Helpers shared by the end-to-end tests: where the shared data and the `mmvi` binary are.
+//! Helpers shared by the end-to-end tests: where the test data and the `mmvi` binary are.
 
 use std::path::PathBuf;
 
@@ -7,15 +7,28 @@ pub fn repo_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ has a parent").to_path_buf()
 }
 
-/// A file of the shared data set (`../shared/data/NAME` from the repository root). Panics
-/// with a clear message when the folder is missing.
-pub fn shared_data(name: &str) -> PathBuf {
-    let p = repo_root().join("../shared/data").join(name);
+/// The folder of the real test volumes: `$MMVI_TEST_DATA` if set, else `<repo>/.cache/test-data`
+/// (filled by `scripts/fetch-test-data`, which `scripts/test` runs first; see
+/// `docs/test-data.md`). Panics naming the fetch script when the folder lacks the data set.
+pub fn test_data_dir() -> PathBuf {
+    let dir = match std::env::var_os("MMVI_TEST_DATA") {
+        Some(d) if !d.is_empty() => PathBuf::from(d),
+        _ => repo_root().join(".cache/test-data"),
+    };
     assert!(
-        p.exists(),
-        "shared test data {} is missing: tests expect the read-only data set at ../shared/data beside the repository",
-        p.display()
+        dir.join("ch2.nii.gz").is_file(),
+        "the test data is missing from {}: run scripts/fetch-test-data (it fetches the pinned volumes \
+         into <repo>/.cache/test-data, or into $MMVI_TEST_DATA)",
+        dir.display()
     );
+    dir
+}
+
+/// One file of the real test data set (`test_data_dir()/NAME`). Panics naming
+/// `scripts/fetch-test-data` when it is missing.
+pub fn test_data(name: &str) -> PathBuf {
+    let p = test_data_dir().join(name);
+    assert!(p.is_file(), "test data file {} is missing: run scripts/fetch-test-data", p.display());
     p
 }
 

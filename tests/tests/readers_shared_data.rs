@@ -1,14 +1,14 @@
-//! The readers against the real shared volumes: dims, spacing, voxel type, value range and
-//! affines exactly as `../shared/data/README.md` states them (read there with nibabel, pynrrd
+//! The readers against the real test volumes: dims, spacing, voxel type, value range and
+//! affines exactly as `docs/test-data.md` states them (read there with nibabel, pynrrd
 //! and tifffile).
 
 use mmvi::volume::manifest::load_manifest;
 use mmvi::volume::model::mat4_rows;
 use mmvi::volume::{Modality, ReadOptions, VoxelType, read_file};
-use mmvi_tests::shared_data;
+use mmvi_tests::test_data;
 
 fn read(name: &str) -> Modality {
-    let p = shared_data(name);
+    let p = test_data(name);
     read_file(&p, &ReadOptions::default()).unwrap_or_else(|e| panic!("reading {}: {e}", p.display()))
 }
 
@@ -50,7 +50,7 @@ fn check_colin(name: &str, max: f64) {
     assert_affine(name, mat4_rows(&m.world_from_voxel), want);
     assert_eq!(m.file_space, "RAS");
     assert_affine(name, mat4_rows(&m.file_space_from_voxel), want);
-    assert_eq!(m.source.as_deref(), Some(shared_data(name).as_path()));
+    assert_eq!(m.source.as_deref(), Some(test_data(name).as_path()));
     assert!(m.notes.is_empty(), "{:?}", m.notes);
 }
 
@@ -113,7 +113,7 @@ fn check_nuclei(name: &str, ty: VoxelType, max: f64) {
     assert_affine(name, mat4_rows(&m.world_from_voxel), diag([1.0; 3], [0.0; 3]));
 
     let opts = ReadOptions { spacing: Some([0.2, 0.2, 0.5]), ..Default::default() };
-    let m = read_file(&shared_data(name), &opts).unwrap();
+    let m = read_file(&test_data(name), &opts).unwrap();
     assert_spacing(&m, [0.2, 0.2, 0.5]);
 }
 
@@ -135,7 +135,7 @@ fn reader_options_name_labels_window() {
         window: Some([1.0, 100.0]),
         ..Default::default()
     };
-    let m = read_file(&shared_data("aal.nii.gz"), &opts).unwrap();
+    let m = read_file(&test_data("aal.nii.gz"), &opts).unwrap();
     assert_eq!(m.name, "atlas");
     assert!(m.labels);
     assert_eq!(m.window, Some([1.0, 100.0]));
@@ -144,14 +144,14 @@ fn reader_options_name_labels_window() {
 #[test]
 fn reader_budget_is_checked_before_reading() {
     let opts = ReadOptions { max_voxels: Some(1_000_000), ..Default::default() };
-    let e = read_file(&shared_data("ch2.nii.gz"), &opts).unwrap_err().to_string();
+    let e = read_file(&test_data("ch2.nii.gz"), &opts).unwrap_err().to_string();
     assert!(e.contains("ch2.nii.gz") && e.contains("7109137 voxels exceed the budget of 1000000"), "{e}");
 }
 
 #[test]
 fn manifest_shared_colin_and_brain1() {
     let dir = tempfile::tempdir().unwrap();
-    let data = shared_data("ch2.nii.gz").parent().unwrap().to_path_buf();
+    let data = test_data("ch2.nii.gz").parent().unwrap().to_path_buf();
     // Relative paths, resolved against the manifest's folder.
     let rel = pathdiff(&data, dir.path());
     let text = format!(

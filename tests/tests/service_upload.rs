@@ -91,7 +91,7 @@ async fn gpu_service_upload_truncated_files_fail_the_job_and_leave_the_data_dir_
     assert!(err.contains("truncated"), "{err}");
     wait_listing(&data, &before).await;
     // The shared ch2 file cut in half: its gzip stream ends early.
-    let ch2 = std::fs::read(mmvi_tests::shared_data("ch2.nii.gz")).unwrap();
+    let ch2 = std::fs::read(mmvi_tests::test_data("ch2.nii.gz")).unwrap();
     let manifest = "name = \"ch2\"\n[[modality]]\nname = \"T1\"\npath = \"ch2.nii.gz\"\n";
     let r = upload(srv.addr, None, &parts(b"ch2", manifest.as_bytes(), "ch2.nii.gz", &ch2[..ch2.len() / 2]))
         .await;
@@ -110,8 +110,8 @@ async fn gpu_service_upload_truncated_files_fail_the_job_and_leave_the_data_dir_
 async fn gpu_service_upload_of_the_shared_ch2_files_completes_and_renders() {
     let tmp = tempfile::tempdir().unwrap();
     let srv = server_with(&tmp, None, 64 << 20, true).await;
-    let ch2 = std::fs::read(mmvi_tests::shared_data("ch2.nii.gz")).unwrap();
-    let bet = std::fs::read(mmvi_tests::shared_data("ch2bet.nii.gz")).unwrap();
+    let ch2 = std::fs::read(mmvi_tests::test_data("ch2.nii.gz")).unwrap();
+    let bet = std::fs::read(mmvi_tests::test_data("ch2bet.nii.gz")).unwrap();
     let manifest = "name = \"colin\"\n[[modality]]\nname = \"T1\"\npath = \"ch2.nii.gz\"\n\n[[modality]]\nname = \"brain\"\npath = \"ch2bet.nii.gz\"\n";
     let p = [
         Part { name: "id", file_name: None, data: b"ch2" },
@@ -163,7 +163,7 @@ async fn gpu_service_upload_of_the_shared_ch2_files_completes_and_renders() {
 async fn service_upload_without_a_manifest_takes_each_file_as_a_modality() {
     let tmp = tempfile::tempdir().unwrap();
     let srv = server_with(&tmp, None, 64 << 20, false).await;
-    let label = std::fs::read(mmvi_tests::shared_data("brain1_label.nrrd")).unwrap();
+    let label = std::fs::read(mmvi_tests::test_data("brain1_label.nrrd")).unwrap();
     let p = [
         Part { name: "id", file_name: None, data: b"lesion" },
         Part { name: "file", file_name: Some("brain1_label.nrrd"), data: &label },

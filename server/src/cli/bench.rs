@@ -1,7 +1,7 @@
 //! `mmvi bench`: renders a camera orbit of N frames per configuration (image size ×
 //! algorithm × number of lights) and prints a table in the layout of the paper's Table 1
 //! (data set, modalities, sizes, cluster count, compression, image size, fps of standard and
-//! deferred with 0/1/2 lights, plus reference), the ratios of DESIGN.md §6 and the share of
+//! deferred with 0/1/2 lights, plus reference), the ratios of docs/architecture.md ("Error and speed") and the share of
 //! light rays skipped; `--nae-layers` adds the error against the reference for several
 //! visibility layer counts (the paper's Fig. 9b). `--json` prints
 //! `{"adapter": "...", "rows": [{"dataset", "image_size", "algorithm", "lights", "frame_ms", "fps", ...}], ...}`.
@@ -388,7 +388,7 @@ fn find(rows: &[Row], size: u32, a: Algorithm, lights: usize) -> Option<&Row> {
     rows.iter().find(|r| r.image_size == size && r.algorithm == a && r.lights == lights)
 }
 
-/// DESIGN.md §6 ratios per image size: deferred-1 ÷ standard, deferred-2 ÷ deferred-1,
+/// The ratios of docs/architecture.md per image size: deferred-1 ÷ standard, deferred-2 ÷ deferred-1,
 /// reference ÷ deferred-1 (frame times), and the share of light rays skipped.
 fn ratios(rows: &[Row]) -> Vec<serde_json::Value> {
     let sizes: std::collections::BTreeSet<u32> = rows.iter().map(|r| r.image_size).collect();

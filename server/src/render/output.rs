@@ -1,5 +1,5 @@
 //! Images out of the renderers: the sRGB encoding the shaders use (`shaders/lib/output.wgsl`),
-//! the error figure of DESIGN.md §6 (NAE), and PNG files written atomically.
+//! the error figure NAE (docs/architecture.md, "Error and speed"), and PNG files written atomically.
 
 use std::path::Path;
 
@@ -21,7 +21,7 @@ pub fn srgb8(rgb: [f32; 3]) -> [u8; 4] {
     [q(rgb[0]), q(rgb[1]), q(rgb[2]), 255]
 }
 
-/// Normalized absolute error (DESIGN.md §6): mean over pixels and RGB of |a − b|, both RGBA8
+/// Normalized absolute error (docs/architecture.md): mean over pixels and RGB of |a − b|, both RGBA8
 /// images read as [0, 1]. `None` when the sizes differ.
 pub fn nae_rgba8(a: &[u8], b: &[u8]) -> Option<f64> {
     if a.len() != b.len() || !a.len().is_multiple_of(4) || a.is_empty() {

@@ -1,4 +1,4 @@
-//! The reference renderer (DESIGN.md §5): single scattering with one shadow ray per view
+//! The reference renderer (docs/scene.md, "What the renderers compute"): single scattering with one shadow ray per view
 //! sample and light, on the GPU, for directional and point lights, any number, coloured;
 //! ambient and background as the resolve of the deferred renderer adds them. Slow on
 //! purpose: the ground truth others are measured against. Shader: `shaders/reference.wgsl`;

@@ -5,7 +5,7 @@
 //! parsing, [`Scene::validate`] checks finite numbers and ranges and names the field that is
 //! wrong; [`Scene::check_modalities`] checks transfer-function names against a volume.
 //!
-//! Conventions (DESIGN.md, issue #3): world z up; azimuth from +x towards +y; elevation towards
+//! Conventions (docs/scene.md, "Frames and units"): world z up; azimuth from +x towards +y; elevation towards
 //! +z; `distance` in bounding-sphere radii; the camera and point lights orbit the volume
 //! centre; a directional light shines from its direction towards the centre; `fov_y_deg` 0 is
 //! orthographic, with a view as high as the bounding sphere's diameter. Colours are linear.
@@ -187,7 +187,7 @@ impl Default for Shading {
     }
 }
 
-/// How light entry points are found by the deferred renderer (DESIGN.md §5, stage 3).
+/// How light entry points are found by the deferred renderer (docs/deferred.md, stage 3).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum EntryPoints {

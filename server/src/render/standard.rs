@@ -1,4 +1,4 @@
-//! The standard renderer (DESIGN.md §5, the paper's Table 1 baseline): multimodal ray casting
+//! The standard renderer (docs/architecture.md; the paper's Table 1 baseline): multimodal ray casting
 //! of the raw modalities with fusion, opacity correction, early ray termination, empty-space
 //! skipping and optional headlight gradient shading; no shadows. Shader: `shaders/standard.wgsl`.
 

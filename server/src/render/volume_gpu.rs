@@ -249,7 +249,7 @@ impl BakedTransferFunctions {
     }
 }
 
-/// The clustered representation of the transform (DESIGN.md §3) on the GPU, for the
+/// The clustered representation of the transform (docs/architecture.md, stage 1) on the GPU, for the
 /// deferred passes: the ID volume (r16uint when K ≤ 65 536, else r32uint, 3D, one ID per
 /// reference voxel), the cluster table (rgba16uint 2D: cluster k's modality m is channel
 /// m % 4 of texel `((k % clusters_per_line) · texels_per_row + m / 4, k / clusters_per_line)`,

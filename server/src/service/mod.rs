@@ -1,5 +1,5 @@
 //! The service: an axum app that keeps the volumes and one render thread, streams frames to
-//! browsers over WebSocket and answers REST requests. DESIGN.md §7; the protocol is in
+//! browsers over WebSocket and answers REST requests. docs/architecture.md; the protocol is in
 //! `docs/protocol.md`, the REST API in `docs/api.md`.
 //!
 //! - [`config`]: settings and their sources (file < environment < flags);

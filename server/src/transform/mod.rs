@@ -1,4 +1,4 @@
-//! Stage 1: the illumination-aware transform (paper §4 and §5.1, DESIGN.md §3).
+//! Stage 1: the illumination-aware transform (paper §4 and §5.1; docs/architecture.md).
 //!
 //! [`transform`] turns a [`ResampledVolume`] (n normalized modalities on the reference grid)
 //! into a [`ClusteredVolume`]: one cluster ID per voxel plus a table of K intensity vectors,

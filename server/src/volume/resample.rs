@@ -1,4 +1,4 @@
-//! The reference grid (DESIGN.md §2), resampling every modality onto it, normalization.
+//! The reference grid (docs/architecture.md), resampling every modality onto it, normalization.
 //!
 //! **Grid.** The union of the modalities' world boxes (each voxel centre ± ½ voxel, see
 //! [`Modality::world_bounds`]), axis-aligned in world (RAS mm), isotropic voxels of the finest
@@ -35,7 +35,7 @@ pub const MAX_SUPPORTED_VOXELS: u64 = 1 << 32;
 /// Relative tolerance for "this spacing is the finest" and "this box edge is on a voxel edge".
 const TOL: f64 = 1e-6;
 
-/// The reference grid of DESIGN.md §2: the union of the modalities' world boxes, axis-aligned,
+/// The reference grid (docs/architecture.md): the union of the modalities' world boxes, axis-aligned,
 /// voxel size = the finest spacing, enlarged until it fits `max_voxels`.
 pub fn reference_grid(volume: &MultiVolume, max_voxels: u64) -> Result<ReferenceGrid> {
     if max_voxels == 0 || max_voxels > MAX_SUPPORTED_VOXELS {

@@ -1,4 +1,4 @@
-//! The clustered volume on the GPU (paper §5.1, DESIGN.md §3–4): the ID volume (r16uint or
+//! The clustered volume on the GPU (paper §5.1; docs/deferred.md): the ID volume (r16uint or
 //! r32uint 3D), the cluster table (rgba16uint 2D, four modalities per texel, rows wrapped over
 //! the texture), the optional per-voxel error (r8uint 3D), and the pre-classified table (one
 //! fused RGBA per cluster) that a compute pass (`shaders/deferred_preclassify.wgsl`) rebuilds

@@ -1,4 +1,4 @@
-//! The deferred light-space renderer (issue #7; the paper's stages 2–4, DESIGN.md §5) on the
+//! The deferred light-space renderer (the paper's stages 2–4; docs/deferred.md) on the
 //! clustered representation of stage 1.
 //!
 //! ```no_run
