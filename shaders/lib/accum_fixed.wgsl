@@ -1,7 +1,7 @@
 // Light accumulation in fixed point (the fallback without SHADER_FLOAT32_ATOMIC): three u32
 // per pixel (linear RGB x DeferredInfo.params.y, rounded), added with atomicAdd. The float
 // variant, lib/accum_float.wgsl, replaces this file when the light pass is compiled for an
-// adapter with float atomics (render::deferred::light_pass::shader_source).
+// adapter with float atomics (render::deferred::DeferredKey::source).
 
 @group(1) @binding(5) var<storage, read_write> accum: array<atomic<u32>>;
 

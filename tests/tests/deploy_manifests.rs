@@ -8,6 +8,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use mmvi_tests::service::{TestServer, get, test_config};
 use mmvi_tests::{mmvi_bin, repo_root};
 use yaml_rust2::{Yaml, YamlLoader};
 
@@ -92,8 +93,8 @@ fn service_and_ingress_keep_a_session_on_its_replica() {
     assert_eq!(backend["name"].as_str(), Some("mmvi"));
 }
 
-#[test]
-fn pvc_is_shared_and_hpa_scales_on_sessions() {
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pvc_is_shared_and_hpa_scales_on_sessions() {
     let p = one_doc("deploy/k8s/pvc.yaml", "PersistentVolumeClaim");
     assert_eq!(str_list(&p["spec"]["accessModes"]), vec!["ReadWriteMany"]);
     let h = one_doc("deploy/k8s/hpa.yaml", "HorizontalPodAutoscaler");
@@ -101,10 +102,16 @@ fn pvc_is_shared_and_hpa_scales_on_sessions() {
     let m = &h["spec"]["metrics"][0];
     assert_eq!(m["type"].as_str(), Some("Pods"));
     assert_eq!(m["pods"]["metric"]["name"].as_str(), Some("mmvi_sessions"));
-    // The metric exists in the service's Prometheus output.
-    let metrics_src =
-        fs::read_to_string(repo_root().join("server/src/service/metrics.rs")).unwrap_or_default();
-    assert!(metrics_src.contains("mmvi_sessions"), "server/src/service/metrics.rs exports mmvi_sessions");
+    // The metric the autoscaler reads is in a started server's Prometheus output.
+    let srv = TestServer::start_test_backend(test_config(), Duration::from_millis(1)).await;
+    let metrics = get(srv.addr, "/metrics", None).await;
+    assert_eq!(metrics.status, 200, "GET /metrics: {}", metrics.text());
+    let text = metrics.text();
+    assert!(
+        text.lines().any(|l| l.starts_with("mmvi_sessions ") || l.starts_with("mmvi_sessions{")),
+        "GET /metrics has no mmvi_sessions sample:\n{text}"
+    );
+    srv.shutdown().await;
     let k = load_yaml("deploy/k8s/kustomization.yaml").remove(0);
     for r in str_list(&k["resources"]) {
         assert!(repo_root().join("deploy/k8s").join(&r).exists(), "kustomization lists missing {r}");

@@ -136,10 +136,12 @@ fn an_interrupted_write_leaves_no_file_under_the_final_name() {
     let v = small();
     v.save(&path).unwrap();
     let before = std::fs::read(&path).unwrap();
-    let _ = file::write_atomic(&path, |w| {
+    let e = file::write_atomic(&path, |w| {
         w.write_all(b"MMVI half")?;
         Err(std::io::Error::other("crash"))
-    });
+    })
+    .unwrap_err();
+    assert!(e.to_string().contains("crash"), "{e}");
     assert_eq!(std::fs::read(&path).unwrap(), before);
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
 }

@@ -5,9 +5,10 @@
 //! clustered representation (ID volume and cluster table), which the deferred renderer draws:
 //! `.mmvi` volumes (the ray casters then sample the decoded intensities) and the demo and
 //! manifest volumes, clustered on load (`volumes.rs`; the ray casters sample the originals).
-//! The algorithms offered are those the renderer can run: at start-up a 1×1 frame of a 2³
-//! volume is tried with each, so an algorithm that is not built is not advertised. The
-//! default is the first available of deferred (the paper's method), standard, reference. A lost device is recreated, and every volume is uploaded again on next use.
+//! The GPU renderer runs all three algorithms on every adapter (the deferred light pass picks
+//! float or fixed-point accumulation itself), so all three are offered; the default is
+//! deferred (the paper's method). A lost device is recreated, and every volume is uploaded
+//! again on next use.
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -18,12 +19,11 @@ use serde_json::Value;
 use super::backend::{
     BackendError, BackendFactory, BackendInfo, RenderBackend, RenderOutput, SceneError, SceneModel,
 };
-use super::volumes::{SourceKind, VolumeContent, VolumeData, VolumeKey, VolumeMeta};
+use super::volumes::{SourceKind, VolumeData, VolumeKey, VolumeMeta};
 use crate::render::scene::TransferFunction;
 use crate::render::{Algorithm, GpuContext, GpuOptions, RenderError, Renderer, Scene, VolumeHandle, scene};
-use crate::volume::{Channel, ReferenceGrid, ResampledVolume, VoxelType};
 
-/// Preference order of the default algorithm: the paper's method when it exists.
+/// The algorithms offered, the default (the paper's method) first.
 const PREFERENCE: [Algorithm; 3] = [Algorithm::Deferred, Algorithm::Standard, Algorithm::Reference];
 
 fn gpu_err(e: RenderError) -> BackendError {
@@ -45,20 +45,14 @@ pub struct GpuBackend {
 }
 
 impl GpuBackend {
-    /// Opens the adapter `options` choose (`MMVI_ADAPTER`; lavapipe without a GPU) and finds
-    /// which algorithms run.
+    /// Opens the adapter `options` choose (`MMVI_ADAPTER`; lavapipe without a GPU).
     pub fn new(options: GpuOptions) -> Result<GpuBackend, BackendError> {
         let ctx = GpuContext::with_options(&options).map_err(|e| BackendError::Gpu(e.to_string()))?;
-        let mut renderer = Renderer::new(&ctx).map_err(|e| BackendError::Gpu(e.to_string()))?;
-        let algorithms = probe_algorithms(&mut renderer)?;
-        let default = PREFERENCE
-            .iter()
-            .find(|a| algorithms.contains(a))
-            .ok_or_else(|| BackendError::Gpu("the renderer ran no algorithm on a 1x1 test frame".into()))?;
+        let renderer = Renderer::new(&ctx).map_err(|e| BackendError::Gpu(e.to_string()))?;
         let info = BackendInfo {
             name: format!("mmvi renderer on {}", ctx.adapter_summary()),
-            algorithms: algorithms.iter().map(|a| a.name().to_string()).collect(),
-            default_algorithm: default.name().to_string(),
+            algorithms: PREFERENCE.iter().map(|a| a.name().to_string()).collect(),
+            default_algorithm: PREFERENCE[0].name().to_string(),
         };
         Ok(GpuBackend { options, ctx, renderer, handles: HashMap::new(), info })
     }
@@ -86,32 +80,6 @@ impl GpuBackend {
     }
 }
 
-/// Which algorithms render a 1×1 frame of a 2³ volume.
-fn probe_algorithms(renderer: &mut Renderer) -> Result<Vec<Algorithm>, BackendError> {
-    let grid = ReferenceGrid { dims: [2, 2, 2], spacing: [1.0; 3], origin: [0.0; 3] };
-    let channel = Channel {
-        name: "probe".into(),
-        data: vec![0.5; 8],
-        window: [0.0, 1.0],
-        value_range: [0.0, 1.0],
-        unit: None,
-        labels: false,
-        source_type: VoxelType::U8,
-    };
-    let volume = ResampledVolume { name: "probe".into(), grid, channels: vec![channel] };
-    let handle = renderer.upload("probe", &volume).map_err(gpu_err)?;
-    let mut ok = Vec::new();
-    for a in PREFERENCE {
-        match renderer.render(&handle, &Scene::default(), a, 1, 1) {
-            Ok(_) => ok.push(a),
-            Err(RenderError::NotAvailable { .. }) => tracing::info!("algorithm `{a}` is not available"),
-            Err(e) => return Err(gpu_err(e)),
-        }
-    }
-    renderer.release(&handle);
-    Ok(ok)
-}
-
 impl RenderBackend for GpuBackend {
     fn info(&self) -> BackendInfo {
         self.info.clone()
@@ -133,13 +101,12 @@ impl RenderBackend for GpuBackend {
     }
 
     fn upload(&mut self, volume: &VolumeData) -> Result<u64, BackendError> {
-        let uploaded = match (&volume.clustered, &volume.content) {
+        let v = &volume.resampled;
+        let uploaded = match &volume.clustered {
             // The intensities (a .mmvi's decoded ones; the originals of a volume clustered on
             // load) plus the ID volume and cluster table for the deferred renderer.
-            (Some(c), VolumeContent::Resampled(v)) => {
-                self.renderer.upload_with_clusters(&volume.meta.id, v, c)
-            }
-            (None, VolumeContent::Resampled(v)) => self.renderer.upload(&volume.meta.id, v),
+            Some(c) => self.renderer.upload_with_clusters(&volume.meta.id, v, c),
+            None => self.renderer.upload(&volume.meta.id, v),
         };
         let handle = match uploaded {
             Ok(h) => h,

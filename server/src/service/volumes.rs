@@ -92,20 +92,14 @@ pub struct VolumeMeta {
     pub modalities: Vec<ModalityMeta>,
 }
 
-/// A loaded volume's content.
-#[derive(Clone, Debug)]
-pub enum VolumeContent {
-    /// All modalities on the reference grid, normalized (for a `.mmvi` volume: decoded from
-    /// its clusters).
-    Resampled(Arc<ResampledVolume>),
-}
-
 /// A loaded volume, shared by sessions and the render thread.
 #[derive(Debug)]
 pub struct VolumeData {
     pub key: VolumeKey,
     pub meta: Arc<VolumeMeta>,
-    pub content: VolumeContent,
+    /// All modalities on the reference grid, normalized (for a `.mmvi` volume: decoded from
+    /// its clusters).
+    pub resampled: Arc<ResampledVolume>,
     /// A hash of the content (grid and a sample of the voxels).
     pub content_hash: u64,
     /// Host bytes held.
@@ -155,7 +149,7 @@ impl VolumeData {
         VolumeData {
             key,
             meta: Arc::new(meta),
-            content: VolumeContent::Resampled(Arc::new(v)),
+            resampled: Arc::new(v),
             content_hash: h,
             host_bytes,
             clustered: None,

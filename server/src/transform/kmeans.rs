@@ -1,4 +1,4 @@
-//! Weighted k-means with per-point, per-modality weights (DESIGN.md §3).
+//! Weighted k-means with per-point, per-modality weights (docs/architecture.md, stage 1).
 //!
 //! Distance of point p to centre c: `d_p(c)² = Σ_i a_pi (m_pi − c_i)²` with `a_pi` the point's
 //! mean weight; the objective is `Σ_p count_p · d_p(c_{assign p})² = Σ W_pi (m_pi − c_i)²`, and
@@ -34,10 +34,10 @@ use serde::Serialize;
 
 use crate::volume::ResampledVolume;
 
+use super::Progress;
 use super::kdtree::KdTree;
 use super::quantize::WeightedPoints;
 use super::weights::Weights;
-use super::{NoProgress, Progress};
 
 /// How many clusters.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -832,9 +832,4 @@ pub fn plain_lloyd(
     }
     progress.end();
     PlainResult { centres, ids, iterations }
-}
-
-/// [`weighted_kmeans`] without progress.
-pub fn weighted_kmeans_quiet(points: &WeightedPoints, options: &KMeansOptions) -> KMeansResult {
-    weighted_kmeans(points, options, &NoProgress)
 }

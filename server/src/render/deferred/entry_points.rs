@@ -21,9 +21,4 @@ impl EntryPass {
     pub fn workgroups(width: u32, height: u32) -> (u32, u32) {
         (width.div_ceil(8), height.div_ceil(8))
     }
-
-    /// Bytes of one light's entry-point image (reused by every light).
-    pub fn image_bytes(side: u32) -> u64 {
-        side as u64 * side as u64 * 8
-    }
 }

@@ -15,8 +15,6 @@
 //! `shaders/deferred_light.wgsl` (+ `lib/accum_fixed.wgsl` or `lib/accum_float.wgsl`); CPU
 //! twin: [`super::cpu_twin::render_deferred_cpu`].
 
-use super::super::shader_lib::{self, IncludeError};
-
 /// The light pass: its shader, variants and dispatch.
 pub struct LightPass;
 
@@ -30,14 +28,5 @@ impl LightPass {
     /// One invocation per light texel.
     pub fn workgroups(side: u32) -> (u32, u32) {
         (side.div_ceil(8), side.div_ceil(8))
-    }
-
-    /// The light pass's WGSL with float (`atomic<f32>`) or fixed-point accumulation.
-    pub fn shader_source(float_accum: bool) -> Result<String, IncludeError> {
-        if float_accum {
-            shader_lib::resolve_variant(Self::SHADER, &[(Self::FIXED_ACCUM, Self::FLOAT_ACCUM)])
-        } else {
-            shader_lib::resolve(Self::SHADER)
-        }
     }
 }

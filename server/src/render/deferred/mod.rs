@@ -956,6 +956,9 @@ mod tests {
                         assert!(text.contains("atomic<f32>"));
                         naga::valid::Capabilities::SHADER_FLOAT32_ATOMIC
                     } else {
+                        if pass == DeferredPass::Light {
+                            assert!(text.contains("atomic<u32>"), "fixed-point accumulation");
+                        }
                         naga::valid::Capabilities::default()
                     };
                     validate(&format!("{key:?}"), &text, caps);
@@ -964,8 +967,6 @@ mod tests {
             }
         }
         assert_eq!(count, 2 * 5 + 2 * 2 * 4);
-        assert!(LightPass::shader_source(false).unwrap().contains("atomic<u32>"));
-        assert!(LightPass::shader_source(true).unwrap().contains("atomic<f32>"));
     }
 
     #[test]
