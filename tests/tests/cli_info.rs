@@ -1,12 +1,12 @@
 //! `mmvi info` and `mmvi demo` through the real binary.
 
-use std::path::PathBuf;
 use std::process::{Command, Output};
 
+use mmvi_tests::{mmvi_bin, test_data};
 use serde_json::Value;
 
 fn mmvi(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_mmvi")).args(args).output().expect("run mmvi")
+    Command::new(mmvi_bin()).args(args).output().expect("run mmvi")
 }
 
 fn ok_json(args: &[&str]) -> Value {
@@ -46,18 +46,6 @@ fn rows(v: &Value) -> [[f64; 4]; 4] {
         assert_eq!(row.len(), 4, "4 columns: {v}");
         std::array::from_fn(|j| f(&row[j]))
     })
-}
-
-/// The real test data (`$MMVI_TEST_DATA`, else `<repo>/.cache/test-data`, filled by
-/// `scripts/fetch-test-data`; docs/test-data.md); fails naming the fetch script when missing.
-fn test_data(name: &str) -> PathBuf {
-    let dir = match std::env::var_os("MMVI_TEST_DATA") {
-        Some(d) if !d.is_empty() => PathBuf::from(d),
-        _ => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.cache/test-data"),
-    };
-    let p = dir.join(name);
-    assert!(p.is_file(), "test data file {} is missing: run scripts/fetch-test-data", p.display());
-    p
 }
 
 #[test]

@@ -1,24 +1,11 @@
 //! The reference grid on the real test volumes: two grids in one world (`ch2` +
 //! `brain1_image`), and three files on one grid (`ch2`, `ch2bet`, `aal`) that must copy exactly.
 
-use std::path::PathBuf;
-
 use glam::DVec3;
 use mmvi::volume::manifest::load_manifest;
 use mmvi::volume::resample::{DEFAULT_MAX_VOXELS, reference_grid, resample};
 use mmvi::volume::{Channel, Modality, MultiVolume, ReferenceGrid};
-
-/// The real test data (`$MMVI_TEST_DATA`, else `<repo>/.cache/test-data`, filled by
-/// `scripts/fetch-test-data`; docs/test-data.md); fails naming the fetch script when missing.
-fn test_data(name: &str) -> PathBuf {
-    let dir = match std::env::var_os("MMVI_TEST_DATA") {
-        Some(d) if !d.is_empty() => PathBuf::from(d),
-        _ => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.cache/test-data"),
-    };
-    let p = dir.join(name);
-    assert!(p.is_file(), "test data file {} is missing: run scripts/fetch-test-data", p.display());
-    p
-}
+use mmvi_tests::test_data;
 
 /// A manifest in a temporary folder naming test data files by absolute path.
 fn load(entries: &[(&str, &str, bool)]) -> MultiVolume {
