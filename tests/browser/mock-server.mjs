@@ -8,6 +8,7 @@
 //
 // It prints "listening on http://HOST:PORT" once ready.
 
+import { readFileSync } from 'node:fs';
 import { readFile } from 'node:fs/promises';
 import http from 'node:http';
 import path from 'node:path';
@@ -258,16 +259,13 @@ function render(volume, scene, w, h) {
 }
 
 // ---- scenes -----------------------------------------------------------------------------------
-// The renderer's default scene (server/src/render/scene.rs), plus camera.target: the mock
-// pans, the real scene (so far) does not, and the viewer learns which from `ready.scene`.
-const DEFAULT_SCENE = {
-  camera: { azimuth_deg: 30, elevation_deg: 20, distance: 4, fov_y_deg: 30, target: [0, 0, 0] },
-  lights: [{ type: 'directional', azimuth_deg: -40, elevation_deg: 50, distance: 3, color: [1, 1, 1], intensity: 1 }],
-  ambient: 0.15,
-  background: [0, 0, 0],
-  shading: { phase_g: 0, gradient_shading: 0.5 },
-  quality: { step_voxels: 0.5, layers: 31, entry_points: 'exact', light_oversampling: 2 },
-};
+// The documented scene, docs/scene.json (the example of docs/scene.md; its camera is the
+// renderer's default, pan target included), without its transfer functions: like the real
+// server, the mock gives each volume its own. Read at start, so the mock never speaks a
+// scene the documentation does not.
+const { transfer_functions: _docTfs, ...DEFAULT_SCENE } = JSON.parse(
+  readFileSync(path.resolve(here, '../../docs/scene.json'), 'utf8'),
+);
 
 /** Merges a partial scene: objects field by field, arrays and values replaced. */
 function merge(base, patch) {
@@ -287,6 +285,11 @@ function checkScene(scene) {
   if (bad.length) return `not a finite number: ${bad[0]}`;
   const d = scene.camera?.distance;
   if (d !== undefined && !(d > 0)) return 'scene.camera.distance must be > 0';
+  // camera.target as docs/scene.md states it: [x, y, z] in radii, at most 10 from the centre.
+  const t = scene.camera?.target;
+  if (t !== undefined && !(Array.isArray(t) && t.length === 3 && Math.hypot(...t) <= 10)) {
+    return 'scene.camera.target must be [x, y, z], at most 10 radii from the centre';
+  }
   return null;
 }
 

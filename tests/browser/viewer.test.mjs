@@ -308,6 +308,35 @@ for (const vp of VIEWPORTS) {
       assert.ok(d > 0.5, `the frame did not change (mean difference ${d.toFixed(3)})`);
     });
 
+    test('a pan moves the view and the server takes camera.target', STEP_TIMEOUT, async () => {
+      const before = await signature(page);
+      const n = await mark(page);
+      const box = await page.locator('#viewport').boundingBox();
+      const c = { x: box.x + box.width / 2, y: box.y + box.height / 2 };
+      if (!cdp) {
+        // Shift + left drag pans.
+        await page.keyboard.down('Shift');
+        await drag(page, cdp, { x: c.x - 40, y: c.y }, { x: c.x + 60, y: c.y + 30 });
+        await page.keyboard.up('Shift');
+      } else {
+        // Two fingers moving together pan.
+        const two = (dx, dy) => [
+          { x: Math.round(c.x - 40 + dx), y: Math.round(c.y + dy), id: 1 },
+          { x: Math.round(c.x + 40 + dx), y: Math.round(c.y + dy), id: 2 },
+        ];
+        await cdp.send('Input.dispatchTouchEvent', { type: 'touchStart', touchPoints: two(0, 0) });
+        for (let i = 1; i <= 10; i++) await cdp.send('Input.dispatchTouchEvent', { type: 'touchMove', touchPoints: two(8 * i, 4 * i) });
+        await cdp.send('Input.dispatchTouchEvent', { type: 'touchEnd', touchPoints: [] });
+      }
+      // settled() fails if the server refuses the scene: the real server must take the pan.
+      await settled(page, n, 'after a pan');
+      await shot('2a-after-pan');
+      const cam = await page.evaluate(() => ({ target: window.mmvi.state.camera.target, pan: window.mmvi.caps?.pan }));
+      assert.ok(Array.isArray(cam.target) && cam.target.some((x) => Math.abs(x) > 1e-3), `the pan target moved: ${JSON.stringify(cam)}`);
+      const d = meanDiff(before, await signature(page));
+      assert.ok(d > 0.5, `the frame did not change after a pan (mean difference ${d.toFixed(3)})`);
+    });
+
     test('a two-finger pinch zooms', STEP_TIMEOUT, async (t) => {
       if (!cdp) return t.skip('touch only');
       const d0 = await page.evaluate(() => window.mmvi.state.camera.distance);

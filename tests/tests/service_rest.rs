@@ -302,7 +302,7 @@ async fn gpu_service_rest_deferred_is_the_default_and_renders_the_clustered_demo
     );
 
     // The demo starts from its curated scene (docs/demo-scene.json), not an opaque shell.
-    let curated = mmvi::render::Scene::from_json_str(mmvi::service::gpu_backend::DEMO_SCENE_JSON).unwrap();
+    let curated = mmvi::render::Scene::from_json_str(mmvi::service::scene_model::DEMO_SCENE_JSON).unwrap();
     assert_eq!(mmvi::render::Scene::from_value(&v["default_scene"]).unwrap(), curated);
     assert!(v["default_scene"]["transfer_functions"]["vessels"]["points"][3][4].as_f64().unwrap() > 0.5);
 

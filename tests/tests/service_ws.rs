@@ -246,7 +246,7 @@ async fn service_ws_a_client_that_never_reads_gets_no_more_renders() {
             mid = rendered() - received;
         }
         let t0 = Instant::now();
-        good.send(&json!({ "type": "scene", "scene": { "camera": { "fov_deg": 30.0 + round as f64 } } }))
+        good.send(&json!({ "type": "scene", "scene": { "camera": { "fov_y_deg": 30.0 + round as f64 } } }))
             .await;
         good.send(&json!({ "type": "still" })).await;
         received += good.frames_until_still(round + 2).await.len() as u64;

@@ -5,9 +5,10 @@
 //! parsing, [`Scene::validate`] checks finite numbers and ranges and names the field that is
 //! wrong; [`Scene::check_modalities`] checks transfer-function names against a volume.
 //!
-//! Conventions (docs/scene.md, "Frames and units"): world z up; azimuth from +x towards +y; elevation towards
-//! +z; `distance` in bounding-sphere radii; the camera and point lights orbit the volume
-//! centre; a directional light shines from its direction towards the centre; `fov_y_deg` 0 is
+//! Conventions (docs/scene.md, "Frames and units"): world z up; azimuth from +x towards +y;
+//! elevation towards +z; `distance` in bounding-sphere radii; the camera orbits the volume
+//! centre moved by its pan `target` (in radii); point lights orbit the volume centre; a
+//! directional light shines from its direction towards the centre; `fov_y_deg` 0 is
 //! orthographic, with a view as high as the bounding sphere's diameter. Colours are linear.
 
 use std::collections::BTreeMap;
@@ -57,7 +58,10 @@ impl Default for Scene {
     }
 }
 
-/// The camera orbits the volume centre.
+/// The most a pan target may be from the volume centre, in bounding-sphere radii.
+pub const MAX_TARGET_RADII: f32 = 10.0;
+
+/// The camera orbits its target: the volume centre moved by `target` (the pan).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Camera {
@@ -69,12 +73,16 @@ pub struct Camera {
     pub distance: f32,
     /// Vertical field of view in degrees, in [0, 160]; 0 = orthographic.
     pub fov_y_deg: f32,
+    /// The pan: the point the camera orbits and looks at, as an offset from the volume
+    /// centre in world axes, in bounding-sphere radii; each component finite, its length at
+    /// most [`MAX_TARGET_RADII`]. `[0, 0, 0]` (the default) looks at the centre.
+    pub target: [f32; 3],
 }
 
 impl Default for Camera {
     fn default() -> Self {
         // 4 radii at 30° frames the whole bounding sphere (asin(1/4) = 14.5° < 15°).
-        Camera { azimuth_deg: 30.0, elevation_deg: 20.0, distance: 4.0, fov_y_deg: 30.0 }
+        Camera { azimuth_deg: 30.0, elevation_deg: 20.0, distance: 4.0, fov_y_deg: 30.0, target: [0.0; 3] }
     }
 }
 
@@ -280,6 +288,21 @@ impl Scene {
         check_range("camera.elevation_deg", c.elevation_deg, -90.0, 90.0)?;
         check_open_lo("camera.distance", c.distance, 0.0, 1000.0)?;
         check_range("camera.fov_y_deg", c.fov_y_deg, 0.0, 160.0)?;
+        for (i, &t) in c.target.iter().enumerate() {
+            if !t.is_finite() {
+                return Err(scene_err(
+                    &format!("camera.target[{i}]"),
+                    format!("must be a finite number, got {t}"),
+                ));
+            }
+        }
+        let len = c.target.iter().map(|t| t * t).sum::<f32>().sqrt();
+        if len > MAX_TARGET_RADII {
+            return Err(scene_err(
+                "camera.target",
+                format!("{len} radii from the volume centre, at most {MAX_TARGET_RADII}"),
+            ));
+        }
         if self.lights.len() > MAX_LIGHTS {
             return Err(scene_err("lights", format!("{} lights, at most {MAX_LIGHTS}", self.lights.len())));
         }
@@ -445,6 +468,10 @@ mod tests {
         assert!(err(r#"{"camera": {"fov_y_deg": 200}}"#).contains("camera.fov_y_deg"));
         assert!(err(r#"{"camera": {"distance": 0}}"#).contains("camera.distance"));
         assert!(err(r#"{"camera": {"distance": 1e999}}"#).contains("camera"));
+        assert!(err(r#"{"camera": {"target": [11, 0, 0]}}"#).contains("camera.target"));
+        assert!(err(r#"{"camera": {"target": [0, 1]}}"#).contains("camera"));
+        assert!(err(r#"{"camera": {"target": [0, 1e999, 0]}}"#).contains("camera"));
+        assert!(err(r#"{"camera": {"target": "centre"}}"#).contains("camera"));
         assert!(err(r#"{"lights": [{"type": "spot"}]}"#).contains("lights[0]"));
         assert!(err(r#"{"lights": [{"intensity": -1}]}"#).contains("lights[0].intensity"));
         assert!(err(r#"{"lights": [{"color": [1, 2, 0]}]}"#).contains("lights[0].color[1]"));
@@ -473,6 +500,26 @@ mod tests {
         s.camera.azimuth_deg = f32::NAN;
         let e = s.validate().unwrap_err().to_string();
         assert!(e.contains("camera.azimuth_deg") && e.contains("finite"), "{e}");
+        let mut s = Scene::default();
+        s.camera.target[2] = f32::INFINITY;
+        let e = s.validate().unwrap_err().to_string();
+        assert!(e.contains("camera.target[2]") && e.contains("finite"), "{e}");
+    }
+
+    #[test]
+    fn camera_target_is_a_pan_in_radii() {
+        let s = Scene::from_json_str(r#"{"camera": {"target": [0.5, -0.25, 1]}}"#).unwrap();
+        assert_eq!(s.camera.target, [0.5, -0.25, 1.0]);
+        assert_eq!(Scene::default().camera.target, [0.0; 3]);
+        // Round trip through JSON and a merge patch that pans only.
+        let back = Scene::from_value(&s.to_value()).unwrap();
+        assert_eq!(back, s);
+        let panned = Scene::default().merged(&json!({"camera": {"target": [0, 0, 2]}})).unwrap();
+        assert_eq!(panned.camera.target, [0.0, 0.0, 2.0]);
+        assert_eq!(panned.camera.distance, Scene::default().camera.distance);
+        // The bound is on the length, inclusive.
+        assert!(Scene::from_json_str(r#"{"camera": {"target": [6, 8, 0]}}"#).is_ok());
+        assert!(Scene::from_json_str(r#"{"camera": {"target": [6, 8, 0.1]}}"#).is_err());
     }
 
     #[test]

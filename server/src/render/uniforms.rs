@@ -129,7 +129,9 @@ impl FrameUniform {
         let cam = &scene.camera;
         let az = cam.azimuth_deg.to_radians();
         let dir = direction(cam.azimuth_deg, cam.elevation_deg);
-        let eye = centre + dir * (cam.distance * radius);
+        // The camera orbits (and looks at) the pan target; lights keep orbiting the centre.
+        let target = centre + Vec3::from(cam.target) * radius;
+        let eye = target + dir * (cam.distance * radius);
         let forward = -dir;
         // d(dir)/d(azimuth), normalized: well defined at the poles too.
         let right = Vec3::new(-az.sin(), az.cos(), 0.0);
@@ -231,6 +233,31 @@ mod tests {
         let f = FrameUniform::new(&s, &grid(), 8, 8);
         assert!((Vec3::from_slice(&f.forward[..3]) + Vec3::Z).length() < 1e-6);
         assert!(Vec3::from_slice(&f.up[..3]).is_finite());
+    }
+
+    #[test]
+    fn pan_target_moves_the_camera_not_the_lights() {
+        let mut s = Scene::default();
+        s.camera.azimuth_deg = 0.0;
+        s.camera.elevation_deg = 0.0;
+        s.lights[0].kind = LightKind::Point;
+        let still = FrameUniform::new(&s, &grid(), 64, 48);
+        s.camera.target = [0.0, 0.5, -0.25];
+        let f = FrameUniform::new(&s, &grid(), 64, 48);
+        let (_, _, centre, radius) = bounds(&grid());
+        let target = centre + Vec3::new(0.0, 0.5, -0.25) * radius;
+        // The eye orbits the target at the same distance and looks the same way.
+        assert!((Vec3::from_slice(&f.eye[..3]) - (target + Vec3::X * 4.0 * radius)).length() < 1e-3);
+        assert_eq!(f.forward, still.forward);
+        assert_eq!(f.right, still.right);
+        assert_eq!(f.up, still.up);
+        // The target is at the image centre; the volume centre moved left (−right) and up.
+        let (x, y, _) = f.project(target);
+        assert!((x - 31.5).abs() < 1e-3 && (y - 23.5).abs() < 1e-3, "{x} {y}");
+        let (x, y, _) = f.project(centre);
+        assert!(x < 31.0 && y < 23.0, "the centre is left of and above the image centre: {x} {y}");
+        // Lights stay where they were: they orbit the volume centre.
+        assert_eq!(f.lights[0].vector, still.lights[0].vector);
     }
 
     #[test]

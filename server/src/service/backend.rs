@@ -13,6 +13,7 @@ use std::time::Duration;
 use image::RgbaImage;
 use serde_json::Value;
 
+use super::scene_model::RenderSceneModel;
 use super::volumes::{VolumeData, VolumeKey, VolumeMeta};
 
 /// What a backend can do; reported by `/api/health` and in the WebSocket `ready` message.
@@ -184,8 +185,9 @@ impl RenderBackend for TestBackend {
         }
     }
 
+    /// The real scene vocabulary: the test backend accepts exactly what production accepts.
     fn scene_model(&self) -> Arc<dyn SceneModel> {
-        Arc::new(JsonSceneModel)
+        Arc::new(RenderSceneModel)
     }
 
     fn estimate_upload_bytes(&self, volume: &VolumeData) -> u64 {
@@ -244,116 +246,6 @@ impl RenderBackend for TestBackend {
     }
 }
 
-/// The scene vocabulary of the test backend: a camera, lights, transfer functions and a
-/// background, validated for types, finite numbers and ranges. The real renderer brings its
-/// own model (`crate::render`'s Scene).
-pub struct JsonSceneModel;
-
-fn num(v: &Value, field: &str, lo: f64, hi: f64) -> Result<f64, SceneError> {
-    let x = v.as_f64().ok_or_else(|| SceneError::new(field, "must be a number"))?;
-    if !x.is_finite() || x < lo || x > hi {
-        return Err(SceneError::new(field, format!("{x} is outside [{lo}, {hi}]")));
-    }
-    Ok(x)
-}
-
-fn vec3(v: &Value, field: &str, lo: f64, hi: f64) -> Result<[f64; 3], SceneError> {
-    let a =
-        v.as_array().filter(|a| a.len() == 3).ok_or_else(|| SceneError::new(field, "must be [x, y, z]"))?;
-    Ok([
-        num(&a[0], &format!("{field}[0]"), lo, hi)?,
-        num(&a[1], &format!("{field}[1]"), lo, hi)?,
-        num(&a[2], &format!("{field}[2]"), lo, hi)?,
-    ])
-}
-
-impl SceneModel for JsonSceneModel {
-    fn default_scene(&self, volume: &VolumeMeta) -> Value {
-        let (lo, hi) = (volume.bounds_min, volume.bounds_max);
-        let c: Vec<f64> = (0..3).map(|a| 0.5 * (lo[a] + hi[a])).collect();
-        let r = (0..3).map(|a| (hi[a] - lo[a]).powi(2)).sum::<f64>().sqrt().max(1e-3);
-        let tfs: Vec<Value> = volume
-            .modalities
-            .iter()
-            .map(|m| serde_json::json!({ "modality": m.name, "points": [[0.0, 0.0, 0.0, 0.0, 0.0], [1.0, 1.0, 1.0, 1.0, 0.5]] }))
-            .collect();
-        serde_json::json!({
-            "camera": { "eye": [c[0], c[1] - 2.0 * r, c[2]], "target": c, "up": [0.0, 0.0, 1.0], "fov_deg": 40.0 },
-            "lights": [ { "kind": "directional", "direction": [-1.0, 1.0, -1.0], "color": [1.0, 1.0, 1.0], "intensity": 1.0 } ],
-            "transfer_functions": tfs,
-            "background": [0.0, 0.0, 0.0],
-        })
-    }
-
-    fn validate(&self, scene: &Value, volume: &VolumeMeta) -> Result<Value, SceneError> {
-        let o = scene.as_object().ok_or_else(|| SceneError::new("scene", "must be an object"))?;
-        for k in o.keys() {
-            if !["camera", "lights", "transfer_functions", "background", "quality"].contains(&k.as_str()) {
-                return Err(SceneError::new(k, "unknown field"));
-            }
-        }
-        let cam = o.get("camera").ok_or_else(|| SceneError::new("camera", "missing"))?;
-        let eye = vec3(&cam["eye"], "camera.eye", -1e6, 1e6)?;
-        let target = vec3(&cam["target"], "camera.target", -1e6, 1e6)?;
-        vec3(&cam["up"], "camera.up", -1e6, 1e6)?;
-        num(&cam["fov_deg"], "camera.fov_deg", 1.0, 179.0)?;
-        if eye.iter().zip(&target).all(|(a, b)| a == b) {
-            return Err(SceneError::new("camera.eye", "equals camera.target"));
-        }
-        let lights = o
-            .get("lights")
-            .and_then(|l| l.as_array())
-            .ok_or_else(|| SceneError::new("lights", "must be a list"))?;
-        if lights.len() > 16 {
-            return Err(SceneError::new("lights", format!("{} lights, at most 16", lights.len())));
-        }
-        for (i, l) in lights.iter().enumerate() {
-            let f = |n: &str| format!("lights[{i}].{n}");
-            match l["kind"].as_str() {
-                Some("directional") => {
-                    vec3(&l["direction"], &f("direction"), -1e6, 1e6)?;
-                }
-                Some("point") => {
-                    vec3(&l["position"], &f("position"), -1e6, 1e6)?;
-                }
-                _ => return Err(SceneError::new(f("kind"), "must be \"directional\" or \"point\"")),
-            }
-            vec3(&l["color"], &f("color"), 0.0, 1e3)?;
-            num(&l["intensity"], &f("intensity"), 0.0, 1e4)?;
-        }
-        if let Some(tfs) = o.get("transfer_functions") {
-            let tfs =
-                tfs.as_array().ok_or_else(|| SceneError::new("transfer_functions", "must be a list"))?;
-            for (i, tf) in tfs.iter().enumerate() {
-                let name = tf["modality"].as_str().unwrap_or_default();
-                if !volume.modalities.iter().any(|m| m.name == name) {
-                    return Err(SceneError::new(
-                        format!("transfer_functions[{i}].modality"),
-                        format!("no modality `{name}`"),
-                    ));
-                }
-                let pts = tf["points"].as_array().ok_or_else(|| {
-                    SceneError::new(format!("transfer_functions[{i}].points"), "must be a list")
-                })?;
-                for (j, p) in pts.iter().enumerate() {
-                    let field = format!("transfer_functions[{i}].points[{j}]");
-                    let a = p
-                        .as_array()
-                        .filter(|a| a.len() == 5)
-                        .ok_or_else(|| SceneError::new(&field, "must be [x, r, g, b, a]"))?;
-                    for (k, v) in a.iter().enumerate() {
-                        num(v, &format!("{field}[{k}]"), 0.0, 1.0)?;
-                    }
-                }
-            }
-        }
-        if let Some(bg) = o.get("background") {
-            vec3(bg, "background", 0.0, 1.0)?;
-        }
-        Ok(scene.clone())
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use serde_json::json;
@@ -365,5 +257,36 @@ mod tests {
         let mut t = json!({"a": {"b": 1, "c": 2}, "l": [1, 2], "x": 1});
         merge_patch(&mut t, &json!({"a": {"b": 5, "c": null}, "l": [3], "n": {"m": 1}}));
         assert_eq!(t, json!({"a": {"b": 5}, "l": [3], "x": 1, "n": {"m": 1}}));
+    }
+
+    /// The test backend validates with the real `Scene`: what production refuses, it refuses.
+    #[test]
+    fn test_backend_speaks_the_real_scene() {
+        use crate::service::volumes::{SourceKind, VolumeData};
+        use crate::volume::{Channel, ReferenceGrid, ResampledVolume, VoxelType};
+        let ch = Channel {
+            name: "a".into(),
+            data: vec![0.5; 64],
+            window: [0.0, 1.0],
+            value_range: [0.0, 1.0],
+            unit: None,
+            labels: false,
+            source_type: VoxelType::U8,
+        };
+        let grid = ReferenceGrid { dims: [4, 4, 4], spacing: [1.0; 3], origin: [0.0; 3] };
+        let rv = ResampledVolume { name: "t".into(), grid, channels: vec![ch] };
+        let v = VolumeData::from_resampled(VolumeKey(1), "t", SourceKind::Memory, rv);
+        let model = TestBackend::new(Duration::ZERO).scene_model();
+        let base = model.default_scene(&v.meta);
+        assert_eq!(base["camera"]["target"], json!([0.0, 0.0, 0.0]));
+        let panned = model.merge(&base, &json!({"camera": {"target": [0.5, 0.0, -0.5]}}));
+        let ok = model.validate(&panned, &v.meta).expect("a pan is valid");
+        assert_eq!(ok["camera"]["target"], json!([0.5, 0.0, -0.5]));
+        // The old test-only dialect is refused, naming the field.
+        let old = json!({"camera": {"eye": [0, -2, 0], "target": [0, 0, 0], "up": [0, 0, 1], "fov_deg": 40}});
+        let e = model.validate(&old, &v.meta).unwrap_err();
+        assert!(e.to_string().contains("eye") || e.field.contains("camera"), "{e}");
+        let far = model.merge(&base, &json!({"camera": {"target": [20, 0, 0]}}));
+        assert_eq!(model.validate(&far, &v.meta).unwrap_err().field, "camera.target");
     }
 }

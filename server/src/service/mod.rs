@@ -25,6 +25,7 @@ pub mod metrics;
 pub mod openapi;
 pub mod render_thread;
 pub mod rest;
+pub mod scene_model;
 pub mod volumes;
 pub mod web;
 pub mod ws;

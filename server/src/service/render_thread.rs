@@ -477,7 +477,7 @@ mod tests {
             }
         }
         fn scene_model(&self) -> Arc<dyn SceneModel> {
-            Arc::new(crate::service::backend::JsonSceneModel)
+            Arc::new(crate::service::scene_model::RenderSceneModel)
         }
         fn estimate_upload_bytes(&self, _: &VolumeData) -> u64 {
             0
