@@ -126,6 +126,7 @@ fn gpu_standard_matches_cpu_standard() {
         elevation_deg: 10.0,
         distance: 3.0,
         fov_y_deg: 0.0,
+        target: [0.0; 3],
     };
     s.quality.step_voxels = 0.5;
     let cpu = render_cpu(&v, &s, Algorithm::Standard, 64, 48).unwrap();
@@ -482,6 +483,7 @@ fn golden_scene() -> Scene {
         elevation_deg: 15.0,
         distance: 3.6,
         fov_y_deg: 30.0,
+        target: [0.0; 3],
     };
     s
 }

@@ -291,7 +291,7 @@ impl Scene {
         for (i, &t) in c.target.iter().enumerate() {
             if !t.is_finite() {
                 return Err(scene_err(
-                    &format!("camera.target[{i}]"),
+                    format!("camera.target[{i}]"),
                     format!("must be a finite number, got {t}"),
                 ));
             }
