@@ -1,13 +1,14 @@
-//! The real renderer (`crate::render`) behind the render thread's [`RenderBackend`] trait, and
-//! its scene vocabulary ([`RenderSceneModel`], the `Scene` of `docs/scene.md`).
+//! The real renderer (`crate::render`) behind the render thread's [`RenderBackend`] trait. Its
+//! scene vocabulary is [`RenderSceneModel`] (`scene_model.rs`, the `Scene` of `docs/scene.md`).
 //!
 //! Volumes are uploaded as their resampled modalities plus, where they have one, their
 //! clustered representation (ID volume and cluster table), which the deferred renderer draws:
 //! `.mmvi` volumes (the ray casters then sample the decoded intensities) and the demo and
 //! manifest volumes, clustered on load (`volumes.rs`; the ray casters sample the originals).
-//! The algorithms offered are those the renderer can run: at start-up a 1×1 frame of a 2³
-//! volume is tried with each, so an algorithm that is not built is not advertised. The
-//! default is the first available of deferred (the paper's method), standard, reference. A lost device is recreated, and every volume is uploaded again on next use.
+//! The GPU renderer runs all three algorithms on every adapter (the deferred light pass picks
+//! float or fixed-point accumulation itself), so all three are offered; the default is
+//! deferred (the paper's method). A lost device is recreated, and every volume is uploaded
+//! again on next use.
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -15,15 +16,12 @@ use std::sync::Arc;
 use image::RgbaImage;
 use serde_json::Value;
 
-use super::backend::{
-    BackendError, BackendFactory, BackendInfo, RenderBackend, RenderOutput, SceneError, SceneModel,
-};
-use super::volumes::{SourceKind, VolumeContent, VolumeData, VolumeKey, VolumeMeta};
-use crate::render::scene::TransferFunction;
-use crate::render::{Algorithm, GpuContext, GpuOptions, RenderError, Renderer, Scene, VolumeHandle, scene};
-use crate::volume::{Channel, ReferenceGrid, ResampledVolume, VoxelType};
+use super::backend::{BackendError, BackendFactory, BackendInfo, RenderBackend, RenderOutput, SceneModel};
+use super::scene_model::RenderSceneModel;
+use super::volumes::{VolumeData, VolumeKey};
+use crate::render::{Algorithm, GpuContext, GpuOptions, RenderError, Renderer, Scene, VolumeHandle};
 
-/// Preference order of the default algorithm: the paper's method when it exists.
+/// The algorithms offered, the default (the paper's method) first.
 const PREFERENCE: [Algorithm; 3] = [Algorithm::Deferred, Algorithm::Standard, Algorithm::Reference];
 
 fn gpu_err(e: RenderError) -> BackendError {
@@ -45,20 +43,14 @@ pub struct GpuBackend {
 }
 
 impl GpuBackend {
-    /// Opens the adapter `options` choose (`MMVI_ADAPTER`; lavapipe without a GPU) and finds
-    /// which algorithms run.
+    /// Opens the adapter `options` choose (`MMVI_ADAPTER`; lavapipe without a GPU).
     pub fn new(options: GpuOptions) -> Result<GpuBackend, BackendError> {
         let ctx = GpuContext::with_options(&options).map_err(|e| BackendError::Gpu(e.to_string()))?;
-        let mut renderer = Renderer::new(&ctx).map_err(|e| BackendError::Gpu(e.to_string()))?;
-        let algorithms = probe_algorithms(&mut renderer)?;
-        let default = PREFERENCE
-            .iter()
-            .find(|a| algorithms.contains(a))
-            .ok_or_else(|| BackendError::Gpu("the renderer ran no algorithm on a 1x1 test frame".into()))?;
+        let renderer = Renderer::new(&ctx).map_err(|e| BackendError::Gpu(e.to_string()))?;
         let info = BackendInfo {
             name: format!("mmvi renderer on {}", ctx.adapter_summary()),
-            algorithms: algorithms.iter().map(|a| a.name().to_string()).collect(),
-            default_algorithm: default.name().to_string(),
+            algorithms: PREFERENCE.iter().map(|a| a.name().to_string()).collect(),
+            default_algorithm: PREFERENCE[0].name().to_string(),
         };
         Ok(GpuBackend { options, ctx, renderer, handles: HashMap::new(), info })
     }
@@ -86,32 +78,6 @@ impl GpuBackend {
     }
 }
 
-/// Which algorithms render a 1×1 frame of a 2³ volume.
-fn probe_algorithms(renderer: &mut Renderer) -> Result<Vec<Algorithm>, BackendError> {
-    let grid = ReferenceGrid { dims: [2, 2, 2], spacing: [1.0; 3], origin: [0.0; 3] };
-    let channel = Channel {
-        name: "probe".into(),
-        data: vec![0.5; 8],
-        window: [0.0, 1.0],
-        value_range: [0.0, 1.0],
-        unit: None,
-        labels: false,
-        source_type: VoxelType::U8,
-    };
-    let volume = ResampledVolume { name: "probe".into(), grid, channels: vec![channel] };
-    let handle = renderer.upload("probe", &volume).map_err(gpu_err)?;
-    let mut ok = Vec::new();
-    for a in PREFERENCE {
-        match renderer.render(&handle, &Scene::default(), a, 1, 1) {
-            Ok(_) => ok.push(a),
-            Err(RenderError::NotAvailable { .. }) => tracing::info!("algorithm `{a}` is not available"),
-            Err(e) => return Err(gpu_err(e)),
-        }
-    }
-    renderer.release(&handle);
-    Ok(ok)
-}
-
 impl RenderBackend for GpuBackend {
     fn info(&self) -> BackendInfo {
         self.info.clone()
@@ -133,13 +99,12 @@ impl RenderBackend for GpuBackend {
     }
 
     fn upload(&mut self, volume: &VolumeData) -> Result<u64, BackendError> {
-        let uploaded = match (&volume.clustered, &volume.content) {
+        let v = &volume.resampled;
+        let uploaded = match &volume.clustered {
             // The intensities (a .mmvi's decoded ones; the originals of a volume clustered on
             // load) plus the ID volume and cluster table for the deferred renderer.
-            (Some(c), VolumeContent::Resampled(v)) => {
-                self.renderer.upload_with_clusters(&volume.meta.id, v, c)
-            }
-            (None, VolumeContent::Resampled(v)) => self.renderer.upload(&volume.meta.id, v),
+            Some(c) => self.renderer.upload_with_clusters(&volume.meta.id, v, c),
+            None => self.renderer.upload(&volume.meta.id, v),
         };
         let handle = match uploaded {
             Ok(h) => h,
@@ -183,68 +148,5 @@ impl RenderBackend for GpuBackend {
 
     fn live_gpu_objects(&self) -> Option<crate::render::LiveGpuObjects> {
         Some(self.renderer.context().live_objects())
-    }
-}
-
-/// The renderer's scene (`crate::render::Scene`, `docs/scene.md`) as the service's scene
-/// vocabulary. The default scene names a transfer function for every modality, so that
-/// viewers see (and edit) what is drawn.
-pub struct RenderSceneModel;
-
-/// The built-in demo's curated scene (`docs/demo-scene.json`): a translucent skull, the
-/// vessel tree in red, the MRI-only lesion (from the label volume) in yellow, the ventricles
-/// faintly blue, one warm-white key light (one light pass: lavapipe stays interactive), so that a first look at the
-/// phantom shows its inner structures and their shadows rather than an opaque shell.
-pub const DEMO_SCENE_JSON: &str = include_str!("../../../docs/demo-scene.json");
-
-/// [`DEMO_SCENE_JSON`] for `volume` when it is the built-in phantom (its four modalities by
-/// name), else None.
-pub fn demo_scene(volume: &VolumeMeta) -> Option<Value> {
-    let names: Vec<&str> = volume.modalities.iter().map(|m| m.name.as_str()).collect();
-    if volume.source != SourceKind::Demo || names != ["CT", "MRI", "vessels", "labels"] {
-        return None;
-    }
-    let scene = Scene::from_json_str(DEMO_SCENE_JSON).ok()?;
-    Some(scene.to_value())
-}
-
-impl SceneModel for RenderSceneModel {
-    fn default_scene(&self, volume: &VolumeMeta) -> Value {
-        if let Some(scene) = demo_scene(volume) {
-            return scene;
-        }
-        let names: Vec<String> = volume.modalities.iter().map(|m| m.name.clone()).collect();
-        let labels: Vec<bool> = volume.modalities.iter().map(|m| m.labels).collect();
-        let mut s = Scene::default();
-        if let Ok(tfs) = s.resolve_transfer_functions(&names, &labels) {
-            // Name every modality; the renderer's invisible defaults (label volumes) become
-            // explicit zero-opacity functions, so an editor can turn them on.
-            let tfs = names.iter().cloned().zip(tfs).enumerate().map(|(i, (n, tf))| {
-                let tf = tf.unwrap_or_else(|| {
-                    let mut t = TransferFunction::default_for(i);
-                    t.points.iter_mut().for_each(|p| p[4] = 0.0);
-                    t
-                });
-                (n, tf)
-            });
-            s.transfer_functions = Some(tfs.collect());
-        }
-        s.to_value()
-    }
-
-    fn merge(&self, base: &Value, patch: &Value) -> Value {
-        scene::merge(base.clone(), patch.clone())
-    }
-
-    fn validate(&self, value: &Value, volume: &VolumeMeta) -> Result<Value, SceneError> {
-        let to_scene_error = |e: RenderError| match e {
-            RenderError::Scene { field, message } if field.is_empty() => SceneError::new("scene", message),
-            RenderError::Scene { field, message } => SceneError::new(field, message),
-            other => SceneError::new("scene", other.to_string()),
-        };
-        let s = Scene::from_value(value).map_err(to_scene_error)?;
-        let names: Vec<String> = volume.modalities.iter().map(|m| m.name.clone()).collect();
-        s.check_modalities(&names).map_err(to_scene_error)?;
-        Ok(s.to_value())
     }
 }

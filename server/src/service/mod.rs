@@ -1,5 +1,5 @@
 //! The service: an axum app that keeps the volumes and one render thread, streams frames to
-//! browsers over WebSocket and answers REST requests. DESIGN.md §7; the protocol is in
+//! browsers over WebSocket and answers REST requests. docs/architecture.md; the protocol is in
 //! `docs/protocol.md`, the REST API in `docs/api.md`.
 //!
 //! - [`config`]: settings and their sources (file < environment < flags);
@@ -25,6 +25,7 @@ pub mod metrics;
 pub mod openapi;
 pub mod render_thread;
 pub mod rest;
+pub mod scene_model;
 pub mod volumes;
 pub mod web;
 pub mod ws;

@@ -1,31 +1,18 @@
-//! The reference grid on the real shared volumes: two grids in one world (`ch2` +
+//! The reference grid on the real test volumes: two grids in one world (`ch2` +
 //! `brain1_image`), and three files on one grid (`ch2`, `ch2bet`, `aal`) that must copy exactly.
-
-use std::path::PathBuf;
 
 use glam::DVec3;
 use mmvi::volume::manifest::load_manifest;
 use mmvi::volume::resample::{DEFAULT_MAX_VOXELS, reference_grid, resample};
 use mmvi::volume::{Channel, Modality, MultiVolume, ReferenceGrid};
+use mmvi_tests::test_data;
 
-/// The shared data set (`../shared/data` beside the repository); fails clearly when missing.
-fn shared_data(name: &str) -> PathBuf {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data").join(name);
-    assert!(
-        p.exists(),
-        "shared test data {} is missing: expected the read-only data set at ../shared/data",
-        p.display()
-    );
-    p
-}
-
-/// A manifest in a temporary folder naming shared files by absolute path.
+/// A manifest in a temporary folder naming test data files by absolute path.
 fn load(entries: &[(&str, &str, bool)]) -> MultiVolume {
     let dir = tempfile::tempdir().expect("tempdir");
     let mut text = String::from("name = \"test\"\n");
     for (name, file, labels) in entries {
-        text +=
-            &format!("[[modality]]\nname = {name:?}\npath = {:?}\nlabels = {labels}\n", shared_data(file));
+        text += &format!("[[modality]]\nname = {name:?}\npath = {:?}\nlabels = {labels}\n", test_data(file));
     }
     let manifest = dir.path().join("set.toml");
     std::fs::write(&manifest, text).expect("write manifest");
