@@ -89,6 +89,30 @@ pub struct ServiceConfig {
     /// Origins allowed by CORS. Empty (the default): CORS is off, the browser's same-origin
     /// policy applies.
     pub cors_origins: Vec<String>,
+    /// Origins (besides the server's own) allowed to open a WebSocket or send a
+    /// state-changing request (`Origin` header); e.g. `https://viewer.lab.example`.
+    pub allowed_origins: Vec<String>,
+    /// Host names (besides the listen address, `localhost` and loopback addresses)
+    /// accepted in the `Host` header, against DNS rebinding; `*` accepts any.
+    pub allowed_hosts: Vec<String>,
+    /// Host memory one load (upload, manifest) may take, estimated before reading, MiB.
+    pub max_load_mib: u64,
+    /// Time a WebSocket client has to send `hello` (its slot is taken only after).
+    pub hello_timeout_secs: u64,
+    /// Interval of WebSocket pings; a peer silent for two intervals is dropped.
+    pub ping_interval_secs: u64,
+    /// Time a client has to send a request's headers before the connection is closed.
+    pub header_read_timeout_secs: u64,
+    /// Open TCP connections; more wait in the kernel's backlog until one closes.
+    pub max_connections: usize,
+    /// Upload jobs queued or running; more are refused with 503.
+    pub max_queued_jobs: usize,
+    /// Time limit of one upload job (reading, transform, writing).
+    pub job_timeout_secs: u64,
+    /// Files in one upload.
+    pub max_upload_files: usize,
+    /// Largest text field of an upload (`id`, `manifest`, `clusters`).
+    pub max_field_bytes: usize,
 }
 
 impl Default for ServiceConfig {
@@ -121,6 +145,17 @@ impl Default for ServiceConfig {
             max_jobs: 1,
             shutdown_grace_secs: 10,
             cors_origins: Vec::new(),
+            allowed_origins: Vec::new(),
+            allowed_hosts: Vec::new(),
+            max_load_mib: 8192,
+            hello_timeout_secs: 5,
+            ping_interval_secs: 15,
+            header_read_timeout_secs: 10,
+            max_connections: 1024,
+            max_queued_jobs: 16,
+            job_timeout_secs: 3600,
+            max_upload_files: 32,
+            max_field_bytes: 65536,
         }
     }
 }
@@ -157,6 +192,17 @@ pub struct ConfigLayer {
     pub max_jobs: Option<usize>,
     pub shutdown_grace_secs: Option<u64>,
     pub cors_origins: Option<Vec<String>>,
+    pub allowed_origins: Option<Vec<String>>,
+    pub allowed_hosts: Option<Vec<String>>,
+    pub max_load_mib: Option<u64>,
+    pub hello_timeout_secs: Option<u64>,
+    pub ping_interval_secs: Option<u64>,
+    pub header_read_timeout_secs: Option<u64>,
+    pub max_connections: Option<usize>,
+    pub max_queued_jobs: Option<usize>,
+    pub job_timeout_secs: Option<u64>,
+    pub max_upload_files: Option<usize>,
+    pub max_field_bytes: Option<usize>,
 }
 
 /// The environment variables read by [`ConfigLayer::from_env`], with the field each sets.
@@ -189,6 +235,17 @@ pub const ENV_VARS: &[(&str, &str)] = &[
     ("MMVI_MAX_JOBS", "max_jobs"),
     ("MMVI_SHUTDOWN_GRACE_SECS", "shutdown_grace_secs"),
     ("MMVI_CORS_ORIGINS", "cors_origins"),
+    ("MMVI_ALLOWED_ORIGINS", "allowed_origins"),
+    ("MMVI_ALLOWED_HOSTS", "allowed_hosts"),
+    ("MMVI_MAX_LOAD_MIB", "max_load_mib"),
+    ("MMVI_HELLO_TIMEOUT_SECS", "hello_timeout_secs"),
+    ("MMVI_PING_INTERVAL_SECS", "ping_interval_secs"),
+    ("MMVI_HEADER_READ_TIMEOUT_SECS", "header_read_timeout_secs"),
+    ("MMVI_MAX_CONNECTIONS", "max_connections"),
+    ("MMVI_MAX_QUEUED_JOBS", "max_queued_jobs"),
+    ("MMVI_JOB_TIMEOUT_SECS", "job_timeout_secs"),
+    ("MMVI_MAX_UPLOAD_FILES", "max_upload_files"),
+    ("MMVI_MAX_FIELD_BYTES", "max_field_bytes"),
 ];
 
 #[derive(Debug, thiserror::Error)]
@@ -217,6 +274,10 @@ where
     T::Err: std::fmt::Display,
 {
     s.trim().parse::<T>().map_err(|e| e.to_string())
+}
+
+fn split_list(v: &str) -> Vec<String> {
+    v.split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect()
 }
 
 impl ConfigLayer {
@@ -275,6 +336,17 @@ impl ConfigLayer {
                     l.cors_origins =
                         Some(v.split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect())
                 }
+                "allowed_origins" => l.allowed_origins = Some(split_list(v)),
+                "allowed_hosts" => l.allowed_hosts = Some(split_list(v)),
+                "max_load_mib" => l.max_load_mib = Some(parse_num(v).map_err(err)?),
+                "hello_timeout_secs" => l.hello_timeout_secs = Some(parse_num(v).map_err(err)?),
+                "ping_interval_secs" => l.ping_interval_secs = Some(parse_num(v).map_err(err)?),
+                "header_read_timeout_secs" => l.header_read_timeout_secs = Some(parse_num(v).map_err(err)?),
+                "max_connections" => l.max_connections = Some(parse_num(v).map_err(err)?),
+                "max_queued_jobs" => l.max_queued_jobs = Some(parse_num(v).map_err(err)?),
+                "job_timeout_secs" => l.job_timeout_secs = Some(parse_num(v).map_err(err)?),
+                "max_upload_files" => l.max_upload_files = Some(parse_num(v).map_err(err)?),
+                "max_field_bytes" => l.max_field_bytes = Some(parse_num(v).map_err(err)?),
                 other => unreachable!("ENV_VARS names an unknown field {other}"),
             }
         }
@@ -311,7 +383,18 @@ impl ConfigLayer {
             still_quality,
             max_jobs,
             shutdown_grace_secs,
-            cors_origins
+            cors_origins,
+            allowed_origins,
+            allowed_hosts,
+            max_load_mib,
+            hello_timeout_secs,
+            ping_interval_secs,
+            header_read_timeout_secs,
+            max_connections,
+            max_queued_jobs,
+            job_timeout_secs,
+            max_upload_files,
+            max_field_bytes
         );
         if let Some(v) = self.data_dir {
             cfg.data_dir = Some(v);
@@ -383,6 +466,34 @@ impl ServiceConfig {
         if self.max_render_queue == 0 {
             return bad("max_render_queue", "must be at least 1");
         }
+        for (field, v) in [
+            ("hello_timeout_secs", self.hello_timeout_secs),
+            ("ping_interval_secs", self.ping_interval_secs),
+            ("header_read_timeout_secs", self.header_read_timeout_secs),
+            ("job_timeout_secs", self.job_timeout_secs),
+            ("max_load_mib", self.max_load_mib),
+        ] {
+            if v == 0 {
+                return bad(field, "must be at least 1");
+            }
+        }
+        for (field, v) in [
+            ("max_connections", self.max_connections),
+            ("max_queued_jobs", self.max_queued_jobs),
+            ("max_upload_files", self.max_upload_files),
+        ] {
+            if v == 0 {
+                return bad(field, "must be at least 1");
+            }
+        }
+        if self.max_field_bytes < 64 {
+            return bad("max_field_bytes", "must be at least 64");
+        }
+        for o in &self.allowed_origins {
+            if o != "*" && !(o.starts_with("http://") || o.starts_with("https://")) {
+                return bad("allowed_origins", &format!("`{o}` is not an origin like https://host:port"));
+            }
+        }
         for o in &self.cors_origins {
             if o.parse::<axum::http::HeaderValue>().is_err()
                 || !(o.starts_with("http://") || o.starts_with("https://"))
@@ -395,6 +506,10 @@ impl ServiceConfig {
 
     pub fn gpu_budget_bytes(&self) -> u64 {
         self.gpu_budget_mib.saturating_mul(1 << 20)
+    }
+
+    pub fn max_load_bytes(&self) -> u64 {
+        self.max_load_mib.saturating_mul(1 << 20)
     }
 
     pub fn cpu_cache_bytes(&self) -> u64 {
@@ -476,6 +591,17 @@ mod tests {
             ("MMVI_MAX_JOBS", "2"),
             ("MMVI_SHUTDOWN_GRACE_SECS", "3"),
             ("MMVI_CORS_ORIGINS", "http://a, http://b"),
+            ("MMVI_ALLOWED_ORIGINS", "http://x"),
+            ("MMVI_ALLOWED_HOSTS", "http://x"),
+            ("MMVI_MAX_LOAD_MIB", "77"),
+            ("MMVI_HELLO_TIMEOUT_SECS", "77"),
+            ("MMVI_PING_INTERVAL_SECS", "77"),
+            ("MMVI_HEADER_READ_TIMEOUT_SECS", "77"),
+            ("MMVI_MAX_CONNECTIONS", "77"),
+            ("MMVI_MAX_QUEUED_JOBS", "77"),
+            ("MMVI_JOB_TIMEOUT_SECS", "77"),
+            ("MMVI_MAX_UPLOAD_FILES", "77"),
+            ("MMVI_MAX_FIELD_BYTES", "77"),
         ];
         assert_eq!(pairs.len(), ENV_VARS.len(), "the test names every variable");
         let l = ConfigLayer::from_env(env(&pairs)).unwrap();
@@ -494,6 +620,24 @@ mod tests {
         assert_eq!((cfg.still_format, cfg.still_quality), (StillFormat::Jpeg, 90));
         assert_eq!((cfg.max_jobs, cfg.shutdown_grace_secs), (2, 3));
         assert_eq!(cfg.cors_origins, vec!["http://a".to_string(), "http://b".to_string()]);
+        assert_eq!(
+            (cfg.allowed_origins.clone(), cfg.allowed_hosts.clone()),
+            (vec!["http://x".to_string()], vec!["http://x".to_string()])
+        );
+        assert_eq!(
+            (cfg.max_load_mib, cfg.hello_timeout_secs, cfg.ping_interval_secs, cfg.header_read_timeout_secs),
+            (77, 77, 77, 77)
+        );
+        assert_eq!(
+            (
+                cfg.max_connections,
+                cfg.max_queued_jobs,
+                cfg.job_timeout_secs,
+                cfg.max_upload_files,
+                cfg.max_field_bytes
+            ),
+            (77, 77, 77, 77, 77)
+        );
     }
 
     #[test]

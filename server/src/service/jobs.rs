@@ -501,6 +501,8 @@ pub fn check_manifest_paths(text: &str, uploaded: &[String]) -> Result<(), Strin
 /// Cancelling takes effect between stages (the transform itself runs to its end).
 pub struct TransformPipeline {
     pub max_voxels: u64,
+    /// Host-memory budget of one upload's load ([`crate::volume::LoadLimits::max_load_bytes`]).
+    pub max_load_bytes: u64,
 }
 
 /// Transform progress → job progress: the clustering stages fill 0.3–0.9 of the bar.
@@ -544,22 +546,43 @@ impl crate::transform::Progress for JobProgress<'_> {
 impl Pipeline for TransformPipeline {
     fn run(&self, input: &UploadInput, work_dir: &Path, ctx: &JobCtx) -> Result<Artifact, JobError> {
         use crate::transform::{ClusterTarget, TransformOptions, transform};
-        use crate::volume::{MultiVolume, ReadOptions, manifest, read_file, resample};
+        use crate::volume::{LoadLimits, MultiVolume, ReadOptions, limits, manifest, read_file, resample};
         let bad = |e: &dyn std::fmt::Display| JobError::Input(e.to_string());
         ctx.progress("reading", 0.02)?;
+        // Every path named inside an uploaded file stays in the upload's input folder.
+        let input_dir = work_dir.join("input");
+        let load = LoadLimits {
+            max_voxels_per_file: self.max_voxels,
+            max_modalities: limits::MAX_MODALITIES,
+            max_load_bytes: self.max_load_bytes,
+            confine: Some(input_dir.clone()),
+        };
         let volume = match &input.manifest {
-            Some(m) => manifest::load_manifest(m, self.max_voxels).map_err(|e| bad(&e))?,
+            Some(m) => manifest::load_manifest_with(m, &load).map_err(|e| bad(&e))?,
             None => {
+                load.check_modalities("upload", input.files.len()).map_err(|e| bad(&e))?;
                 let mut modalities = Vec::new();
+                let mut used = 0u64;
                 for f in &input.files {
-                    let opts = ReadOptions { max_voxels: Some(self.max_voxels), ..Default::default() };
-                    modalities.push(read_file(f, &opts).map_err(|e| bad(&e))?);
+                    ctx.progress("reading", 0.02)?;
+                    let opts = ReadOptions {
+                        max_voxels: Some(load.next_file_voxels(used)),
+                        confine: Some(input_dir.clone()),
+                        ..Default::default()
+                    };
+                    let m = read_file(f, &opts).map_err(|e| bad(&e))?;
+                    used = used.saturating_add(m.voxels.len() as u64 * limits::HOST_BYTES_PER_FILE_VOXEL);
+                    modalities.push(m);
                 }
                 MultiVolume { name: input.id.clone(), modalities }
             }
         };
         ctx.progress("resampling", 0.15)?;
-        let resampled = resample::to_reference(&volume, self.max_voxels).map_err(|e| bad(&e))?;
+        let grid = resample::reference_grid(&volume, self.max_voxels).map_err(|e| bad(&e))?;
+        let file_voxels: Vec<u64> = volume.modalities.iter().map(|m| m.voxels.len() as u64).collect();
+        limits::check_grid_budget(&load, &file_voxels, volume.modalities.len(), grid.voxel_count() as u64)
+            .map_err(|e| bad(&e))?;
+        let resampled = resample::resample(&volume, &grid).map_err(|e| bad(&e))?;
         drop(volume);
         ctx.progress("clustering", 0.3)?;
         let mut options = TransformOptions::default();

@@ -133,9 +133,12 @@ impl AppState {
             config.max_voxels,
             config.cpu_cache_bytes(),
         ));
-        let pipeline = options
-            .pipeline
-            .unwrap_or_else(|| Arc::new(jobs::TransformPipeline { max_voxels: config.max_voxels }));
+        let pipeline = options.pipeline.unwrap_or_else(|| {
+            Arc::new(jobs::TransformPipeline {
+                max_voxels: config.max_voxels,
+                max_load_bytes: config.max_load_bytes(),
+            })
+        });
         let jobs = Arc::new(Jobs::new(registry.clone(), pipeline, metrics.clone(), config.max_jobs));
         let factory = options.backend.unwrap_or_else(backend::default_factory);
         let render = RenderHandle::start(factory, metrics.clone(), config.gpu_budget_bytes())?;

@@ -552,7 +552,12 @@ fn load(key: VolumeKey, id: &str, source: &Source, max_voxels: u64) -> Result<Vo
         Source::Demo { size } => resample::to_reference(&phantom::phantom(*size), max_voxels)?,
         Source::Memory(v) => (**v).clone(),
         Source::Manifest(p) => {
-            let mv = crate::volume::manifest::load_manifest(p, max_voxels)?;
+            // Every path the manifest names stays in its volume's folder (the manifest's).
+            let limits = crate::volume::LoadLimits {
+                confine: p.parent().map(Path::to_path_buf),
+                ..crate::volume::LoadLimits::per_file(max_voxels)
+            };
+            let mv = crate::volume::manifest::load_manifest_with(p, &limits)?;
             resample::to_reference(&mv, max_voxels)?
         }
         Source::Mmvi(p) => return Ok(VolumeData::from_clustered(key, id, ClusteredVolume::load(p)?)),

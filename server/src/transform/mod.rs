@@ -32,9 +32,10 @@ pub use file::{FileError, MmviInfo, describe};
 pub use kmeans::{ClusterTarget, KMeansOptions};
 pub use weights::{WeightOptions, WeightScheme, Weights};
 
-/// Most modalities a transform accepts (the k-d tree keeps per-axis state on the stack, and
-/// a quantized vector must fit 64 bits).
-pub const MAX_MODALITIES: usize = 16;
+/// Most modalities a transform accepts: the one cap of the volume ([`crate::volume::MAX_MODALITIES`],
+/// the renderers' limit), so that everything transformed can be drawn. (The k-d tree keeps
+/// per-axis state on the stack and a quantized vector must fit 64 bits: 16 would still fit.)
+pub const MAX_MODALITIES: usize = crate::volume::MAX_MODALITIES;
 
 /// Errors of the transform (file errors are [`FileError`]).
 #[derive(Debug, thiserror::Error)]

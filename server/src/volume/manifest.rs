@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use super::raw::RawSpec;
 use super::read::{check_spacing, check_window, file_stem, write_atomic};
-use super::{MultiVolume, ReadOptions, Result, VolumeError};
+use super::{LoadLimits, MultiVolume, ReadOptions, Result, VolumeError};
 
 /// Largest manifest we read.
 const MAX_MANIFEST_BYTES: u64 = 1 << 20;
@@ -178,9 +178,20 @@ pub fn parse_manifest(path: &Path, text: &str) -> Result<Manifest> {
 /// Reads the manifest at `path` and every file it names (paths relative to the manifest).
 /// `max_voxels_per_file` is the budget of each file, checked before its voxels are read.
 pub fn load_manifest(path: &Path, max_voxels_per_file: u64) -> Result<MultiVolume> {
+    load_manifest_with(path, &LoadLimits::per_file(max_voxels_per_file))
+}
+
+/// [`load_manifest`] under `limits`: the modality count is checked before any file is opened,
+/// every entry's path must stay inside `limits.confine` (when set), and each file's voxel
+/// budget is what the load's memory budget has left after the files before it.
+pub fn load_manifest_with(path: &Path, limits: &LoadLimits) -> Result<MultiVolume> {
     let text = read_text(path)?;
     let manifest = parse_manifest(path, &text)?;
+    limits
+        .check_modalities(&path.display().to_string(), manifest.modalities.len())
+        .map_err(|e| manifest_err(path, e.to_string()))?;
     let mut modalities = Vec::with_capacity(manifest.modalities.len());
+    let mut used_bytes = 0u64;
     for (index, m) in manifest.modalities.iter().enumerate() {
         let opts = ReadOptions {
             name: Some(m.entry.name.clone()),
@@ -188,7 +199,8 @@ pub fn load_manifest(path: &Path, max_voxels_per_file: u64) -> Result<MultiVolum
             window: m.entry.window,
             labels: m.entry.labels,
             raw: m.raw.clone(),
-            max_voxels: Some(max_voxels_per_file),
+            max_voxels: Some(limits.next_file_voxels(used_bytes)),
+            confine: limits.confine.clone(),
         };
         let wrap = |source: VolumeError| VolumeError::InManifest {
             path: path.to_path_buf(),
@@ -199,7 +211,22 @@ pub fn load_manifest(path: &Path, max_voxels_per_file: u64) -> Result<MultiVolum
         if !m.resolved_path.exists() {
             return Err(wrap(VolumeError::NotFound { path: m.resolved_path.clone() }));
         }
-        modalities.push(super::read_file(&m.resolved_path, &opts).map_err(wrap)?);
+        let file = match &limits.confine {
+            Some(root) => super::confine::check_inside(
+                root,
+                path,
+                &format!("modality[{index}].path"),
+                &m.entry.path.to_string_lossy(),
+                &m.resolved_path,
+            )
+            .map_err(wrap)?,
+            None => m.resolved_path.clone(),
+        };
+        let modality = super::read_file(&file, &opts).map_err(wrap)?;
+        used_bytes = used_bytes.saturating_add(
+            (modality.voxels.len() as u64).saturating_mul(super::limits::HOST_BYTES_PER_FILE_VOXEL),
+        );
+        modalities.push(modality);
     }
     Ok(MultiVolume { name: manifest.name, modalities })
 }

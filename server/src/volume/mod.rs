@@ -1,7 +1,9 @@
 //! Volumes: the model, one reader/writer per file format, the manifest, the reference grid,
 //! resampling and normalization, and the procedural demo phantom.
 
+pub mod confine;
 pub mod error;
+pub mod limits;
 pub mod manifest;
 pub mod model;
 pub mod nifti;
@@ -15,6 +17,7 @@ pub mod resample;
 pub mod tiff;
 
 pub use error::{Result, VolumeError};
+pub use limits::{LoadLimits, MAX_MODALITIES};
 pub use model::{Modality, MultiVolume, VoxelType, Voxels};
 pub use read::{ReadOptions, read_file};
 pub use reference::{Channel, ReferenceGrid, ResampledVolume};

@@ -456,8 +456,13 @@ pub fn read_nrrd(path: &Path, opts: &ReadOptions) -> Result<Modality> {
             if lower == "list" || lower.starts_with("list ") || f.contains('%') {
                 return Err(VolumeError::field(path, "data file", "several data files are not supported"));
             }
-            let p = PathBuf::from(f);
-            let p = if p.is_absolute() { p } else { path.parent().unwrap_or(Path::new(".")).join(p) };
+            let p = match &opts.confine {
+                Some(root) => super::confine::confined_path(root, path, "data file", f)?,
+                None => {
+                    let p = PathBuf::from(f);
+                    if p.is_absolute() { p } else { path.parent().unwrap_or(Path::new(".")).join(p) }
+                }
+            };
             (p, 0)
         }
         None => (path.to_path_buf(), header_len),
@@ -490,6 +495,7 @@ pub fn read_nrrd(path: &Path, opts: &ReadOptions) -> Result<Modality> {
 }
 
 fn read_nrrd_data(data_path: &Path, start: u64, h: &NrrdHeader, nbytes: u64) -> Result<Vec<u8>> {
+    super::confine::check_regular(data_path)?;
     let file = File::open(data_path).map_err(|e| VolumeError::io(data_path, e))?;
     let len = file.metadata().map_err(|e| VolumeError::io(data_path, e))?.len();
     let mut r = BufReader::new(file);

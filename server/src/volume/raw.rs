@@ -192,7 +192,16 @@ fn with_name(path: &Path, name: String) -> PathBuf {
 
 /// Where the voxels of sidecar `json` are: its `file` field, else its name without `.json`
 /// (then with `.raw` added when that one exists).
-fn data_path_of_sidecar(json: &Path, spec: &RawSpec) -> Result<PathBuf> {
+fn data_path_of_sidecar(json: &Path, spec: &RawSpec, confine: Option<&Path>) -> Result<PathBuf> {
+    let p = data_path_beside_sidecar(json, spec)?;
+    match (confine, &spec.file) {
+        (Some(root), Some(f)) => super::confine::confined_path(root, json, "file", f),
+        (Some(root), None) => super::confine::check_inside(root, json, "file", &p.to_string_lossy(), &p),
+        (None, _) => Ok(p),
+    }
+}
+
+fn data_path_beside_sidecar(json: &Path, spec: &RawSpec) -> Result<PathBuf> {
     if let Some(f) = &spec.file {
         let p = PathBuf::from(f);
         return Ok(if p.is_absolute() { p } else { json.parent().unwrap_or(Path::new(".")).join(p) });
@@ -256,7 +265,7 @@ pub fn read_raw(path: &Path, opts: &ReadOptions) -> Result<Modality> {
         Some(spec) => (spec.clone(), path.to_path_buf(), path.to_path_buf()),
         None if is_json => {
             let spec = read_sidecar(path)?;
-            let data = data_path_of_sidecar(path, &spec)?;
+            let data = data_path_of_sidecar(path, &spec, opts.confine.as_deref())?;
             (spec, path.to_path_buf(), data)
         }
         None => {
@@ -268,6 +277,7 @@ pub fn read_raw(path: &Path, opts: &ReadOptions) -> Result<Modality> {
     let (dims, _count, nbytes) =
         check_dims(&spec_path, "dims", spec.dims, r.voxel_type, opts.voxel_budget())?;
 
+    super::confine::check_regular(&data_path)?;
     let file = File::open(&data_path).map_err(|e| VolumeError::io(&data_path, e))?;
     let len = file.metadata().map_err(|e| VolumeError::io(&data_path, e))?.len();
     let found = len.saturating_sub(spec.offset);

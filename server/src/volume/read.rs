@@ -29,6 +29,9 @@ pub struct ReadOptions {
     pub raw: Option<super::raw::RawSpec>,
     /// Largest voxel count accepted from one file (protects against absurd headers).
     pub max_voxels: Option<u64>,
+    /// The folder every path named inside the file (NRRD `data file`, a raw sidecar's `file`)
+    /// must resolve into ([`super::confine`]); `None` takes such paths as written.
+    pub confine: Option<PathBuf>,
 }
 
 impl ReadOptions {
@@ -80,6 +83,9 @@ pub fn read_file(path: &Path, opts: &ReadOptions) -> Result<Modality> {
     }
     if let Some(s) = opts.spacing {
         check_spacing(path, "spacing", s)?;
+    }
+    if path.exists() {
+        super::confine::check_regular(path)?;
     }
     let format = if opts.raw.is_some() { Some(FileFormat::Raw) } else { FileFormat::from_path(path) };
     let mut m = match format {
