@@ -40,9 +40,6 @@ use super::volumes::VolumeData;
 /// The protocol version this server speaks (`hello.protocol`, `ready.protocol`).
 pub const PROTOCOL_VERSION: u32 = 1;
 
-/// How long a new connection may take to send `hello`.
-const HELLO_TIMEOUT: Duration = Duration::from_secs(30);
-
 /// Default frame size when `hello` names none.
 const DEFAULT_SIZE: (u32, u32) = (512, 512);
 
@@ -51,7 +48,11 @@ const DEFAULT_SIZE: (u32, u32) = (512, 512);
 const TEXT_QUEUE: usize = 32;
 
 /// `GET /ws`. A token may come with the upgrade (`Authorization: Bearer`, `?token=`) or in
-/// `hello`. Refused with 503 at the session limit.
+/// `hello`. A session slot is taken only once the client is authenticated: at the upgrade when
+/// it brings a valid token (or authentication is off), refused with 503 at the session limit;
+/// otherwise after `hello` authenticates, refused with an `overloaded` error and close code
+/// 1013. A connection without `hello` is closed after `hello_timeout_secs` and never holds a
+/// slot.
 pub async fn handler(
     State(state): State<AppState>,
     headers: HeaderMap,
@@ -68,32 +69,45 @@ pub async fn handler(
     if state.is_shutting_down() {
         return ApiError::Unavailable("the server is shutting down".into()).into_response();
     }
-    let max = state.config.max_sessions;
-    let acquired = state
-        .sessions
-        .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| (n < max).then_some(n + 1))
-        .is_ok();
-    if !acquired {
-        metrics::inc(&state.metrics.sessions_refused_total);
-        return ApiError::Overloaded(format!("{max} sessions are open (the limit); retry later"))
-            .into_response();
-    }
-    let guard = SessionGuard(state.clone());
-    metrics::inc(&state.metrics.sessions_total);
+    // Authenticated already (a valid token, or authentication off): take the slot now, so
+    // that a full server answers 503 before the upgrade.
+    let guard = if upgrade_principal.is_some() || !state.auth.enabled() {
+        match SessionGuard::acquire(&state) {
+            Ok(g) => Some(g),
+            Err(e) => return e.into_response(),
+        }
+    } else {
+        None
+    };
     // The socket's own limit is a hard cap well above the protocol's, so that an oversized
     // message gets an error message rather than a dropped connection.
     let hard_cap = state.config.max_message_bytes.saturating_mul(4).max(16 << 10);
     ws.max_message_size(hard_cap)
         .max_frame_size(hard_cap)
-        .on_upgrade(move |socket| async move {
-            let _guard = guard;
-            run(state, socket, upgrade_principal).await
-        })
+        .on_upgrade(move |socket| async move { run(state, socket, upgrade_principal, guard).await })
         .into_response()
 }
 
 /// Counts an open session; decrements on drop.
 struct SessionGuard(AppState);
+
+impl SessionGuard {
+    /// Takes a session slot, or the `overloaded` error at the limit.
+    fn acquire(state: &AppState) -> Result<SessionGuard, ApiError> {
+        let max = state.config.max_sessions;
+        let acquired = state
+            .sessions
+            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| (n < max).then_some(n + 1))
+            .is_ok();
+        if !acquired {
+            metrics::inc(&state.metrics.sessions_refused_total);
+            return Err(ApiError::Overloaded(format!("{max} sessions are open (the limit); retry later")));
+        }
+        metrics::inc(&state.metrics.sessions_total);
+        metrics::set(&state.metrics.sessions, state.sessions.load(Ordering::SeqCst) as u64);
+        Ok(SessionGuard(state.clone()))
+    }
+}
 
 impl Drop for SessionGuard {
     fn drop(&mut self) {
@@ -210,9 +224,16 @@ struct Session {
     last_stats: Instant,
     frames_sent: u64,
     frames_dropped: u64,
+    /// The session slot, once authenticated.
+    counted: Option<SessionGuard>,
 }
 
-async fn run(state: AppState, socket: WebSocket, upgrade_principal: Option<Principal>) {
+async fn run(
+    state: AppState,
+    socket: WebSocket,
+    upgrade_principal: Option<Principal>,
+    counted: Option<SessionGuard>,
+) {
     let (mut sink, mut stream) = socket.split();
     let (text_tx, mut text_rx) = mpsc::channel::<Message>(TEXT_QUEUE);
     let outbox = Arc::new(Outbox::default());
@@ -276,11 +297,17 @@ async fn run(state: AppState, socket: WebSocket, upgrade_principal: Option<Princ
         last_stats: Instant::now(),
         frames_sent: 0,
         frames_dropped: 0,
+        counted,
         state: state.clone(),
     };
     let mut encodes: JoinSet<Encoded> = JoinSet::new();
     let mut shutdown = state.shutdown_signal();
-    let hello_deadline = tokio::time::Instant::now() + HELLO_TIMEOUT;
+    let hello_secs = state.config.hello_timeout_secs;
+    let hello_deadline = tokio::time::Instant::now() + Duration::from_secs(hello_secs);
+    // Pings: a peer that sends nothing (not even a pong) between two pings is gone.
+    let ping_every = Duration::from_secs(state.config.ping_interval_secs);
+    let mut ping = tokio::time::interval_at(tokio::time::Instant::now() + ping_every, ping_every);
+    let mut heard_since_ping = true;
     tracing::debug!(session = s.slot, "session opened");
 
     let close: Option<(u16, &'static str)> = loop {
@@ -288,7 +315,10 @@ async fn run(state: AppState, socket: WebSocket, upgrade_principal: Option<Princ
         let still_at = s.still_deadline;
         let flow = tokio::select! {
             msg = stream.next() => match msg {
-                Some(Ok(msg)) => s.on_message(msg).await,
+                Some(Ok(msg)) => {
+                    heard_since_ping = true;
+                    s.on_message(msg).await
+                }
                 Some(Err(e)) => {
                     tracing::debug!(session = s.slot, "socket error: {e}");
                     // Over the hard size cap, or a protocol violation: tell the client if we can.
@@ -314,8 +344,19 @@ async fn run(state: AppState, socket: WebSocket, upgrade_principal: Option<Princ
             }
             _ = s.outbox.drained.notified() => Flow::Continue,
             _ = tokio::time::sleep_until(hello_deadline), if s.volume.is_none() => {
-                s.error("hello_timeout", "no hello within 30 s");
+                s.error("hello_timeout", &format!("no hello within {hello_secs} s"));
                 Flow::Close(close_code::POLICY, "no hello")
+            }
+            _ = ping.tick() => {
+                if heard_since_ping {
+                    heard_since_ping = false;
+                    let _ = s.text_tx.try_send(Message::Ping(Bytes::from_static(b"mmvi")));
+                    Flow::Continue
+                } else {
+                    metrics::inc(&state.metrics.ws_dead_peers_total);
+                    tracing::debug!(session = s.slot, "no answer to ping: dropping the peer");
+                    Flow::Close(close_code::AWAY, "no answer to ping")
+                }
             }
             _ = shutdown.changed() => Flow::Close(close_code::AWAY, "server shutting down"),
         };
@@ -454,6 +495,15 @@ impl Session {
             }
         }
         let principal = self.principal.clone().expect("authenticated above");
+        if self.counted.is_none() {
+            match SessionGuard::acquire(&self.state) {
+                Ok(g) => self.counted = Some(g),
+                Err(e) => {
+                    self.api_error(&e);
+                    return Flow::Close(close_code::AGAIN, "too many sessions");
+                }
+            }
+        }
         if let Err(e) = self.apply_hello(v, &principal).await {
             self.api_error(&e);
         }
