@@ -76,6 +76,10 @@ pub struct Metrics {
     pub ws_messages_total: AtomicU64,
     pub ws_errors_total: AtomicU64,
     pub ws_rate_limited_total: AtomicU64,
+    /// Requests refused by the `Host`/`Origin` checks (`service::origin`).
+    pub requests_refused_origin_total: AtomicU64,
+    /// WebSocket peers dropped for not answering pings.
+    pub ws_dead_peers_total: AtomicU64,
 }
 
 pub fn inc(c: &AtomicU64) {
@@ -243,6 +247,20 @@ impl Metrics {
             "counter",
             "WebSocket messages dropped by the rate limit.",
             &[("", g(&self.ws_rate_limited_total))],
+        );
+        one(
+            &mut o,
+            "mmvi_requests_refused_origin_total",
+            "counter",
+            "Requests refused for a foreign Host or Origin header.",
+            &[("", g(&self.requests_refused_origin_total))],
+        );
+        one(
+            &mut o,
+            "mmvi_ws_dead_peers_total",
+            "counter",
+            "WebSocket peers dropped for not answering pings.",
+            &[("", g(&self.ws_dead_peers_total))],
         );
         o
     }
