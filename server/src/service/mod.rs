@@ -9,6 +9,7 @@
 //! - [`backend`]: the trait the render thread drives, and a CPU test backend;
 //! - [`gpu_backend`]: the GPU renderer behind that trait (the default);
 //! - [`ws`]: WebSocket sessions; [`rest`]: REST handlers; [`jobs`]: upload jobs;
+//! - [`origin`]: `Host` and `Origin` checks (DNS rebinding, cross-site use);
 //! - [`encode`], [`metrics`], [`error`], [`web`] (the embedded viewer), [`openapi`].
 //!
 //! [`app`] builds the router from an [`AppState`]; [`Server`] binds it, and shuts everything
@@ -21,8 +22,10 @@ pub mod encode;
 pub mod error;
 pub mod gpu_backend;
 pub mod jobs;
+pub mod listener;
 pub mod metrics;
 pub mod openapi;
+pub mod origin;
 pub mod render_thread;
 pub mod rest;
 pub mod volumes;
@@ -218,7 +221,10 @@ pub fn app(state: AppState) -> Router {
                 .allow_headers(tower_http::cors::Any),
         );
     }
-    router.layer(tower_http::trace::TraceLayer::new_for_http()).with_state(state)
+    router
+        .layer(axum::middleware::from_fn_with_state(state.clone(), origin::guard))
+        .layer(tower_http::trace::TraceLayer::new_for_http())
+        .with_state(state)
 }
 
 /// Refuses an open server on a non-loopback address unless `insecure`.
@@ -244,15 +250,13 @@ impl Server {
         let listener =
             tokio::net::TcpListener::bind(addr).await.map_err(|error| ServiceError::Bind { addr, error })?;
         let addr = listener.local_addr().map_err(|error| ServiceError::Bind { addr, error })?;
-        let mut stop = state.shutdown_signal();
         let router = app(state.clone());
-        let task = tokio::spawn(async move {
-            axum::serve(listener, router)
-                .with_graceful_shutdown(async move {
-                    let _ = stop.wait_for(|v| *v).await;
-                })
-                .await
-        });
+        let limits = listener::ConnLimits {
+            header_read_timeout: Duration::from_secs(state.config.header_read_timeout_secs),
+            max_connections: state.config.max_connections,
+        };
+        let stop = state.shutdown_signal();
+        let task = tokio::spawn(listener::serve(listener, router, limits, stop));
         tracing::info!(
             %addr,
             renderer = %state.render.info().name,
