@@ -1,0 +1,205 @@
+//! Hostile clients against a real server (CPU test backend): cross-site pages and DNS
+//! rebinding (#15 item 2), connections that hold session slots without a token or vanish
+//! (item 4), slow and half-open connections (item 5). Every wait is on an event (a close, an
+//! answer, a counter reaching a value) with a generous bound, never a sleep.
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use futures_util::StreamExt;
+use mmvi::service::config::ServiceConfig;
+use mmvi_tests::service::*;
+use serde_json::json;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::TcpStream;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+
+const TOKEN: &str = "viewer-token-0123456789abcdef";
+
+async fn server(edit: impl FnOnce(&mut ServiceConfig)) -> TestServer {
+    let mut cfg = test_config();
+    edit(&mut cfg);
+    TestServer::start_test_backend(cfg, Duration::from_millis(1)).await
+}
+
+fn tokens_file(dir: &std::path::Path) -> std::path::PathBuf {
+    let p = dir.join("tokens.toml");
+    std::fs::write(&p, format!("[[tokens]]\nname = \"v\"\ntoken = \"{TOKEN}\"\nrole = \"viewer\"\n"))
+        .unwrap();
+    p
+}
+
+/// A raw HTTP/1.1 request with exactly these headers (the `Host` one included); the status.
+async fn raw_status(addr: SocketAddr, head: &str) -> u16 {
+    let fut = async {
+        let mut s = TcpStream::connect(addr).await.expect("connect");
+        s.write_all(head.as_bytes()).await.expect("send");
+        let mut raw = Vec::new();
+        s.read_to_end(&mut raw).await.expect("read");
+        let text = String::from_utf8_lossy(&raw);
+        text.split(' ').nth(1).and_then(|c| c.parse().ok()).unwrap_or(0)
+    };
+    tokio::time::timeout(WAIT, fut).await.expect("answer in time")
+}
+
+/// Opens a WebSocket with an `Origin` header: Ok on 101, the HTTP status otherwise.
+async fn ws_with_origin(srv: &TestServer, origin: &str) -> Result<WsClient, u16> {
+    let mut req = srv.ws_url().into_client_request().unwrap();
+    req.headers_mut().insert("Origin", origin.parse().unwrap());
+    match tokio::time::timeout(WAIT, tokio_tungstenite::connect_async(req)).await.expect("in time") {
+        Ok((ws, _)) => Ok(WsClient { ws }),
+        Err(tokio_tungstenite::tungstenite::Error::Http(r)) => Err(r.status().as_u16()),
+        Err(e) => panic!("unexpected WebSocket error: {e}"),
+    }
+}
+
+/// Waits until `/api/health` reports `n` sessions.
+async fn wait_sessions(addr: SocketAddr, n: u64) {
+    let deadline = tokio::time::Instant::now() + WAIT;
+    loop {
+        let h = get(addr, "/api/health", None).await.json();
+        if h["sessions"].as_u64() == Some(n) {
+            return;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "sessions stayed {} (waiting for {n})",
+            h["sessions"]
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_websocket_from_a_foreign_origin_is_refused() {
+    let srv = server(|c| c.allowed_origins = vec!["https://viewer.lab.example".into()]).await;
+    assert_eq!(ws_with_origin(&srv, "http://evil.example").await.err(), Some(403), "a foreign page");
+    assert_eq!(ws_with_origin(&srv, "null").await.err(), Some(403), "a sandboxed frame");
+    // The server's own page and a listed origin are accepted, and get frames.
+    for origin in [format!("http://{}", srv.addr), "https://viewer.lab.example".to_string()] {
+        let mut c = ws_with_origin(&srv, &origin).await.unwrap_or_else(|s| panic!("{origin}: {s}"));
+        c.hello(json!({"type": "hello", "volume": "demo", "width": 32, "height": 32})).await;
+        c.next_frame().await;
+    }
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_state_changing_requests_from_a_foreign_origin_and_rebound_hosts_are_refused() {
+    let srv = server(|_| {}).await;
+    let a = srv.addr;
+    let body = r#"{"volume":"demo","width":16,"height":16}"#;
+    let post = |host: &str, origin: Option<&str>| {
+        let o = origin.map(|o| format!("Origin: {o}\r\n")).unwrap_or_default();
+        format!(
+            "POST /api/render HTTP/1.1\r\nHost: {host}\r\n{o}Content-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+            body.len()
+        )
+    };
+    let own = a.to_string();
+    assert_eq!(raw_status(a, &post(&own, Some("http://evil.example"))).await, 403, "cross-site POST");
+    let del = format!(
+        "DELETE /api/volumes/demo HTTP/1.1\r\nHost: {own}\r\nOrigin: http://evil.example\r\nConnection: close\r\n\r\n"
+    );
+    assert_eq!(raw_status(a, &del).await, 403, "cross-site DELETE");
+    // DNS rebinding: the page's own name in Host, so same-origin to the browser.
+    let rebound = format!("evil.example:{}", a.port());
+    let o = format!("http://{rebound}");
+    assert_eq!(raw_status(a, &post(&rebound, Some(&o))).await, 421, "rebound POST");
+    let g = format!("GET /api/volumes HTTP/1.1\r\nHost: {rebound}\r\nConnection: close\r\n\r\n");
+    assert_eq!(raw_status(a, &g).await, 421, "rebound GET reads nothing");
+    // The server's own page, plain clients (no Origin) and localhost still work.
+    assert_eq!(raw_status(a, &post(&own, Some(&format!("http://{own}")))).await, 200);
+    assert_eq!(raw_status(a, &post(&own, None)).await, 200);
+    assert_eq!(raw_status(a, &post(&format!("localhost:{}", a.port()), None)).await, 200);
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_connections_without_a_token_hold_no_session_slot() {
+    let tmp = tempfile::tempdir().unwrap();
+    let srv = server(|c| {
+        c.tokens_file = Some(tokens_file(tmp.path()));
+        c.max_sessions = 1;
+        c.hello_timeout_secs = 1;
+    })
+    .await;
+    // Three connections without a token that never say hello.
+    let mut idle = Vec::new();
+    for _ in 0..3 {
+        idle.push(WsClient::connect(&srv.ws_url()).await);
+    }
+    // The one slot is still free for a client with a token.
+    let mut c = WsClient::connect(&srv.ws_url()).await;
+    c.hello(json!({"type": "hello", "token": TOKEN, "volume": "demo", "width": 16, "height": 16})).await;
+    c.next_frame().await;
+    // The idle ones are told and closed at the hello timeout.
+    for mut i in idle {
+        let e = i.expect_error().await;
+        assert_eq!(e["code"], "hello_timeout", "{e}");
+        loop {
+            match i.next().await {
+                Event::Closed(code) => {
+                    assert_eq!(code, Some(1008));
+                    break;
+                }
+                _ => continue,
+            }
+        }
+    }
+    // A second authenticated client finds the one slot taken: told so, and closed.
+    let mut d = WsClient::connect(&srv.ws_url()).await;
+    d.send(&json!({"type": "hello", "token": TOKEN, "volume": "demo"})).await;
+    assert_eq!(d.expect_error().await["code"], "overloaded");
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_vanished_peer_is_dropped_after_unanswered_pings() {
+    let srv = server(|c| c.ping_interval_secs = 1).await;
+    let mut c = WsClient::connect(&srv.ws_url()).await;
+    c.hello(json!({"type": "hello", "volume": "demo", "width": 16, "height": 16})).await;
+    wait_sessions(srv.addr, 1).await;
+    // From here the client reads nothing, so it answers no ping: a peer that has gone.
+    wait_sessions(srv.addr, 0).await;
+    let m = get(srv.addr, "/metrics", None).await.text();
+    assert!(m.contains("mmvi_ws_dead_peers_total 1"), "{m}");
+    // A live client that reads (and so answers pings) keeps its session past several pings.
+    let mut live = WsClient::connect(&srv.ws_url()).await;
+    live.hello(json!({"type": "hello", "volume": "demo", "width": 16, "height": 16})).await;
+    let mut pings = 0;
+    while pings < 3 {
+        match live.ws.next().await {
+            Some(Ok(tokio_tungstenite::tungstenite::Message::Ping(_))) => pings += 1,
+            Some(Ok(_)) => {}
+            other => panic!("live client closed: {other:?}"),
+        }
+    }
+    wait_sessions(srv.addr, 1).await;
+    drop(c);
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_half_open_connections_time_out_and_are_capped() {
+    let srv = server(|c| {
+        c.header_read_timeout_secs = 1;
+        c.max_connections = 1;
+    })
+    .await;
+    let a = srv.addr;
+    // A: a request head that never ends.
+    let mut slow = TcpStream::connect(a).await.unwrap();
+    slow.write_all(b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\n").await.unwrap();
+    // B: a complete request. With the cap of one connection it is only accepted once the
+    // server has closed A at its header-read timeout.
+    let b = tokio::spawn(async move { get(a, "/api/health", None).await });
+    let mut sink = Vec::new();
+    let n = tokio::time::timeout(WAIT, slow.read_to_end(&mut sink)).await.expect("A is closed by the server");
+    n.expect("read A");
+    let text = String::from_utf8_lossy(&sink);
+    assert!(text.is_empty() || text.starts_with("HTTP/1.1 408"), "A gets 408 or nothing: {text}");
+    let r = tokio::time::timeout(WAIT, b).await.expect("B answered").unwrap();
+    assert_eq!(r.status, 200, "{}", r.text());
+    srv.shutdown().await;
+}
