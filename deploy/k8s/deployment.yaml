@@ -46,6 +46,10 @@ spec:
               value: info
             - name: NVIDIA_DRIVER_CAPABILITIES
               value: graphics,compute,utility
+            # The Ingress's host name (deploy/k8s/ingress.yaml): the Host/Origin checks
+            # accept it besides the pod's addresses.
+            - name: MMVI_ALLOWED_HOSTS
+              value: mmvi.example.org
           ports:
             - name: http
               containerPort: 8080

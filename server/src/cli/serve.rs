@@ -46,6 +46,14 @@ pub struct ServeArgs {
     /// GPU memory for resident volumes, MiB.
     #[arg(long)]
     pub gpu_budget_mib: Option<u64>,
+    /// Origins besides the server's own allowed to open a WebSocket or send POST/DELETE
+    /// (comma-separated, `*` for any).
+    #[arg(long, value_delimiter = ',', value_name = "ORIGINS")]
+    pub allowed_origins: Option<Vec<String>>,
+    /// Host names accepted in the Host header besides the listen address, localhost and
+    /// loopback addresses (comma-separated, `*` for any).
+    #[arg(long, value_delimiter = ',', value_name = "HOSTS")]
+    pub allowed_hosts: Option<Vec<String>>,
     /// Print the resolved configuration as JSON and exit.
     #[arg(long)]
     pub print_config: bool,
@@ -63,6 +71,8 @@ impl ServeArgs {
             still_delay_ms: self.still_delay_ms,
             max_sessions: self.max_sessions,
             gpu_budget_mib: self.gpu_budget_mib,
+            allowed_origins: self.allowed_origins.clone(),
+            allowed_hosts: self.allowed_hosts.clone(),
             ..Default::default()
         }
     }

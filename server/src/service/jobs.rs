@@ -141,9 +141,28 @@ pub trait Pipeline: Send + Sync {
     fn run(&self, input: &UploadInput, work_dir: &Path, ctx: &JobCtx) -> Result<Artifact, JobError>;
 }
 
+/// This server instance's id: random per process, so that replicas sharing a data directory
+/// (in containers all with pid 1) never pick the same temporary names.
+pub fn instance_id() -> &'static str {
+    static ID: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    ID.get_or_init(|| {
+        use std::hash::{BuildHasher, Hasher};
+        let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+        h.write_u32(std::process::id());
+        h.write_u128(SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0));
+        format!("{:016x}", h.finish())
+    })
+}
+
+/// The lock file inside a work folder: held (an advisory `flock`) by the job's process for as
+/// long as the job lives, so another instance can tell a live job from an abandoned one.
+pub const WORK_LOCK: &str = ".lock";
+
 /// The temporary folder of one job; removed on drop.
 pub struct WorkDir {
     path: PathBuf,
+    /// The locked [`WORK_LOCK`] file (released when dropped).
+    _lock: Option<std::fs::File>,
 }
 
 impl WorkDir {
@@ -182,6 +201,21 @@ pub struct Jobs {
     shutting_down: AtomicBool,
     /// Volume ids with an upload in progress (so two uploads cannot race for one id).
     reserved: Mutex<std::collections::BTreeSet<String>>,
+    limits: JobLimits,
+}
+
+/// Bounds of the job queue.
+#[derive(Clone, Copy, Debug)]
+pub struct JobLimits {
+    /// Jobs running at once.
+    pub max_concurrent: usize,
+    /// Jobs queued or running; more are refused (503).
+    pub max_queued: usize,
+    /// Time limit of one job, from its start (not its time in the queue).
+    pub time_limit: Duration,
+    /// Age after which an unlocked work folder or half-deleted volume left in the data
+    /// directory is abandoned for certain (no job, upload or delete can last that long).
+    pub stale_after: Duration,
 }
 
 /// Finished jobs kept for `GET /api/jobs/{id}`.
@@ -192,11 +226,11 @@ impl Jobs {
         registry: Arc<Registry>,
         pipeline: Arc<dyn Pipeline>,
         metrics: Arc<Metrics>,
-        max_concurrent: usize,
+        limits: JobLimits,
     ) -> Jobs {
         let data_dir = registry.data_dir().map(Path::to_path_buf);
         if let Some(d) = &data_dir {
-            clean_stale(d);
+            clean_stale(d, limits.stale_after);
         }
         Jobs {
             data_dir,
@@ -205,10 +239,11 @@ impl Jobs {
             metrics,
             jobs: Mutex::new(BTreeMap::new()),
             next: AtomicU64::new(1),
-            permits: Arc::new(tokio::sync::Semaphore::new(max_concurrent.max(1))),
+            permits: Arc::new(tokio::sync::Semaphore::new(limits.max_concurrent.max(1))),
             tasks: Mutex::new(Vec::new()),
             shutting_down: AtomicBool::new(false),
             reserved: Mutex::new(Default::default()),
+            limits,
         }
     }
 
@@ -220,12 +255,30 @@ impl Jobs {
         if self.shutting_down.load(Ordering::SeqCst) {
             return Err(ApiError::Unavailable("the server is shutting down".into()));
         }
+        let open = self
+            .jobs
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .values()
+            .filter(|j| !j.status().state.finished())
+            .count();
+        if open >= self.limits.max_queued {
+            return Err(ApiError::Overloaded(format!(
+                "{open} upload jobs are queued or running (the limit is {}); retry later",
+                self.limits.max_queued
+            )));
+        }
         let n = self.next.fetch_add(1, Ordering::Relaxed);
         let job_id = format!("job-{n}-{:x}", now_ms() & 0xff_ffff);
-        let path = dir.join(format!("{WORK_DIR_PREFIX}{job_id}"));
+        let path = dir.join(format!("{WORK_DIR_PREFIX}{}-{job_id}", instance_id()));
         std::fs::create_dir_all(path.join("input"))
             .map_err(|e| ApiError::Internal(format!("creating {}: {e}", path.display())))?;
-        Ok((job_id, WorkDir { path }))
+        let mut work = WorkDir { path, _lock: None }; // removes the folder on an error below
+        let lock = std::fs::File::create(work.path.join(WORK_LOCK))
+            .and_then(|f| f.try_lock().map(|_| f).map_err(std::io::Error::other))
+            .map_err(|e| ApiError::Internal(format!("locking {}: {e}", work.path.display())))?;
+        work._lock = Some(lock);
+        Ok((job_id, work))
     }
 
     /// Reserves a volume id for a job: refused when the volume exists or another upload
@@ -304,7 +357,7 @@ impl Jobs {
             let ctx = JobCtx { job: job.clone() };
             let data_dir = self.data_dir.clone().expect("jobs exist only with a data directory");
             let work_path = work.path().to_path_buf();
-            let r = tokio::task::spawn_blocking(move || {
+            let blocking = tokio::task::spawn_blocking(move || {
                 let artifact = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                     pipeline.run(&input, &work_path, &ctx)
                 }))
@@ -318,9 +371,25 @@ impl Jobs {
                 })?;
                 ctx.progress("installing", 0.99)?;
                 install(&artifact, &data_dir)
-            })
-            .await
-            .unwrap_or_else(|e| Err(JobError::Failed(format!("job task failed: {e}"))));
+            });
+            tokio::pin!(blocking);
+            let limit = self.limits.time_limit;
+            let joined = tokio::select! {
+                r = &mut blocking => r,
+                _ = tokio::time::sleep(limit) => {
+                    // Past its time: cancel it and wait for the pipeline to notice (at its next
+                    // progress report); a job that got as far as installing keeps its volume.
+                    job.cancel();
+                    match (&mut blocking).await {
+                        Ok(Err(JobError::Cancelled)) => Ok(Err(JobError::Failed(format!(
+                            "the job passed its time limit of {} s",
+                            limit.as_secs()
+                        )))),
+                        other => other,
+                    }
+                }
+            };
+            let r = joined.unwrap_or_else(|e| Err(JobError::Failed(format!("job task failed: {e}"))));
             self.metrics.jobs_running.fetch_sub(1, Ordering::Relaxed);
             r
         }
@@ -450,17 +519,53 @@ fn install(artifact: &Artifact, data_dir: &Path) -> Result<(), JobError> {
     Ok(())
 }
 
-/// Removes work folders and half-deleted volumes left by a crash.
-fn clean_stale(dir: &Path) {
+/// Removes work folders and half-deleted volumes that are provably abandoned: older than
+/// `stale_after` (by their newest modification) and, for work folders, not locked by a live
+/// job. Replicas sharing the data directory start while others have uploads in flight, so
+/// nothing younger or locked is touched.
+fn clean_stale(dir: &Path, stale_after: Duration) {
     let Ok(rd) = std::fs::read_dir(dir) else { return };
     for e in rd.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
-        if name.starts_with(WORK_DIR_PREFIX) || name.starts_with(".deleting-") {
-            tracing::info!("removing stale {}", e.path().display());
-            let p = e.path();
-            let _ = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };
+        if !(name.starts_with(WORK_DIR_PREFIX) || name.starts_with(".deleting-")) {
+            continue;
+        }
+        let p = e.path();
+        let age = newest_change(&p).and_then(|t| SystemTime::now().duration_since(t).ok());
+        if age.is_none_or(|a| a < stale_after) {
+            tracing::debug!("keeping {}: recent (another instance's?)", p.display());
+            continue;
+        }
+        // A live job holds its lock; try_lock succeeds only when its process is gone.
+        let lock = p.join(WORK_LOCK);
+        let _held = match std::fs::OpenOptions::new().write(true).open(&lock) {
+            Ok(f) => match f.try_lock() {
+                Ok(()) => Some(f),
+                Err(_) => {
+                    tracing::debug!("keeping {}: locked by a live job", p.display());
+                    continue;
+                }
+            },
+            Err(_) => None,
+        };
+        tracing::info!("removing abandoned {}", p.display());
+        let _ = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };
+    }
+}
+
+/// The newest modification time of `p`, its entries and its `input/` entries.
+fn newest_change(p: &Path) -> Option<SystemTime> {
+    let mut newest = std::fs::symlink_metadata(p).and_then(|m| m.modified()).ok()?;
+    for sub in [p.to_path_buf(), p.join("input")] {
+        if let Ok(rd) = std::fs::read_dir(&sub) {
+            for e in rd.flatten() {
+                if let Ok(t) = e.metadata().and_then(|m| m.modified()) {
+                    newest = newest.max(t);
+                }
+            }
         }
     }
+    Some(newest)
 }
 
 /// Checks that an uploaded file name is a plain, safe name: returned as is, or None.
@@ -641,7 +746,9 @@ mod tests {
         std::fs::remove_file(d.path().join("v.mmvi")).unwrap();
         install(&a, d.path()).unwrap();
         assert_eq!(std::fs::read(d.path().join("v.mmvi")).unwrap(), b"new");
-        clean_stale(d.path());
-        assert!(!work.exists());
+        clean_stale(d.path(), Duration::from_secs(3600));
+        assert!(work.exists(), "recent: kept");
+        clean_stale(d.path(), Duration::ZERO);
+        assert!(!work.exists(), "old and unlocked: removed");
     }
 }

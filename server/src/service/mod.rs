@@ -142,7 +142,15 @@ impl AppState {
                 max_load_bytes: config.max_load_bytes(),
             })
         });
-        let jobs = Arc::new(Jobs::new(registry.clone(), pipeline, metrics.clone(), config.max_jobs));
+        let job_limits = jobs::JobLimits {
+            max_concurrent: config.max_jobs,
+            max_queued: config.max_queued_jobs,
+            time_limit: Duration::from_secs(config.job_timeout_secs),
+            stale_after: Duration::from_secs(
+                config.job_timeout_secs.saturating_add(config.upload_timeout_secs).saturating_add(600),
+            ),
+        };
+        let jobs = Arc::new(Jobs::new(registry.clone(), pipeline, metrics.clone(), job_limits));
         let factory = options.backend.unwrap_or_else(backend::default_factory);
         let render = RenderHandle::start(factory, metrics.clone(), config.gpu_budget_bytes())?;
         let (shutdown_tx, _) = watch::channel(false);

@@ -183,3 +183,52 @@ mod tests {
         );
     }
 }
+
+/// Fuzzing of the header checks: any `Host`/`Origin`/`Upgrade` bytes, any method, never a
+/// panic, and a foreign origin on an upgrade is never let through.
+#[cfg(test)]
+mod fuzz {
+    use proptest::prelude::*;
+
+    use super::*;
+
+    /// Cases per property (CI runs them all; `docs/operations.md` records the count).
+    pub const CASES: u32 = 2048;
+
+    fn header_value() -> impl Strategy<Value = String> {
+        prop_oneof![
+            "\\PC{0,40}",
+            "(http|https|ftp|null|)(://)?[a-z0-9.:\\[\\]-]{0,30}",
+            "[a-zA-Z0-9.:\\[\\]]{0,30}",
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: CASES, ..ProptestConfig::default() })]
+        #[test]
+        fn header_checks_never_panic(
+            host in proptest::option::of(header_value()),
+            origin in proptest::option::of(header_value()),
+            upgrade in any::<bool>(),
+            method in prop_oneof![Just(Method::GET), Just(Method::POST), Just(Method::DELETE), Just(Method::OPTIONS)],
+        ) {
+            let cfg = ServiceConfig { listen: "127.0.0.1:8080".parse().unwrap(), ..ServiceConfig::default() };
+            let mut h = HeaderMap::new();
+            if let Some(v) = host.as_deref().and_then(|v| v.parse().ok()) {
+                h.insert(header::HOST, v);
+            }
+            if let Some(v) = origin.as_deref().and_then(|v| v.parse().ok()) {
+                h.insert(header::ORIGIN, v);
+            }
+            if upgrade {
+                h.insert(header::UPGRADE, "websocket".parse().unwrap());
+            }
+            let r = check(&cfg, &method, &h);
+            if r.is_ok() && upgrade && let (Some(o), Some(host)) = (h.get(header::ORIGIN), h.get(header::HOST)) {
+                let o = o.to_str().unwrap().trim().trim_end_matches('/');
+                let own = [format!("http://{}", host.to_str().unwrap().trim()), format!("https://{}", host.to_str().unwrap().trim())];
+                prop_assert!(own.iter().any(|x| x.eq_ignore_ascii_case(o)), "let through: {o} on {host:?}");
+            }
+        }
+    }
+}

@@ -290,6 +290,28 @@ fn multipart_error(e: axum::extract::multipart::MultipartError, limit: usize) ->
 /// Largest manifest accepted.
 const MAX_MANIFEST_BYTES: usize = 1 << 20;
 
+/// A text field of a form, read chunk by chunk and refused as soon as it passes `limit`
+/// bytes (`Field::text` would buffer it up to the whole upload limit).
+async fn bounded_field(
+    field: &mut axum::extract::multipart::Field<'_>,
+    name: &str,
+    limit: usize,
+    body_limit: usize,
+) -> ApiResult<Vec<u8>> {
+    let mut out = Vec::new();
+    while let Some(chunk) = field.chunk().await.map_err(|e| multipart_error(e, body_limit))? {
+        if out.len() + chunk.len() > limit {
+            return Err(ApiError::invalid(name.to_string(), format!("larger than {limit} bytes")));
+        }
+        out.extend_from_slice(&chunk);
+    }
+    Ok(out)
+}
+
+fn field_text(name: &str, b: Vec<u8>) -> ApiResult<String> {
+    String::from_utf8(b).map_err(|_| ApiError::invalid(name.to_string(), "not UTF-8 text"))
+}
+
 /// Most clusters an upload may ask for.
 const MAX_UPLOAD_CLUSTERS: usize = 1 << 24;
 
@@ -308,6 +330,8 @@ pub async fn upload(
     who.require(Role::Editor)?;
     let mut multipart = multipart.map_err(|r| ApiError::BadRequest(format!("upload: {}", r.body_text())))?;
     let limit = state.config.max_upload_bytes;
+    let field_limit = state.config.max_field_bytes;
+    let max_files = state.config.max_upload_files;
     let (job_id, work) = state.jobs.begin()?;
     let input_dir = work.input_dir();
     let mut id: Option<String> = None;
@@ -318,11 +342,12 @@ pub async fn upload(
         let name = field.name().unwrap_or_default().to_string();
         match name.as_str() {
             "id" => {
-                let t = field.text().await.map_err(|e| multipart_error(e, limit))?;
+                let t = field_text("id", bounded_field(&mut field, "id", field_limit, limit).await?)?;
                 id = Some(t.trim().to_string());
             }
             "clusters" => {
-                let t = field.text().await.map_err(|e| multipart_error(e, limit))?;
+                let t =
+                    field_text("clusters", bounded_field(&mut field, "clusters", field_limit, limit).await?)?;
                 match t.trim().parse::<usize>() {
                     Ok(k @ 1..=MAX_UPLOAD_CLUSTERS) => clusters = Some(k),
                     _ => {
@@ -334,16 +359,8 @@ pub async fn upload(
                 }
             }
             "manifest" => {
-                let b = field.bytes().await.map_err(|e| multipart_error(e, limit))?;
-                if b.len() > MAX_MANIFEST_BYTES {
-                    return Err(ApiError::invalid(
-                        "manifest",
-                        format!("larger than {MAX_MANIFEST_BYTES} bytes"),
-                    ));
-                }
-                let t = String::from_utf8(b.to_vec())
-                    .map_err(|_| ApiError::invalid("manifest", "not UTF-8 text"))?;
-                manifest = Some(t);
+                let b = bounded_field(&mut field, "manifest", MAX_MANIFEST_BYTES, limit).await?;
+                manifest = Some(field_text("manifest", b)?);
             }
             _ => {
                 let Some(fname) = field.file_name().map(str::to_string) else {
@@ -355,6 +372,12 @@ pub async fn upload(
                         format!("`{fname}`: file names are plain names of A-Z a-z 0-9 _ - ."),
                     )
                 })?;
+                if files.len() >= max_files {
+                    return Err(ApiError::invalid(
+                        "files",
+                        format!("more than {max_files} files in one upload"),
+                    ));
+                }
                 if safe == "manifest.toml" || files.contains(&safe) {
                     return Err(ApiError::invalid("file", format!("`{safe}` appears twice or is reserved")));
                 }
@@ -378,6 +401,11 @@ pub async fn upload(
             "id",
             format!("`{id}`: 1-64 characters of A-Z a-z 0-9 _ - ., starting with a letter or digit"),
         ));
+    }
+    if !who.can_access(&id) {
+        return Err(ApiError::Forbidden(format!(
+            "this token may not create volume `{id}` (not in its volume list)"
+        )));
     }
     if files.is_empty() {
         return Err(ApiError::invalid("files", "no files uploaded"));

@@ -480,8 +480,16 @@ impl Registry {
             Some(p) if p != dir && p.file_name().and_then(|n| n.to_str()) == Some(id) => p.to_path_buf(),
             _ => path,
         };
-        let trash = dir.join(format!(".deleting-{id}-{}", std::process::id()));
-        std::fs::rename(&target, &trash).map_err(|e| ApiError::Internal(format!("deleting `{id}`: {e}")))?;
+        // Unique per instance and per delete: replicas sharing the directory (all pid 1 in
+        // their containers) and two deletes of one id never pick the same name.
+        static DELETES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let n = DELETES.fetch_add(1, Ordering::Relaxed);
+        let trash = dir.join(format!(".deleting-{id}-{}-{n}", super::jobs::instance_id()));
+        std::fs::rename(&target, &trash).map_err(|e| match e.kind() {
+            // Someone else (another request, another replica) deleted it first.
+            std::io::ErrorKind::NotFound => ApiError::not_found("volume", id),
+            _ => ApiError::Internal(format!("deleting `{id}`: {e}")),
+        })?;
         let removed =
             if trash.is_dir() { std::fs::remove_dir_all(&trash) } else { std::fs::remove_file(&trash) };
         if let Err(e) = removed {

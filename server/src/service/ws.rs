@@ -307,6 +307,9 @@ async fn run(
     // Pings: a peer that sends nothing (not even a pong) between two pings is gone.
     let ping_every = Duration::from_secs(state.config.ping_interval_secs);
     let mut ping = tokio::time::interval_at(tokio::time::Instant::now() + ping_every, ping_every);
+    // A tick delayed by a long `hello` (a volume loading) must not be followed by a burst that
+    // would call a live peer dead.
+    ping.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut heard_since_ping = true;
     tracing::debug!(session = s.slot, "session opened");
 

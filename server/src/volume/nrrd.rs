@@ -372,6 +372,22 @@ pub fn parse_header(path: &Path, text: &str) -> Result<NrrdHeader> {
             m,
         )?;
     }
+    // Bounded skips: a reader must never spend unbounded time before the voxels (a gzip
+    // stream is decompressed to skip, a line is read to its end).
+    if line_skip > MAX_LINE_SKIP {
+        return Err(VolumeError::field(
+            path,
+            "line skip",
+            format!("{line_skip} lines; at most {MAX_LINE_SKIP}"),
+        ));
+    }
+    if byte_skip > MAX_BYTE_SKIP {
+        return Err(VolumeError::field(
+            path,
+            "byte skip",
+            format!("{byte_skip} bytes; at most {MAX_BYTE_SKIP}"),
+        ));
+    }
     if encoding == Encoding::Gzip && byte_skip == -1 {
         return Err(VolumeError::field(path, "byte skip", "-1 is only allowed with raw encoding"));
     }
@@ -438,6 +454,11 @@ fn read_header_text(path: &Path, r: &mut impl BufRead) -> Result<(String, u64)> 
     let len = text.len() as u64;
     Ok((String::from_utf8_lossy(&text).into_owned(), len))
 }
+
+/// Most lines a header may skip before the voxels (`line skip`).
+pub const MAX_LINE_SKIP: u64 = 1 << 16;
+/// Most bytes a header may skip before the voxels (`byte skip`), 1 GiB.
+pub const MAX_BYTE_SKIP: i64 = 1 << 30;
 
 /// Reads a NRRD volume (`.nrrd` with attached data or `.nhdr` with `data file:`).
 pub fn read_nrrd(path: &Path, opts: &ReadOptions) -> Result<Modality> {
