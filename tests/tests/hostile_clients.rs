@@ -203,3 +203,27 @@ async fn hostile_half_open_connections_time_out_and_are_capped() {
     assert_eq!(r.status, 200, "{}", r.text());
     srv.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_frames_over_the_cost_budget_are_refused() {
+    let srv = server(|c| c.max_frame_cost = 1e9).await;
+    let costly =
+        json!({"volume": "demo", "width": 4096, "height": 4096, "scene": {"quality": {"step_voxels": 0.05}}});
+    let r = post_json(srv.addr, "/api/render", None, &costly).await;
+    assert_eq!(r.status, 400, "{}", r.text());
+    assert!(r.text().contains("max_frame_cost"), "{}", r.text());
+    let ok = json!({"volume": "demo", "width": 64, "height": 64});
+    assert_eq!(post_json(srv.addr, "/api/render", None, &ok).await.status, 200);
+    // Over the WebSocket: a costly hello, resize or scene is an error and changes nothing.
+    let mut c = WsClient::connect(&srv.ws_url()).await;
+    c.send(&json!({"type": "hello", "volume": "demo", "width": 4096, "height": 4096, "scene": {"quality": {"step_voxels": 0.05}}}))
+        .await;
+    let e = c.expect_error().await;
+    assert!(e["message"].as_str().unwrap().contains("max_frame_cost"), "{e}");
+    c.hello(json!({"type": "hello", "volume": "demo", "width": 64, "height": 64})).await;
+    c.send(&json!({"type": "scene", "scene": {"quality": {"step_voxels": 0.05}}})).await;
+    c.send(&json!({"type": "resize", "width": 4096, "height": 4096})).await;
+    let e = c.expect_error().await;
+    assert!(e["message"].as_str().unwrap().contains("max_frame_cost") || e["code"] == "invalid", "{e}");
+    srv.shutdown().await;
+}

@@ -113,6 +113,8 @@ pub struct ServiceConfig {
     pub max_upload_files: usize,
     /// Largest text field of an upload (`id`, `manifest`, `clusters`).
     pub max_field_bytes: usize,
+    /// Largest estimated cost of one frame (`service::frame_cost`); costlier frames are refused.
+    pub max_frame_cost: f64,
 }
 
 impl Default for ServiceConfig {
@@ -156,6 +158,7 @@ impl Default for ServiceConfig {
             job_timeout_secs: 3600,
             max_upload_files: 32,
             max_field_bytes: 65536,
+            max_frame_cost: super::frame_cost::DEFAULT_MAX_FRAME_COST,
         }
     }
 }
@@ -203,6 +206,7 @@ pub struct ConfigLayer {
     pub job_timeout_secs: Option<u64>,
     pub max_upload_files: Option<usize>,
     pub max_field_bytes: Option<usize>,
+    pub max_frame_cost: Option<f64>,
 }
 
 /// The environment variables read by [`ConfigLayer::from_env`], with the field each sets.
@@ -246,6 +250,7 @@ pub const ENV_VARS: &[(&str, &str)] = &[
     ("MMVI_JOB_TIMEOUT_SECS", "job_timeout_secs"),
     ("MMVI_MAX_UPLOAD_FILES", "max_upload_files"),
     ("MMVI_MAX_FIELD_BYTES", "max_field_bytes"),
+    ("MMVI_MAX_FRAME_COST", "max_frame_cost"),
 ];
 
 #[derive(Debug, thiserror::Error)]
@@ -347,6 +352,7 @@ impl ConfigLayer {
                 "job_timeout_secs" => l.job_timeout_secs = Some(parse_num(v).map_err(err)?),
                 "max_upload_files" => l.max_upload_files = Some(parse_num(v).map_err(err)?),
                 "max_field_bytes" => l.max_field_bytes = Some(parse_num(v).map_err(err)?),
+                "max_frame_cost" => l.max_frame_cost = Some(parse_num(v).map_err(err)?),
                 other => unreachable!("ENV_VARS names an unknown field {other}"),
             }
         }
@@ -394,7 +400,8 @@ impl ConfigLayer {
             max_queued_jobs,
             job_timeout_secs,
             max_upload_files,
-            max_field_bytes
+            max_field_bytes,
+            max_frame_cost
         );
         if let Some(v) = self.data_dir {
             cfg.data_dir = Some(v);
@@ -485,6 +492,9 @@ impl ServiceConfig {
             if v == 0 {
                 return bad(field, "must be at least 1");
             }
+        }
+        if !(self.max_frame_cost.is_finite() && self.max_frame_cost > 0.0) {
+            return bad("max_frame_cost", "must be a positive number");
         }
         if self.max_field_bytes < 64 {
             return bad("max_field_bytes", "must be at least 64");
@@ -602,6 +612,7 @@ mod tests {
             ("MMVI_JOB_TIMEOUT_SECS", "77"),
             ("MMVI_MAX_UPLOAD_FILES", "77"),
             ("MMVI_MAX_FIELD_BYTES", "77"),
+            ("MMVI_MAX_FRAME_COST", "77"),
         ];
         assert_eq!(pairs.len(), ENV_VARS.len(), "the test names every variable");
         let l = ConfigLayer::from_env(env(&pairs)).unwrap();
@@ -638,6 +649,7 @@ mod tests {
             ),
             (77, 77, 77, 77, 77)
         );
+        assert_eq!(cfg.max_frame_cost, 77.0);
     }
 
     #[test]

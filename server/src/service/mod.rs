@@ -20,6 +20,7 @@ pub mod backend;
 pub mod config;
 pub mod encode;
 pub mod error;
+pub mod frame_cost;
 pub mod gpu_backend;
 pub mod jobs;
 pub mod listener;

@@ -82,6 +82,19 @@ pub fn prepare_scene(
     })
 }
 
+/// Refuses a frame over the server's cost budget ([`super::frame_cost`]).
+pub fn check_frame_cost(
+    state: &AppState,
+    scene: &Value,
+    meta: &super::volumes::VolumeMeta,
+    width: u32,
+    height: u32,
+    algorithm: &str,
+) -> ApiResult<()> {
+    let input = super::frame_cost::input_from_scene(scene, meta.dims, width, height, algorithm);
+    super::frame_cost::check(&input, state.config.max_frame_cost)
+}
+
 /// An algorithm name: given and known, or the backend's default.
 pub fn algorithm(state: &AppState, v: Option<&Value>) -> ApiResult<String> {
     let info = state.render.info();
@@ -243,6 +256,7 @@ pub async fn render(
     let algorithm = algorithm(&state, req.get("algorithm"))?;
     let volume = state.registry.get(id).await?;
     let scene = prepare_scene(&**state.render.scene_model(), &volume.meta, None, req.get("scene"))?;
+    check_frame_cost(&state, &scene, &volume.meta, width, height, &algorithm)?;
     let done = state
         .render
         .render_once(volume, Arc::new(scene), algorithm.clone(), width, height, state.config.max_render_queue)

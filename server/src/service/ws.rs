@@ -34,7 +34,7 @@ use super::encode::{self, Format};
 use super::error::ApiError;
 use super::metrics;
 use super::render_thread::{RenderDone, RenderJob};
-use super::rest::{algorithm, frame_size, prepare_scene};
+use super::rest::{algorithm, check_frame_cost, frame_size, prepare_scene};
 use super::volumes::VolumeData;
 
 /// The protocol version this server speaks (`hello.protocol`, `ready.protocol`).
@@ -528,6 +528,7 @@ impl Session {
         let algorithm = algorithm(&self.state, v.get("algorithm"))?;
         let volume = self.state.registry.get(id).await?;
         let scene = prepare_scene(&**self.state.render.scene_model(), &volume.meta, None, v.get("scene"))?;
+        check_frame_cost(&self.state, &scene, &volume.meta, width, height, &algorithm)?;
         let info = self.state.render.info();
         let cfg = &self.state.config;
         self.send_json(json!({
@@ -583,6 +584,7 @@ impl Session {
                 Some(&self.scene),
                 Some(patch),
             )?;
+            check_frame_cost(&self.state, &scene, &volume.meta, self.width, self.height, &algorithm)?;
             Ok((scene, algorithm))
         })();
         match r {
@@ -603,6 +605,13 @@ impl Session {
             self.state.config.max_frame_edge,
         ) {
             Ok((w, h)) => {
+                if let Some(volume) = &self.volume
+                    && let Err(e) =
+                        check_frame_cost(&self.state, &self.scene, &volume.meta, w, h, &self.algorithm)
+                {
+                    self.api_error(&e);
+                    return;
+                }
                 self.width = w;
                 self.height = h;
                 self.updated();
