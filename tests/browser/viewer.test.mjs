@@ -406,8 +406,11 @@ for (const vp of VIEWPORTS) {
       assert.match(download.suggestedFilename(), /^mmvi-.*\.png$/);
       const size = pngSize(fs.readFileSync(file));
       assert.ok(size.width >= 16 && size.height >= 16, `a real image: ${JSON.stringify(size)}`);
-      const h = await page.evaluate(() => window.mmvi.lastHeader);
-      assert.ok(h.still, 'the download came from a still frame');
+      // The header of the frame that was saved, recorded before the download started: the
+      // last frame *drawn* can still be the interactive one while the still decodes, or a
+      // later one (the phone's panel closing resizes the view), so it says nothing.
+      const h = await page.evaluate(() => window.mmvi.savedHeader);
+      assert.ok(h && h.still, 'the download came from a still frame');
       await shot('5-after-screenshot');
     });
 

@@ -70,6 +70,9 @@ const app = {
   sentSeq: 0,
   errors: [], // error messages from the server, newest last (for the tests and the console)
   lastHeader: null,
+  // Header of the frame the last screenshot saved (set before the download starts, so a test
+  // that waits on the download event reads the frame it got, not the last one drawn).
+  savedHeader: null,
   lastFrameAt: 0,
   hasFrame: false,
   pendingHash: decodeHash(location.hash),
@@ -667,6 +670,7 @@ function finishStill() {
 
 async function saveStill(frame) {
   finishStill();
+  app.savedHeader = frame.header;
   const stamp = new Date().toISOString().replace(/[:]/g, '-').replace(/\..*/, '');
   const name = `mmvi-${app.volumeId || 'view'}-${stamp}.png`;
   let blob;
