@@ -144,6 +144,13 @@ impl Auth {
                     t.name
                 )));
             }
+            // Jobs belong to a token's name: two tokens with one name would see each other's.
+            if out.iter().any(|(_, p)| p.name == t.name) {
+                return Err(perr(format!(
+                    "tokens[{i}]: the name `{}` appears twice; names must be unique",
+                    t.name
+                )));
+            }
             if out.iter().any(|(tok, _)| *tok == t.token) {
                 return Err(perr(format!("tokens[{i}] ({}): the same token appears twice", t.name)));
             }
@@ -282,6 +289,9 @@ role = "editor"
         let role = "[[tokens]]\nname='a'\ntoken='long-enough-token'\nrole='god'\n";
         assert!(Auth::from_toml(role, Path::new("t")).is_err());
         assert!(Auth::from_toml("", Path::new("t")).unwrap_err().to_string().contains("no [[tokens]]"));
+        let twice = "[[tokens]]\nname='a'\ntoken='long-enough-token-1'\nrole='viewer'\n\
+                     [[tokens]]\nname='a'\ntoken='long-enough-token-2'\nrole='editor'\n";
+        assert!(Auth::from_toml(twice, Path::new("t")).unwrap_err().to_string().contains("appears twice"));
     }
 
     #[test]
