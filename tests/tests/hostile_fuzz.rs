@@ -126,10 +126,12 @@ async fn hostile_fuzzed_websocket_messages_never_break_the_server() {
         tried += 1;
         loop {
             match c.next().await {
-                Event::Text(v) if v["type"] == "error" && v["code"] == "unknown_type" => {
-                    if v["message"].as_str().is_some_and(|m| m.contains("`sentinel`")) {
-                        break;
-                    }
+                Event::Text(v)
+                    if v["type"] == "error"
+                        && v["code"] == "unknown_type"
+                        && v["message"].as_str().is_some_and(|m| m.contains("`sentinel`")) =>
+                {
+                    break;
                 }
                 Event::Closed(code) => {
                     assert!(

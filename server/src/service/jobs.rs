@@ -275,7 +275,7 @@ impl Jobs {
             .map_err(|e| ApiError::Internal(format!("creating {}: {e}", path.display())))?;
         let mut work = WorkDir { path, _lock: None }; // removes the folder on an error below
         let lock = std::fs::File::create(work.path.join(WORK_LOCK))
-            .and_then(|f| f.try_lock().map(|_| f).map_err(std::io::Error::other))
+            .and_then(|f| try_lock(&f).map(|_| f))
             .map_err(|e| ApiError::Internal(format!("locking {}: {e}", work.path.display())))?;
         work._lock = Some(lock);
         Ok((job_id, work))
@@ -539,7 +539,7 @@ fn clean_stale(dir: &Path, stale_after: Duration) {
         // A live job holds its lock; try_lock succeeds only when its process is gone.
         let lock = p.join(WORK_LOCK);
         let _held = match std::fs::OpenOptions::new().write(true).open(&lock) {
-            Ok(f) => match f.try_lock() {
+            Ok(f) => match try_lock(&f) {
                 Ok(()) => Some(f),
                 Err(_) => {
                     tracing::debug!("keeping {}: locked by a live job", p.display());
@@ -551,6 +551,16 @@ fn clean_stale(dir: &Path, stale_after: Duration) {
         tracing::info!("removing abandoned {}", p.display());
         let _ = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };
     }
+}
+
+/// An exclusive advisory lock on `f` without waiting (`flock` on Unix), released when `f` is
+/// closed, also by a crash.
+// `File::try_lock` is stable since 1.89; the workspace's `rust-version` says 1.87, but the
+// code already needs 1.88 (let chains) and the image builds with 1.95: the lead decides on
+// the bump.
+#[allow(clippy::incompatible_msrv)]
+fn try_lock(f: &std::fs::File) -> std::io::Result<()> {
+    f.try_lock().map_err(std::io::Error::other)
 }
 
 /// The newest modification time of `p`, its entries and its `input/` entries.
