@@ -9,6 +9,7 @@
 //! - [`backend`]: the trait the render thread drives, and a CPU test backend;
 //! - [`gpu_backend`]: the GPU renderer behind that trait (the default);
 //! - [`ws`]: WebSocket sessions; [`rest`]: REST handlers; [`jobs`]: upload jobs;
+//! - [`origin`]: `Host` and `Origin` checks (DNS rebinding, cross-site use);
 //! - [`encode`], [`metrics`], [`error`], [`web`] (the embedded viewer), [`openapi`].
 //!
 //! [`app`] builds the router from an [`AppState`]; [`Server`] binds it, and shuts everything
@@ -19,10 +20,13 @@ pub mod backend;
 pub mod config;
 pub mod encode;
 pub mod error;
+pub mod frame_cost;
 pub mod gpu_backend;
 pub mod jobs;
+pub mod listener;
 pub mod metrics;
 pub mod openapi;
+pub mod origin;
 pub mod render_thread;
 pub mod rest;
 pub mod scene_model;
@@ -134,10 +138,21 @@ impl AppState {
             config.max_voxels,
             config.cpu_cache_bytes(),
         ));
-        let pipeline = options
-            .pipeline
-            .unwrap_or_else(|| Arc::new(jobs::TransformPipeline { max_voxels: config.max_voxels }));
-        let jobs = Arc::new(Jobs::new(registry.clone(), pipeline, metrics.clone(), config.max_jobs));
+        let pipeline = options.pipeline.unwrap_or_else(|| {
+            Arc::new(jobs::TransformPipeline {
+                max_voxels: config.max_voxels,
+                max_load_bytes: config.max_load_bytes(),
+            })
+        });
+        let job_limits = jobs::JobLimits {
+            max_concurrent: config.max_jobs,
+            max_queued: config.max_queued_jobs,
+            time_limit: Duration::from_secs(config.job_timeout_secs),
+            stale_after: Duration::from_secs(
+                config.job_timeout_secs.saturating_add(config.upload_timeout_secs).saturating_add(600),
+            ),
+        };
+        let jobs = Arc::new(Jobs::new(registry.clone(), pipeline, metrics.clone(), job_limits));
         let factory = options.backend.unwrap_or_else(backend::default_factory);
         let render = RenderHandle::start(factory, metrics.clone(), config.gpu_budget_bytes())?;
         let (shutdown_tx, _) = watch::channel(false);
@@ -216,7 +231,10 @@ pub fn app(state: AppState) -> Router {
                 .allow_headers(tower_http::cors::Any),
         );
     }
-    router.layer(tower_http::trace::TraceLayer::new_for_http()).with_state(state)
+    router
+        .layer(axum::middleware::from_fn_with_state(state.clone(), origin::guard))
+        .layer(tower_http::trace::TraceLayer::new_for_http())
+        .with_state(state)
 }
 
 /// Refuses an open server on a non-loopback address unless `insecure`.
@@ -242,15 +260,13 @@ impl Server {
         let listener =
             tokio::net::TcpListener::bind(addr).await.map_err(|error| ServiceError::Bind { addr, error })?;
         let addr = listener.local_addr().map_err(|error| ServiceError::Bind { addr, error })?;
-        let mut stop = state.shutdown_signal();
         let router = app(state.clone());
-        let task = tokio::spawn(async move {
-            axum::serve(listener, router)
-                .with_graceful_shutdown(async move {
-                    let _ = stop.wait_for(|v| *v).await;
-                })
-                .await
-        });
+        let limits = listener::ConnLimits {
+            header_read_timeout: Duration::from_secs(state.config.header_read_timeout_secs),
+            max_connections: state.config.max_connections,
+        };
+        let stop = state.shutdown_signal();
+        let task = tokio::spawn(listener::serve(listener, router, limits, stop));
         tracing::info!(
             %addr,
             renderer = %state.render.info().name,

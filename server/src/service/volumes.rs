@@ -474,8 +474,16 @@ impl Registry {
             Some(p) if p != dir && p.file_name().and_then(|n| n.to_str()) == Some(id) => p.to_path_buf(),
             _ => path,
         };
-        let trash = dir.join(format!(".deleting-{id}-{}", std::process::id()));
-        std::fs::rename(&target, &trash).map_err(|e| ApiError::Internal(format!("deleting `{id}`: {e}")))?;
+        // Unique per instance and per delete: replicas sharing the directory (all pid 1 in
+        // their containers) and two deletes of one id never pick the same name.
+        static DELETES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let n = DELETES.fetch_add(1, Ordering::Relaxed);
+        let trash = dir.join(format!(".deleting-{id}-{}-{n}", super::jobs::instance_id()));
+        std::fs::rename(&target, &trash).map_err(|e| match e.kind() {
+            // Someone else (another request, another replica) deleted it first.
+            std::io::ErrorKind::NotFound => ApiError::not_found("volume", id),
+            _ => ApiError::Internal(format!("deleting `{id}`: {e}")),
+        })?;
         let removed =
             if trash.is_dir() { std::fs::remove_dir_all(&trash) } else { std::fs::remove_file(&trash) };
         if let Err(e) = removed {
@@ -546,7 +554,12 @@ fn load(key: VolumeKey, id: &str, source: &Source, max_voxels: u64) -> Result<Vo
         Source::Demo { size } => resample::to_reference(&phantom::phantom(*size), max_voxels)?,
         Source::Memory(v) => (**v).clone(),
         Source::Manifest(p) => {
-            let mv = crate::volume::manifest::load_manifest(p, max_voxels)?;
+            // Every path the manifest names stays in its volume's folder (the manifest's).
+            let limits = crate::volume::LoadLimits {
+                confine: p.parent().map(Path::to_path_buf),
+                ..crate::volume::LoadLimits::per_file(max_voxels)
+            };
+            let mv = crate::volume::manifest::load_manifest_with(p, &limits)?;
             resample::to_reference(&mv, max_voxels)?
         }
         Source::Mmvi(p) => return Ok(VolumeData::from_clustered(key, id, ClusteredVolume::load(p)?)),

@@ -372,6 +372,22 @@ pub fn parse_header(path: &Path, text: &str) -> Result<NrrdHeader> {
             m,
         )?;
     }
+    // Bounded skips: a reader must never spend unbounded time before the voxels (a gzip
+    // stream is decompressed to skip, a line is read to its end).
+    if line_skip > MAX_LINE_SKIP {
+        return Err(VolumeError::field(
+            path,
+            "line skip",
+            format!("{line_skip} lines; at most {MAX_LINE_SKIP}"),
+        ));
+    }
+    if byte_skip > MAX_BYTE_SKIP {
+        return Err(VolumeError::field(
+            path,
+            "byte skip",
+            format!("{byte_skip} bytes; at most {MAX_BYTE_SKIP}"),
+        ));
+    }
     if encoding == Encoding::Gzip && byte_skip == -1 {
         return Err(VolumeError::field(path, "byte skip", "-1 is only allowed with raw encoding"));
     }
@@ -439,6 +455,11 @@ fn read_header_text(path: &Path, r: &mut impl BufRead) -> Result<(String, u64)> 
     Ok((String::from_utf8_lossy(&text).into_owned(), len))
 }
 
+/// Most lines a header may skip before the voxels (`line skip`).
+pub const MAX_LINE_SKIP: u64 = 1 << 16;
+/// Most bytes a header may skip before the voxels (`byte skip`), 1 GiB.
+pub const MAX_BYTE_SKIP: i64 = 1 << 30;
+
 /// Reads a NRRD volume (`.nrrd` with attached data or `.nhdr` with `data file:`).
 pub fn read_nrrd(path: &Path, opts: &ReadOptions) -> Result<Modality> {
     let file = File::open(path).map_err(|e| VolumeError::io(path, e))?;
@@ -456,8 +477,13 @@ pub fn read_nrrd(path: &Path, opts: &ReadOptions) -> Result<Modality> {
             if lower == "list" || lower.starts_with("list ") || f.contains('%') {
                 return Err(VolumeError::field(path, "data file", "several data files are not supported"));
             }
-            let p = PathBuf::from(f);
-            let p = if p.is_absolute() { p } else { path.parent().unwrap_or(Path::new(".")).join(p) };
+            let p = match &opts.confine {
+                Some(root) => super::confine::confined_path(root, path, "data file", f)?,
+                None => {
+                    let p = PathBuf::from(f);
+                    if p.is_absolute() { p } else { path.parent().unwrap_or(Path::new(".")).join(p) }
+                }
+            };
             (p, 0)
         }
         None => (path.to_path_buf(), header_len),
@@ -490,6 +516,7 @@ pub fn read_nrrd(path: &Path, opts: &ReadOptions) -> Result<Modality> {
 }
 
 fn read_nrrd_data(data_path: &Path, start: u64, h: &NrrdHeader, nbytes: u64) -> Result<Vec<u8>> {
+    super::confine::check_regular(data_path)?;
     let file = File::open(data_path).map_err(|e| VolumeError::io(data_path, e))?;
     let len = file.metadata().map_err(|e| VolumeError::io(data_path, e))?.len();
     let mut r = BufReader::new(file);
