@@ -358,3 +358,54 @@ fn manifest_error_from_a_file_names_manifest_modality_and_file() {
 
 const IDENTITY: [[f64; 4]; 4] =
     [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+
+const MHA: &str = "ObjectType = Image\nNDims = 3\nBinaryData = True\nBinaryDataByteOrderMSB = False\n\
+    CompressedData = False\nTransformMatrix = 1 0 0 0 1 0 0 0 1\nOffset = 0 0 0\n\
+    ElementSpacing = 1 1 1\nDimSize = 4 4 4\nElementType = MET_USHORT\nElementDataFile = LOCAL\n";
+
+#[test]
+fn reader_error_metaimage_truncated_absurd_and_wrong_types() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut b = MHA.as_bytes().to_vec();
+    b.extend([0u8; 100]);
+    let p = write(dir.path(), "short.mha", &b);
+    assert_has(&err(&p), &["short.mha", "truncated", "128 bytes", "holds 100"]);
+    let p =
+        write(dir.path(), "huge.mha", MHA.replace("4 4 4", "4294967296 4294967296 4294967296").as_bytes());
+    let opts = ReadOptions { max_voxels: Some(u64::MAX), ..Default::default() };
+    assert_has(&err_with(&p, &opts), &["huge.mha", "overflow", "4294967296"]);
+    let p = write(dir.path(), "big.mha", MHA.replace("4 4 4", "2048 1024 1024").as_bytes());
+    assert_has(&err(&p), &["big.mha", "2147483648 voxels exceed the budget"]);
+    let p = write(dir.path(), "ll.mha", MHA.replace("MET_USHORT", "MET_LONG_LONG").as_bytes());
+    assert_has(&err(&p), &["ll.mha", "unknown voxel type `MET_LONG_LONG`"]);
+    let p = write(
+        dir.path(),
+        "rgb.mha",
+        MHA.replace("NDims = 3", "NDims = 3\nElementNumberOfChannels = 3").as_bytes(),
+    );
+    assert_has(&err(&p), &["rgb.mha", "ElementNumberOfChannels", "one channel"]);
+    let p = write(dir.path(), "zero.mha", MHA.replace("4 4 4", "4 0 4").as_bytes());
+    assert_has(&err(&p), &["zero.mha", "DimSize", "size 0 along axis 1"]);
+    let p = write(dir.path(), "nan.mha", MHA.replace("Offset = 0 0 0", "Offset = 0 nan 0").as_bytes());
+    assert_has(&err(&p), &["nan.mha", "Offset", "finite"]);
+    let p = write(dir.path(), "picture.mha", b"\x89PNG\r\n\x1a\n");
+    assert_has(&err(&p), &["picture.mha", "not a MetaImage file"]);
+}
+
+#[test]
+fn reader_error_metaimage_zlib_garbage_and_detached_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut b = MHA.replace("CompressedData = False", "CompressedData = True").into_bytes();
+    b.extend((0..500u32).map(|i| (i * 97 % 251) as u8));
+    let p = write(dir.path(), "junk.mha", &b);
+    assert_has(&err(&p), &["junk.mha", "CompressedData", "zlib data is corrupt"]);
+    let p = write(dir.path(), "gone.mhd", MHA.replace("LOCAL", "gone.raw").as_bytes());
+    assert_has(&err(&p), &["gone.raw", "file not found"]);
+    for bad in ["../outside.raw", "/etc/passwd", "sub/../../x.raw"] {
+        let p = write(dir.path(), "escape.mhd", MHA.replace("LOCAL", bad).as_bytes());
+        assert_has(&err(&p), &["escape.mhd", "ElementDataFile", bad, "inside the header's folder"]);
+    }
+    let p = write(dir.path(), "list.mhd", MHA.replace("LOCAL", "LIST\na.raw\n../b.raw\n").as_bytes());
+    write(dir.path(), "a.raw", &[0u8; 64]);
+    assert_has(&err(&p), &["list.mhd", "ElementDataFile", "../b.raw"]);
+}

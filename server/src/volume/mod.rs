@@ -3,6 +3,7 @@
 
 pub mod error;
 pub mod manifest;
+pub mod metaimage;
 pub mod model;
 pub mod nifti;
 pub mod normalize;

@@ -49,6 +49,8 @@ pub enum FileFormat {
     Tiff,
     /// `.raw` with a JSON sidecar, or the sidecar `.json` itself.
     Raw,
+    /// MetaImage: `.mha` (attached) and `.mhd` (detached).
+    MetaImage,
 }
 
 impl FileFormat {
@@ -62,6 +64,8 @@ impl FileFormat {
             Some(FileFormat::Nrrd)
         } else if ends(".tif") || ends(".tiff") {
             Some(FileFormat::Tiff)
+        } else if ends(".mha") || ends(".mhd") {
+            Some(FileFormat::MetaImage)
         } else if ends(".raw") || ends(".json") {
             Some(FileFormat::Raw)
         } else {
@@ -70,7 +74,7 @@ impl FileFormat {
     }
 }
 
-/// Reads one modality from `path` (NIfTI, NRRD, TIFF, raw + JSON sidecar), chosen by the file
+/// Reads one modality from `path` (NIfTI, NRRD, TIFF, MetaImage, raw + JSON sidecar), chosen by the file
 /// name; with an inline raw description in `opts.raw` any name is read as raw voxels. Applies
 /// the options (name, labels, window, spacing where the file has none, the voxel budget, which
 /// is checked before anything is allocated) and sets `source`.
@@ -87,6 +91,7 @@ pub fn read_file(path: &Path, opts: &ReadOptions) -> Result<Modality> {
         Some(FileFormat::Nrrd) => super::nrrd::read_nrrd(path, opts)?,
         Some(FileFormat::Tiff) => super::tiff::read_tiff(path, opts)?,
         Some(FileFormat::Raw) => super::raw::read_raw(path, opts)?,
+        Some(FileFormat::MetaImage) => super::metaimage::read_metaimage(path, opts)?,
         None => {
             if !path.exists() {
                 return Err(VolumeError::NotFound { path: path.to_path_buf() });
@@ -106,12 +111,34 @@ pub fn read_file(path: &Path, opts: &ReadOptions) -> Result<Modality> {
 pub(crate) fn file_stem(path: &Path) -> String {
     let name = path.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     let lower = name.to_ascii_lowercase();
-    for ext in [".nii.gz", ".nii", ".nrrd", ".nhdr", ".tiff", ".tif", ".raw.json", ".raw", ".json"] {
+    for ext in
+        [".nii.gz", ".nii", ".nrrd", ".nhdr", ".tiff", ".tif", ".mha", ".mhd", ".raw.json", ".raw", ".json"]
+    {
         if lower.ends_with(ext) {
             return name[..name.len() - ext.len()].to_string();
         }
     }
     PathBuf::from(&name).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or(name)
+}
+
+/// Resolves `name`, a file named inside the file `path` (a detached header's data file, a zip
+/// member), against `path`'s folder. It must stay inside that folder: a relative path without
+/// `..`, no root or drive; otherwise an error names `field`.
+pub(crate) fn resolve_inside(path: &Path, field: &str, name: &str) -> Result<PathBuf> {
+    use std::path::Component;
+    let rel = Path::new(name);
+    let inside = !name.is_empty()
+        && !name.contains('\0')
+        && rel.components().all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
+        && rel.components().any(|c| matches!(c, Component::Normal(_)));
+    if !inside {
+        return Err(VolumeError::field(
+            path,
+            field,
+            format!("`{name}` must name a file inside the header's folder (a relative path without `..`)"),
+        ));
+    }
+    Ok(path.parent().unwrap_or(Path::new(".")).join(rel))
 }
 
 /// A window must be two finite numbers with min < max.
@@ -398,6 +425,9 @@ mod tests {
         assert_eq!(FileFormat::from_path(Path::new("a.tif")), Some(FileFormat::Tiff));
         assert_eq!(FileFormat::from_path(Path::new("a.json")), Some(FileFormat::Raw));
         assert_eq!(FileFormat::from_path(Path::new("a.png")), None);
+        assert_eq!(FileFormat::from_path(Path::new("a.MHA")), Some(FileFormat::MetaImage));
+        assert_eq!(FileFormat::from_path(Path::new("a.mhd")), Some(FileFormat::MetaImage));
+        assert_eq!(file_stem(Path::new("/a/ct.mhd")), "ct");
     }
 
     #[test]
