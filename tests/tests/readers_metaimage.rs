@@ -31,11 +31,11 @@ fn ras_from_itk(e: &Value) -> [[f64; 4]; 4] {
     let d = nums(&e["direction"]); // row-major; column j is voxel axis j
     let flip = [-1.0, -1.0, 1.0];
     let mut r = [[0.0, 0.0, 0.0, 1.0]; 4];
-    for i in 0..3 {
-        for j in 0..3 {
-            r[i][j] = flip[i] * (d[3 * i + j] * s[j]);
+    for (i, row) in r.iter_mut().take(3).enumerate() {
+        for (j, (v, sj)) in row.iter_mut().zip(&s).enumerate() {
+            *v = flip[i] * (d[3 * i + j] * sj);
         }
-        r[i][3] = flip[i] * o[i];
+        row[3] = flip[i] * o[i];
     }
     r[3] = [0.0, 0.0, 0.0, 1.0];
     r
