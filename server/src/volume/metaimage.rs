@@ -253,7 +253,7 @@ pub fn parse_header(path: &Path, text: &str) -> Result<MetaHeader> {
     let mut data_file = None;
 
     let mut lines = text.lines();
-    while let Some(line) = lines.next() {
+    for line in lines.by_ref() {
         let line = line.trim_end_matches('\r');
         if line.trim().is_empty() {
             continue;
@@ -416,7 +416,7 @@ pub fn parse_header(path: &Path, text: &str) -> Result<MetaHeader> {
     };
     if let DataFile::Files(f) = &data_file {
         let n = f.len() as u64;
-        if n > MAX_DATA_FILES || dims[2] % n != 0 {
+        if n > MAX_DATA_FILES || !dims[2].is_multiple_of(n) {
             return Err(VolumeError::field(
                 path,
                 "ElementDataFile",
