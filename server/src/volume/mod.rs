@@ -5,6 +5,7 @@ pub mod confine;
 pub mod error;
 pub mod limits;
 pub mod manifest;
+pub mod metaimage;
 pub mod model;
 pub mod nifti;
 pub mod normalize;
