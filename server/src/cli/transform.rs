@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use rayon::prelude::*;
 use serde_json::json;
 
 use super::source::SourceArgs;
@@ -27,6 +28,18 @@ pub struct TransformArgs {
     /// With --synthetic: white noise of ± this amplitude on every voxel and modality.
     #[arg(long, default_value_t = 0.0, requires = "synthetic")]
     pub synthetic_noise: f32,
+    /// With --synthetic: Gaussian measurement noise of standard deviation σ (in units of the
+    /// fields' [0, 1] range), not clamped, like float simulation or instrument output
+    /// (clamped to [0, 1] when transformed directly; written as is by --export-synthetic).
+    #[arg(long, value_name = "SIGMA", requires = "synthetic", conflicts_with = "synthetic_noise")]
+    pub noise: Option<f32>,
+    /// With --synthetic: voxel size in millimetres.
+    #[arg(long, value_name = "MM", default_value_t = 1.0, requires = "synthetic")]
+    pub synthetic_spacing: f32,
+    /// With --synthetic: write the set as float32 NRRD files (one per field) plus
+    /// `manifest.toml` into DIR and stop (no transform, no -o needed).
+    #[arg(long, value_name = "DIR", requires = "synthetic")]
+    pub export_synthetic: Option<PathBuf>,
     /// Number of clusters K (default 4096 unless --target-error is given).
     #[arg(short = 'k', long = "clusters", value_name = "K", conflicts_with = "target_error")]
     pub clusters: Option<usize>,
@@ -60,6 +73,16 @@ pub struct TransformArgs {
     /// Bits per modality of the merge grid.
     #[arg(long, default_value_t = transform::quantize::DEFAULT_QUANT_BITS)]
     pub quant_bits: u32,
+    /// Most merged points (distinct vectors): beyond it the merge uses fewer bits per
+    /// modality (adaptive quantization) and voxel passes end the clustering.
+    #[arg(long, value_name = "N", default_value_t = transform::DEFAULT_MAX_POINTS)]
+    pub max_points: usize,
+    /// Voxel passes that move centres after an adaptive merge.
+    #[arg(long, value_name = "N", default_value_t = transform::DEFAULT_REFINE_PASSES)]
+    pub refine_passes: usize,
+    /// Lloyd iterations on all merged points after clustering their coreset, at most.
+    #[arg(long, value_name = "N", default_value_t = transform::DEFAULT_FINE_ITERATIONS)]
+    pub fine_iterations: usize,
     /// Do not store the per-voxel error volume.
     #[arg(long)]
     pub no_error_volume: bool,
@@ -67,8 +90,8 @@ pub struct TransformArgs {
     #[arg(long)]
     pub plain_lloyd: bool,
     /// Output file (.mmvi).
-    #[arg(short = 'o', long, value_name = "OUT.mmvi")]
-    pub output: PathBuf,
+    #[arg(short = 'o', long, value_name = "OUT.mmvi", required_unless_present = "export_synthetic")]
+    pub output: Option<PathBuf>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -180,6 +203,10 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
         quant_bits: args.quant_bits,
         error_volume: !args.no_error_volume,
         algorithm: if args.plain_lloyd { Algorithm::PlainLloyd } else { Algorithm::Fast },
+        max_points: args.max_points,
+        refine_passes: args.refine_passes,
+        fine_iterations: args.fine_iterations,
+        ..TransformOptions::default()
     };
     options.validate()?;
 
@@ -196,26 +223,47 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
             if !(args.synthetic_noise.is_finite() && (0.0..=1.0).contains(&args.synthetic_noise)) {
                 bail!("--synthetic-noise {}: must be in [0, 1]", args.synthetic_noise);
             }
-            if args.synthetic_noise > 0.0 {
-                synthetic::noisy_hurricane(dims, args.seed, args.synthetic_noise)
-            } else {
-                synthetic::hurricane(dims, args.seed)
+            if !(args.synthetic_spacing.is_finite() && args.synthetic_spacing > 0.0) {
+                bail!("--synthetic-spacing {}: must be a positive number of mm", args.synthetic_spacing);
             }
+            let mut v = match args.noise {
+                Some(sigma) => {
+                    if !(sigma.is_finite() && (0.0..=1.0).contains(&sigma)) {
+                        bail!("--noise {sigma}: must be in [0, 1]");
+                    }
+                    synthetic::measured_hurricane(dims, args.seed, sigma, args.synthetic_spacing)
+                }
+                None if args.synthetic_noise > 0.0 => {
+                    synthetic::noisy_hurricane(dims, args.seed, args.synthetic_noise)
+                }
+                None => synthetic::hurricane(dims, args.seed),
+            };
+            v.grid.spacing = [args.synthetic_spacing as f64; 3];
+            if let Some(dir) = &args.export_synthetic {
+                return export_synthetic(&v, dir);
+            }
+            for c in &mut v.channels {
+                c.data.par_iter_mut().for_each(|x| *x = x.clamp(0.0, 1.0));
+                c.value_range = [0.0, 1.0];
+            }
+            v
         }
         None => args.source.load_resampled()?,
     };
     bars.finish();
     let load_s = t.elapsed().as_secs_f64();
 
+    let Some(output) = args.output.as_ref() else {
+        bail!("-o OUT.mmvi is required");
+    };
     let (clustered, report) = transform::transform(&volume, &options, &bars).context("transform")?;
 
     let t = Instant::now();
     bars.start("write", 0);
-    clustered.save(&args.output).with_context(|| format!("writing {}", args.output.display()))?;
+    clustered.save(output).with_context(|| format!("writing {}", output.display()))?;
     bars.finish();
     let write_s = t.elapsed().as_secs_f64();
-    let file_bytes =
-        std::fs::metadata(&args.output).with_context(|| format!("{}", args.output.display()))?.len();
+    let file_bytes = std::fs::metadata(output).with_context(|| format!("{}", output.display()))?.len();
     let original = volume.resampled_bytes_u16();
     let ratio = original as f64 / file_bytes.max(1) as f64;
     let s = &report.seconds;
@@ -223,13 +271,14 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
 
     if args.json {
         let out = json!({
-            "output": args.output,
+            "output": output,
             "clusters": report.clusters,
             "nae": report.nae,
             "weighted_nae": report.weighted_nae,
             "compression_ratio": ratio,
             "seconds": {
                 "load": load_s, "weights": s.weights, "merge": s.merge, "cluster": s.cluster,
+                "coreset": s.coreset, "refine": s.refine,
                 "finalize": s.finalize, "write": write_s, "total": total_s,
             },
             "target": report.target,
@@ -240,6 +289,9 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
             "modalities": report.modalities,
             "distinct_vectors": report.distinct_vectors,
             "quant_bits": report.quant_bits,
+            "merged_points": report.merged_points,
+            "coreset_points": report.coreset_points,
+            "refine": report.refine,
             "iterations": report.iterations,
             "split_rounds": report.split_rounds,
             "voxels_per_cluster": report.voxels_per_cluster,
@@ -266,7 +318,18 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
     if report.algorithm == Algorithm::PlainLloyd {
         println!("algorithm: plain Lloyd (every voxel, brute force)");
     } else {
-        println!("distinct vectors: {} ({} bits per modality)", report.distinct_vectors, report.quant_bits);
+        println!(
+            "distinct vectors: {} ({} bits per modality); merged points: {} at {} bits{}",
+            report.distinct_vectors,
+            options.quant_bits,
+            report.merged_points,
+            report.quant_bits,
+            if report.coreset_points > 0 {
+                format!(", coreset {}", report.coreset_points)
+            } else {
+                String::new()
+            }
+        );
     }
     println!(
         "clusters: {} ({:.1} voxels per cluster), {} iterations, {} split rounds",
@@ -279,7 +342,33 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
         "seconds: load {load_s:.2}, weights {:.2}, merge {:.2}, cluster {:.2}, finalize {:.2}, write {write_s:.2}, total {total_s:.2}",
         s.weights, s.merge, s.cluster, s.finalize
     );
-    println!("wrote {}", args.output.display());
+    println!("wrote {}", output.display());
+    Ok(())
+}
+
+/// Writes the synthetic set as `DIR/<field>.nrrd` (float32, gzip) and `DIR/manifest.toml`.
+fn export_synthetic(v: &crate::volume::ResampledVolume, dir: &Path) -> anyhow::Result<()> {
+    use crate::volume::manifest::{ManifestEntry, write_manifest};
+    use crate::volume::nrrd::write_nrrd;
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create the folder", dir.display()))?;
+    let volume = synthetic::to_modalities(v);
+    let mut entries = Vec::new();
+    for m in &volume.modalities {
+        let file = format!("{}.nrrd", m.name);
+        let path = dir.join(&file);
+        write_nrrd(&path, m).with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
+        entries.push(ManifestEntry {
+            name: m.name.clone(),
+            path: PathBuf::from(file),
+            labels: false,
+            window: None,
+            spacing: None,
+        });
+    }
+    let manifest = dir.join("manifest.toml");
+    write_manifest(&manifest, &volume.name, &entries).context("writing the manifest")?;
+    println!("wrote {}", manifest.display());
     Ok(())
 }
 

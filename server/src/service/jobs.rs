@@ -498,7 +498,7 @@ pub fn check_manifest_paths(text: &str, uploaded: &[String]) -> Result<(), Strin
 /// The upload pipeline: reads the uploaded files (through the manifest, or each file as one
 /// modality with its format's defaults), resamples them onto the reference grid, runs the
 /// illumination-aware transform (stage 1) and writes `ID.mmvi` into the job's work folder.
-/// Cancelling takes effect between stages (the transform itself runs to its end).
+/// Cancelling takes effect between stages and, in the transform, between its iterations.
 pub struct TransformPipeline {
     pub max_voxels: u64,
 }
@@ -539,6 +539,17 @@ impl crate::transform::Progress for JobProgress<'_> {
         self.state.lock().unwrap_or_else(|p| p.into_inner()).1 += steps;
         self.report(None);
     }
+
+    /// Within a phase: the stage becomes `clustering: lloyd (iteration 3, … changed, …)`.
+    fn message(&self, message: &str) {
+        let mut status = self.ctx.job.status.lock().unwrap_or_else(|p| p.into_inner());
+        let phase = status.stage.split(" (").next().unwrap_or("").to_string();
+        status.stage = format!("{phase} ({message})");
+    }
+
+    fn cancelled(&self) -> bool {
+        self.ctx.is_cancelled()
+    }
 }
 
 impl Pipeline for TransformPipeline {
@@ -567,7 +578,10 @@ impl Pipeline for TransformPipeline {
             options.target = ClusterTarget::Clusters(k);
         }
         let progress = JobProgress { ctx, state: Mutex::new((0, 0, 0)) };
-        let (clustered, report) = transform(&resampled, &options, &progress).map_err(|e| bad(&e))?;
+        let (clustered, report) = transform(&resampled, &options, &progress).map_err(|e| match e {
+            crate::transform::TransformError::Cancelled => JobError::Cancelled,
+            e => bad(&e),
+        })?;
         drop(resampled);
         tracing::info!(
             volume = input.id,

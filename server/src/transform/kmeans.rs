@@ -37,7 +37,7 @@ use crate::volume::ResampledVolume;
 use super::kdtree::KdTree;
 use super::quantize::WeightedPoints;
 use super::weights::Weights;
-use super::{NoProgress, Progress};
+use super::{Cancelled, NoProgress, Progress};
 
 /// How many clusters.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -67,6 +67,9 @@ pub struct KMeansOptions {
     pub seed: u64,
     /// Per modality: a label volume (its centre component is the weighted mode).
     pub labels: Vec<bool>,
+    /// Start Lloyd from these centres (`K × dims`, e.g. from a coreset) instead of seeding by
+    /// splitting; the target then only decides K through their number.
+    pub initial_centres: Option<Vec<f32>>,
 }
 
 impl Default for KMeansOptions {
@@ -80,6 +83,7 @@ impl Default for KMeansOptions {
             max_clusters: 1 << 26,
             seed: 0,
             labels: Vec::new(),
+            initial_centres: None,
         }
     }
 }
@@ -562,13 +566,14 @@ fn weighted_mode(pts: &WeightedPoints, members: &[u32], i: usize, buf: &mut Vec<
     best
 }
 
-/// Clusters the merged points. Never fails: K larger than the number of points gives one
-/// cluster per point; an empty input gives no clusters.
+/// Clusters the merged points. Fails only when `progress` asks to cancel (checked between
+/// iterations and split rounds): K larger than the number of points gives one cluster per
+/// point; an empty input gives no clusters.
 pub fn weighted_kmeans(
     points: &WeightedPoints,
     options: &KMeansOptions,
     progress: &dyn Progress,
-) -> KMeansResult {
+) -> Result<KMeansResult, Cancelled> {
     let n = points.dims;
     let p = points.len();
     let wanted = match options.target {
@@ -576,7 +581,7 @@ pub fn weighted_kmeans(
         ClusterTarget::Error(_) => options.max_clusters.max(1),
     };
     if p == 0 || n == 0 {
-        return KMeansResult {
+        return Ok(KMeansResult {
             centres: Vec::new(),
             assignment: Vec::new(),
             iterations: 0,
@@ -585,11 +590,11 @@ pub fn weighted_kmeans(
             weighted_error: 0.0,
             searches: 0,
             skipped: 0,
-        };
+        });
     }
     if matches!(options.target, ClusterTarget::Clusters(_)) && wanted >= p {
         // One cluster per distinct vector: exact up to the quantization cell.
-        return KMeansResult {
+        return Ok(KMeansResult {
             centres: points.means.clone(),
             assignment: (0..p as u32).collect(),
             iterations: 0,
@@ -598,7 +603,7 @@ pub fn weighted_kmeans(
             weighted_error: 0.0,
             searches: 0,
             skipped: 0,
-        };
+        });
     }
     let amax_sqrt = (0..p).map(|q| points.axis(q).iter().copied().fold(0f32, f32::max).sqrt()).collect();
     let mut st = State {
@@ -624,6 +629,12 @@ pub fn weighted_kmeans(
         st.centres = vec![0.0; cells * n];
         st.assign = assign;
     }
+    let initial = options.initial_centres.as_ref().filter(|c| !c.is_empty() && c.len() % n == 0);
+    if let Some(c) = initial {
+        // Start from given centres: the first assignment searches every point.
+        st.centres = c.clone();
+        st.assign();
+    }
     let mut rng = SplitMix64(options.seed);
     let mut objective = st.update();
     let done = |st: &State<'_>| match options.target {
@@ -632,7 +643,10 @@ pub fn weighted_kmeans(
     };
     progress.begin("split", wanted.min(p) as u64);
     let mut rounds = 0;
-    while !done(&st) {
+    while initial.is_none() && !done(&st) {
+        if progress.cancelled() {
+            return Err(Cancelled);
+        }
         let k = st.k();
         // Grow by a fraction per round (splitting everything at once gives worse optima).
         let grow = (((k as f64) * options.growth).ceil() as usize).clamp(1, k);
@@ -652,11 +666,19 @@ pub fn weighted_kmeans(
     }
     progress.end();
     progress.begin("lloyd", options.max_iterations as u64);
-    for _ in 0..options.max_iterations {
+    for i in 0..options.max_iterations {
+        if progress.cancelled() {
+            return Err(Cancelled);
+        }
         let prev = objective;
         let (changed, obj) = st.lloyd();
         objective = obj;
         progress.advance(1);
+        let change = if prev > 0.0 { (prev - obj) / prev } else { 0.0 };
+        progress.message(&format!(
+            "iteration {}, {changed} of {p} points changed, objective change {change:.2e}",
+            i + 1
+        ));
         if changed == 0 || prev - obj <= options.tolerance * prev {
             break;
         }
@@ -680,7 +702,7 @@ pub fn weighted_kmeans(
     }
     let assignment: Vec<u32> = st.assign.iter().map(|&a| remap[a as usize]).collect();
     let weighted_error = recompute_error(points, &centres, &assignment);
-    KMeansResult {
+    Ok(KMeansResult {
         centres,
         assignment,
         iterations: st.iterations,
@@ -689,7 +711,7 @@ pub fn weighted_kmeans(
         weighted_error,
         searches: st.searches,
         skipped: st.skipped,
-    }
+    })
 }
 
 fn recompute_error(points: &WeightedPoints, centres: &[f32], assignment: &[u32]) -> f64 {
@@ -837,4 +859,5 @@ pub fn plain_lloyd(
 /// [`weighted_kmeans`] without progress.
 pub fn weighted_kmeans_quiet(points: &WeightedPoints, options: &KMeansOptions) -> KMeansResult {
     weighted_kmeans(points, options, &NoProgress)
+        .unwrap_or_else(|Cancelled| unreachable!("NoProgress never cancels"))
 }

@@ -8,6 +8,7 @@
 //! - [`quantize`]: quantize vectors and merge equal ones into weighted points;
 //! - [`kmeans`]: weighted k-means (split seeding, k-d tree, Hamerly bounds) and the plain
 //!   Lloyd baseline;
+//! - [`refine`]: voxel passes after clustering coarsely merged points (noisy float data);
 //! - [`clustered`]: the output type, table packing for the GPU, decoding;
 //! - [`file`]: the `.mmvi` file (layout in `docs/mmvi-format.md`);
 //! - [`synthetic`]: procedural volumes for benchmarks and tests.
@@ -24,6 +25,7 @@ pub mod file;
 pub mod kdtree;
 pub mod kmeans;
 pub mod quantize;
+pub mod refine;
 pub mod synthetic;
 pub mod weights;
 
@@ -55,6 +57,8 @@ pub enum TransformError {
     UnknownModality { name: String, available: String },
     #[error("invalid {name} `{value}`: {reason}")]
     InvalidParameter { name: &'static str, value: String, reason: String },
+    #[error("cancelled")]
+    Cancelled,
     #[error("a cluster row needs {texels_per_row} texels but the texture may be only {max_width} wide")]
     TableTooWide { texels_per_row: usize, max_width: u32 },
 }
@@ -68,6 +72,21 @@ pub trait Progress: Sync {
     /// A status line within the phase.
     fn message(&self, _message: &str) {}
     fn end(&self) {}
+    /// Whether the caller wants the computation stopped; polled between iterations and
+    /// inside long passes (well within a second), which then return [`Cancelled`].
+    fn cancelled(&self) -> bool {
+        false
+    }
+}
+
+/// A computation stopped because its [`Progress`] asked to cancel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Cancelled;
+
+impl From<Cancelled> for TransformError {
+    fn from(_: Cancelled) -> TransformError {
+        TransformError::Cancelled
+    }
 }
 
 /// Reports nothing.
@@ -86,6 +105,18 @@ pub enum Algorithm {
     PlainLloyd,
 }
 
+/// Default budget of merged points (2 Mi: 1.5 GB peak RSS on 25 M voxels of three modalities).
+pub const DEFAULT_MAX_POINTS: usize = 1 << 21;
+/// Default voxel passes after an adaptive merge.
+pub const DEFAULT_REFINE_PASSES: usize = 2;
+/// Default Lloyd iterations on the merged points after their coreset.
+pub const DEFAULT_FINE_ITERATIONS: usize = 8;
+/// A coreset is clustered first when the merged points are more than twice as many as this
+/// many per cluster (at K = 4096: 262 144 coreset cells).
+pub const CORESET_POINTS_PER_CLUSTER: usize = 64;
+/// ... and at least this many cells.
+pub const CORESET_MIN_POINTS: usize = 1 << 17;
+
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct TransformOptions {
     pub target: ClusterTarget,
@@ -101,6 +132,16 @@ pub struct TransformOptions {
     /// Store the per-voxel error volume.
     pub error_volume: bool,
     pub algorithm: Algorithm,
+    /// Most merged points: where `quant_bits` gives more distinct vectors, a coarser grid is
+    /// used (adaptive quantization) and the clustering ends with voxel passes.
+    pub max_points: usize,
+    /// Voxel passes that move centres after an adaptive (coarser) merge; a last pass assigns.
+    pub refine_passes: usize,
+    /// Lloyd iterations on all merged points after clustering their coreset, at most.
+    pub fine_iterations: usize,
+    /// A coreset is clustered first only with at least this many cells
+    /// ([`CORESET_MIN_POINTS`]; tests lower it).
+    pub coreset_min_points: usize,
 }
 
 impl Default for TransformOptions {
@@ -114,6 +155,10 @@ impl Default for TransformOptions {
             quant_bits: quantize::DEFAULT_QUANT_BITS,
             error_volume: true,
             algorithm: Algorithm::Fast,
+            max_points: DEFAULT_MAX_POINTS,
+            refine_passes: DEFAULT_REFINE_PASSES,
+            fine_iterations: DEFAULT_FINE_ITERATIONS,
+            coreset_min_points: CORESET_MIN_POINTS,
         }
     }
 }
@@ -143,6 +188,13 @@ impl TransformOptions {
                 name: "quant-bits",
                 value: self.quant_bits.to_string(),
                 reason: "must be 1..=16".into(),
+            });
+        }
+        if self.max_points == 0 {
+            return Err(TransformError::InvalidParameter {
+                name: "max-points",
+                value: "0".into(),
+                reason: "at least one point".into(),
             });
         }
         if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
@@ -183,7 +235,12 @@ pub struct ErrorReport {
 pub struct PhaseSeconds {
     pub weights: f64,
     pub merge: f64,
+    /// All of the clustering: `coreset` and `refine` are parts of it.
     pub cluster: f64,
+    /// Clustering the coreset (seeding and most iterations).
+    pub coreset: f64,
+    /// The voxel passes.
+    pub refine: f64,
     pub finalize: f64,
 }
 
@@ -195,9 +252,16 @@ pub struct TransformReport {
     pub algorithm: Algorithm,
     pub voxels: usize,
     pub modalities: usize,
-    /// Distinct quantized vectors (merged points); equal to `voxels` for plain Lloyd.
+    /// Distinct quantized vectors at the requested bits; equal to `voxels` for plain Lloyd.
     pub distinct_vectors: usize,
+    /// Bits per modality of the merge actually used (fewer than requested where the distinct
+    /// vectors exceeded `max_points`), and the merged points there.
     pub quant_bits: u32,
+    pub merged_points: usize,
+    /// Points of the coreset clustered first (0: none).
+    pub coreset_points: usize,
+    /// The voxel refinement, where it ran.
+    pub refine: Option<refine::RefineReport>,
     pub iterations: usize,
     pub split_rounds: usize,
     pub voxels_per_cluster: f64,
@@ -282,37 +346,37 @@ pub fn transform(
     seconds.weights = t.elapsed().as_secs_f64();
 
     let labels: Vec<bool> = volume.channels.iter().map(|c| c.labels).collect();
+    let mut scale = ScaleReport::default();
     let (centres, ids, distinct, bits, iterations, rounds, searches, skipped) = match options.algorithm {
         Algorithm::Fast => {
             let t = Instant::now();
             progress.begin("merge", 0);
-            let merged = quantize::merge(volume, &weights, options.quant_bits)?;
+            let merged = quantize::merge_bounded(volume, &weights, options.quant_bits, options.max_points)?;
             progress.end();
             seconds.merge = t.elapsed().as_secs_f64();
-            progress.message(&format!("{} distinct vectors", merged.points.len()));
-
-            let t = Instant::now();
-            let kopts = KMeansOptions {
-                target: options.target,
-                max_iterations: options.max_iterations,
-                tolerance: options.tolerance,
-                seed: options.seed,
-                labels,
-                ..KMeansOptions::default()
-            };
-            let result = kmeans::weighted_kmeans(&merged.points, &kopts, progress);
-            seconds.cluster = t.elapsed().as_secs_f64();
-            let ids: Vec<u32> =
-                merged.point_of_voxel.par_iter().map(|&p| result.assignment[p as usize]).collect();
-            (
-                result.centres,
-                ids,
+            progress.message(&format!(
+                "{} distinct vectors at {} bits, {} points at {} bits",
+                merged.distinct_at_requested,
+                merged.requested_bits,
                 merged.points.len(),
+                merged.bits
+            ));
+            if progress.cancelled() {
+                return Err(TransformError::Cancelled);
+            }
+            let t = Instant::now();
+            let c = cluster_merged(volume, &weights, &merged, options, labels, progress, &mut seconds)?;
+            seconds.cluster = t.elapsed().as_secs_f64();
+            scale = c.scale;
+            (
+                c.centres,
+                c.ids,
+                merged.distinct_at_requested,
                 merged.bits,
-                result.iterations,
-                result.split_rounds,
-                result.searches,
-                result.skipped,
+                c.iterations,
+                c.split_rounds,
+                c.searches,
+                c.skipped,
             )
         }
         Algorithm::PlainLloyd => {
@@ -357,6 +421,9 @@ pub fn transform(
         modalities: n,
         distinct_vectors: distinct,
         quant_bits: bits,
+        merged_points: scale.merged_points,
+        coreset_points: scale.coreset_points,
+        refine: scale.refine.clone(),
         iterations,
         split_rounds: rounds,
         voxels_per_cluster: voxels as f64 / k.max(1) as f64,
@@ -380,6 +447,9 @@ pub fn transform(
         "seed": options.seed,
         "quant_bits": bits,
         "distinct_vectors": distinct,
+        "merged_points": scale.merged_points,
+        "coreset_points": scale.coreset_points,
+        "refine_passes": scale.refine.as_ref().map(|r| r.passes),
         "iterations": iterations,
         "nae": errors.nae,
         "weighted_nae": errors.weighted_nae,
@@ -396,6 +466,94 @@ pub fn transform(
     progress.end();
     seconds.finalize = t.elapsed().as_secs_f64();
     Ok((clustered, TransformReport { seconds, ..report }))
+}
+
+#[derive(Default)]
+struct ScaleReport {
+    merged_points: usize,
+    coreset_points: usize,
+    refine: Option<refine::RefineReport>,
+}
+
+struct Clustering {
+    centres: Vec<f32>,
+    ids: Vec<u32>,
+    iterations: usize,
+    split_rounds: usize,
+    searches: u64,
+    skipped: u64,
+    scale: ScaleReport,
+}
+
+/// Clusters the merged points, at scale:
+/// 1. where there are many more points than K needs (more than twice
+///    [`CORESET_POINTS_PER_CLUSTER`] × K), a weighted coreset (the points merged again on the
+///    finest grid with at most that many cells) gets the seeding and most iterations;
+/// 2. Lloyd on all points from the coreset's centres (at most `fine_iterations`), else the
+///    whole clustering on the points as before;
+/// 3. where the merge was coarser than asked (adaptive quantization), `refine_passes` voxel
+///    passes and a last voxel assignment ([`refine`]), else each voxel takes its point's cluster.
+fn cluster_merged(
+    volume: &ResampledVolume,
+    weights: &Weights,
+    merged: &quantize::Merged,
+    options: &TransformOptions,
+    labels: Vec<bool>,
+    progress: &dyn Progress,
+    seconds: &mut PhaseSeconds,
+) -> Result<Clustering, TransformError> {
+    let n = volume.channels.len();
+    let points = &merged.points;
+    let mut scale = ScaleReport { merged_points: points.len(), ..Default::default() };
+    let mut kopts = KMeansOptions {
+        target: options.target,
+        max_iterations: options.max_iterations,
+        tolerance: options.tolerance,
+        seed: options.seed,
+        labels: labels.clone(),
+        ..KMeansOptions::default()
+    };
+    let (mut iterations, mut split_rounds, mut searches, mut skipped) = (0, 0, 0, 0);
+    if let ClusterTarget::Clusters(k) = options.target {
+        let cells = k.saturating_mul(CORESET_POINTS_PER_CLUSTER).max(options.coreset_min_points);
+        if points.len() > cells.saturating_mul(2)
+            && let Some(b) = quantize::bits_for_cells(points, merged.bits, cells)
+        {
+            let t = Instant::now();
+            let (core, _) = quantize::coarsen(points, b);
+            scale.coreset_points = core.len();
+            progress.message(&format!("coreset: {} points at {b} bits", core.len()));
+            let r = kmeans::weighted_kmeans(&core, &kopts, progress)?;
+            iterations += r.iterations;
+            split_rounds = r.split_rounds;
+            searches += r.searches;
+            skipped += r.skipped;
+            seconds.coreset = t.elapsed().as_secs_f64();
+            kopts.initial_centres = Some(r.centres);
+            kopts.max_iterations = options.fine_iterations;
+        }
+    }
+    let r = kmeans::weighted_kmeans(points, &kopts, progress)?;
+    iterations += r.iterations;
+    split_rounds = split_rounds.max(r.split_rounds);
+    searches += r.searches;
+    skipped += r.skipped;
+    let (centres, ids) = if merged.bits < merged.requested_bits && r.clusters(n) > 0 {
+        let t = Instant::now();
+        let (centres, ids, report) =
+            refine::refine(volume, weights, merged, r.centres, &labels, options.refine_passes, progress)?;
+        searches += report.searched;
+        skipped += report.skipped;
+        iterations += report.passes;
+        scale.refine = Some(report);
+        let out = compact(centres, ids, n);
+        seconds.refine = t.elapsed().as_secs_f64();
+        out
+    } else {
+        let ids = merged.point_of_voxel.par_iter().map(|&p| r.assignment[p as usize]).collect();
+        (r.centres, ids)
+    };
+    Ok(Clustering { centres, ids, iterations, split_rounds, searches, skipped, scale })
 }
 
 /// Drops clusters without voxels and renumbers in order.

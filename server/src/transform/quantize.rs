@@ -83,17 +83,60 @@ pub struct Merged {
     pub point_of_voxel: Vec<u32>,
     /// Bits per modality used.
     pub bits: u32,
+    /// Bits per modality asked for (after [`effective_bits`]) and the distinct vectors there;
+    /// `bits` is lower where that count exceeded the point budget (adaptive quantization).
+    pub requested_bits: u32,
+    pub distinct_at_requested: usize,
 }
 
 /// Quantizes `volume`'s vectors with `bits` per modality and merges equal cells.
 /// Points are ordered by cell index, so the result does not depend on threads.
 pub fn merge(volume: &ResampledVolume, weights: &Weights, bits: u32) -> Result<Merged, TransformError> {
+    merge_bounded(volume, weights, bits, usize::MAX)
+}
+
+/// The cell of a `bits`-per-modality key in a grid of `coarse` bits per modality.
+fn coarsen_key(key: u64, n: usize, bits: u32, coarse: u32) -> u64 {
+    let (b, shift) = (bits as usize, bits - coarse);
+    let mask = (1u64 << bits) - 1;
+    let mut out = 0u64;
+    for i in 0..n {
+        out |= ((key >> (b * i) & mask) >> shift) << (coarse as usize * i);
+    }
+    out
+}
+
+/// [`merge`] with adaptive quantization: where `bits` per modality would give more than
+/// `max_points` distinct vectors (noisy float data: nearly one per voxel), the finest grid
+/// with at most `max_points` occupied cells is used instead. The count per coarser grid comes
+/// from the distinct cells already found (no second pass over the voxels to choose), and the
+/// per-point sums, the memory that scales with the point count, are only ever made for the
+/// chosen grid. What the coarser cells cost in error is bounded by the voxel refinement of the
+/// clustering (`kmeans` then assigns voxels, not cells).
+pub fn merge_bounded(
+    volume: &ResampledVolume,
+    weights: &Weights,
+    bits: u32,
+    max_points: usize,
+) -> Result<Merged, TransformError> {
+    let n = volume.channels.len();
+    let requested = effective_bits(bits, n);
+    let mut m = merge_at(volume, weights, requested, max_points)?;
+    m.requested_bits = requested;
+    Ok(m)
+}
+
+fn merge_at(
+    volume: &ResampledVolume,
+    weights: &Weights,
+    bits: u32,
+    max_points: usize,
+) -> Result<Merged, TransformError> {
     let n = volume.channels.len();
     let voxels = volume.grid.voxel_count();
     if voxels > u32::MAX as usize {
         return Err(TransformError::TooManyVoxels { voxels: voxels as u64, limit: u32::MAX as u64 });
     }
-    let bits = effective_bits(bits, n);
     let levels = (1u64 << bits) as f32;
     let max_q = (1u64 << bits) - 1;
     let channels: Vec<&[f32]> = volume.channels.iter().map(|c| c.data.as_slice()).collect();
@@ -132,6 +175,25 @@ pub fn merge(volume: &ResampledVolume, weights: &Weights, bits: u32) -> Result<M
     cells.par_sort_unstable();
     cells.dedup();
     let p = cells.len();
+    if p > max_points && bits > 1 {
+        // Adaptive quantization: the finest coarser grid whose occupied cells fit the budget.
+        drop(local);
+        drop(point_of_voxel);
+        let mut coarse = bits - 1;
+        while coarse > 1 {
+            let mut c: Vec<u64> = cells.par_iter().map(|&k| coarsen_key(k, n, bits, coarse)).collect();
+            c.par_sort_unstable();
+            c.dedup();
+            if c.len() <= max_points {
+                break;
+            }
+            coarse -= 1;
+        }
+        drop(cells);
+        let mut m = merge_at(volume, weights, coarse, usize::MAX)?;
+        m.distinct_at_requested = p;
+        return Ok(m);
+    }
     point_of_voxel.par_chunks_mut(BLOCK).zip(local.par_iter()).for_each(|(ids, block_cells)| {
         let remap: Vec<u32> = block_cells
             .iter()
@@ -179,7 +241,83 @@ pub fn merge(volume: &ResampledVolume, weights: &Weights, bits: u32) -> Result<M
         *m = if sw[j] > 0.0 { swx[j] / sw[j] } else { 0.0 } as f32;
         *a = (sw[j] / c) as f32;
     });
-    Ok(Merged { points: WeightedPoints { dims: n, means, axis, counts }, point_of_voxel, bits })
+    Ok(Merged {
+        points: WeightedPoints { dims: n, means, axis, counts },
+        point_of_voxel,
+        bits,
+        requested_bits: bits,
+        distinct_at_requested: p,
+    })
+}
+
+/// A weighted coreset of `points`: the points merged again on a grid of `bits` per modality
+/// (their means quantized), with the same weighted-mean rule, so that clustering the coreset
+/// minimizes the points' objective under the constraint that points of one coarse cell share
+/// a cluster. Returns the coreset (ordered by cell) and the coreset point of every point.
+pub fn coarsen(points: &WeightedPoints, bits: u32) -> (WeightedPoints, Vec<u32>) {
+    let n = points.dims;
+    let bits = effective_bits(bits, n);
+    let levels = (1u64 << bits) as f32;
+    let max_q = ((1u64 << bits) - 1) as i64;
+    let mut keyed: Vec<(u64, u32)> = (0..points.len())
+        .into_par_iter()
+        .map(|p| {
+            let mut k = 0u64;
+            for (i, &x) in points.mean(p).iter().enumerate() {
+                k |= (((x * levels) as i64).clamp(0, max_q) as u64) << (bits as usize * i);
+            }
+            (k, p as u32)
+        })
+        .collect();
+    keyed.par_sort_unstable();
+    let mut of_point = vec![0u32; points.len()];
+    let (mut sw, mut swx, mut counts) = (Vec::new(), Vec::new(), Vec::<u32>::new());
+    for (j, &(k, p)) in keyed.iter().enumerate() {
+        if j == 0 || keyed[j - 1].0 != k {
+            sw.extend(std::iter::repeat_n(0f64, n));
+            swx.extend(std::iter::repeat_n(0f64, n));
+            counts.push(0);
+        }
+        let q = counts.len() - 1;
+        of_point[p as usize] = q as u32;
+        counts[q] = counts[q].saturating_add(points.counts[p as usize]);
+        for i in 0..n {
+            let w = points.weight(p as usize, i);
+            sw[q * n + i] += w;
+            swx[q * n + i] += w * points.mean(p as usize)[i] as f64;
+        }
+    }
+    let means = (0..sw.len()).map(|j| if sw[j] > 0.0 { (swx[j] / sw[j]) as f32 } else { 0.0 }).collect();
+    let axis = (0..sw.len()).map(|j| (sw[j] / counts[j / n].max(1) as f64) as f32).collect();
+    (WeightedPoints { dims: n, means, axis, counts }, of_point)
+}
+
+/// The finest grid (bits per modality, at most `bits`) on which `points` occupy at most
+/// `max_cells` cells, with that count; `None` when even one bit gives more.
+pub fn bits_for_cells(points: &WeightedPoints, bits: u32, max_cells: usize) -> Option<u32> {
+    let n = points.dims;
+    let mut b = effective_bits(bits, n);
+    while b >= 1 {
+        let levels = (1u64 << b) as f32;
+        let max_q = ((1u64 << b) - 1) as i64;
+        let mut keys: Vec<u64> = (0..points.len())
+            .into_par_iter()
+            .map(|p| {
+                let mut k = 0u64;
+                for (i, &x) in points.mean(p).iter().enumerate() {
+                    k |= (((x * levels) as i64).clamp(0, max_q) as u64) << (b as usize * i);
+                }
+                k
+            })
+            .collect();
+        keys.par_sort_unstable();
+        keys.dedup();
+        if keys.len() <= max_cells {
+            return Some(b);
+        }
+        b -= 1;
+    }
+    None
 }
 
 #[cfg(test)]
@@ -220,6 +358,37 @@ mod tests {
         assert!((m.points.mean(0)[0] as f64 - expect).abs() < 1e-7);
         assert!((m.points.weight(0, 0) - 6.0).abs() < 1e-6);
         assert_eq!(m.points.axis(1), &[1.0, 1.0]);
+    }
+
+    #[test]
+    fn too_many_cells_choose_a_coarser_grid_and_keep_the_means() {
+        // 64 voxels on a ramp: 64 cells at 10 bits, 4 at 2 bits.
+        let ramp: Vec<f32> = (0..64).map(|i| i as f32 / 64.0).collect();
+        let v = volume(vec![ramp.clone(), ramp.iter().map(|x| 1.0 - x).collect()]);
+        let w = Weights::Uniform(vec![1.0, 2.0]);
+        let full = merge(&v, &w, 10).unwrap();
+        assert_eq!((full.points.len(), full.bits), (64, 10));
+        let m = merge_bounded(&v, &w, 10, 20).unwrap();
+        assert_eq!((m.requested_bits, m.distinct_at_requested), (10, 64));
+        assert!(m.points.len() <= 20 && m.bits < 10, "{} points at {} bits", m.points.len(), m.bits);
+        // The finest grid that fits: one bit more would not.
+        assert!(merge_bounded(&v, &w, m.bits + 1, usize::MAX).unwrap().points.len() > 20);
+        // Each point's mean is the mean of its voxels; weights add up.
+        let total: f64 = (0..m.points.len()).map(|p| m.points.weight(p, 1)).sum();
+        assert!((total - 128.0).abs() < 1e-9);
+        for p in 0..m.points.len() {
+            let members: Vec<usize> = (0..64).filter(|&x| m.point_of_voxel[x] as usize == p).collect();
+            let mean = members.iter().map(|&x| ramp[x] as f64).sum::<f64>() / members.len() as f64;
+            assert!((m.points.mean(p)[0] as f64 - mean).abs() < 1e-6);
+        }
+        // Coarsening the full points gives the same as merging coarsely.
+        let (c, of) = coarsen(&full.points, m.bits);
+        assert_eq!(c.counts, m.points.counts);
+        assert_eq!(of.len(), 64);
+        for (a, b) in c.means.iter().zip(&m.points.means) {
+            assert!((a - b).abs() < 1e-6);
+        }
+        assert_eq!(bits_for_cells(&full.points, 10, 20), Some(m.bits));
     }
 
     #[test]

@@ -165,6 +165,68 @@ pub fn noisy_hurricane(dims: [usize; 3], seed: u64, amplitude: f32) -> Resampled
     v
 }
 
+/// A standard normal deviate from two hashes (Box–Muller), deterministic per `(seed, i)`.
+#[inline]
+fn gaussian(seed: u64, i: u64) -> f32 {
+    let a = hash(seed ^ i.wrapping_mul(2));
+    let b = hash(seed ^ i.wrapping_mul(2).wrapping_add(1));
+    // u in (0, 1]: never 0, so the logarithm is finite.
+    let u = ((a >> 40) as f32 + 1.0) / (1u64 << 24) as f32;
+    let v = (b >> 40) as f32 / (1u64 << 24) as f32;
+    (-2.0 * u.ln()).sqrt() * (std::f32::consts::TAU * v).cos()
+}
+
+/// [`hurricane`] as a simulation or an instrument writes it: float fields with Gaussian
+/// measurement noise of standard deviation `sigma` (in units of the fields' [0, 1] range) on
+/// every voxel of every modality, **not** clamped, on a grid of `spacing_mm` voxels. The
+/// values are not normalized: reading them back from files windows them (percentiles) like
+/// any data. Nearly every voxel gets its own quantized vector (at σ = 0.1: about 21 M distinct
+/// vectors of 25 M voxels at 500×500×100), which is what the scalable clustering path is
+/// for.
+pub fn measured_hurricane(dims: [usize; 3], seed: u64, sigma: f32, spacing_mm: f32) -> ResampledVolume {
+    let mut v = hurricane(dims, seed);
+    for (c, ch) in v.channels.iter_mut().enumerate() {
+        let s = hash(seed ^ (0x5EED_0000 + c as u64));
+        ch.data.par_iter_mut().enumerate().for_each(|(i, x)| *x += sigma * gaussian(s, i as u64));
+        let (lo, hi) = ch
+            .data
+            .par_iter()
+            .fold(|| (f32::INFINITY, f32::NEG_INFINITY), |(l, h), &x| (l.min(x), h.max(x)))
+            .reduce(|| (f32::INFINITY, f32::NEG_INFINITY), |a, b| (a.0.min(b.0), a.1.max(b.1)));
+        ch.value_range = [lo as f64, hi as f64];
+    }
+    v.grid.spacing = [spacing_mm as f64; 3];
+    v.name = format!("{}-sigma-{sigma}", v.name);
+    v
+}
+
+/// The volume as file modalities (float32, `world_from_voxel` from its grid), for writing
+/// files.
+pub fn to_modalities(v: &ResampledVolume) -> crate::volume::MultiVolume {
+    let g = &v.grid;
+    let world_from_voxel = glam::DMat4::from_cols(
+        glam::DVec4::new(g.spacing[0], 0.0, 0.0, 0.0),
+        glam::DVec4::new(0.0, g.spacing[1], 0.0, 0.0),
+        glam::DVec4::new(0.0, 0.0, g.spacing[2], 0.0),
+        glam::DVec4::new(g.origin[0], g.origin[1], g.origin[2], 1.0),
+    );
+    crate::volume::MultiVolume {
+        name: v.name.clone(),
+        modalities: v
+            .channels
+            .iter()
+            .map(|c| {
+                crate::volume::Modality::new(
+                    c.name.clone(),
+                    g.dims,
+                    crate::volume::Voxels::F32(c.data.clone()),
+                    world_from_voxel,
+                )
+            })
+            .collect(),
+    }
+}
+
 /// `modalities` soft blobs and shells on a `dims` grid: modality i is a sum of Gaussian blobs
 /// at its own positions plus a spherical shell, so the modalities are only partly
 /// correlated. Deterministic in `seed`.

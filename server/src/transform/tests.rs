@@ -244,3 +244,136 @@ fn large_k_seeds_from_a_grid_and_keeps_the_invariants() {
     assert!(r.nae < 0.01, "{}", r.nae);
     assert_eq!(c.to_bytes().unwrap(), run(&v, &o).0.to_bytes().unwrap());
 }
+
+/// A small noisy float set and options that force the scalable path: adaptive quantization
+/// (few points allowed), a coreset (many points per cluster) and voxel passes.
+fn scalable_case() -> (ResampledVolume, TransformOptions) {
+    let v = synthetic::noisy_hurricane([40, 36, 12], 3, 0.08);
+    let o = TransformOptions {
+        weights: WeightOptions { scheme: "occlusion,boundary".parse().unwrap(), ..Default::default() },
+        seed: 9,
+        max_points: 6000,
+        coreset_min_points: 0,
+        ..opts(24)
+    };
+    (v, o)
+}
+
+#[test]
+fn scalable_path_is_deterministic_whatever_the_threads() {
+    let (v, o) = scalable_case();
+    let run_with = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let (c, r) = run(&v, &o);
+            (c.to_bytes().unwrap(), r)
+        })
+    };
+    let (one, r) = run_with(1);
+    // The path under test really ran: a coarser merge, a coreset and voxel passes.
+    assert!(r.distinct_vectors > o.max_points, "{} distinct", r.distinct_vectors);
+    assert!(
+        r.merged_points <= o.max_points && r.quant_bits < 10,
+        "{} points at {} bits",
+        r.merged_points,
+        r.quant_bits
+    );
+    assert!(r.coreset_points > 0 && r.coreset_points < r.merged_points);
+    assert_eq!(r.refine.as_ref().map(|x| x.passes), Some(o.refine_passes));
+    assert_eq!(one, run_with(2).0);
+    assert_eq!(one, run_with(3).0);
+}
+
+#[test]
+fn voxel_passes_give_every_voxel_its_nearest_centre_and_lower_the_error() {
+    let (v, o) = scalable_case();
+    let (c, r) = run(&v, &o);
+    let w = weights::compute_weights(&v, &o.weights, &|| ()).unwrap();
+    let (n, k) = (v.channels.len(), c.clusters());
+    let table: Vec<f32> =
+        (0..k).flat_map(|id| c.table.row(id).iter().map(|&x| clustered::unorm16(x))).collect();
+    let dist = |vox: usize, id: usize| -> f32 {
+        (0..n).map(|i| w.get(i, vox) * (v.channels[i].data[vox] - table[id * n + i]).powi(2)).sum()
+    };
+    for vox in 0..v.grid.voxel_count() {
+        let own = dist(vox, c.ids.get(vox) as usize);
+        let best = (0..k).map(|id| dist(vox, id)).fold(f32::INFINITY, f32::min);
+        // The assignment used the f32 centres; the table rounds them to 16 bits.
+        assert!(
+            own <= best + 2e-4 * w.get(0, vox).max(w.get(1, vox)).max(w.get(2, vox)),
+            "voxel {vox}: {own} vs {best}"
+        );
+    }
+    // Without voxel passes every voxel keeps its (coarse) cell's cluster: the error is higher.
+    let coarse = TransformOptions { max_points: usize::MAX, quant_bits: r.quant_bits, ..o.clone() };
+    let (_, rc) = run(&v, &coarse);
+    assert_eq!(rc.refine, None);
+    assert!(r.weighted_nae < rc.weighted_nae, "refined {} vs cells {}", r.weighted_nae, rc.weighted_nae);
+}
+
+/// Records phases and messages, and cancels once a chosen phase has begun.
+struct CancelAt {
+    phase: &'static str,
+    flag: std::sync::atomic::AtomicBool,
+    /// `advance` calls after the flag was set.
+    after: std::sync::atomic::AtomicUsize,
+    messages: std::sync::Mutex<Vec<String>>,
+}
+
+impl CancelAt {
+    fn new(phase: &'static str) -> CancelAt {
+        CancelAt { phase, flag: false.into(), after: 0.into(), messages: Default::default() }
+    }
+}
+
+impl Progress for CancelAt {
+    fn begin(&self, phase: &str, _total: u64) {
+        self.messages.lock().unwrap().push(format!("begin {phase}"));
+    }
+
+    fn advance(&self, _steps: u64) {
+        if self.flag.load(std::sync::atomic::Ordering::SeqCst) {
+            self.after.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        }
+    }
+
+    fn message(&self, m: &str) {
+        let mut ms = self.messages.lock().unwrap();
+        ms.push(m.to_string());
+        // Cancel after the first report of the chosen phase: an iteration has run.
+        if ms.iter().any(|x| x == &format!("begin {}", self.phase))
+            && !ms.last().unwrap().starts_with("begin")
+        {
+            self.flag.store(true, std::sync::atomic::Ordering::SeqCst);
+        }
+    }
+
+    fn cancelled(&self) -> bool {
+        self.flag.load(std::sync::atomic::Ordering::SeqCst)
+    }
+}
+
+#[test]
+fn lloyd_reports_iterations_and_a_cancel_stops_it_at_the_next_check() {
+    let v = blobs([24, 20, 16], 3, 5);
+    let p = CancelAt::new("lloyd");
+    let e = transform(&v, &opts(40), &p).unwrap_err();
+    assert!(matches!(e, TransformError::Cancelled), "{e}");
+    let ms = p.messages.lock().unwrap();
+    let it = ms.iter().find(|m| m.starts_with("iteration 1,")).expect("an iteration report");
+    assert!(it.contains("changed") && it.contains("objective change"), "{it}");
+    // Cancelled right after that first report: no further iteration ran, nothing after it.
+    assert_eq!(p.after.load(std::sync::atomic::Ordering::SeqCst), 0);
+    assert!(!ms.iter().any(|m| m.starts_with("iteration 2,") || m == "begin finalize"), "{ms:?}");
+}
+
+#[test]
+fn a_cancel_inside_the_voxel_passes_stops_them() {
+    let (v, o) = scalable_case();
+    let p = CancelAt::new("refine");
+    let e = transform(&v, &o, &p).unwrap_err();
+    assert!(matches!(e, TransformError::Cancelled), "{e}");
+    let ms = p.messages.lock().unwrap();
+    assert!(ms.iter().any(|m| m.starts_with("pass 1:")), "{ms:?}");
+    assert!(!ms.iter().any(|m| m.starts_with("pass 2:") || m == "begin finalize"), "{ms:?}");
+}
