@@ -83,6 +83,10 @@ pub struct TransformArgs {
     /// Lloyd iterations on all merged points after clustering their coreset, at most.
     #[arg(long, value_name = "N", default_value_t = transform::DEFAULT_FINE_ITERATIONS)]
     pub fine_iterations: usize,
+    /// Cluster a coreset first only where it has at least N cells (a huge N turns the coreset
+    /// off: with a huge --max-points too, the clustering of every merged point as before).
+    #[arg(long, value_name = "N", default_value_t = transform::CORESET_MIN_POINTS)]
+    pub coreset_min_points: usize,
     /// Do not store the per-voxel error volume.
     #[arg(long)]
     pub no_error_volume: bool,
@@ -206,7 +210,7 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
         max_points: args.max_points,
         refine_passes: args.refine_passes,
         fine_iterations: args.fine_iterations,
-        ..TransformOptions::default()
+        coreset_min_points: args.coreset_min_points,
     };
     options.validate()?;
 
