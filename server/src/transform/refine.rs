@@ -108,9 +108,9 @@ pub fn refine(
         if last {
             report.changed = total.changed;
         } else {
-            for j in 0..k * n {
+            for (j, c) in centres.iter_mut().enumerate().take(k * n) {
                 if !labels.get(j % n).copied().unwrap_or(false) && total.sw[j] > 0.0 {
-                    centres[j] = (total.swx[j] / total.sw[j]) as f32;
+                    *c = (total.swx[j] / total.sw[j]) as f32;
                 }
             }
         }
