@@ -45,7 +45,8 @@ fn scene(i: usize) -> Scene {
 
 #[test]
 fn gpu_deferred_memory_stays_flat_over_hundreds_of_frames() {
-    let ctx = GpuContext::with_options(&GpuOptions::for_tests()).unwrap_or_else(|e| panic!("no GPU context: {e}"));
+    let ctx =
+        GpuContext::with_options(&GpuOptions::for_tests()).unwrap_or_else(|e| panic!("no GPU context: {e}"));
     let mut renderer = Renderer::new(&ctx).expect("renderer");
     let mv = phantom::phantom(24);
     let v = resample::to_reference(&mv, 24 * 24 * 24).expect("resample");
@@ -69,7 +70,10 @@ fn gpu_deferred_memory_stays_flat_over_hundreds_of_frames() {
         } else {
             peak_rss = peak_rss.max(rss);
             let (live0, bytes0) = baseline[i % PERIOD].expect("warm-up recorded");
-            assert_eq!(live.buffers, live0.buffers, "frame {i}: live GPU buffers changed ({live:?} vs {live0:?})");
+            assert_eq!(
+                live.buffers, live0.buffers,
+                "frame {i}: live GPU buffers changed ({live:?} vs {live0:?})"
+            );
             assert_eq!(live.textures, live0.textures, "frame {i}: live GPU textures changed");
             assert_eq!(live.bind_groups, live0.bind_groups, "frame {i}: live bind groups changed");
             assert!(

@@ -96,7 +96,7 @@ fn parse_args() -> Result<Args, String> {
     if !matches!(a.scenario.as_str(), "drag" | "soak") {
         return Err(format!("--scenario {}: drag or soak", a.scenario));
     }
-    if !(a.minutes > 0.0) {
+    if a.minutes.is_nan() || a.minutes <= 0.0 {
         return Err("--minutes must be positive".into());
     }
     if a.sessions.is_empty() || a.sessions.contains(&0) || a.size == 0 || a.seconds <= 0.0 || a.rate <= 0.0 {
@@ -240,9 +240,11 @@ fn soak_message(r: &mut Lcg) -> (String, bool) {
         6 | 7 => {
             let n = r.below(4);
             let lights: Vec<Value> = (0..n)
-                .map(|_| json!({"type": "directional", "azimuth_deg": r.unit() * 360.0,
+                .map(|_| {
+                    json!({"type": "directional", "azimuth_deg": r.unit() * 360.0,
                     "elevation_deg": r.unit() * 90.0 - 45.0,
-                    "color": [r.unit(), r.unit(), r.unit()], "intensity": 0.5 + r.unit()}))
+                    "color": [r.unit(), r.unit(), r.unit()], "intensity": 0.5 + r.unit()})
+                })
                 .collect();
             json!({"type": "scene", "scene": {"lights": lights}})
         }
@@ -321,7 +323,9 @@ async fn soak_rest(addr: std::net::SocketAddr, seconds: f64) -> SoakStats {
     let end = Instant::now() + std::time::Duration::from_secs_f64(seconds);
     while Instant::now() < end {
         let body = match r.below(4) {
-            0 => json!({"volume": "demo", "width": 64, "height": 64, "scene": {"camera": {"azimuth_deg": "x"}}}),
+            0 => {
+                json!({"volume": "demo", "width": 64, "height": 64, "scene": {"camera": {"azimuth_deg": "x"}}})
+            }
             1 => json!({"volume": "no-such-volume", "width": 64, "height": 64}),
             _ => json!({"volume": "demo", "width": 64, "height": 64, "format": "png",
                 "scene": {"camera": {"azimuth_deg": r.unit() * 360.0}}}),
@@ -339,17 +343,18 @@ async fn soak_rest(addr: std::net::SocketAddr, seconds: f64) -> SoakStats {
 }
 
 fn metric(text: &str, name: &str) -> Option<f64> {
-    text.lines().find(|l| l.starts_with(name) && l[name.len()..].starts_with(' ')).and_then(|l| {
-        l.split_whitespace().nth(1).and_then(|v| v.parse().ok())
-    })
+    text.lines()
+        .find(|l| l.starts_with(name) && l[name.len()..].starts_with(' '))
+        .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse().ok()))
 }
 
 async fn soak(args: &Args, url: &str, addr: std::net::SocketAddr) {
     let n = *args.sessions.iter().max().unwrap_or(&1);
     let seconds = args.minutes * 60.0;
     eprintln!("bench-service: soak, {n} sessions + 1 REST client for {:.1} min", args.minutes);
-    let tasks: Vec<_> =
-        (0..n).map(|i| tokio::spawn(soak_session(url.to_string(), args.size, seconds, args.rate, i))).collect();
+    let tasks: Vec<_> = (0..n)
+        .map(|i| tokio::spawn(soak_session(url.to_string(), args.size, seconds, args.rate, i)))
+        .collect();
     let rest = tokio::spawn(soak_rest(addr, seconds));
     let t0 = Instant::now();
     let mut samples: Vec<(f64, f64, f64)> = Vec::new();
@@ -387,7 +392,9 @@ async fn soak(args: &Args, url: &str, addr: std::net::SocketAddr) {
     if args.json {
         println!("{row}");
     } else {
-        println!("| sessions | minutes | frames per session (min / max) | REST frames | refused | failures | RSS start / 1 min / end (MB) | end ÷ 1 min |");
+        println!(
+            "| sessions | minutes | frames per session (min / max) | REST frames | refused | failures | RSS start / 1 min / end (MB) | end ÷ 1 min |"
+        );
         println!("|---|---|---|---|---|---|---|---|");
         println!(
             "| {n} | {:.0} | {} / {} | {} | {} | {} | {start:.0} / {minute:.0} / {end:.0} | {:.3} |",
