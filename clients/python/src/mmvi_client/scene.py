@@ -49,14 +49,16 @@ MAX_TF_POINTS = 256
 ALLOWED_LAYERS = (7, 15, 31, 63)
 
 _SCENE_FIELDS = ("camera", "lights", "transfer_functions", "ambient", "background", "shading", "quality")
-_CAMERA_FIELDS = ("azimuth_deg", "elevation_deg", "distance", "fov_y_deg")
+_CAMERA_FIELDS = ("azimuth_deg", "elevation_deg", "distance", "fov_y_deg", "target")
+# The most a pan target may be from the volume centre, in bounding-sphere radii.
+MAX_TARGET_RADII = 10.0
 _LIGHT_FIELDS = ("type", "azimuth_deg", "elevation_deg", "distance", "color", "intensity")
 _SHADING_FIELDS = ("phase_g", "gradient_shading")
 _QUALITY_FIELDS = ("step_voxels", "layers", "entry_points", "light_oversampling")
 
 #: The defaults of every field (what ``{}`` means), as ``Scene::default()`` in the server.
 DEFAULTS: dict[str, Any] = {
-    "camera": {"azimuth_deg": 30.0, "elevation_deg": 20.0, "distance": 4.0, "fov_y_deg": 30.0},
+    "camera": {"azimuth_deg": 30.0, "elevation_deg": 20.0, "distance": 4.0, "fov_y_deg": 30.0, "target": [0.0, 0.0, 0.0]},
     "lights": [
         {
             "type": "directional",
@@ -180,7 +182,10 @@ def _parse(scene: Any) -> dict[str, Any]:
     for key, value in _object("", scene, _SCENE_FIELDS, "Scene"):
         if key == "camera":
             for k, x in _object("camera", value, _CAMERA_FIELDS, "Camera"):
-                out["camera"][k] = _number(f"camera.{k}", x)
+                if k == "target":
+                    out["camera"][k] = _array("camera.target", x, 3)
+                else:
+                    out["camera"][k] = _number(f"camera.{k}", x)
         elif key == "lights":
             if not isinstance(value, (list, tuple)):
                 raise SceneError("lights", f"invalid type: {_type_name(value)}, expected a sequence")
@@ -264,6 +269,14 @@ def _check(s: dict[str, Any]) -> None:
     _range("camera.elevation_deg", c["elevation_deg"], -90.0, 90.0)
     _open_lo("camera.distance", c["distance"], 0.0, 1000.0)
     _range("camera.fov_y_deg", c["fov_y_deg"], 0.0, 160.0)
+    for i, t in enumerate(c["target"]):
+        if not math.isfinite(t):
+            raise SceneError(f"camera.target[{i}]", f"must be a finite number, got {t}")
+    length = math.sqrt(sum(t * t for t in c["target"]))
+    if length > MAX_TARGET_RADII:
+        raise SceneError(
+            "camera.target", f"{length} radii from the volume centre, at most {MAX_TARGET_RADII:g}"
+        )
     if len(s["lights"]) > MAX_LIGHTS:
         raise SceneError("lights", f"{len(s['lights'])} lights, at most {MAX_LIGHTS}")
     for i, light in enumerate(s["lights"]):
