@@ -3,6 +3,8 @@
 
 pub mod confine;
 pub mod error;
+#[cfg(test)]
+mod header_fuzz;
 pub mod limits;
 pub mod manifest;
 pub mod metaimage;

@@ -693,23 +693,7 @@ mod tests {
         );
     }
 
-    fn mutate(base: &str, ops: &[(usize, u8, u8)]) -> String {
-        let mut b = base.as_bytes().to_vec();
-        for &(pos, op, v) in ops {
-            if b.is_empty() {
-                break;
-            }
-            let i = pos % b.len();
-            match op % 3 {
-                0 => b[i] = v,
-                1 => {
-                    b.remove(i);
-                }
-                _ => b.insert(i, v),
-            }
-        }
-        String::from_utf8_lossy(&b).into_owned()
-    }
+    use crate::volume::header_fuzz::mutate;
 
     proptest! {
         #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
