@@ -1,6 +1,8 @@
 // Stage 4, one light pass (paper §5.4, Algorithm 2; docs/deferred.md): one invocation per light
-// ray (light-image texel), front to back from the light, post-classification of the
-// clustered volume. Texels whose (2r+1)^2 neighbourhood the entry pass left untouched cast no
+// ray (light-image texel), front to back from the light. Samples are pre-classified (variant
+// LIGHT_PRE, quality.light_classification = pre: one hardware-filtered fetch of the fused RGBA
+// volume per sample, one of the gradient volume per splat) or post-classified (8 IDs,
+// trilinear intensities, the transfer functions, a 6-sample gradient per splat). Texels whose (2r+1)^2 neighbourhood the entry pass left untouched cast no
 // ray. `exact` entry points: the ray starts where it enters the volume and only attenuates
 // (opacity only, occupancy skipping) up to the nearest depth; `paper`: it starts at the
 // nearest depth. Between nearest and farthest, each sample with opacity is projected into
@@ -26,6 +28,22 @@
 
 // Pipeline variant: compile the gradient code in or out.
 override GRADIENT_SHADING: bool = true;
+// Pipeline variant: pre-classified light samples (the light volumes) instead of post.
+override LIGHT_PRE: bool = true;
+
+fn light_classify(pv: vec3<f32>, mask: u32) -> vec4<f32> {
+    if LIGHT_PRE {
+        return classify_pre_filtered(pv);
+    }
+    return classify_post(pv, mask);
+}
+
+fn light_gradient(pv: vec3<f32>, mask: u32) -> vec3<f32> {
+    if LIGHT_PRE {
+        return gradient_pre_filtered(pv);
+    }
+    return classify_gradient_post(pv, mask).grad;
+}
 
 @group(1) @binding(0) var<storage, read> frame: FrameInfo;
 @group(1) @binding(1) var<storage, read> deferred: DeferredInfo;
@@ -126,7 +144,7 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
         if td < band.near {
             // Attenuation only.
             rc.atten += 1u;
-            let a = classify_post(pv, mask).a;
+            let a = light_classify(pv, mask).a;
             if a > 0.0 {
                 tl *= 1.0 - correct_alpha(a, exponent);
                 if tl < tl_eps {
@@ -138,9 +156,8 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
             continue;
         }
         rc.band += 1u;
-        // The colour first (8 IDs); the gradient (6 more post-classified samples) only for
-        // samples that turn out visible. classify_gradient_post gives the same rgba.
-        let c = classify_post(pv, mask);
+        // The colour first; the gradient only for samples that turn out visible.
+        let c = light_classify(pv, mask);
         if c.a > 0.0 {
             let a = correct_alpha(c.a, exponent);
             let x = ray.origin + ray.dir * td;
@@ -169,7 +186,7 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
                     var normal = vec3<f32>(0.0);
                     var gw = 0.0;
                     if shade_gradient {
-                        let grad = classify_gradient_post(pv, mask).grad;
+                        let grad = light_gradient(pv, mask);
                         gw = gradient_weight(length(grad), c.a, ds_ref, frame.params.z);
                         normal = normal_from_gradient(grad);
                     }

@@ -183,15 +183,16 @@ fn placements() -> Vec<(&'static str, Value, Value)> {
     ]
 }
 
-/// Renders reference and deferred (exact and paper) for every placement; returns
-/// (name, nae exact, nae paper).
+/// Renders reference and deferred (exact and paper entry points, pre-classified light
+/// samples; exact with post-classified ones) for every placement; returns (name, nae exact,
+/// nae paper, reference mean brightness, nae exact with post-classified light samples).
 fn nae_table(
     r: &mut Renderer,
     label: &str,
     cv: &ClusteredVolume,
     tfs: &Value,
     size: u32,
-) -> Vec<(String, f64, f64, f64)> {
+) -> Vec<(String, f64, f64, f64, f64)> {
     let h = r.upload_clustered(label, cv).expect("upload");
     let mut out = Vec::new();
     for (name, camera, lights) in placements() {
@@ -202,19 +203,29 @@ fn nae_table(
             "quality": {"step_voxels": 0.5, "layers": 31, "entry_points": "exact", "light_oversampling": 2.0}
         });
         let exact = scene(base.clone());
-        let paper = scene(mmvi::render::scene::merge(base, json!({"quality": {"entry_points": "paper"}})));
+        let paper =
+            scene(mmvi::render::scene::merge(base.clone(), json!({"quality": {"entry_points": "paper"}})));
+        let post =
+            scene(mmvi::render::scene::merge(base, json!({"quality": {"light_classification": "post"}})));
         let reference = r.render(&h, &exact, Algorithm::Reference, size, size).expect("reference");
         let de = r.render(&h, &exact, Algorithm::Deferred, size, size).expect("deferred exact");
         let dp = r.render(&h, &paper, Algorithm::Deferred, size, size).expect("deferred paper");
+        let dpost = r.render(&h, &post, Algorithm::Deferred, size, size).expect("deferred post");
+        assert_eq!(
+            dpost.stats.deferred.as_ref().unwrap().light_classification,
+            mmvi::render::scene::LightClassification::Post
+        );
         save(&format!("{label}-{name}-reference"), &reference);
         save(&format!("{label}-{name}-exact"), &de);
         save(&format!("{label}-{name}-paper"), &dp);
         save_compare(&format!("{label}-{name}-exact"), &reference, &de);
         let e = nae_rgba8(&reference.rgba8, &de.rgba8).unwrap();
         let p = nae_rgba8(&reference.rgba8, &dp.rgba8).unwrap();
+        let q = nae_rgba8(&reference.rgba8, &dpost.rgba8).unwrap();
         let st = de.stats.deferred.as_ref().unwrap();
+        assert_eq!(st.light_classification, mmvi::render::scene::LightClassification::Pre);
         eprintln!(
-            "{label} {name}: NAE exact {e:.4} paper {p:.4}; rays cast {} skipped {} ({:.0}%), atten {} band {} splats {} negligible {}",
+            "{label} {name}: NAE exact {e:.4} paper {p:.4} exact+post {q:.4}; rays cast {} skipped {} ({:.0}%), atten {} band {} splats {} negligible {}",
             st.light_rays_cast,
             st.light_rays_skipped,
             100.0 * st.skipped_share,
@@ -224,18 +235,19 @@ fn nae_table(
             st.negligible_samples
         );
         let mean = |f: &Frame| f.rgba8.iter().map(|&c| c as f64).sum::<f64>() / f.rgba8.len() as f64 / 255.0;
-        out.push((name.to_string(), e, p, mean(&reference)));
+        out.push((name.to_string(), e, p, mean(&reference), q));
     }
     r.release(&h);
     out
 }
 
-fn check_table(label: &str, table: &[(String, f64, f64, f64)]) {
-    for (name, e, p, mean) in table {
-        eprintln!("{label} {name}: exact {e:.4} paper {p:.4} (reference mean {mean:.3})");
+fn check_table(label: &str, table: &[(String, f64, f64, f64, f64)]) {
+    for (name, e, p, mean, q) in table {
+        eprintln!("{label} {name}: exact {e:.4} paper {p:.4} exact+post {q:.4} (reference mean {mean:.3})");
     }
-    for (name, e, _, _) in table {
+    for (name, e, _, _, q) in table {
         assert!(*e <= 0.01, "{label} {name}: NAE {e} > 0.01 (images in tests/artifacts/deferred)");
+        assert!(*q <= 0.01, "{label} {name}: NAE {q} > 0.01 with post-classified light samples");
     }
 }
 
@@ -400,14 +412,26 @@ fn gpu_deferred_visibility_matches_cpu_twin() {
     }
 }
 
-/// The whole frame against the CPU twin (visibility, entry points, light passes, resolve).
+/// The whole frame against the CPU twin (visibility, entry points, light passes, resolve),
+/// with pre-classified light samples (the light volumes, the default) and post-classified ones.
 #[test]
 fn gpu_deferred_frame_matches_cpu_twin() {
+    for mode in ["pre", "post"] {
+        let s = scene(mmvi::render::scene::merge(
+            mini_scene().to_value(),
+            json!({"quality": {"light_classification": mode}}),
+        ));
+        eprintln!("light_classification = {mode}");
+        frame_matches_cpu_twin(&s);
+    }
+}
+
+fn frame_matches_cpu_twin(s: &Scene) {
+    let s = s.clone();
     let ctx = context();
     let mut r = Renderer::new(&ctx).unwrap();
     let cv = mini();
     let h = r.upload_clustered("mini", &cv).unwrap();
-    let s = mini_scene();
     let o = opts(|o| o.debug_readback = true);
     r.set_deferred_options(o.clone()).unwrap();
     let f = r.render_linear(&h, &s, Algorithm::Deferred, 32, 32).unwrap();
@@ -472,6 +496,43 @@ fn gpu_deferred_fixed_point_matches_float_atomics() {
     let nl = nae_linear(frames[0].linear.as_ref().unwrap(), frames[1].linear.as_ref().unwrap()).unwrap();
     eprintln!("fixed point vs float atomics: NAE {n:.6} (linear {nl:.2e})");
     assert!(n <= 0.002 && nl <= 0.002, "NAE {n}, linear {nl}");
+}
+
+/// The light volumes (pre-classified light samples): made at the first frame with a light,
+/// 16 bytes per voxel counted in the renderer's GPU bytes and reported, rebuilt after a
+/// transfer-function change and only then; none with post-classified light samples.
+#[test]
+fn gpu_deferred_light_volumes_are_built_once_per_transfer_function_change() {
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let cv = mini();
+    let voxels = cv.ids.len() as u64;
+    let h = r.upload_clustered("mini", &cv).unwrap();
+    let post = scene(mmvi::render::scene::merge(
+        mini_scene().to_value(),
+        json!({"quality": {"light_classification": "post"}}),
+    ));
+    let f = r.render(&h, &post, Algorithm::Deferred, 24, 24).unwrap();
+    let st = f.stats.deferred.unwrap();
+    assert!(!st.light_volumes_built && st.light_volume_bytes == 0, "post makes no light volumes");
+    let before = r.gpu_bytes();
+    let pre = mini_scene();
+    let f = r.render(&h, &pre, Algorithm::Deferred, 24, 24).unwrap();
+    let st = f.stats.deferred.unwrap();
+    assert!(st.light_volumes_built, "the first pre frame builds them");
+    assert_eq!(st.light_volume_bytes, 16 * voxels);
+    assert_eq!(r.gpu_bytes(), before + 16 * voxels, "counted in the renderer's GPU bytes");
+    assert!(st.passes.iter().any(|p| p.pass == "light_volumes"), "timed: {:?}", st.passes);
+    let f = r.render(&h, &pre, Algorithm::Deferred, 24, 24).unwrap();
+    assert!(!f.stats.deferred.unwrap().light_volumes_built, "same transfer functions: kept");
+    let changed = scene(mmvi::render::scene::merge(
+        pre.to_value(),
+        json!({"transfer_functions": {"tissue": {"points": [[0.0, 0.8, 0.3, 0.2, 0.0], [1.0, 0.9, 0.5, 0.3, 0.3]]}}}),
+    ));
+    let f = r.render(&h, &changed, Algorithm::Deferred, 24, 24).unwrap();
+    let st = f.stats.deferred.unwrap();
+    assert!(st.preclassified && st.light_volumes_built, "a transfer-function change rebuilds them");
+    assert_eq!(r.gpu_bytes(), before + 16 * voxels, "rebuilt in place");
 }
 
 /// The frame's GPU bytes do not depend on the number of lights; the visibility functions

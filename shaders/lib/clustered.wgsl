@@ -3,7 +3,10 @@
 // use), the ID volume (r16uint or r32uint), the cluster table (rgba16uint, four modalities per
 // texel, rows wrapped over the texture), the per-voxel error (r8unorm, a 1x1x1 dummy when the
 // volume has none), and the pre-classified table (one fused RGBA per cluster, rebuilt by
-// deferred_preclassify.wgsl after every transfer-function change).
+// deferred_preclassify.wgsl after every transfer-function change), and the light volumes
+// (rgba16float, one texel per voxel, hardware-filtered with `light_sampler`): the fused RGBA of
+// every voxel's cluster and the gradient of that fused alpha (world units), both rebuilt by
+// deferred_light_volumes.wgsl after the table (1x1x1 dummies until a light pass needs them).
 // Rust: render::deferred::clustered_gpu::ClusteredGpu. Voxel helpers mirror
 // lib/raw_volume.wgsl; post-classification gives the numbers of its `classify` on the decoded
 // intensities (same trilinear arithmetic, nearest for label modalities).
@@ -16,6 +19,9 @@
 @group(0) @binding(5) var cluster_error: texture_3d<f32>;
 @group(0) @binding(6) var<storage, read_write> fused_table: array<vec4<f32>>;
 @group(0) @binding(7) var<storage, read> clusters: ClusterInfo;
+@group(0) @binding(8) var fused_volume: texture_3d<f32>;
+@group(0) @binding(9) var gradient_volume: texture_3d<f32>;
+@group(0) @binding(10) var light_sampler: sampler;
 
 // Rust: ClusterUniform.
 struct ClusterInfo {
@@ -212,6 +218,24 @@ fn classify_pre(pv: vec3<f32>, mask: u32) -> vec4<f32> {
     let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
     let i = min(vec3<u32>(floor(p + vec3<f32>(0.5))), top);
     return fused_table[cluster_of(i)];
+}
+
+// Texture coordinates of voxel coordinates pv (voxel centres at integers); clamp-to-edge
+// gives the clamped trilinear of post_intensities at the borders.
+fn volume_coords(pv: vec3<f32>) -> vec3<f32> {
+    return (pv + vec3<f32>(0.5)) / vec3<f32>(volume.dims.xyz);
+}
+
+// Pre-classified, trilinearly filtered (rgb, alpha) at voxel coordinates pv: one fetch of the
+// fused volume (the mask is baked in). CPU twin: ClusteredField::classify_light_pre.
+fn classify_pre_filtered(pv: vec3<f32>) -> vec4<f32> {
+    return textureSampleLevel(fused_volume, light_sampler, volume_coords(pv), 0.0);
+}
+
+// The gradient of the fused alpha (world units) at pv, trilinearly filtered: one fetch of the
+// gradient volume. CPU twin: ClusteredField::gradient_pre.
+fn gradient_pre_filtered(pv: vec3<f32>) -> vec3<f32> {
+    return textureSampleLevel(gradient_volume, light_sampler, volume_coords(pv), 0.0).xyz;
 }
 
 // Post-classified (rgb, alpha) and the gradient of the fused alpha in world units, as

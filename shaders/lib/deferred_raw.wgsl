@@ -28,3 +28,13 @@ fn classify_gradient_post(pv: vec3<f32>, mask: u32) -> PostGradient {
     let c = classify_gradient(pv, mask);
     return PostGradient(c.rgba, c.grad);
 }
+
+// No pre-classified volumes on the raw path: the light passes post-classify (the key's
+// light_pre is off), these keep the shader compiling.
+fn classify_pre_filtered(pv: vec3<f32>) -> vec4<f32> {
+    return classify(pv, visible_mask());
+}
+
+fn gradient_pre_filtered(pv: vec3<f32>) -> vec3<f32> {
+    return classify_gradient(pv, visible_mask()).grad;
+}

@@ -206,6 +206,19 @@ pub enum EntryPoints {
     Paper,
 }
 
+/// How the deferred renderer's light passes classify their samples (docs/deferred.md, stage 4).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum LightClassification {
+    /// Pre-classified: one hardware-filtered fetch of the fused RGBA volume per sample and one
+    /// of the gradient volume per splat (both built on the GPU when the transfer functions change).
+    #[default]
+    Pre,
+    /// Post-classified: 8 neighbouring IDs, trilinear intensities, then the transfer functions
+    /// (and a 6-sample gradient per splat), as the reference renderer does.
+    Post,
+}
+
 /// Quality settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -218,11 +231,19 @@ pub struct Quality {
     pub entry_points: EntryPoints,
     /// Deferred renderer: light image resolution ÷ camera resolution, in [0.25, 4].
     pub light_oversampling: f32,
+    /// Deferred renderer: `pre` (default) or `post` classification of the light samples.
+    pub light_classification: LightClassification,
 }
 
 impl Default for Quality {
     fn default() -> Self {
-        Quality { step_voxels: 0.5, layers: 31, entry_points: EntryPoints::Exact, light_oversampling: 2.0 }
+        Quality {
+            step_voxels: 0.5,
+            layers: 31,
+            entry_points: EntryPoints::Exact,
+            light_oversampling: 2.0,
+            light_classification: LightClassification::Pre,
+        }
     }
 }
 
@@ -447,6 +468,9 @@ mod tests {
         assert_eq!(s.lights[1].kind, LightKind::Point);
         assert_eq!(s.quality.layers, 31);
         assert_eq!(s.quality.entry_points, EntryPoints::Exact);
+        assert_eq!(s.quality.light_classification, LightClassification::Pre);
+        let post = Scene::from_json_str(r#"{"quality": {"light_classification": "post"}}"#).unwrap();
+        assert_eq!(post.quality.light_classification, LightClassification::Post);
         let tfs = s.resolve_transfer_functions(&["T1".into(), "T2".into()], &[]).unwrap();
         assert!(tfs[0].is_some() && tfs[1].is_none());
         let d =
@@ -476,6 +500,9 @@ mod tests {
         assert!(err(r#"{"lights": [{"intensity": -1}]}"#).contains("lights[0].intensity"));
         assert!(err(r#"{"lights": [{"color": [1, 2, 0]}]}"#).contains("lights[0].color[1]"));
         assert!(err(r#"{"quality": {"layers": 30}}"#).contains("quality.layers"));
+        assert!(
+            err(r#"{"quality": {"light_classification": "both"}}"#).contains("quality.light_classification")
+        );
         assert!(err(r#"{"quality": {"step_voxels": 0}}"#).contains("quality.step_voxels"));
         assert!(err(r#"{"quality": {"entry_points": "fast"}}"#).contains("quality.entry_points"));
         assert!(err(r#"{"shading": {"phase_g": 1}}"#).contains("shading.phase_g"));

@@ -31,6 +31,7 @@ pub const SOURCES: &[(&str, &str)] = &[
     ("standard.wgsl", include_str!("../../../shaders/standard.wgsl")),
     ("reference.wgsl", include_str!("../../../shaders/reference.wgsl")),
     ("deferred_preclassify.wgsl", include_str!("../../../shaders/deferred_preclassify.wgsl")),
+    ("deferred_light_volumes.wgsl", include_str!("../../../shaders/deferred_light_volumes.wgsl")),
     ("deferred_visibility.wgsl", include_str!("../../../shaders/deferred_visibility.wgsl")),
     ("deferred_entry.wgsl", include_str!("../../../shaders/deferred_entry.wgsl")),
     ("deferred_light.wgsl", include_str!("../../../shaders/deferred_light.wgsl")),

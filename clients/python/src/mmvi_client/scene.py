@@ -54,7 +54,7 @@ _CAMERA_FIELDS = ("azimuth_deg", "elevation_deg", "distance", "fov_y_deg", "targ
 MAX_TARGET_RADII = 10.0
 _LIGHT_FIELDS = ("type", "azimuth_deg", "elevation_deg", "distance", "color", "intensity")
 _SHADING_FIELDS = ("phase_g", "gradient_shading")
-_QUALITY_FIELDS = ("step_voxels", "layers", "entry_points", "light_oversampling")
+_QUALITY_FIELDS = ("step_voxels", "layers", "entry_points", "light_oversampling", "light_classification")
 
 #: The defaults of every field (what ``{}`` means), as ``Scene::default()`` in the server.
 DEFAULTS: dict[str, Any] = {
@@ -72,7 +72,7 @@ DEFAULTS: dict[str, Any] = {
     "ambient": 0.15,
     "background": [0.0, 0.0, 0.0],
     "shading": {"phase_g": 0.0, "gradient_shading": 0.5},
-    "quality": {"step_voxels": 0.5, "layers": 31, "entry_points": "exact", "light_oversampling": 2.0},
+    "quality": {"step_voxels": 0.5, "layers": 31, "entry_points": "exact", "light_oversampling": 2.0, "light_classification": "pre"},
 }
 
 
@@ -255,6 +255,15 @@ def _parse(scene: Any) -> dict[str, Any]:
                             f"unknown variant `{x}`, expected `exact` or `paper`"
                             if isinstance(x, str)
                             else f"invalid type: {_type_name(x)}, expected `exact` or `paper`",
+                        )
+                    out["quality"][k] = x
+                elif k == "light_classification":
+                    if x not in ("pre", "post"):
+                        raise SceneError(
+                            "quality.light_classification",
+                            f"unknown variant `{x}`, expected `pre` or `post`"
+                            if isinstance(x, str)
+                            else f"invalid type: {_type_name(x)}, expected `pre` or `post`",
                         )
                     out["quality"][k] = x
                 else:

@@ -2,7 +2,10 @@
 //! r32uint 3D), the cluster table (rgba16uint 2D, four modalities per texel, rows wrapped over
 //! the texture), the optional per-voxel error (r8uint 3D), and the pre-classified table (one
 //! fused RGBA per cluster) that a compute pass (`shaders/deferred_preclassify.wgsl`) rebuilds
-//! after every transfer-function change. Bind group 0 of every deferred pass
+//! after every transfer-function change, and the light volumes (one rgba16float texel per
+//! voxel: the fused RGBA of its cluster and the gradient of the fused alpha) that
+//! `shaders/deferred_light_volumes.wgsl` rebuilds after the table, for pre-classified light
+//! samples (`quality.light_classification = pre`). Bind group 0 of every deferred pass
 //! (`shaders/lib/clustered.wgsl`) also holds the grid uniform, transfer functions and
 //! occupancy grid of the [`GpuVolume`] the clustered volume was uploaded beside.
 
@@ -67,8 +70,14 @@ pub fn check_clustered(v: &ClusteredVolume) -> Result<()> {
     Ok(())
 }
 
-/// Layout of bind group 0 of the deferred passes (`shaders/lib/clustered.wgsl`).
-pub fn clustered_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
+/// Format of the light volumes (filterable, writable from a compute shader).
+pub const LIGHT_VOLUME_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba16Float;
+/// Bytes per voxel of the two light volumes together (2 × rgba16float).
+pub const LIGHT_VOLUME_BYTES_PER_VOXEL: u64 = 16;
+
+/// Layout of bind group 0 of the deferred passes (`shaders/lib/clustered.wgsl`); without the
+/// light volumes (`light_volumes` false) for the pass that writes them.
+pub fn clustered_layout(device: &wgpu::Device, light_volumes: bool) -> wgpu::BindGroupLayout {
     use wgpu::{BindingType as B, TextureSampleType as S, TextureViewDimension as D};
     let entry = |binding: u32, ty: wgpu::BindingType| wgpu::BindGroupLayoutEntry {
         binding,
@@ -83,26 +92,61 @@ pub fn clustered_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
         has_dynamic_offset: false,
         min_binding_size: wgpu::BufferSize::new(size as u64),
     };
+    let mut entries = vec![
+        entry(0, uniform(std::mem::size_of::<VolumeUniform>())),
+        entry(1, tex(S::Float { filterable: false }, D::D2)),
+        entry(2, tex(S::Uint, D::D3)),
+        entry(3, tex(S::Uint, D::D3)),
+        entry(4, tex(S::Uint, D::D2)),
+        entry(5, tex(S::Float { filterable: false }, D::D3)),
+        entry(
+            6,
+            B::Buffer {
+                ty: wgpu::BufferBindingType::Storage { read_only: false },
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+        ),
+        entry(7, uniform(std::mem::size_of::<ClusterUniform>())),
+    ];
+    if light_volumes {
+        entries.push(entry(8, tex(S::Float { filterable: true }, D::D3)));
+        entries.push(entry(9, tex(S::Float { filterable: true }, D::D3)));
+        entries.push(entry(10, B::Sampler(wgpu::SamplerBindingType::Filtering)));
+    }
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-        label: Some("ClusteredGpu::layout"),
-        entries: &[
-            entry(0, uniform(std::mem::size_of::<VolumeUniform>())),
-            entry(1, tex(S::Float { filterable: false }, D::D2)),
-            entry(2, tex(S::Uint, D::D3)),
-            entry(3, tex(S::Uint, D::D3)),
-            entry(4, tex(S::Uint, D::D2)),
-            entry(5, tex(S::Float { filterable: false }, D::D3)),
-            entry(
-                6,
-                B::Buffer {
-                    ty: wgpu::BufferBindingType::Storage { read_only: false },
-                    has_dynamic_offset: false,
-                    min_binding_size: None,
-                },
-            ),
-            entry(7, uniform(std::mem::size_of::<ClusterUniform>())),
-        ],
+        label: Some(if light_volumes { "ClusteredGpu::layout" } else { "ClusteredGpu::core_layout" }),
+        entries: &entries,
     })
+}
+
+/// Layout of group 1 of the light-volume pass: the two volumes as write-only storage textures.
+pub fn light_volumes_out_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
+    let out = |binding: u32| wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::StorageTexture {
+            access: wgpu::StorageTextureAccess::WriteOnly,
+            format: LIGHT_VOLUME_FORMAT,
+            view_dimension: wgpu::TextureViewDimension::D3,
+        },
+        count: None,
+    };
+    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("ClusteredGpu::light_volumes_out_layout"),
+        entries: &[out(0), out(1)],
+    })
+}
+
+/// The light volumes of a clustered volume: the fused RGBA per voxel and the gradient of the
+/// fused alpha, and the bind group through which the light-volume pass writes them.
+pub struct LightVolumes {
+    pub fused: wgpu::Texture,
+    pub gradient: wgpu::Texture,
+    out_group: wgpu::BindGroup,
+    /// Whether they hold the current fused table.
+    pub valid: bool,
+    pub bytes: u64,
 }
 
 /// The deferred renderer's part of a clustered volume: the fused table, the cluster uniform
@@ -114,9 +158,20 @@ pub struct ClusteredGpu {
     pub uniform_buffer: wgpu::Buffer,
     pub fused: wgpu::Buffer,
     pub bind_group: wgpu::BindGroup,
+    /// Group 0 without the light volumes (for the pass that writes them).
+    pub core_group: wgpu::BindGroup,
+    /// The resources of group 0 (to rebind when the light volumes are made).
+    views: [wgpu::TextureView; 5],
+    volume_uniform: wgpu::Buffer,
+    sampler: wgpu::Sampler,
+    dims: [u32; 3],
+    /// Allocated at the first frame with pre-classified light samples.
+    pub light_volumes: Option<LightVolumes>,
+    _dummy_volume: wgpu::Texture,
     /// The transfer functions and error strength the fused table and uniform were made for.
     pub state: Option<(Vec<Option<TransferFunction>>, f32)>,
-    /// Bytes of the fused table, the uniform and the dummy error texture.
+    /// Bytes of the fused table, the uniform and the dummy error and light-volume textures
+    /// (the light volumes are counted apart: [`ClusteredGpu::gpu_bytes`]).
     pub bytes: u64,
     _dummy_error: Option<wgpu::Texture>,
 }
@@ -124,7 +179,12 @@ pub struct ClusteredGpu {
 impl ClusteredGpu {
     /// Builds the fused table, the cluster uniform and bind group 0 over `volume`'s
     /// clustered textures. Errors when the volume has none.
-    pub fn new(ctx: &GpuContext, layout: &wgpu::BindGroupLayout, volume: &GpuVolume) -> Result<ClusteredGpu> {
+    pub fn new(
+        ctx: &GpuContext,
+        layout: &wgpu::BindGroupLayout,
+        core_layout: &wgpu::BindGroupLayout,
+        volume: &GpuVolume,
+    ) -> Result<ClusteredGpu> {
         let Some(ct) = volume.clustered.as_ref() else {
             return Err(RenderError::InvalidVolume {
                 message: format!(
@@ -199,40 +259,161 @@ impl ClusteredGpu {
             queue.write_buffer(&uniform_buffer, 0, bytemuck::bytes_of(&uniform));
             let view = |t: &wgpu::Texture| t.create_view(&Default::default());
             let error_tex = ct.error.as_ref().or(dummy.as_ref());
-            let (tf, occ, idv, tabv) =
-                (view(&volume.tf_texture), view(&volume.occupancy_texture), view(&ct.ids), view(&ct.table));
-            let errv = error_tex.map(view);
-            use wgpu::BindingResource::TextureView as T;
-            let mut entries = vec![
-                wgpu::BindGroupEntry { binding: 0, resource: volume.uniform_buffer.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: T(&tf) },
-                wgpu::BindGroupEntry { binding: 2, resource: T(&occ) },
-                wgpu::BindGroupEntry { binding: 3, resource: T(&idv) },
-                wgpu::BindGroupEntry { binding: 4, resource: T(&tabv) },
-                wgpu::BindGroupEntry { binding: 6, resource: fused.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 7, resource: uniform_buffer.as_entire_binding() },
-            ];
-            if let Some(e) = &errv {
-                entries.push(wgpu::BindGroupEntry { binding: 5, resource: T(e) });
-            }
-            let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("ClusteredGpu::bind_group"),
-                layout,
-                entries: &entries,
+            let dummy_volume = device.create_texture(&wgpu::TextureDescriptor {
+                label: Some("ClusteredGpu::no_light_volume"),
+                size: wgpu::Extent3d { width: 1, height: 1, depth_or_array_layers: 1 },
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D3,
+                format: LIGHT_VOLUME_FORMAT,
+                usage: wgpu::TextureUsages::TEXTURE_BINDING,
+                view_formats: &[],
             });
+            let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
+                label: Some("ClusteredGpu::light_sampler"),
+                address_mode_u: wgpu::AddressMode::ClampToEdge,
+                address_mode_v: wgpu::AddressMode::ClampToEdge,
+                address_mode_w: wgpu::AddressMode::ClampToEdge,
+                mag_filter: wgpu::FilterMode::Linear,
+                min_filter: wgpu::FilterMode::Linear,
+                mipmap_filter: wgpu::MipmapFilterMode::Nearest,
+                ..Default::default()
+            });
+            let views = [
+                view(&volume.tf_texture),
+                view(&volume.occupancy_texture),
+                view(&ct.ids),
+                view(&ct.table),
+                view(error_tex.unwrap_or(&dummy_volume)),
+            ];
+            let dv = view(&dummy_volume);
+            let (bind_group, core_group) = bind_groups(
+                device,
+                (layout, core_layout),
+                &views,
+                &volume.uniform_buffer,
+                &fused,
+                &uniform_buffer,
+                (&dv, &dv, &sampler),
+            );
+            let [dx, dy, dz] = volume.grid.dims;
             ClusteredGpu {
                 clusters: k as u32,
                 uniform,
                 uniform_buffer,
                 fused,
                 bind_group,
+                core_group,
+                views,
+                volume_uniform: volume.uniform_buffer.clone(),
+                sampler,
+                dims: [dx as u32, dy as u32, dz as u32],
+                light_volumes: None,
+                _dummy_volume: dummy_volume,
                 state: None,
                 bytes: fused_bytes
                     + std::mem::size_of::<ClusterUniform>() as u64
-                    + dummy.as_ref().map_or(0, |_| 1),
+                    + dummy.as_ref().map_or(0, |_| 1)
+                    + 8,
                 _dummy_error: dummy,
             }
         })
+    }
+
+    /// GPU bytes of the deferred part of this volume, light volumes included.
+    pub fn gpu_bytes(&self) -> u64 {
+        self.bytes + self.light_volumes.as_ref().map_or(0, |lv| lv.bytes)
+    }
+
+    /// Allocates the light volumes (2 × rgba16float per voxel) and rebinds group 0 with
+    /// them, once; they are filled by [`ClusteredGpu::record_light_volumes`].
+    pub fn ensure_light_volumes(
+        &mut self,
+        ctx: &GpuContext,
+        layout: &wgpu::BindGroupLayout,
+        core_layout: &wgpu::BindGroupLayout,
+        out_layout: &wgpu::BindGroupLayout,
+    ) -> Result<()> {
+        if self.light_volumes.is_some() {
+            return Ok(());
+        }
+        let [w, h, d] = self.dims;
+        let voxels = w as u64 * h as u64 * d as u64;
+        let max = ctx.limits().max_texture_dimension_3d;
+        if w > max || h > max || d > max {
+            return Err(RenderError::Gpu {
+                what: "allocating the light volumes".into(),
+                message: format!("a {w}×{h}×{d} volume exceeds the adapter's 3D texture limit of {max}"),
+            });
+        }
+        let bytes = voxels * LIGHT_VOLUME_BYTES_PER_VOXEL;
+        let device = ctx.device();
+        let lv = ctx.scoped("allocating the light volumes", || {
+            let make = |label: &'static str| {
+                device.create_texture(&wgpu::TextureDescriptor {
+                    label: Some(label),
+                    size: wgpu::Extent3d { width: w, height: h, depth_or_array_layers: d },
+                    mip_level_count: 1,
+                    sample_count: 1,
+                    dimension: wgpu::TextureDimension::D3,
+                    format: LIGHT_VOLUME_FORMAT,
+                    usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::STORAGE_BINDING,
+                    view_formats: &[],
+                })
+            };
+            let fused = make("ClusteredGpu::fused_volume");
+            let gradient = make("ClusteredGpu::gradient_volume");
+            let (fv, gv) =
+                (fused.create_view(&Default::default()), gradient.create_view(&Default::default()));
+            let out_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("ClusteredGpu::light_volumes_out"),
+                layout: out_layout,
+                entries: &[
+                    wgpu::BindGroupEntry { binding: 0, resource: wgpu::BindingResource::TextureView(&fv) },
+                    wgpu::BindGroupEntry { binding: 1, resource: wgpu::BindingResource::TextureView(&gv) },
+                ],
+            });
+            let (bind_group, core_group) = bind_groups(
+                device,
+                (layout, core_layout),
+                &self.views,
+                &self.volume_uniform,
+                &self.fused,
+                &self.uniform_buffer,
+                (&fv, &gv, &self.sampler),
+            );
+            (LightVolumes { fused, gradient, out_group, valid: false, bytes }, bind_group, core_group)
+        })?;
+        self.light_volumes = Some(lv.0);
+        self.bind_group = lv.1;
+        self.core_group = lv.2;
+        Ok(())
+    }
+
+    /// Records the light-volume pass when the volumes do not hold the current fused table
+    /// (after [`ClusteredGpu::prepare`] re-fused it, or right after allocation). Returns
+    /// whether it ran.
+    pub fn record_light_volumes(
+        &mut self,
+        encoder: &mut wgpu::CommandEncoder,
+        pipeline: &wgpu::ComputePipeline,
+        timestamps: Option<wgpu::ComputePassTimestampWrites<'_>>,
+    ) -> bool {
+        let Some(lv) = self.light_volumes.as_mut() else { return false };
+        if lv.valid {
+            return false;
+        }
+        let [w, h, d] = self.dims;
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("LightVolumesPass::dispatch"),
+            timestamp_writes: timestamps,
+        });
+        pass.set_pipeline(pipeline);
+        pass.set_bind_group(0, &self.core_group, &[]);
+        pass.set_bind_group(1, &lv.out_group, &[]);
+        pass.dispatch_workgroups(w.div_ceil(4), h.div_ceil(4), d.div_ceil(4));
+        lv.valid = true;
+        true
     }
 
     /// Writes the uniform for `mask` and `error_strength` and, when the transfer functions or
@@ -271,6 +452,41 @@ impl ClusteredGpu {
             pass.dispatch_workgroups(gx, gy, 1);
         }
         self.state = Some((tfs.to_vec(), error_strength));
+        if let Some(lv) = self.light_volumes.as_mut() {
+            lv.valid = false;
+        }
         true
     }
+}
+
+/// Bind group 0 (with the light volumes `lv`: fused, gradient, sampler) and the same without
+/// them.
+fn bind_groups(
+    device: &wgpu::Device,
+    (layout, core_layout): (&wgpu::BindGroupLayout, &wgpu::BindGroupLayout),
+    views: &[wgpu::TextureView; 5],
+    volume_uniform: &wgpu::Buffer,
+    fused: &wgpu::Buffer,
+    uniform: &wgpu::Buffer,
+    lv: (&wgpu::TextureView, &wgpu::TextureView, &wgpu::Sampler),
+) -> (wgpu::BindGroup, wgpu::BindGroup) {
+    use wgpu::BindingResource::TextureView as T;
+    let core = vec![
+        wgpu::BindGroupEntry { binding: 0, resource: volume_uniform.as_entire_binding() },
+        wgpu::BindGroupEntry { binding: 1, resource: T(&views[0]) },
+        wgpu::BindGroupEntry { binding: 2, resource: T(&views[1]) },
+        wgpu::BindGroupEntry { binding: 3, resource: T(&views[2]) },
+        wgpu::BindGroupEntry { binding: 4, resource: T(&views[3]) },
+        wgpu::BindGroupEntry { binding: 5, resource: T(&views[4]) },
+        wgpu::BindGroupEntry { binding: 6, resource: fused.as_entire_binding() },
+        wgpu::BindGroupEntry { binding: 7, resource: uniform.as_entire_binding() },
+    ];
+    let mut full = core.clone();
+    full.push(wgpu::BindGroupEntry { binding: 8, resource: T(lv.0) });
+    full.push(wgpu::BindGroupEntry { binding: 9, resource: T(lv.1) });
+    full.push(wgpu::BindGroupEntry { binding: 10, resource: wgpu::BindingResource::Sampler(lv.2) });
+    let make = |label: &'static str, layout: &wgpu::BindGroupLayout, entries: &[wgpu::BindGroupEntry<'_>]| {
+        device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(label), layout, entries })
+    };
+    (make("ClusteredGpu::bind_group", layout, &full), make("ClusteredGpu::core_group", core_layout, &core))
 }

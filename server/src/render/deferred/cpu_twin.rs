@@ -13,7 +13,7 @@ use super::super::cpu_reference::{
     safe_inverse, segment_steps, tf_lookup, tf_lookup_slope,
 };
 use super::super::output::srgb8;
-use super::super::scene::{MAX_LIGHTS, Scene};
+use super::super::scene::{LightClassification, MAX_LIGHTS, Scene};
 use super::super::uniforms::{FrameUniform, VIEW_TERMINATION, VolumeUniform, bounds};
 use super::super::volume_gpu::BakedTransferFunctions;
 use super::super::{Algorithm, Frame, RenderStats, Result, check_size};
@@ -176,6 +176,38 @@ pub struct ClusteredField<'a> {
     labels: u32,
     pub fused: Vec<[f32; 4]>,
     error_strength: f32,
+    /// The light volumes, where the light samples are pre-classified.
+    pub light_volumes: Option<LightVolumes>,
+}
+
+/// Mirrors the light volumes of `shaders/deferred_light_volumes.wgsl`: per voxel the fused
+/// RGBA of its cluster and the post-classified gradient of the fused alpha at the voxel
+/// centre (world units), both rounded to f16 as the rgba16float textures store them.
+pub struct LightVolumes {
+    pub fused: Vec<[f32; 4]>,
+    pub gradient: Vec<[f32; 3]>,
+}
+
+fn f16_round(x: f32) -> f32 {
+    half::f16::from_f32(x).to_f32()
+}
+
+impl LightVolumes {
+    pub fn new(field: &ClusteredField<'_>) -> LightVolumes {
+        let d = field.dims();
+        let n = (d[0] * d[1] * d[2]) as usize;
+        let (fused, gradient) = (0..n)
+            .into_par_iter()
+            .map(|v| {
+                let v = v as u32;
+                let i = [v % d[0], (v / d[0]) % d[1], v / (d[0] * d[1])];
+                let c = field.fused[field.id(i)];
+                let g = field.gradient_post(Vec3::new(i[0] as f32, i[1] as f32, i[2] as f32));
+                (c.map(f16_round), g.to_array().map(f16_round))
+            })
+            .unzip();
+        LightVolumes { fused, gradient }
+    }
 }
 
 fn v3(a: [f32; 4]) -> Vec3 {
@@ -230,6 +262,58 @@ impl<'a> ClusteredField<'a> {
             labels: label_mask,
             fused: fused_table(volume, baked, mask),
             error_strength,
+            light_volumes: None,
+        }
+    }
+
+    /// The trilinear interpolation (clamp-to-edge, what the hardware filter computes) of a
+    /// per-voxel field at voxel coordinates pv.
+    fn filtered<const N: usize>(&self, data: &[[f32; N]], pv: Vec3) -> [f32; N] {
+        let d = self.dims();
+        let top = [d[0] - 1, d[1] - 1, d[2] - 1];
+        let p = pv.clamp(Vec3::ZERO, Vec3::new(top[0] as f32, top[1] as f32, top[2] as f32));
+        let i0 = [
+            (p.x.floor() as u32).min(top[0]),
+            (p.y.floor() as u32).min(top[1]),
+            (p.z.floor() as u32).min(top[2]),
+        ];
+        let i1 = [(i0[0] + 1).min(top[0]), (i0[1] + 1).min(top[1]), (i0[2] + 1).min(top[2])];
+        let f = p - Vec3::new(i0[0] as f32, i0[1] as f32, i0[2] as f32);
+        let at = |c: usize| {
+            let i = [
+                if c & 1 != 0 { i1[0] } else { i0[0] },
+                if c & 2 != 0 { i1[1] } else { i0[1] },
+                if c & 4 != 0 { i1[2] } else { i0[2] },
+            ];
+            data[(i[0] + d[0] * (i[1] + d[1] * i[2])) as usize]
+        };
+        let v: [[f32; N]; 8] = std::array::from_fn(at);
+        std::array::from_fn(|m| {
+            let r = |c: usize| v[c][m];
+            let c00 = r(0) + (r(1) - r(0)) * f.x;
+            let c10 = r(2) + (r(3) - r(2)) * f.x;
+            let c01 = r(4) + (r(5) - r(4)) * f.x;
+            let c11 = r(6) + (r(7) - r(6)) * f.x;
+            let c0 = c00 + (c10 - c00) * f.y;
+            let c1 = c01 + (c11 - c01) * f.y;
+            c0 + (c1 - c0) * f.z
+        })
+    }
+
+    /// Mirrors the light pass's `light_classify`: `classify_pre_filtered` (one filtered fetch
+    /// of the fused volume) where the light volumes are made, else `classify_post`.
+    pub fn classify_light(&self, pv: Vec3) -> [f32; 4] {
+        match &self.light_volumes {
+            Some(lv) => self.filtered(&lv.fused, pv),
+            None => self.classify_post(pv),
+        }
+    }
+
+    /// Mirrors the light pass's `light_gradient`: `gradient_pre_filtered` or `classify_gradient_post`.
+    pub fn gradient_light(&self, pv: Vec3) -> Vec3 {
+        match &self.light_volumes {
+            Some(lv) => Vec3::from_array(self.filtered(&lv.gradient, pv)),
+            None => self.gradient_post(pv),
         }
     }
 
@@ -626,7 +710,7 @@ fn light_ray_contributions(
         let pv = pv0 + dv * s;
         if td < band.0 {
             out.atten += 1;
-            let a = field.classify_post(pv)[3];
+            let a = field.classify_light(pv)[3];
             if a > 0.0 {
                 tl *= 1.0 - correct_alpha(a, exponent);
                 if tl < tl_eps {
@@ -636,7 +720,7 @@ fn light_ray_contributions(
             continue;
         }
         out.band += 1;
-        let c = field.classify_post(pv);
+        let c = field.classify_light(pv);
         if c[3] <= 0.0 {
             continue;
         }
@@ -663,7 +747,7 @@ fn light_ray_contributions(
                 if vw.iter().cloned().fold(0.0, f32::max) > v_eps {
                     let (mut normal, mut gw) = (Vec3::ZERO, 0.0);
                     if frame.params[2] > 0.0 {
-                        let grad = field.gradient_post(pv);
+                        let grad = field.gradient_light(pv);
                         gw = gradient_weight(grad.length(), c[3], ds_ref, frame.params[2]);
                         normal = normal_from_gradient(grad);
                     }
@@ -734,7 +818,10 @@ pub fn render_deferred_cpu(
     let labels: Vec<bool> = volume.modalities.iter().map(|m| m.labels).collect();
     let tfs = scene.resolve_transfer_functions(&names, &labels)?;
     let baked = BakedTransferFunctions::bake(&tfs);
-    let field = ClusteredField::new(volume, &baked, options.error_aware_strength);
+    let mut field = ClusteredField::new(volume, &baked, options.error_aware_strength);
+    if scene.quality.light_classification == LightClassification::Pre && !scene.lights.is_empty() {
+        field.light_volumes = Some(LightVolumes::new(&field));
+    }
     let mut frame = FrameUniform::new(scene, &volume.grid, width, height);
     frame.misc[2] = field.mask;
     let layers = scene.quality.layers;

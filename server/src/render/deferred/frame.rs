@@ -10,9 +10,9 @@ use super::super::uniforms::FrameUniform;
 use super::uniforms::{DeferredUniform, LIGHT_SLOT_OFFSET, LightSlot, SLOT_STRIDE, counter};
 use super::visibility::VisibilityPass;
 
-/// Compute passes that get timestamps: pre-classification, visibility, resolve, and per
-/// light the entry and light passes.
-pub const TIMED_PASSES: u32 = 3 + 2 * MAX_LIGHTS as u32;
+/// Compute passes that get timestamps: pre-classification, visibility, resolve, per light the
+/// entry and light passes, and the light volumes.
+pub const TIMED_PASSES: u32 = 4 + 2 * MAX_LIGHTS as u32;
 
 /// The layout of group 1 of the deferred passes (`shaders/deferred_*.wgsl`).
 pub fn frame_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {

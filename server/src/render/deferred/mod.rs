@@ -29,7 +29,7 @@ use bytemuck::Zeroable;
 use serde::{Deserialize, Serialize};
 
 use super::gpu::GpuContext;
-use super::scene::{EntryPoints, MAX_LIGHTS, Scene};
+use super::scene::{EntryPoints, LightClassification, MAX_LIGHTS, Scene};
 use super::shader_lib;
 use super::uniforms::FrameUniform;
 use super::volume_gpu::Sampling;
@@ -40,6 +40,7 @@ pub mod cpu_twin;
 pub mod entry_points;
 pub mod frame;
 pub mod light_pass;
+pub mod light_volumes;
 pub mod resolve;
 pub mod uniforms;
 pub mod visibility;
@@ -50,6 +51,7 @@ pub use cpu_twin::render_deferred_cpu;
 use entry_points::EntryPass;
 use frame::{DeferredFrame, FrameKey};
 use light_pass::LightPass;
+use light_volumes::LightVolumesPass;
 use resolve::{PreclassifyPass, ResolvePass};
 use uniforms::{
     DFLAG_FLOAT_ACCUM, DFLAG_KEEP_LINEAR, DFLAG_PAPER_ENTRY, DeferredUniform, FrameGeometry, LightCamera,
@@ -143,7 +145,7 @@ impl DeferredOptions {
 /// Time of one pass.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PassTime {
-    /// `preclassify`, `visibility`, `entry[l]`, `light[l]`, `resolve`.
+    /// `preclassify`, `light_volumes`, `visibility`, `entry[l]`, `light[l]`, `resolve`.
     pub pass: String,
     pub ms: f64,
 }
@@ -161,6 +163,14 @@ pub struct DeferredStats {
     /// modalities themselves, every sample post-classified).
     pub source: String,
     pub vis_classification: VisClassification,
+    /// How the light passes classified their samples (`quality.light_classification`; always
+    /// `post` on the raw path).
+    pub light_classification: LightClassification,
+    /// Whether this frame rebuilt the light volumes (the fused table changed, or first use).
+    pub light_volumes_built: bool,
+    /// GPU bytes of the light volumes (fused RGBA + gradient, 16 per voxel; 0 until a frame
+    /// with pre-classified light samples made them).
+    pub light_volume_bytes: u64,
     /// `float` or `fixed-point`.
     pub accumulation: String,
     /// Side of the light images (texels).
@@ -216,6 +226,7 @@ pub struct DeferredDebug {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum DeferredPass {
     Preclassify,
+    LightVolumes,
     Visibility,
     Entry,
     Light,
@@ -228,6 +239,8 @@ pub struct DeferredKey {
     pub pass: DeferredPass,
     pub gradient_shading: bool,
     pub vis_post: bool,
+    /// Pre-classified light samples (the light volumes).
+    pub light_pre: bool,
     pub error_aware: bool,
     pub float_accum: bool,
     /// `None`: the clustered volume (lib/clustered.wgsl); `Some(sampling)`: the raw
@@ -243,6 +256,7 @@ impl DeferredKey {
             pass: p,
             gradient_shading: self.gradient_shading && p == DeferredPass::Light,
             vis_post: self.vis_post && p == DeferredPass::Visibility && self.raw.is_none(),
+            light_pre: self.light_pre && p == DeferredPass::Light && self.raw.is_none(),
             error_aware: self.error_aware
                 && matches!(p, DeferredPass::Visibility | DeferredPass::Light)
                 && self.raw.is_none(),
@@ -254,6 +268,7 @@ impl DeferredKey {
     fn shader(self) -> &'static str {
         match self.pass {
             DeferredPass::Preclassify => PreclassifyPass::SHADER,
+            DeferredPass::LightVolumes => LightVolumesPass::SHADER,
             DeferredPass::Visibility => VisibilityPass::SHADER,
             DeferredPass::Entry => EntryPass::SHADER,
             DeferredPass::Light => LightPass::SHADER,
@@ -264,6 +279,7 @@ impl DeferredKey {
     fn label(self) -> &'static str {
         match self.pass {
             DeferredPass::Preclassify => PreclassifyPass::LABEL,
+            DeferredPass::LightVolumes => LightVolumesPass::LABEL,
             DeferredPass::Visibility => VisibilityPass::LABEL,
             DeferredPass::Entry => EntryPass::LABEL,
             DeferredPass::Light => LightPass::LABEL,
@@ -275,12 +291,16 @@ impl DeferredKey {
     fn constants(self) -> Vec<(&'static str, f64)> {
         let b = |v: bool| if v { 1.0 } else { 0.0 };
         let mut c = match self.pass {
-            DeferredPass::Preclassify => vec![("ERROR_AWARE", 0.0)],
+            DeferredPass::Preclassify | DeferredPass::LightVolumes => vec![("ERROR_AWARE", 0.0)],
             DeferredPass::Visibility => {
                 vec![("ERROR_AWARE", b(self.error_aware)), ("VIS_POST", b(self.vis_post))]
             }
             DeferredPass::Light => {
-                vec![("ERROR_AWARE", b(self.error_aware)), ("GRADIENT_SHADING", b(self.gradient_shading))]
+                vec![
+                    ("ERROR_AWARE", b(self.error_aware)),
+                    ("GRADIENT_SHADING", b(self.gradient_shading)),
+                    ("LIGHT_PRE", b(self.light_pre)),
+                ]
             }
             DeferredPass::Entry | DeferredPass::Resolve => vec![],
         };
@@ -306,8 +326,12 @@ impl DeferredKey {
 
 struct Layouts {
     clustered: wgpu::BindGroupLayout,
+    /// Group 0 without the light volumes, and group 1 of the pass that writes them.
+    clustered_core: wgpu::BindGroupLayout,
+    light_volumes_out: wgpu::BindGroupLayout,
     frame: wgpu::BindGroupLayout,
     pre: wgpu::PipelineLayout,
+    light_volumes: wgpu::PipelineLayout,
     main: wgpu::PipelineLayout,
     /// Group 0 = the raw passes' layout (volumes without a clustered representation).
     raw: wgpu::PipelineLayout,
@@ -329,7 +353,8 @@ pub struct DeferredState {
 impl DeferredState {
     /// GPU bytes held beyond the [`GpuVolume`]s: fused tables, uniforms, frame buffers.
     pub fn gpu_bytes(&self) -> u64 {
-        self.volumes.values().map(|v| v.bytes).sum::<u64>() + self.frame.as_ref().map_or(0, |f| f.gpu_bytes())
+        self.volumes.values().map(|v| v.gpu_bytes()).sum::<u64>()
+            + self.frame.as_ref().map_or(0, |f| f.gpu_bytes())
     }
 
     /// Forgets the clustered part of the volume with handle key `key`.
@@ -341,8 +366,15 @@ impl DeferredState {
         if self.layouts.is_none() {
             let device = ctx.device();
             let l = ctx.scoped("creating the deferred renderer's layouts", || {
-                let clustered = clustered_gpu::clustered_layout(device);
+                let clustered = clustered_gpu::clustered_layout(device, true);
+                let clustered_core = clustered_gpu::clustered_layout(device, false);
+                let light_volumes_out = clustered_gpu::light_volumes_out_layout(device);
                 let frame = frame::frame_layout(device);
+                let light_volumes = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                    label: Some("LightVolumesPass::layout"),
+                    bind_group_layouts: &[Some(&clustered_core), Some(&light_volumes_out)],
+                    immediate_size: 0,
+                });
                 let pre = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
                     label: Some("PreclassifyPass::layout"),
                     bind_group_layouts: &[Some(&clustered)],
@@ -358,7 +390,7 @@ impl DeferredState {
                     bind_group_layouts: &[Some(raw_layout), Some(&frame)],
                     immediate_size: 0,
                 });
-                Layouts { clustered, frame, pre, main, raw }
+                Layouts { clustered, clustered_core, light_volumes_out, frame, pre, light_volumes, main, raw }
             })?;
             self.layouts = Some(l);
         }
@@ -402,6 +434,7 @@ impl DeferredState {
         };
         let layout = match (key.pass, key.raw) {
             (DeferredPass::Preclassify, _) => &layouts.pre,
+            (DeferredPass::LightVolumes, _) => &layouts.light_volumes,
             (_, Some(_)) => &layouts.raw,
             (_, None) => &layouts.main,
         };
@@ -475,6 +508,7 @@ fn timestamp_slot(pass: &str, light: usize) -> u32 {
         "preclassify" => 0,
         "visibility" => 1,
         "resolve" => 2,
+        "light_volumes" => 3 + 2 * MAX_LIGHTS as u32,
         "entry" => 3 + 2 * light as u32,
         _ => 4 + 2 * light as u32,
     }
@@ -550,9 +584,21 @@ impl Renderer {
             }
         };
         if raw_source.is_none() && !self.deferred.volumes.contains_key(&handle.key) {
-            let layout = &self.deferred.layouts(&ctx, &self.raw_layout)?.clustered;
-            let cg = ClusteredGpu::new(&ctx, layout, volume)?;
+            let layouts = self.deferred.layouts(&ctx, &self.raw_layout)?;
+            let cg = ClusteredGpu::new(&ctx, &layouts.clustered, &layouts.clustered_core, volume)?;
             self.deferred.volumes.insert(handle.key, cg);
+        }
+        let n_lights = scene.lights.len().min(MAX_LIGHTS);
+        // Pre-classified light samples need the light volumes (made once per volume).
+        let light_pre = raw_source.is_none()
+            && n_lights > 0
+            && scene.quality.light_classification == LightClassification::Pre;
+        if light_pre {
+            self.deferred.layouts(&ctx, &self.raw_layout)?;
+            let DeferredState { layouts, volumes, .. } = &mut self.deferred;
+            if let (Some(l), Some(cg)) = (layouts.as_ref(), volumes.get_mut(&handle.key)) {
+                cg.ensure_light_volumes(&ctx, &l.clustered, &l.clustered_core, &l.light_volumes_out)?;
+            }
         }
         let volume = self
             .volumes
@@ -584,7 +630,6 @@ impl Renderer {
                 "deferred: fewer visibility layers, so that the visibility buffer fits the adapter's buffer limits"
             );
         }
-        let n_lights = scene.lights.len().min(MAX_LIGHTS);
         let timestamps = opts.pass_timing && ctx.has_timestamps();
         let cpu_timing = opts.pass_timing && !timestamps;
 
@@ -592,12 +637,14 @@ impl Renderer {
             pass: DeferredPass::Visibility,
             gradient_shading: scene.shading.gradient_shading > 0.0,
             vis_post: opts.vis_classification == VisClassification::Post,
+            light_pre,
             error_aware: opts.error_aware_strength > 0.0,
             float_accum,
             raw: raw_source,
         };
         let keys = [
             DeferredPass::Preclassify,
+            DeferredPass::LightVolumes,
             DeferredPass::Visibility,
             DeferredPass::Entry,
             DeferredPass::Light,
@@ -605,7 +652,9 @@ impl Renderer {
         ]
         .map(|pass| DeferredKey { pass, ..base_key }.normalized());
         for k in keys {
-            if k.pass == DeferredPass::Preclassify && raw_source.is_some() {
+            if (k.pass == DeferredPass::Preclassify && raw_source.is_some())
+                || (k.pass == DeferredPass::LightVolumes && !light_pre)
+            {
                 continue;
             }
             self.deferred.pipeline(&ctx, &self.raw_layout, k)?;
@@ -661,6 +710,7 @@ impl Renderer {
             })
         };
         let p_pre = if raw_source.is_none() { Some(pipe(DeferredPass::Preclassify)?) } else { None };
+        let p_volumes = if light_pre { Some(pipe(DeferredPass::LightVolumes)?) } else { None };
         let (p_vis, p_entry, p_light, p_resolve) = (
             pipe(DeferredPass::Visibility)?,
             pipe(DeferredPass::Entry)?,
@@ -711,6 +761,16 @@ impl Renderer {
         if preclassified {
             flush(&mut encoder, "preclassify".into(), t0)?;
         }
+        let t0 = Instant::now();
+        let light_volumes_built = match (cg.as_deref_mut(), p_volumes) {
+            (Some(cg), Some(p)) => cg.record_light_volumes(&mut encoder, p, ts("light_volumes", 0)),
+            _ => false,
+        };
+        if light_volumes_built {
+            flush(&mut encoder, "light_volumes".into(), t0)?;
+        }
+        let light_volume_bytes =
+            cg.as_deref().and_then(|c| c.light_volumes.as_ref()).map_or(0, |lv| lv.bytes);
         let bg0 = match (raw_source, cg.as_deref(), raw_group) {
             (None, Some(cg), _) => &cg.bind_group,
             (Some(_), _, Some(g)) => g,
@@ -793,6 +853,12 @@ impl Renderer {
                 if preclassified {
                     v.push(PassTime { pass: "preclassify".into(), ms: dt(0) });
                 }
+                if light_volumes_built {
+                    v.push(PassTime {
+                        pass: "light_volumes".into(),
+                        ms: dt(timestamp_slot("light_volumes", 0)),
+                    });
+                }
                 v.push(PassTime { pass: "visibility".into(), ms: dt(1) });
                 for l in 0..n_lights {
                     v.push(PassTime { pass: format!("entry[{l}]"), ms: dt(timestamp_slot("entry", l)) });
@@ -817,6 +883,13 @@ impl Renderer {
             } else {
                 opts.vis_classification
             },
+            light_classification: if light_pre || (raw_source.is_none() && n_lights == 0) {
+                scene.quality.light_classification
+            } else {
+                LightClassification::Post
+            },
+            light_volumes_built,
+            light_volume_bytes,
             accumulation: if float_accum { "float" } else { "fixed-point" }.into(),
             light_image_side: side,
             entry_dilation: geometry.dilation,
@@ -930,6 +1003,7 @@ mod tests {
     fn every_deferred_variant_validates() {
         let passes = [
             DeferredPass::Preclassify,
+            DeferredPass::LightVolumes,
             DeferredPass::Visibility,
             DeferredPass::Entry,
             DeferredPass::Light,
@@ -939,13 +1013,15 @@ mod tests {
         for raw in [None, Some(Sampling::Filtered), Some(Sampling::Manual)] {
             for float_accum in [false, true] {
                 for pass in passes {
-                    if pass == DeferredPass::Preclassify && raw.is_some() {
+                    if matches!(pass, DeferredPass::Preclassify | DeferredPass::LightVolumes) && raw.is_some()
+                    {
                         continue;
                     }
                     let key = DeferredKey {
                         pass,
                         gradient_shading: true,
                         vis_post: true,
+                        light_pre: true,
                         error_aware: true,
                         float_accum,
                         raw,
@@ -966,7 +1042,7 @@ mod tests {
                 }
             }
         }
-        assert_eq!(count, 2 * 5 + 2 * 2 * 4);
+        assert_eq!(count, 2 * 6 + 2 * 2 * 4);
     }
 
     #[test]
@@ -975,14 +1051,17 @@ mod tests {
             pass: DeferredPass::Entry,
             gradient_shading: true,
             vis_post: true,
+            light_pre: true,
             error_aware: true,
             float_accum: true,
             raw: None,
         };
         let n = k.normalized();
-        assert!(!n.gradient_shading && !n.vis_post && !n.error_aware && !n.float_accum);
+        assert!(!n.gradient_shading && !n.vis_post && !n.light_pre && !n.error_aware && !n.float_accum);
         let l = DeferredKey { pass: DeferredPass::Light, ..k }.normalized();
-        assert!(l.gradient_shading && !l.vis_post && l.error_aware && l.float_accum);
+        assert!(l.gradient_shading && !l.vis_post && l.light_pre && l.error_aware && l.float_accum);
+        let raw = DeferredKey { raw: Some(Sampling::Manual), ..l }.normalized();
+        assert!(!raw.light_pre, "the raw path post-classifies its light samples");
     }
 
     #[test]
