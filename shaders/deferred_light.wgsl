@@ -209,8 +209,9 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
 @compute @workgroup_size(8, 8)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let side = deferred.config.y;
-    let t = gid.xy;
-    if t.x >= side || t.y >= side {
+    // This dispatch's slice of light-image rows: frame.misc.x first row, frame.misc.y count.
+    let t = vec2<u32>(gid.x, gid.y + frame.misc.x);
+    if t.x >= side || gid.y >= frame.misc.y || t.y >= side {
         return;
     }
     let rc = trace(t, side);

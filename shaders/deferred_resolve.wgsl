@@ -24,8 +24,9 @@ fn light_channel(i: u32) -> f32 {
 
 @compute @workgroup_size(8, 8)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let px = gid.xy;
-    if px.x >= frame.size.x || px.y >= frame.size.y {
+    // This dispatch's slice of rows: frame.misc.x is its first row, frame.misc.y its count.
+    let px = vec2<u32>(gid.x, gid.y + frame.misc.x);
+    if px.x >= frame.size.x || gid.y >= frame.misc.y || px.y >= frame.size.y {
         return;
     }
     let idx = px.y * frame.size.x + px.x;

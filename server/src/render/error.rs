@@ -44,6 +44,9 @@ pub enum RenderError {
     GpuOutOfMemory { what: String, message: String },
     #[error("GPU error while {what}: {message}")]
     Gpu { what: String, message: String },
+    /// The caller's [`CancelToken`](super::CancelToken) stopped the frame between two slices.
+    #[error("{what}: stopped ({reason})")]
+    Cancelled { what: String, reason: String },
 }
 
 impl RenderError {
@@ -51,6 +54,11 @@ impl RenderError {
     /// and every volume uploaded again).
     pub fn is_device_lost(&self) -> bool {
         matches!(self, RenderError::DeviceLost { .. })
+    }
+
+    /// Whether the frame was stopped by its [`CancelToken`](super::CancelToken).
+    pub fn is_cancelled(&self) -> bool {
+        matches!(self, RenderError::Cancelled { .. })
     }
 
     /// Whether the request itself was bad (scene, size, volume) rather than the GPU.

@@ -53,6 +53,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
+pub mod chunks;
 pub mod cpu_reference;
 pub mod deferred;
 pub mod error;
@@ -67,6 +68,7 @@ pub mod test_scenes;
 pub mod uniforms;
 pub mod volume_gpu;
 
+pub use chunks::{CancelToken, ChunkPacer};
 pub use cpu_reference::render_cpu;
 pub use error::{RenderError, Result};
 pub use gpu::{GpuContext, GpuOptions, LiveGpuObjects};
@@ -240,6 +242,8 @@ pub struct Renderer {
     frame: Option<FrameResources>,
     /// The deferred renderer's layouts, pipelines, clustered volumes and frame buffers.
     deferred: deferred::DeferredState,
+    /// Slice sizes of every pass (`chunks.rs`).
+    pacer: ChunkPacer,
 }
 
 impl Renderer {
@@ -268,7 +272,14 @@ impl Renderer {
             next_key: 1,
             frame: None,
             deferred: deferred::DeferredState::default(),
+            pacer: ChunkPacer::default(),
         })
+    }
+
+    /// How long one slice of a pass should take (default 40 ms): the longest a
+    /// [`CancelToken`] waits to take effect. `Duration::MAX` renders whole passes.
+    pub fn set_slice_target(&mut self, target: std::time::Duration) {
+        self.pacer.set_target(target);
     }
 
     pub fn context(&self) -> &GpuContext {
@@ -359,7 +370,22 @@ impl Renderer {
         width: u32,
         height: u32,
     ) -> Result<Frame> {
-        self.render_impl(volume, scene, algorithm, width, height, false)
+        self.render_impl(volume, scene, algorithm, width, height, false, &CancelToken::new())
+    }
+
+    /// [`Renderer::render`] that stops between two slices of GPU work once `cancel` is
+    /// cancelled (or past its deadline), with [`RenderError::Cancelled`]. The image of a frame
+    /// that completes is the same as [`Renderer::render`]'s.
+    pub fn render_cancellable(
+        &mut self,
+        volume: &VolumeHandle,
+        scene: &Scene,
+        algorithm: Algorithm,
+        width: u32,
+        height: u32,
+        cancel: &CancelToken,
+    ) -> Result<Frame> {
+        self.render_impl(volume, scene, algorithm, width, height, false, cancel)
     }
 
     /// [`Renderer::render`], also reading back the linear image ([`Frame::linear`]).
@@ -371,7 +397,7 @@ impl Renderer {
         width: u32,
         height: u32,
     ) -> Result<Frame> {
-        self.render_impl(volume, scene, algorithm, width, height, true)
+        self.render_impl(volume, scene, algorithm, width, height, true, &CancelToken::new())
     }
 
     fn pipeline(&mut self, key: PipelineKey) -> Result<&wgpu::ComputePipeline> {
@@ -424,6 +450,7 @@ impl Renderer {
         width: u32,
         height: u32,
         keep_linear: bool,
+        cancel: &CancelToken,
     ) -> Result<Frame> {
         let start = Instant::now();
         self.ctx.check_lost()?;
@@ -432,7 +459,9 @@ impl Renderer {
         let (pass, rows_per_dispatch) = match algorithm {
             Algorithm::Standard => (Pass::Standard, StandardPass::rows_per_dispatch(width, height)),
             Algorithm::Reference => (Pass::Reference, ReferencePass::rows_per_dispatch(width, height)),
-            Algorithm::Deferred => return self.render_deferred(handle, scene, width, height, keep_linear),
+            Algorithm::Deferred => {
+                return self.render_deferred(handle, scene, width, height, keep_linear, cancel);
+            }
         };
         let ctx = self.ctx.clone();
         let volume = self
@@ -470,38 +499,50 @@ impl Renderer {
             uniform.size[3] |= FLAG_KEEP_LINEAR;
         }
         let what = format!("rendering {algorithm} {width}x{height}");
-        let mut row = 0;
-        while row < height {
-            let rows = rows_per_dispatch.min(height - row);
-            uniform.misc[0] = row;
-            uniform.misc[1] = rows;
-            ctx.queue().write_buffer(&frame.uniform, 0, bytemuck::bytes_of(&uniform));
-            let mut encoder = ctx
-                .device()
-                .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("Renderer::render") });
-            if row == 0 {
-                encoder.clear_buffer(&frame.counters, 0, None);
-            }
-            {
-                let mut cpass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some(match pass {
-                        Pass::Standard => "StandardPass::dispatch",
-                        Pass::Reference => "ReferencePass::dispatch",
-                    }),
-                    timestamp_writes: None,
+        let sliced = match pass {
+            Pass::Standard => chunks::SlicedPass::Standard,
+            Pass::Reference => chunks::SlicedPass::Reference,
+        };
+        let mut first = true;
+        chunks::for_each_slice(
+            &mut self.pacer,
+            cancel,
+            sliced,
+            width,
+            height,
+            rows_per_dispatch,
+            &what,
+            |row, rows| {
+                uniform.misc[0] = row;
+                uniform.misc[1] = rows;
+                ctx.queue().write_buffer(&frame.uniform, 0, bytemuck::bytes_of(&uniform));
+                let mut encoder = ctx.device().create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("Renderer::render"),
                 });
-                cpass.set_pipeline(pipeline);
-                cpass.set_bind_group(0, raw_bind_group, &[]);
-                cpass.set_bind_group(1, &frame.bind_group, &[]);
-                cpass.dispatch_workgroups(width.div_ceil(8), rows.div_ceil(8), 1);
-            }
-            if row + rows >= height {
-                frame.record_copies(&mut encoder);
-            }
-            let submission = ctx.queue().submit([encoder.finish()]);
-            ctx.wait(submission, &what)?;
-            row += rows;
-        }
+                if first {
+                    encoder.clear_buffer(&frame.counters, 0, None);
+                    first = false;
+                }
+                {
+                    let mut cpass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                        label: Some(match pass {
+                            Pass::Standard => "StandardPass::dispatch",
+                            Pass::Reference => "ReferencePass::dispatch",
+                        }),
+                        timestamp_writes: None,
+                    });
+                    cpass.set_pipeline(pipeline);
+                    cpass.set_bind_group(0, raw_bind_group, &[]);
+                    cpass.set_bind_group(1, &frame.bind_group, &[]);
+                    cpass.dispatch_workgroups(width.div_ceil(8), rows.div_ceil(8), 1);
+                }
+                if row + rows >= height {
+                    frame.record_copies(&mut encoder);
+                }
+                let submission = ctx.queue().submit([encoder.finish()]);
+                ctx.wait(submission, &what)
+            },
+        )?;
         let read = frame.read(&ctx)?;
         ctx.take_errors(&what)?;
         Ok(Frame {

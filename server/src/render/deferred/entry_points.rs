@@ -17,8 +17,8 @@ impl EntryPass {
     pub const SHADER: &'static str = "deferred_entry.wgsl";
     pub const LABEL: &'static str = "EntryPass::pipeline";
 
-    /// Workgroups: one invocation per camera pixel.
-    pub fn workgroups(width: u32, height: u32) -> (u32, u32) {
-        (width.div_ceil(8), height.div_ceil(8))
+    /// Invocations per row and rows: one per camera pixel (dispatched in 8×8 workgroups).
+    pub fn threads(width: u32, height: u32) -> (u32, u32) {
+        (width, height)
     }
 }

@@ -25,8 +25,8 @@ impl LightPass {
     pub const FIXED_ACCUM: &'static str = "lib/accum_fixed.wgsl";
     pub const FLOAT_ACCUM: &'static str = "lib/accum_float.wgsl";
 
-    /// One invocation per light texel.
-    pub fn workgroups(side: u32) -> (u32, u32) {
-        (side.div_ceil(8), side.div_ceil(8))
+    /// Invocations per row and rows: one light ray per light-image texel (8×8 workgroups).
+    pub fn threads(side: u32) -> (u32, u32) {
+        (side, side)
     }
 }

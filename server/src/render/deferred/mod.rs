@@ -28,6 +28,7 @@ use std::time::Instant;
 use bytemuck::Zeroable;
 use serde::{Deserialize, Serialize};
 
+use super::chunks::{self, CancelToken, SlicedPass};
 use super::gpu::GpuContext;
 use super::scene::{EntryPoints, MAX_LIGHTS, Scene};
 use super::shader_lib;
@@ -524,6 +525,7 @@ impl Renderer {
         width: u32,
         height: u32,
         keep_linear: bool,
+        cancel: &CancelToken,
     ) -> Result<Frame> {
         let start = Instant::now();
         self.ctx.check_lost()?;
@@ -683,18 +685,14 @@ impl Renderer {
                 label: Some("DeferredState::render"),
             })
         };
-        // The passes, in order; with CPU timing each is its own submission.
+        // The passes, in order. Each is dispatched in row slices, every slice its own
+        // submission, with the cancellation checked between them (`chunks.rs`); with GPU
+        // timestamps the passes go whole into one submission instead.
+        let sliced = !timestamps;
+        let pacer = &mut self.pacer;
+        let misc_offset = std::mem::offset_of!(FrameUniform, misc) as u64;
         let mut cpu_times: Vec<PassTime> = Vec::new();
         let mut encoder = new_encoder();
-        let mut flush = |encoder: &mut wgpu::CommandEncoder, name: String, t0: Instant| -> Result<()> {
-            if cpu_timing {
-                let done = std::mem::replace(encoder, new_encoder());
-                let sub = ctx.queue().submit([done.finish()]);
-                ctx.wait(sub, &what)?;
-                cpu_times.push(PassTime { pass: name, ms: t0.elapsed().as_secs_f64() * 1e3 });
-            }
-            Ok(())
-        };
         let t0 = Instant::now();
         let preclassified = match (cg.as_deref_mut(), p_pre) {
             (Some(cg), Some(p_pre)) => cg.prepare(
@@ -708,8 +706,10 @@ impl Renderer {
             ),
             _ => false,
         };
-        if preclassified {
-            flush(&mut encoder, "preclassify".into(), t0)?;
+        if preclassified && cpu_timing {
+            let done = std::mem::replace(&mut encoder, new_encoder());
+            ctx.wait(ctx.queue().submit([done.finish()]), &what)?;
+            cpu_times.push(PassTime { pass: "preclassify".into(), ms: t0.elapsed().as_secs_f64() * 1e3 });
         }
         let bg0 = match (raw_source, cg.as_deref(), raw_group) {
             (None, Some(cg), _) => &cg.bind_group,
@@ -721,58 +721,110 @@ impl Renderer {
                 });
             }
         };
-        let run = |encoder: &mut wgpu::CommandEncoder,
-                   label: &str,
-                   pipeline: &wgpu::ComputePipeline,
-                   groups: (u32, u32),
-                   tw: Option<wgpu::ComputePassTimestampWrites<'_>>| {
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some(label),
-                timestamp_writes: tw,
-            });
-            pass.set_pipeline(pipeline);
-            pass.set_bind_group(0, bg0, &[]);
-            pass.set_bind_group(1, &frame.bind_group, &[]);
-            pass.dispatch_workgroups(groups.0, groups.1, 1);
+        if !sliced {
+            // Whole passes: every dispatch covers all its rows.
+            q.write_buffer(&frame.frame_uniform, misc_offset, bytemuck::bytes_of(&[0u32, u32::MAX]));
+        }
+        // One pass over `rows` rows `threads` invocations wide; `last` records the readback
+        // copies after it.
+        let mut pass = |encoder: &mut wgpu::CommandEncoder,
+                        sp: SlicedPass,
+                        label: &str,
+                        pipeline: &wgpu::ComputePipeline,
+                        (threads, rows): (u32, u32),
+                        tw: Option<wgpu::ComputePassTimestampWrites<'_>>,
+                        last: bool|
+         -> Result<()> {
+            let record = |encoder: &mut wgpu::CommandEncoder,
+                          groups: (u32, u32),
+                          tw: Option<wgpu::ComputePassTimestampWrites<'_>>| {
+                let mut cpass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some(label),
+                    timestamp_writes: tw,
+                });
+                cpass.set_pipeline(pipeline);
+                cpass.set_bind_group(0, bg0, &[]);
+                cpass.set_bind_group(1, &frame.bind_group, &[]);
+                cpass.dispatch_workgroups(groups.0, groups.1, 1);
+            };
+            if !sliced {
+                record(encoder, (threads.div_ceil(8), rows.div_ceil(8)), tw);
+                if last {
+                    frame.record_copies(encoder);
+                }
+                return Ok(());
+            }
+            chunks::for_each_slice(pacer, cancel, sp, threads, rows, u32::MAX, &what, |row, n| {
+                q.write_buffer(&frame.frame_uniform, misc_offset, bytemuck::bytes_of(&[row, n]));
+                record(encoder, (threads.div_ceil(8), n.div_ceil(8)), None);
+                if last && row + n >= rows {
+                    frame.record_copies(encoder);
+                }
+                let done = std::mem::replace(encoder, new_encoder());
+                ctx.wait(ctx.queue().submit([done.finish()]), &what)
+            })
         };
         let t0 = Instant::now();
         encoder.clear_buffer(&frame.counters, 0, None);
         encoder.clear_buffer(&frame.accum, 0, None);
-        run(
+        pass(
             &mut encoder,
+            SlicedPass::Visibility,
             "VisibilityPass::dispatch",
             p_vis,
-            VisibilityPass::workgroups(width, height),
+            VisibilityPass::threads(width, height),
             ts("visibility", 0),
-        );
-        flush(&mut encoder, "visibility".into(), t0)?;
+            false,
+        )?;
+        if cpu_timing {
+            cpu_times.push(PassTime { pass: "visibility".into(), ms: t0.elapsed().as_secs_f64() * 1e3 });
+        }
         for l in 0..n_lights {
             let t0 = Instant::now();
             encoder.clear_buffer(&frame.entry, 0, None);
             frame.select_light(&mut encoder, l);
-            run(
+            pass(
                 &mut encoder,
+                SlicedPass::Entry,
                 "EntryPass::dispatch",
                 p_entry,
-                EntryPass::workgroups(width, height),
+                EntryPass::threads(width, height),
                 ts("entry", l),
-            );
-            flush(&mut encoder, format!("entry[{l}]"), t0)?;
+                false,
+            )?;
+            if cpu_timing {
+                cpu_times
+                    .push(PassTime { pass: format!("entry[{l}]"), ms: t0.elapsed().as_secs_f64() * 1e3 });
+            }
             let t0 = Instant::now();
-            run(&mut encoder, "LightPass::dispatch", p_light, LightPass::workgroups(side), ts("light", l));
-            flush(&mut encoder, format!("light[{l}]"), t0)?;
+            pass(
+                &mut encoder,
+                SlicedPass::Light,
+                "LightPass::dispatch",
+                p_light,
+                LightPass::threads(side),
+                ts("light", l),
+                false,
+            )?;
+            if cpu_timing {
+                cpu_times
+                    .push(PassTime { pass: format!("light[{l}]"), ms: t0.elapsed().as_secs_f64() * 1e3 });
+            }
         }
         let t0 = Instant::now();
-        run(
+        pass(
             &mut encoder,
+            SlicedPass::Resolve,
             "ResolvePass::dispatch",
             p_resolve,
-            ResolvePass::workgroups(width, height),
+            ResolvePass::threads(width, height),
             ts("resolve", 0),
-        );
-        frame.record_copies(&mut encoder);
-        let sub = ctx.queue().submit([encoder.finish()]);
-        ctx.wait(sub, &what)?;
+            true,
+        )?;
+        if !sliced {
+            let sub = ctx.queue().submit([encoder.finish()]);
+            ctx.wait(sub, &what)?;
+        }
         if cpu_timing {
             cpu_times.push(PassTime { pass: "resolve".into(), ms: t0.elapsed().as_secs_f64() * 1e3 });
         }

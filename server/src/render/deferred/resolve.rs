@@ -9,8 +9,9 @@ impl ResolvePass {
     pub const SHADER: &'static str = "deferred_resolve.wgsl";
     pub const LABEL: &'static str = "ResolvePass::pipeline";
 
-    pub fn workgroups(width: u32, height: u32) -> (u32, u32) {
-        (width.div_ceil(8), height.div_ceil(8))
+    /// Invocations per row and rows: one per pixel (dispatched in 8×8 workgroups).
+    pub fn threads(width: u32, height: u32) -> (u32, u32) {
+        (width, height)
     }
 }
 

@@ -14,9 +14,9 @@ impl VisibilityPass {
     pub const SHADER: &'static str = "deferred_visibility.wgsl";
     pub const LABEL: &'static str = "VisibilityPass::pipeline";
 
-    /// Workgroups for a `width` × `height` image (8 × 8 pixels each).
-    pub fn workgroups(width: u32, height: u32) -> (u32, u32) {
-        (width.div_ceil(8), height.div_ceil(8))
+    /// Invocations per row and rows: one per pixel (dispatched in 8×8 workgroups).
+    pub fn threads(width: u32, height: u32) -> (u32, u32) {
+        (width, height)
     }
 
     /// Bytes of the visibility functions of a frame.

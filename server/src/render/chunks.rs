@@ -1,0 +1,205 @@
+//! Frames in chunks: every pass is dispatched in slices of image rows, each slice its own
+//! submission, and a [`CancelToken`] is checked between slices. A frame whose scene is outdated,
+//! whose deadline passed or whose server is stopping is abandoned within one slice, not
+//! finished.
+//!
+//! The slice size is paced: [`ChunkPacer`] learns each pass's cost per invocation on this
+//! adapter (an exponential average over the slices it times) and sizes the next slice of that
+//! pass to take about [`ChunkPacer::target`] (default 40 ms). On a fast GPU a slice is the whole
+//! image; on lavapipe a full-size light pass becomes dozens of slices. Slicing never changes
+//! a pixel: every pass computes each pixel (or light texel) on its own, and the splats of the
+//! light pass are order-independent sums.
+//!
+//! The shaders see the slice in `frame.misc`: `x` = first row, `y` = rows in this dispatch
+//! (`shaders/lib/common.wgsl`).
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use super::error::{RenderError, Result};
+
+/// A shared flag that stops a frame between two of its slices (and an optional deadline).
+/// Cheap to clone; every clone sees [`CancelToken::cancel`].
+#[derive(Clone, Debug, Default)]
+pub struct CancelToken {
+    flag: Arc<AtomicBool>,
+    deadline: Option<Instant>,
+}
+
+impl CancelToken {
+    /// A token that is never cancelled unless [`CancelToken::cancel`] is called.
+    pub fn new() -> CancelToken {
+        CancelToken::default()
+    }
+
+    /// The same flag, also cancelled once `deadline` has passed.
+    pub fn with_deadline(&self, deadline: Instant) -> CancelToken {
+        let deadline = Some(self.deadline.map_or(deadline, |d| d.min(deadline)));
+        CancelToken { flag: self.flag.clone(), deadline }
+    }
+
+    pub fn cancel(&self) {
+        self.flag.store(true, Ordering::Release);
+    }
+
+    pub fn is_cancelled(&self) -> bool {
+        self.flag.load(Ordering::Acquire) || self.deadline.is_some_and(|d| Instant::now() >= d)
+    }
+
+    /// `Err(RenderError::Cancelled)` once cancelled (or past the deadline).
+    pub fn check(&self, what: &str) -> Result<()> {
+        if self.flag.load(Ordering::Acquire) {
+            return Err(RenderError::Cancelled { what: what.into(), reason: "cancelled".into() });
+        }
+        if self.deadline.is_some_and(|d| Instant::now() >= d) {
+            return Err(RenderError::Cancelled { what: what.into(), reason: "past its deadline".into() });
+        }
+        Ok(())
+    }
+}
+
+/// The pass a slice belongs to (the pacer keeps one cost per pass).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum SlicedPass {
+    Standard,
+    Reference,
+    Visibility,
+    Entry,
+    Light,
+    Resolve,
+}
+
+/// Sizes row slices so that each takes about `target` on this adapter.
+#[derive(Debug)]
+pub struct ChunkPacer {
+    target: Duration,
+    /// Seconds per invocation (one pixel or light texel), smoothed, per pass.
+    cost: HashMap<SlicedPass, f64>,
+}
+
+/// Rows of the first slice of a pass never timed before.
+const FIRST_ROWS: u32 = 16;
+/// Weight of the newest slice in the smoothed cost.
+const SMOOTHING: f64 = 0.5;
+
+impl Default for ChunkPacer {
+    fn default() -> Self {
+        ChunkPacer { target: Duration::from_millis(40), cost: HashMap::new() }
+    }
+}
+
+impl ChunkPacer {
+    /// The slice duration aimed at (how late a cancellation can take effect).
+    pub fn target(&self) -> Duration {
+        self.target
+    }
+
+    /// Sets the slice duration; at least 1 ms. `Duration::MAX` dispatches whole passes.
+    pub fn set_target(&mut self, target: Duration) {
+        self.target = target.max(Duration::from_millis(1));
+    }
+
+    /// Rows of the next slice of `pass` over an image `width` invocations wide with `left`
+    /// rows to go: a multiple of 8 (the workgroup height) unless it is the rest, at least 8.
+    pub fn rows(&self, pass: SlicedPass, width: u32, left: u32) -> u32 {
+        let rows = match self.cost.get(&pass) {
+            Some(&c) if c > 0.0 => {
+                let per_row = c * width.max(1) as f64;
+                (self.target.as_secs_f64() / per_row).floor().clamp(8.0, u32::MAX as f64) as u32
+            }
+            Some(_) => u32::MAX,
+            None => FIRST_ROWS,
+        };
+        let rows = if rows >= left { left } else { (rows / 8).max(1) * 8 };
+        rows.clamp(1, left.max(1))
+    }
+
+    /// Records that a slice of `rows` rows, `width` wide, took `elapsed`.
+    pub fn record(&mut self, pass: SlicedPass, width: u32, rows: u32, elapsed: Duration) {
+        let n = width as f64 * rows as f64;
+        if n <= 0.0 {
+            return;
+        }
+        let c = elapsed.as_secs_f64() / n;
+        let e = self.cost.entry(pass).or_insert(c);
+        *e = SMOOTHING * c + (1.0 - SMOOTHING) * *e;
+    }
+}
+
+/// Runs one pass in slices: for each slice `dispatch(first_row, rows)` records it (into an
+/// encoder the callback submits and waits for), then the token is checked.
+pub fn for_each_slice(
+    pacer: &mut ChunkPacer,
+    cancel: &CancelToken,
+    pass: SlicedPass,
+    width: u32,
+    height: u32,
+    max_rows: u32,
+    what: &str,
+    mut dispatch: impl FnMut(u32, u32) -> Result<()>,
+) -> Result<()> {
+    let mut row = 0;
+    while row < height {
+        cancel.check(what)?;
+        let rows = pacer.rows(pass, width, height - row).min(max_rows.max(1));
+        let t0 = Instant::now();
+        dispatch(row, rows)?;
+        pacer.record(pass, width, rows, t0.elapsed());
+        row += rows;
+    }
+    cancel.check(what)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slices_cover_the_image_and_follow_the_cost() {
+        let mut p = ChunkPacer::default();
+        p.set_target(Duration::from_millis(40));
+        assert_eq!(p.rows(SlicedPass::Light, 512, 512), FIRST_ROWS, "an unknown pass starts small");
+        // 1 µs per texel: 512 wide = 0.512 ms a row; 40 ms = 78 rows -> 72 (a multiple of 8).
+        p.record(SlicedPass::Light, 512, 16, Duration::from_micros(512 * 16));
+        assert_eq!(p.rows(SlicedPass::Light, 512, 512), 72);
+        assert_eq!(p.rows(SlicedPass::Light, 512, 50), 50, "the rest in one slice");
+        // A fast pass takes the whole image.
+        p.record(SlicedPass::Resolve, 512, 16, Duration::from_nanos(10));
+        assert_eq!(p.rows(SlicedPass::Resolve, 512, 512), 512);
+        // A very slow pass still moves 8 rows at a time.
+        p.record(SlicedPass::Entry, 512, 8, Duration::from_secs(10));
+        assert_eq!(p.rows(SlicedPass::Entry, 512, 512), 8);
+
+        let mut rows = Vec::new();
+        let mut q = ChunkPacer::default();
+        for_each_slice(&mut q, &CancelToken::new(), SlicedPass::Standard, 64, 100, 24, "t", |r, n| {
+            rows.push((r, n));
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(rows.iter().map(|(_, n)| n).sum::<u32>(), 100);
+        assert!(rows.windows(2).all(|w| w[0].0 + w[0].1 == w[1].0), "{rows:?}");
+        assert!(rows.iter().all(|(_, n)| *n <= 24), "max_rows holds: {rows:?}");
+    }
+
+    #[test]
+    fn a_cancelled_token_stops_between_slices() {
+        let cancel = CancelToken::new();
+        let mut p = ChunkPacer::default();
+        let mut done = 0;
+        let r = for_each_slice(&mut p, &cancel, SlicedPass::Light, 8, 64, 8, "frame", |_, _| {
+            done += 1;
+            if done == 2 {
+                cancel.clone().cancel();
+            }
+            Ok(())
+        });
+        assert!(matches!(r, Err(RenderError::Cancelled { .. })), "{r:?}");
+        assert_eq!(done, 2, "no slice after the cancellation");
+        let past = CancelToken::new().with_deadline(Instant::now());
+        assert!(past.is_cancelled());
+        assert!(past.check("x").unwrap_err().to_string().contains("deadline"));
+    }
+}
