@@ -15,6 +15,7 @@ use serde_json::Value;
 
 use super::scene_model::RenderSceneModel;
 use super::volumes::{VolumeData, VolumeKey, VolumeMeta};
+use crate::render::CancelToken;
 
 /// What a backend can do; reported by `/api/health` and in the WebSocket `ready` message.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -49,6 +50,10 @@ pub enum BackendError {
     /// The GPU device was lost; the backend has recreated it and holds no volumes now.
     #[error("GPU device lost: {0}")]
     DeviceLost(String),
+    /// The frame was stopped by its cancellation token (outdated, past its deadline, its
+    /// session closed, its volume deleted, the server stopping).
+    #[error("render stopped: {0}")]
+    Cancelled(String),
 }
 
 /// Invalid scene input, with the JSON path of the offending field.
@@ -101,7 +106,9 @@ pub trait RenderBackend: Send {
     /// Frees a resident volume.
     fn evict(&mut self, key: VolumeKey);
 
-    /// Renders a resident volume. `scene` has passed [`SceneModel::validate`].
+    /// Renders a resident volume. `scene` has passed [`SceneModel::validate`]. The backend
+    /// checks `cancel` between slices of its work (at least every few tens of milliseconds)
+    /// and answers [`BackendError::Cancelled`] once it is cancelled.
     fn render(
         &mut self,
         key: VolumeKey,
@@ -109,6 +116,7 @@ pub trait RenderBackend: Send {
         algorithm: &str,
         width: u32,
         height: u32,
+        cancel: &CancelToken,
     ) -> Result<RenderOutput, BackendError>;
 
     /// All GPU memory the backend holds (volumes, per-frame buffers), for `/metrics`.
@@ -164,21 +172,36 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
 
 /// A deterministic CPU backend: the picture is a pattern whose colours are a hash of the
 /// volume's content, the scene (canonical JSON) and the algorithm, so equal inputs give equal
-/// pixels and any change gives different ones. It takes `delay` per frame to stand in for
-/// render time. It exists so that scheduling, protocol, auth and limits can be tested without
-/// a GPU; `mmvi serve` uses the real renderer.
+/// pixels and any change gives different ones. It takes `delay` per frame plus `per_pixel`
+/// for each pixel to stand in for render time, sleeping in slices of at most 5 ms and
+/// checking the cancellation token between them, as the real renderer does. It exists so that
+/// scheduling, protocol, auth, limits, budgets and cancellation can be tested without a GPU;
+/// `mmvi serve` uses the real renderer.
 pub struct TestBackend {
     delay: Duration,
+    per_pixel: Duration,
     resident: std::collections::HashMap<VolumeKey, (u64, u64)>, // key -> (content hash, bytes)
 }
 
 impl TestBackend {
     pub fn new(delay: Duration) -> TestBackend {
-        TestBackend { delay, resident: Default::default() }
+        TestBackend { delay, per_pixel: Duration::ZERO, resident: Default::default() }
+    }
+
+    /// A backend whose frames cost `delay + pixels × per_pixel`: a slow renderer for budget
+    /// tests.
+    pub fn with_pixel_cost(delay: Duration, per_pixel: Duration) -> TestBackend {
+        TestBackend { delay, per_pixel, resident: Default::default() }
     }
 
     pub fn factory(delay: Duration) -> BackendFactory {
         Box::new(move || Ok(Box::new(TestBackend::new(delay)) as Box<dyn RenderBackend>))
+    }
+
+    pub fn factory_with_pixel_cost(delay: Duration, per_pixel: Duration) -> BackendFactory {
+        Box::new(move || {
+            Ok(Box::new(TestBackend::with_pixel_cost(delay, per_pixel)) as Box<dyn RenderBackend>)
+        })
     }
 }
 
@@ -217,12 +240,23 @@ impl RenderBackend for TestBackend {
         algorithm: &str,
         width: u32,
         height: u32,
+        cancel: &CancelToken,
     ) -> Result<RenderOutput, BackendError> {
         let (content, _) = *self.resident.get(&key).ok_or(BackendError::NotResident(key))?;
         if !self.info().algorithms.iter().any(|a| a == algorithm) {
             return Err(BackendError::UnknownAlgorithm(algorithm.into()));
         }
-        std::thread::sleep(self.delay);
+        let pixels = width as u64 * height as u64;
+        let cost = self.delay + self.per_pixel.saturating_mul(pixels.min(u32::MAX as u64) as u32);
+        let until = std::time::Instant::now() + cost;
+        loop {
+            cancel.check("cpu-test frame").map_err(|e| BackendError::Cancelled(e.to_string()))?;
+            let left = until.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            std::thread::sleep(left.min(Duration::from_millis(5)));
+        }
         let text = serde_json::to_string(scene).map_err(|e| BackendError::InvalidScene(e.to_string()))?;
         let h =
             fnv1a(text.as_bytes()) ^ content.rotate_left(17) ^ fnv1a(algorithm.as_bytes()).rotate_left(33);

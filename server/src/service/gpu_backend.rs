@@ -19,13 +19,17 @@ use serde_json::Value;
 use super::backend::{BackendError, BackendFactory, BackendInfo, RenderBackend, RenderOutput, SceneModel};
 use super::scene_model::RenderSceneModel;
 use super::volumes::{VolumeData, VolumeKey};
-use crate::render::{Algorithm, GpuContext, GpuOptions, RenderError, Renderer, Scene, VolumeHandle};
+use crate::render::{
+    Algorithm, CancelToken, GpuContext, GpuOptions, RenderError, Renderer, Scene, VolumeHandle,
+};
 
 /// The algorithms offered, the default (the paper's method) first.
 const PREFERENCE: [Algorithm; 3] = [Algorithm::Deferred, Algorithm::Standard, Algorithm::Reference];
 
 fn gpu_err(e: RenderError) -> BackendError {
-    if e.is_device_lost() {
+    if e.is_cancelled() {
+        BackendError::Cancelled(e.to_string())
+    } else if e.is_device_lost() {
         BackendError::DeviceLost(e.to_string())
     } else if let RenderError::Scene { field, message } = &e {
         BackendError::InvalidScene(format!("{field}: {message}"))
@@ -128,11 +132,13 @@ impl RenderBackend for GpuBackend {
         algorithm: &str,
         width: u32,
         height: u32,
+        cancel: &CancelToken,
     ) -> Result<RenderOutput, BackendError> {
         let algorithm: Algorithm = algorithm.parse().map_err(BackendError::UnknownAlgorithm)?;
         let scene = Scene::from_value(scene).map_err(gpu_err)?;
         let handle = self.handles.get(&key).ok_or(BackendError::NotResident(key))?.clone();
-        let frame = match self.renderer.render(&handle, &scene, algorithm, width, height) {
+        let frame = match self.renderer.render_cancellable(&handle, &scene, algorithm, width, height, cancel)
+        {
             Ok(f) => f,
             Err(e) => return Err(self.lost(gpu_err(e))),
         };

@@ -61,6 +61,12 @@ pub struct Metrics {
     pub frames_dropped_slow_client_total: AtomicU64,
     pub frame_bytes_total: AtomicU64,
     pub render_errors_total: AtomicU64,
+    /// Renders stopped between two slices: outdated, past the deadline, client gone, volume
+    /// deleted, shutdown.
+    pub renders_cancelled_total: AtomicU64,
+    /// Refinement renders put back in the queue so that another session's interactive frame
+    /// could go first.
+    pub renders_preempted_total: AtomicU64,
     pub render_seconds: Histogram,
     pub encode_jpeg_seconds: Histogram,
     pub encode_png_seconds: Histogram,
@@ -180,6 +186,16 @@ impl Metrics {
             "counter",
             "Renders that failed.",
             &[("", g(&self.render_errors_total))],
+        );
+        one(
+            &mut o,
+            "mmvi_renders_stopped_total",
+            "counter",
+            "Renders stopped before they finished, by reason.",
+            &[
+                ("reason=\"cancelled\"", g(&self.renders_cancelled_total)),
+                ("reason=\"preempted\"", g(&self.renders_preempted_total)),
+            ],
         );
         let _ = writeln!(o, "# HELP mmvi_render_seconds Time the render thread spent per frame.");
         let _ = writeln!(o, "# TYPE mmvi_render_seconds histogram");

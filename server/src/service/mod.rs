@@ -5,7 +5,8 @@
 //! - [`config`]: settings and their sources (file < environment < flags);
 //! - [`auth`]: tokens, roles, per-volume access;
 //! - [`volumes`]: the registry (data directory, lazy loading, host-memory LRU);
-//! - [`render_thread`]: the one owner of the renderer, its round-robin scheduler and GPU LRU;
+//! - [`render_thread`]: the one owner of the renderer, its round-robin scheduler, preemption
+//!   and GPU LRU; [`budget`]: the interactive frame-time budget and its learned cost model;
 //! - [`backend`]: the trait the render thread drives, and a CPU test backend;
 //! - [`gpu_backend`]: the GPU renderer behind that trait (the default);
 //! - [`ws`]: WebSocket sessions; [`rest`]: REST handlers; [`jobs`]: upload jobs;
@@ -17,6 +18,7 @@
 
 pub mod auth;
 pub mod backend;
+pub mod budget;
 pub mod config;
 pub mod encode;
 pub mod error;
@@ -83,6 +85,8 @@ pub struct Inner {
     pub registry: Arc<Registry>,
     pub jobs: Arc<Jobs>,
     pub render: RenderHandle,
+    /// What frames cost on this adapter, learned by sessions (`budget.rs`).
+    pub costs: Arc<budget::CostModel>,
     pub metrics: Arc<Metrics>,
     /// Open WebSocket sessions.
     pub sessions: AtomicUsize,
@@ -162,6 +166,7 @@ impl AppState {
             registry,
             jobs,
             render,
+            costs: Arc::new(budget::CostModel::default()),
             metrics,
             sessions: AtomicUsize::new(0),
             started: Instant::now(),
@@ -180,6 +185,8 @@ impl AppState {
 
     fn begin_shutdown(&self) {
         self.shutdown_tx.send_replace(true);
+        // Renders in flight stop at their next slice; nothing new is rendered.
+        self.render.begin_shutdown();
     }
 }
 

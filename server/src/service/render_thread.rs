@@ -3,11 +3,21 @@
 //!
 //! Every client of the thread has a **slot**: each WebSocket session has one for its life,
 //! each REST render gets a fresh one. A slot holds at most one pending job; submitting to a
-//! slot that already holds one replaces it (newest scene wins, the stale one is dropped and
-//! counted). The thread serves slots round-robin: after slot `s` it takes the next pending
-//! slot above `s`, wrapping around, so a session that submits constantly cannot starve the
-//! others. Results go back through the job's `reply` callback, which must not block (the
-//! service's callbacks send on a channel); encoding happens on the receiving side.
+//! slot that already holds one replaces it (newest scene wins, the stale one is answered
+//! [`BackendError::Cancelled`] and counted). The thread serves slots round-robin: after slot
+//! `s` it takes the next pending slot above `s`, wrapping around, so a session that submits
+//! constantly cannot starve the others, and it takes [`Priority::Interactive`] jobs (frames
+//! while a user drags) before any other. Results go back through the job's `reply` callback,
+//! exactly once per job, which must not block (the service's callbacks send on a channel);
+//! encoding happens on the receiving side.
+//!
+//! **Preemption.** A frame is rendered in slices with a [`CancelToken`] checked between them
+//! (`render/chunks.rs`), so a render in flight is stopped within about one slice when:
+//! its slot gets a newer job while it is a refinement (the user moved again), its slot is
+//! cancelled (the WebSocket closed, the REST request timed out or was dropped), its deadline
+//! passes, its volume is deleted, or the server stops. A refinement of one session in flight
+//! when another session's interactive job arrives is stopped too and put back in its slot
+//! (unless a newer job took the slot), so a huge still never holds up others' interaction.
 //!
 //! Volumes are made resident on first use and evicted least-recently-used when the GPU
 //! budget would be exceeded. A newer load of a volume (same id, new key) evicts the older.
@@ -24,6 +34,7 @@ use super::backend::{BackendError, BackendFactory, BackendInfo, RenderBackend, R
 use super::error::ApiError;
 use super::metrics::{self, Metrics};
 use super::volumes::{VolumeData, VolumeKey};
+use crate::render::CancelToken;
 
 /// The outcome of one job.
 #[derive(Debug)]
@@ -31,11 +42,36 @@ pub struct RenderDone {
     pub result: Result<RenderOutput, BackendError>,
     /// Time spent rendering (upload included when the volume was not resident).
     pub render_time: Duration,
+    /// The part of `render_time` spent uploading the volume (zero when it was resident).
+    pub upload_time: Duration,
     /// Time from submission to the start of rendering.
     pub queue_time: Duration,
 }
 
+impl RenderDone {
+    fn cancelled(why: &str, queued: Instant) -> RenderDone {
+        RenderDone {
+            result: Err(BackendError::Cancelled(why.into())),
+            render_time: Duration::ZERO,
+            upload_time: Duration::ZERO,
+            queue_time: queued.elapsed(),
+        }
+    }
+}
+
 pub type Reply = Box<dyn FnOnce(RenderDone) + Send>;
+
+/// How urgent a job is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Priority {
+    /// A frame while the user interacts: served before anything else, never preempted.
+    Interactive,
+    /// A refinement step or still of a session: stopped when its session moves again, and
+    /// put back when another session's interactive frame needs the thread.
+    Refine,
+    /// A one-off render (REST): not preempted, only cut at its deadline.
+    Request,
+}
 
 /// One frame to render.
 pub struct RenderJob {
@@ -45,11 +81,26 @@ pub struct RenderJob {
     pub width: u32,
     pub height: u32,
     pub submitted: Instant,
+    pub priority: Priority,
+    /// After this the frame is no longer wanted and its render is cut.
+    pub deadline: Option<Instant>,
     pub reply: Reply,
 }
 
 enum Control {
     Evict(VolumeKey),
+}
+
+/// The job being rendered.
+struct InFlight {
+    slot: u64,
+    key: VolumeKey,
+    priority: Priority,
+    cancel: CancelToken,
+    /// Stopped for another session's interactive frame: to be put back, not answered...
+    preempted: bool,
+    /// ...unless it was also stopped for good (outdated, client gone, deleted, shutdown).
+    abandoned: bool,
 }
 
 #[derive(Default)]
@@ -58,6 +109,23 @@ struct State {
     last_served: u64,
     control: VecDeque<Control>,
     shutdown: bool,
+    in_flight: Option<InFlight>,
+}
+
+impl State {
+    /// Stops the job in flight when `stop` says so; `preempt` marks it to be put back.
+    fn stop_in_flight(&mut self, stop: impl Fn(&InFlight) -> bool, preempt: bool) {
+        if let Some(f) = self.in_flight.as_mut()
+            && stop(f)
+        {
+            if preempt {
+                f.preempted = true;
+            } else {
+                f.abandoned = true;
+            }
+            f.cancel.cancel();
+        }
+    }
 }
 
 struct Shared {
@@ -70,6 +138,14 @@ struct Shared {
 impl Shared {
     fn lock(&self) -> std::sync::MutexGuard<'_, State> {
         self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+/// Answers jobs that will not be rendered (outside the lock).
+fn answer_cancelled(jobs: Vec<RenderJob>, why: &str, metrics: &Metrics) {
+    for j in jobs {
+        metrics::inc(&metrics.renders_cancelled_total);
+        (j.reply)(RenderDone::cancelled(why, j.submitted));
     }
 }
 
@@ -140,49 +216,82 @@ impl RenderHandle {
         self.shared.next_slot.fetch_add(1, Ordering::Relaxed)
     }
 
-    /// Puts `job` into `slot`, replacing (and dropping) a pending one. Returns true when one
-    /// was replaced. Refused (returns the job's reply unused) after shutdown.
+    /// Puts `job` into `slot`, replacing a pending one (answered cancelled). A refinement of
+    /// this slot in flight is stopped (it is outdated); another session's refinement in
+    /// flight is preempted when `job` is interactive. Returns true when a pending job was
+    /// replaced. After shutdown the job is answered cancelled at once.
     pub fn submit(&self, slot: u64, job: RenderJob) -> bool {
+        let m = &self.shared.metrics;
         let mut st = self.shared.lock();
         if st.shutdown {
+            drop(st);
+            answer_cancelled(vec![job], "the server is shutting down", m);
             return false;
         }
-        let replaced = st.pending.insert(slot, job).is_some();
-        metrics::set(&self.shared.metrics.render_queue_depth, st.pending.len() as u64);
-        drop(st);
-        if replaced {
-            metrics::inc(&self.shared.metrics.frames_superseded_total);
+        let interactive = job.priority == Priority::Interactive;
+        let replaced = st.pending.insert(slot, job);
+        st.stop_in_flight(|f| f.slot == slot && f.priority == Priority::Refine, false);
+        if interactive {
+            st.stop_in_flight(|f| f.slot != slot && f.priority == Priority::Refine, true);
         }
+        metrics::set(&m.render_queue_depth, st.pending.len() as u64);
+        drop(st);
         self.shared.cv.notify_one();
-        replaced
+        match replaced {
+            Some(old) => {
+                metrics::inc(&m.frames_superseded_total);
+                (old.reply)(RenderDone::cancelled("superseded by a newer frame", old.submitted));
+                true
+            }
+            None => false,
+        }
     }
 
-    /// Drops a slot's pending job (a session closed).
+    /// Drops a slot's pending job and stops its render in flight (a session closed, a
+    /// request was given up); both are answered cancelled.
     pub fn cancel(&self, slot: u64) {
         let mut st = self.shared.lock();
-        st.pending.remove(&slot);
+        let dropped: Vec<RenderJob> = st.pending.remove(&slot).into_iter().collect();
+        st.stop_in_flight(|f| f.slot == slot, false);
         metrics::set(&self.shared.metrics.render_queue_depth, st.pending.len() as u64);
+        drop(st);
+        answer_cancelled(dropped, "cancelled", &self.shared.metrics);
     }
 
-    /// Frees a volume's GPU copy (it was deleted).
+    /// Frees a volume's GPU copy (it was deleted); its renders in flight and waiting stop.
     pub fn evict(&self, key: VolumeKey) {
-        self.shared.lock().control.push_back(Control::Evict(key));
+        let mut st = self.shared.lock();
+        st.control.push_back(Control::Evict(key));
+        st.stop_in_flight(|f| f.key == key, false);
+        let slots: Vec<u64> =
+            st.pending.iter().filter(|(_, j)| j.volume.key == key).map(|(s, _)| *s).collect();
+        let dropped: Vec<RenderJob> = slots.iter().filter_map(|s| st.pending.remove(s)).collect();
+        metrics::set(&self.shared.metrics.render_queue_depth, st.pending.len() as u64);
+        drop(st);
         self.shared.cv.notify_one();
+        answer_cancelled(dropped, "the volume was deleted", &self.shared.metrics);
     }
 
     pub fn queue_depth(&self) -> usize {
         self.shared.lock().pending.len()
     }
 
+    /// Whether a frame is being rendered now.
+    pub fn busy(&self) -> bool {
+        self.shared.lock().in_flight.is_some()
+    }
+
     /// A one-off render (REST): its own slot, refused with 503 when `max_queue` jobs wait.
+    /// The render is cut at `deadline`, and when the returned future is dropped (the request
+    /// timed out or its client left).
     pub async fn render_once(
         &self,
         volume: Arc<VolumeData>,
         scene: Arc<Value>,
         algorithm: String,
-        width: u32,
-        height: u32,
+        (width, height): (u32, u32),
         max_queue: usize,
+        deadline: Option<Instant>,
     ) -> Result<RenderDone, ApiError> {
         let (tx, rx) = tokio::sync::oneshot::channel();
         let job = RenderJob {
@@ -192,6 +301,8 @@ impl RenderHandle {
             width,
             height,
             submitted: Instant::now(),
+            priority: Priority::Request,
+            deadline,
             reply: Box::new(move |d| {
                 let _ = tx.send(d);
             }),
@@ -212,7 +323,8 @@ impl RenderHandle {
             metrics::set(&self.shared.metrics.render_queue_depth, st.pending.len() as u64);
         }
         self.shared.cv.notify_one();
-        // A request that is given up (timeout, client gone) takes its job out of the queue.
+        // A request that is given up (timeout, client gone) takes its job out of the queue and
+        // stops its render.
         struct Unqueue<'a>(&'a RenderHandle, u64);
         impl Drop for Unqueue<'_> {
             fn drop(&mut self) {
@@ -224,18 +336,32 @@ impl RenderHandle {
             .map_err(|_| ApiError::Unavailable("the renderer stopped before this frame was rendered".into()))
     }
 
-    /// Stops the thread after the frame in progress; pending jobs are dropped. Idempotent.
+    /// Stops the thread: the render in flight is cut at its next slice, pending jobs are
+    /// answered cancelled. Idempotent.
     pub fn shutdown(&self) {
-        {
-            let mut st = self.shared.lock();
-            st.shutdown = true;
-            st.pending.clear();
-        }
-        self.shared.cv.notify_all();
+        self.begin_shutdown();
         let handle = self.thread.lock().unwrap_or_else(|p| p.into_inner()).take();
         if let Some(h) = handle {
             let _ = h.join();
         }
+    }
+
+    /// Stops rendering without waiting: the render in flight is cut at its next slice, pending
+    /// jobs are answered cancelled, new ones refused; the thread then ends. Idempotent.
+    pub fn begin_shutdown(&self) {
+        let dropped: Vec<RenderJob> = {
+            let mut st = self.shared.lock();
+            st.shutdown = true;
+            st.stop_in_flight(|_| true, false);
+            std::mem::take(&mut st.pending).into_values().collect()
+        };
+        answer_cancelled(dropped, "the server is shutting down", &self.shared.metrics);
+        self.shared.cv.notify_all();
+    }
+
+    /// Whether the render thread is still running (false after a shutdown, or if it died).
+    pub fn is_alive(&self) -> bool {
+        self.thread.lock().unwrap_or_else(|p| p.into_inner()).as_ref().is_some_and(|h| !h.is_finished())
     }
 }
 
@@ -246,9 +372,17 @@ fn panic_text(p: &Box<dyn std::any::Any + Send>) -> String {
         .unwrap_or_else(|| "unknown panic".into())
 }
 
-/// The next slot to serve: the first pending slot after `last`, wrapping around.
+/// The next slot to serve: interactive jobs first; within a class, the first pending slot
+/// after `last`, wrapping around.
 fn pick(st: &State) -> Option<u64> {
-    st.pending.range(st.last_served + 1..).next().or_else(|| st.pending.iter().next()).map(|(s, _)| *s)
+    let next = |want: &dyn Fn(&RenderJob) -> bool| {
+        st.pending
+            .range(st.last_served + 1..)
+            .find(|(_, j)| want(j))
+            .or_else(|| st.pending.iter().find(|(_, j)| want(j)))
+            .map(|(s, _)| *s)
+    };
+    next(&|j| j.priority == Priority::Interactive).or_else(|| next(&|_| true))
 }
 
 struct Resident {
@@ -333,7 +467,7 @@ fn run(backend: Box<dyn RenderBackend>, sh: &Shared, budget: u64) {
     let mut gpu = Gpu { backend, resident: HashMap::new(), tick: 0, budget };
     let m = &*sh.metrics;
     loop {
-        let job = {
+        let (slot, job, cancel) = {
             let mut st = sh.lock();
             loop {
                 if let Some(Control::Evict(key)) = st.control.pop_front() {
@@ -350,7 +484,20 @@ fn run(backend: Box<dyn RenderBackend>, sh: &Shared, budget: u64) {
                     st.last_served = slot;
                     let job = st.pending.remove(&slot).expect("picked a pending slot");
                     metrics::set(&m.render_queue_depth, st.pending.len() as u64);
-                    break job;
+                    let token = CancelToken::new();
+                    let cancel = match job.deadline {
+                        Some(d) => token.with_deadline(d),
+                        None => token.clone(),
+                    };
+                    st.in_flight = Some(InFlight {
+                        slot,
+                        key: job.volume.key,
+                        priority: job.priority,
+                        cancel: token,
+                        preempted: false,
+                        abandoned: false,
+                    });
+                    break (slot, job, cancel);
                 }
                 st = sh.cv.wait(st).unwrap_or_else(|p| p.into_inner());
             }
@@ -359,23 +506,47 @@ fn run(backend: Box<dyn RenderBackend>, sh: &Shared, budget: u64) {
         let t0 = Instant::now();
         let span = tracing::debug_span!("render", volume = %job.volume.meta.id, algorithm = %job.algorithm, w = job.width, h = job.height);
         let _e = span.enter();
+        let mut upload_time = Duration::ZERO;
         let result = std::panic::catch_unwind(AssertUnwindSafe(|| {
+            cancel.check("waiting for the renderer").map_err(|e| BackendError::Cancelled(e.to_string()))?;
+            let t = Instant::now();
             gpu.ensure_resident(&job.volume, m)?;
-            gpu.backend.render(job.volume.key, &job.scene, &job.algorithm, job.width, job.height)
+            upload_time = t.elapsed();
+            gpu.backend.render(job.volume.key, &job.scene, &job.algorithm, job.width, job.height, &cancel)
         }))
         .unwrap_or_else(|p| Err(BackendError::Panicked(panic_text(&p))));
         let render_time = t0.elapsed();
-        m.render_seconds.observe(render_time);
-        if let Err(e) = &result {
-            metrics::inc(&m.render_errors_total);
-            tracing::warn!("render failed: {e}");
-            if matches!(e, BackendError::DeviceLost(_)) {
-                // The backend recreated its device: nothing is resident any more.
-                gpu.resident.clear();
+        let flight = sh.lock().in_flight.take();
+        let preempted = flight.is_some_and(|f| f.preempted && !f.abandoned);
+        match &result {
+            Err(BackendError::Cancelled(why)) => {
+                tracing::debug!(slot, preempted, "render stopped: {why}");
+                if preempted {
+                    // Put it back unless a newer job took its slot meanwhile.
+                    metrics::inc(&m.renders_preempted_total);
+                    let mut st = sh.lock();
+                    if !st.shutdown && !st.pending.contains_key(&slot) {
+                        st.pending.insert(slot, job);
+                        metrics::set(&m.render_queue_depth, st.pending.len() as u64);
+                        continue;
+                    }
+                } else {
+                    metrics::inc(&m.renders_cancelled_total);
+                }
             }
+            Err(e) => {
+                m.render_seconds.observe(render_time);
+                metrics::inc(&m.render_errors_total);
+                tracing::warn!("render failed: {e}");
+                if matches!(e, BackendError::DeviceLost(_)) {
+                    // The backend recreated its device: nothing is resident any more.
+                    gpu.resident.clear();
+                }
+            }
+            Ok(_) => m.render_seconds.observe(render_time),
         }
         gpu.publish(m);
-        (job.reply)(RenderDone { result, render_time, queue_time });
+        (job.reply)(RenderDone { result, render_time, upload_time, queue_time });
     }
 }
 
@@ -410,6 +581,8 @@ mod tests {
             width: 8,
             height: 8,
             submitted: Instant::now(),
+            priority: Priority::Interactive,
+            deadline: None,
             reply: Box::new(move |d| {
                 let _ = tx.send((tag, d.result.is_ok()));
             }),
@@ -433,14 +606,22 @@ mod tests {
         assert!(h.submit(a, job(&v, tx.clone(), 11)));
         assert!(h.submit(a, job(&v, tx.clone(), 12)));
         h.submit(b, job(&v, tx.clone(), 20));
-        let got: Vec<u64> = (0..4).map(|_| rx.recv_timeout(Duration::from_secs(10)).unwrap().0).collect();
+        // Every job is answered once: the two replaced ones as cancelled, the rest rendered.
+        let mut got = Vec::new();
+        let mut cancelled = Vec::new();
+        while got.len() < 4 {
+            let (tag, ok) = rx.recv_timeout(Duration::from_secs(10)).unwrap();
+            if ok { got.push(tag) } else { cancelled.push(tag) }
+        }
         assert_eq!(
             got,
             vec![0, 12, 20, 30],
             "after the blocker: slots in order a, b, c; a's newest job only"
         );
+        cancelled.sort();
+        assert_eq!(cancelled, vec![10, 11], "the replaced jobs were answered cancelled");
         assert_eq!(m.frames_superseded_total.load(Ordering::Relaxed), 2);
-        assert!(rx.recv_timeout(Duration::from_millis(100)).is_err(), "stale jobs were dropped");
+        assert!(rx.recv_timeout(Duration::from_millis(100)).is_err(), "stale jobs were not rendered");
         h.shutdown();
     }
 
@@ -498,6 +679,7 @@ mod tests {
             _: &str,
             _: u32,
             _: u32,
+            _: &CancelToken,
         ) -> Result<RenderOutput, BackendError> {
             panic!("boom")
         }

@@ -14,7 +14,7 @@ use tokio::io::AsyncWriteExt;
 
 use super::AppState;
 use super::auth::{Principal, Role};
-use super::backend::SceneModel;
+use super::backend::{BackendError, SceneModel};
 use super::encode::{self, Format};
 use super::error::{ApiError, ApiResult};
 use super::jobs::{UploadInput, check_manifest_paths, safe_file_name};
@@ -257,11 +257,27 @@ pub async fn render(
     let volume = state.registry.get(id).await?;
     let scene = prepare_scene(&**state.render.scene_model(), &volume.meta, None, req.get("scene"))?;
     check_frame_cost(&state, &scene, &volume.meta, width, height, &algorithm)?;
+    // The render is cut at the request timeout (the timeout layer answers `timeout` then).
+    let secs = state.config.request_timeout_secs;
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(secs);
     let done = state
         .render
-        .render_once(volume, Arc::new(scene), algorithm.clone(), width, height, state.config.max_render_queue)
+        .render_once(
+            volume,
+            Arc::new(scene),
+            algorithm.clone(),
+            (width, height),
+            state.config.max_render_queue,
+            Some(deadline),
+        )
         .await?;
-    let out = done.result.map_err(|e| ApiError::Render(e.to_string()))?;
+    let out = done.result.map_err(|e| match e {
+        BackendError::Cancelled(_) if state.is_shutting_down() => {
+            ApiError::Unavailable("the server is shutting down".into())
+        }
+        BackendError::Cancelled(_) => ApiError::Timeout { secs },
+        e => ApiError::Render(e.to_string()),
+    })?;
     // The renderer's counters (the deferred renderer's per-pass figures included), compact.
     let stats = serde_json::to_string(&out.stats).unwrap_or_default();
     let (bytes, encode_time) =
