@@ -51,12 +51,28 @@ async fn gpu_service_ws_hello_frame_then_camera_change_gives_a_different_frame()
     assert!(ready["scene"]["camera"]["azimuth_deg"].is_number());
     assert!(ready["scene"]["transfer_functions"]["CT"].is_object(), "every modality has a transfer function");
     assert!(ready["renderer"].as_str().unwrap().contains("mmvi renderer"));
-    let first = c.next_frame().await;
-    assert!(first.still(), "the first frame after hello is a still: {}", first.header);
+    // After hello: a preview within the budget, finer frames, then the full still.
+    let mut refinement = c.frames_until_still(1).await;
+    let first = refinement.pop().unwrap();
+    for f in &refinement {
+        assert_eq!(f.header["refining"], true, "frames before the still are refinements: {}", f.header);
+        let q = &f.header["quality"];
+        assert!(q["scale"].as_f64().unwrap() < 1.0 && q["level"].as_u64() < q["levels"].as_u64(), "{q}");
+        let img = f.decode();
+        assert_eq!(u64::from(img.width()), f.header["width"].as_u64().unwrap());
+    }
+    assert!(
+        refinement
+            .windows(2)
+            .all(|w| w[0].header["quality"]["level"].as_u64() < w[1].header["quality"]["level"].as_u64())
+    );
     assert_eq!(first.header["format"], "png");
+    assert_eq!(first.header["refining"], false);
+    assert_eq!(first.header["quality"]["scale"], 1.0);
     let img1 = first.decode();
     assert_eq!((img1.width(), img1.height()), (64, 48));
-    for k in ["frame", "format", "width", "height", "render_ms", "encode_ms", "still"] {
+    for k in ["frame", "format", "width", "height", "render_ms", "encode_ms", "still", "quality", "refining"]
+    {
         assert!(first.header.get(k).is_some(), "header has {k}: {}", first.header);
     }
 
@@ -66,7 +82,13 @@ async fn gpu_service_ws_hello_frame_then_camera_change_gives_a_different_frame()
     assert!(!interactive.still(), "an update first yields an interactive frame");
     assert_eq!(interactive.header["format"], "jpeg");
     let small = interactive.decode();
-    assert_eq!((small.width(), small.height()), (32, 24), "interactive frames at half resolution");
+    let scale = interactive.header["quality"]["scale"].as_f64().unwrap();
+    assert!(scale <= 0.5, "interactive frames at most at interactive_scale: {}", interactive.header);
+    assert_eq!(
+        (small.width(), small.height()),
+        ((64.0 * scale).round() as u32, (48.0 * scale).round() as u32),
+        "interactive frames at the level's scale"
+    );
     let last = frames.last().unwrap();
     let img2 = last.decode();
     assert_eq!((img2.width(), img2.height()), (64, 48));
@@ -80,7 +102,7 @@ async fn gpu_service_ws_burst_of_50_updates_yields_few_frames_and_the_last_match
     let srv = TestServer::start_gpu(test_config()).await;
     let mut c = WsClient::connect(&srv.ws_url()).await;
     let ready = c.hello(json!({ "type": "hello", "volume": "demo", "width": 96, "height": 64 })).await;
-    c.next_frame().await;
+    c.frames_until_still(1).await;
     let mut expected = ready["scene"].clone();
     for i in 0..50 {
         let patch = camera(10.0 + 3.0 * i as f64);
@@ -116,12 +138,12 @@ async fn gpu_service_ws_still_is_lossless_and_equals_rest_render() {
             json!({ "type": "hello", "volume": "demo", "width": 80, "height": 60, "algorithm": "standard" }),
         )
         .await;
-    c.next_frame().await;
+    c.frames_until_still(1).await;
     let patch =
         json!({ "camera": { "fov_y_deg": 20.0, "elevation_deg": -10.0 }, "background": [0.1, 0.2, 0.3] });
     c.send(&json!({ "type": "scene", "scene": patch })).await;
     let f = c.next_frame().await;
-    assert!(!f.still());
+    assert!(!f.still() && f.scene_seq() == 2, "an interactive frame of the update: {}", f.header);
     c.send(&json!({ "type": "still" })).await;
     let still = c.frames_until_still(2).await.pop().unwrap();
     assert_eq!(still.header["format"], "png");
@@ -145,7 +167,7 @@ async fn gpu_service_ws_eight_concurrent_sessions_all_receive_frames() {
             tokio::spawn(async move {
                 let mut c = WsClient::connect(&url).await;
                 c.hello(json!({ "type": "hello", "volume": "demo", "width": 48, "height": 48 })).await;
-                let first = c.next_frame().await.decode();
+                let first = c.frames_until_still(1).await.pop().unwrap().decode();
                 c.send(&json!({ "type": "scene", "scene": camera(i as f64 * 40.0) })).await;
                 let last = c.frames_until_still(2).await.pop().unwrap().decode();
                 (first, last, i)

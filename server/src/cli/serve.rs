@@ -40,6 +40,10 @@ pub struct ServeArgs {
     /// Idle time after the last update before the full-quality still.
     #[arg(long)]
     pub still_delay_ms: Option<u64>,
+    /// Render time aimed at per interactive frame, ms (default 100; 0 = no budget): frames
+    /// while the user interacts are made smaller and coarser until they fit.
+    #[arg(long)]
+    pub interactive_budget_ms: Option<u64>,
     /// Concurrent WebSocket sessions.
     #[arg(long)]
     pub max_sessions: Option<usize>,
@@ -69,6 +73,7 @@ impl ServeArgs {
             tokens_file: self.tokens.clone(),
             insecure: self.insecure.then_some(true),
             still_delay_ms: self.still_delay_ms,
+            interactive_budget_ms: self.interactive_budget_ms,
             max_sessions: self.max_sessions,
             gpu_budget_mib: self.gpu_budget_mib,
             allowed_origins: self.allowed_origins.clone(),

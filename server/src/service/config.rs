@@ -74,7 +74,11 @@ pub struct ServiceConfig {
     pub max_render_queue: usize,
     /// Idle time after the last update before the full-quality still is rendered.
     pub still_delay_ms: u64,
-    /// Resolution factor of interactive frames (0 < f ≤ 1).
+    /// Render time aimed at for each interactive frame (ms): the service picks the frame
+    /// scale and quality that fit it on this adapter (`service::budget`). 0 turns the budget
+    /// off (interactive frames at `interactive_scale`, full quality).
+    pub interactive_budget_ms: u64,
+    /// Largest resolution factor of interactive frames (0 < f ≤ 1); the budget picks below it.
     pub interactive_scale: f64,
     /// JPEG quality of interactive frames (1–100).
     pub interactive_quality: u8,
@@ -140,6 +144,7 @@ impl Default for ServiceConfig {
             message_burst: 240,
             max_render_queue: 64,
             still_delay_ms: 250,
+            interactive_budget_ms: 100,
             interactive_scale: 0.5,
             interactive_quality: 80,
             still_format: StillFormat::Png,
@@ -188,6 +193,7 @@ pub struct ConfigLayer {
     pub message_burst: Option<u32>,
     pub max_render_queue: Option<usize>,
     pub still_delay_ms: Option<u64>,
+    pub interactive_budget_ms: Option<u64>,
     pub interactive_scale: Option<f64>,
     pub interactive_quality: Option<u8>,
     pub still_format: Option<StillFormat>,
@@ -232,6 +238,7 @@ pub const ENV_VARS: &[(&str, &str)] = &[
     ("MMVI_MESSAGE_BURST", "message_burst"),
     ("MMVI_MAX_RENDER_QUEUE", "max_render_queue"),
     ("MMVI_STILL_DELAY_MS", "still_delay_ms"),
+    ("MMVI_INTERACTIVE_BUDGET_MS", "interactive_budget_ms"),
     ("MMVI_INTERACTIVE_SCALE", "interactive_scale"),
     ("MMVI_INTERACTIVE_QUALITY", "interactive_quality"),
     ("MMVI_STILL_FORMAT", "still_format"),
@@ -331,6 +338,7 @@ impl ConfigLayer {
                 "message_burst" => l.message_burst = Some(parse_num(v).map_err(err)?),
                 "max_render_queue" => l.max_render_queue = Some(parse_num(v).map_err(err)?),
                 "still_delay_ms" => l.still_delay_ms = Some(parse_num(v).map_err(err)?),
+                "interactive_budget_ms" => l.interactive_budget_ms = Some(parse_num(v).map_err(err)?),
                 "interactive_scale" => l.interactive_scale = Some(parse_num(v).map_err(err)?),
                 "interactive_quality" => l.interactive_quality = Some(parse_num(v).map_err(err)?),
                 "still_format" => l.still_format = Some(v.parse().map_err(err)?),
@@ -383,6 +391,7 @@ impl ConfigLayer {
             message_burst,
             max_render_queue,
             still_delay_ms,
+            interactive_budget_ms,
             interactive_scale,
             interactive_quality,
             still_format,
@@ -450,6 +459,9 @@ impl ServiceConfig {
         }
         if self.message_burst == 0 {
             return bad("message_burst", "must be at least 1");
+        }
+        if self.interactive_budget_ms > 60_000 {
+            return bad("interactive_budget_ms", "must be at most 60000 (0 turns the budget off)");
         }
         if !(self.interactive_scale.is_finite()
             && self.interactive_scale > 0.0
@@ -594,6 +606,7 @@ mod tests {
             ("MMVI_MESSAGE_BURST", "13"),
             ("MMVI_MAX_RENDER_QUEUE", "14"),
             ("MMVI_STILL_DELAY_MS", "15"),
+            ("MMVI_INTERACTIVE_BUDGET_MS", "70"),
             ("MMVI_INTERACTIVE_SCALE", "0.25"),
             ("MMVI_INTERACTIVE_QUALITY", "50"),
             ("MMVI_STILL_FORMAT", "jpeg"),
@@ -628,6 +641,7 @@ mod tests {
         assert_eq!((cfg.max_frame_edge, cfg.max_message_bytes), (1024, 2000));
         assert_eq!((cfg.max_messages_per_sec, cfg.message_burst, cfg.max_render_queue), (12.5, 13, 14));
         assert_eq!((cfg.still_delay_ms, cfg.interactive_scale, cfg.interactive_quality), (15, 0.25, 50));
+        assert_eq!(cfg.interactive_budget_ms, 70);
         assert_eq!((cfg.still_format, cfg.still_quality), (StillFormat::Jpeg, 90));
         assert_eq!((cfg.max_jobs, cfg.shutdown_grace_secs), (2, 3));
         assert_eq!(cfg.cors_origins, vec!["http://a".to_string(), "http://b".to_string()]);

@@ -8,11 +8,16 @@
 //! frames, so a client that does not read only stops its own frames and never holds up the
 //! render thread or other sessions.
 //!
-//! Frame policy: while scene updates arrive, frames are *interactive* (the frame size times
-//! `interactive_scale`, JPEG at `interactive_quality`); `still_delay_ms` after the last update
-//! (or at once on `still`, `hello`) one *still* follows (full size, PNG by default). A session
-//! has at most one frame being rendered; updates that arrive meanwhile are merged into the
-//! scene, and the next frame shows all of them (newest wins).
+//! Frame policy (`docs/protocol.md`, "When frames come"): while scene updates arrive, frames
+//! are *interactive*: the quality level that fits the frame-time budget on this adapter
+//! (`budget.rs`: a smaller frame, a coarser step, fewer layers), JPEG at
+//! `interactive_quality`. `still_delay_ms` after the last update, and after `hello`, a
+//! *refinement* follows: frames each up to 4× the cost of the one before, ending with the
+//! full-quality *still* (full size, PNG by default; `still` asks for it at once). A newer
+//! update stops a refinement in flight (the render thread cuts it at its next slice) and
+//! starts again from the budget level; a refinement frame finished for an outdated scene is
+//! dropped, never sent. A session has at most one frame being rendered; updates that arrive
+//! meanwhile are merged into the scene, and the next frame shows all of them (newest wins).
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -30,10 +35,12 @@ use tokio::task::JoinSet;
 
 use super::AppState;
 use super::auth::{Principal, request_token};
+use super::backend::BackendError;
+use super::budget::{self, Pick};
 use super::encode::{self, Format};
 use super::error::ApiError;
 use super::metrics;
-use super::render_thread::{RenderDone, RenderJob};
+use super::render_thread::{Priority, RenderDone, RenderJob};
 use super::rest::{algorithm, check_frame_cost, frame_size, prepare_scene};
 use super::volumes::VolumeData;
 
@@ -169,17 +176,34 @@ impl Bucket {
     }
 }
 
+/// What kind of frame a session wants next, or has in flight.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kind {
+    /// While the user interacts: within the budget.
+    Interactive,
+    /// A refinement step after the user stopped (more follow).
+    Refine,
+    /// The full-quality still (the end of a refinement, or asked for).
+    Still,
+}
+
 /// What a frame in flight was asked for.
 #[derive(Clone, Debug)]
 struct FrameMeta {
     frame: u64,
     /// The scene version it shows (count of accepted scene/resize messages).
     scene_seq: u64,
+    kind: Kind,
     still: bool,
+    /// The quality level, as sent in the header.
+    quality: Value,
+    /// The frame's work (`budget::work`), for the cost model.
+    work: f64,
     width: u32,
     height: u32,
     format: Format,
-    quality: u8,
+    /// JPEG quality (1–100).
+    quality_jpeg: u8,
     /// The algorithm that renders it.
     algorithm: String,
 }
@@ -210,9 +234,13 @@ struct Session {
     next_frame: u64,
     /// The newest frame put into the outbox (older encodes that finish later are dropped).
     last_out_frame: u64,
-    /// What to render next, if anything: `Some(true)` a still, `Some(false)` interactive.
-    want: Option<bool>,
-    rendering: bool,
+    /// What to render next, if anything.
+    want: Option<Kind>,
+    /// The frame being rendered, if any (replies for other frames are stale).
+    in_flight: Option<(u64, Kind)>,
+    /// The finest level sent (or in flight) for the current scene version: where a
+    /// refinement continues from.
+    refined: Option<usize>,
     still_deadline: Option<tokio::time::Instant>,
     /// Scene version of the last still asked for.
     still_seq: Option<u64>,
@@ -281,7 +309,8 @@ async fn run(
         next_frame: 1,
         last_out_frame: 0,
         want: None,
-        rendering: false,
+        in_flight: None,
+        refined: None,
         still_deadline: None,
         still_seq: None,
         text_tx,
@@ -368,6 +397,7 @@ async fn run(
         }
     };
     state.render.cancel(s.slot);
+    state.costs.forget_session(s.slot);
     encodes.abort_all();
     if let Some((code, reason)) = close {
         let frame = Message::Close(Some(CloseFrame { code, reason: reason.into() }));
@@ -447,7 +477,7 @@ impl Session {
             "scene" => self.on_scene(&v),
             "resize" => self.on_resize(&v),
             "still" => {
-                self.want = Some(true);
+                self.want = Some(Kind::Still);
                 self.still_deadline = None;
             }
             other => {
@@ -545,6 +575,7 @@ impl Session {
             "role": who.role,
             "still_delay_ms": cfg.still_delay_ms,
             "interactive_scale": cfg.interactive_scale,
+            "interactive_budget_ms": cfg.interactive_budget_ms,
             "limits": {
                 "max_frame_edge": cfg.max_frame_edge,
                 "max_message_bytes": cfg.max_message_bytes,
@@ -559,7 +590,9 @@ impl Session {
         self.width = width;
         self.height = height;
         self.scene_seq += 1;
-        self.want = Some(true);
+        // A preview within the budget first, then the refinement up to the still.
+        self.want = Some(Kind::Refine);
+        self.refined = None;
         self.still_deadline = None;
         Ok(())
     }
@@ -620,11 +653,15 @@ impl Session {
         }
     }
 
-    /// The scene (or size) changed: an interactive frame now, a still after the idle delay.
+    /// The scene (or size) changed: an interactive frame now, a refinement after the idle
+    /// delay. A refinement in flight is outdated: it is stopped.
     fn updated(&mut self) {
         self.scene_seq += 1;
-        if self.want != Some(true) {
-            self.want = Some(false);
+        self.want = Some(Kind::Interactive);
+        self.refined = None;
+        if matches!(self.in_flight, Some((_, kind)) if kind != Kind::Interactive) {
+            self.state.render.cancel(self.slot);
+            self.in_flight = None;
         }
         self.still_deadline =
             Some(tokio::time::Instant::now() + Duration::from_millis(self.state.config.still_delay_ms));
@@ -633,71 +670,146 @@ impl Session {
     fn on_still_timer(&mut self) {
         self.still_deadline = None;
         if self.still_seq != Some(self.scene_seq) {
-            self.want = Some(true);
+            self.want = Some(Kind::Refine);
         }
+    }
+
+    /// The level of the next frame of kind `want`, and what it turns out to be (a refinement
+    /// that reaches full quality is the still).
+    fn choose(&self, want: Kind, volume: &VolumeData) -> (Pick, Kind, Option<f64>) {
+        let cfg = &self.state.config;
+        let costs = &self.state.costs;
+        let frame = budget::Frame {
+            key: volume.key,
+            dims: volume.meta.dims,
+            algorithm: &self.algorithm,
+            scene: &self.scene,
+            width: self.width,
+            height: self.height,
+        };
+        if cfg.interactive_budget_ms == 0 {
+            // No budget: interactive frames at `interactive_scale`, then the still.
+            let ladder = budget::fixed_ladder(&self.scene, cfg.interactive_scale);
+            let i = usize::from(want != Kind::Interactive);
+            let p = Pick { level: ladder[i].clone(), work: 0.0, predicted_ms: None };
+            return (p, if i == 1 { Kind::Still } else { Kind::Interactive }, None);
+        }
+        // The render thread is shared: each interacting session gets its share of the budget.
+        let budget_ms = cfg.interactive_budget_ms as f64 / costs.interacting() as f64;
+        let ladder = budget::ladder(&self.scene, cfg.interactive_scale);
+        let pick = match (want, self.refined) {
+            (Kind::Interactive, _) => frame.within(costs, &ladder, budget_ms, cfg.interactive_scale >= 1.0),
+            (Kind::Still, _) => frame.within(costs, &ladder[ladder.len() - 1..], f64::INFINITY, true),
+            (Kind::Refine, None) => frame.within(costs, &ladder, budget_ms, true),
+            (Kind::Refine, Some(done)) => frame.refine_after(costs, &ladder, done, 4.0),
+        };
+        let kind = match want {
+            Kind::Interactive => Kind::Interactive,
+            _ if pick.level.is_full() => Kind::Still,
+            _ => Kind::Refine,
+        };
+        (pick, kind, Some(budget_ms))
     }
 
     /// Asks the render thread for the wanted frame when this session has none in flight and
     /// its client has taken the previous one.
     fn try_submit(&mut self, encoding: usize) {
-        let Some(still) = self.want else { return };
+        let Some(want) = self.want else { return };
         let Some(volume) = self.volume.clone() else { return };
-        if self.rendering || encoding >= 2 || !self.outbox.is_empty() {
+        if self.in_flight.is_some() || encoding >= 2 || !self.outbox.is_empty() {
             return;
         }
+        if want == Kind::Interactive {
+            self.state.costs.note_interactive(self.slot);
+        }
+        let (pick, kind, budget_ms) = self.choose(want, &volume);
         let cfg = &self.state.config;
-        let (width, height, format, quality) = if still {
-            (self.width, self.height, Format::from(cfg.still_format), cfg.still_quality)
-        } else {
-            let f = cfg.interactive_scale;
-            let scale = |x: u32| ((x as f64 * f).round() as u32).max(1);
-            (scale(self.width), scale(self.height), Format::Jpeg, cfg.interactive_quality)
+        let (width, height) = pick.level.size(self.width, self.height);
+        let (format, quality) = match kind {
+            Kind::Still => (Format::from(cfg.still_format), cfg.still_quality),
+            _ => (Format::Jpeg, cfg.interactive_quality),
         };
         let meta = FrameMeta {
             frame: self.next_frame,
             scene_seq: self.scene_seq,
-            still,
+            kind,
+            still: kind == Kind::Still,
+            quality: pick.level.to_json(budget_ms, pick.predicted_ms),
+            work: pick.work,
             width,
             height,
             format,
-            quality,
+            quality_jpeg: quality,
             algorithm: self.algorithm.clone(),
         };
         self.next_frame += 1;
-        if still {
+        self.refined = Some(pick.level.level);
+        self.want = match kind {
+            Kind::Refine => Some(Kind::Refine),
+            Kind::Interactive | Kind::Still => None,
+        };
+        if kind == Kind::Still {
             self.still_seq = Some(self.scene_seq);
         }
         let tx = self.render_tx.clone();
+        let scene = if pick.level.is_full() {
+            self.scene.clone()
+        } else {
+            Arc::new(budget::apply(&self.scene, &pick.level))
+        };
+        self.in_flight = Some((meta.frame, kind));
         let job = RenderJob {
             volume,
-            scene: self.scene.clone(),
+            scene,
             algorithm: self.algorithm.clone(),
             width,
             height,
             submitted: Instant::now(),
+            priority: if kind == Kind::Interactive { Priority::Interactive } else { Priority::Refine },
+            deadline: None,
             reply: Box::new(move |done| {
                 let _ = tx.send((meta, done));
             }),
         };
         self.state.render.submit(self.slot, job);
-        self.rendering = true;
-        self.want = None;
     }
 
     fn on_rendered(&mut self, meta: FrameMeta, done: RenderDone, encodes: &mut JoinSet<Encoded>) {
-        self.rendering = false;
+        if self.in_flight.map(|(f, _)| f) != Some(meta.frame) {
+            // Stopped or replaced before: a newer frame is on its way.
+            return;
+        }
+        self.in_flight = None;
         let out = match done.result {
             Ok(out) => out,
+            Err(BackendError::Cancelled(why)) => {
+                tracing::debug!(session = self.slot, frame = meta.frame, "frame stopped: {why}");
+                return;
+            }
             Err(e) => {
                 self.error("render_failed", &e.to_string());
                 return;
             }
         };
+        if let Some(v) = &self.volume {
+            let t = done.render_time.saturating_sub(done.upload_time);
+            self.state.costs.observe(v.key, &meta.algorithm, meta.work, t);
+        }
+        if self.outdated(&meta) {
+            metrics::inc(&self.state.metrics.frames_superseded_total);
+            self.frames_dropped += 1;
+            return;
+        }
         let (render_time, queue_time) = (done.render_time, done.queue_time);
         encodes.spawn_blocking(move || {
-            let bytes = encode::encode(&out.image, meta.format, meta.quality).map_err(|e| e.to_string());
+            let bytes = encode::encode(&out.image, meta.format, meta.quality_jpeg).map_err(|e| e.to_string());
             Encoded { meta, bytes, render_time, queue_time, stats: out.stats }
         });
+    }
+
+    /// A refinement or still of a scene the user has moved on from: never sent.
+    fn outdated(&self, meta: &FrameMeta) -> bool {
+        meta.kind != Kind::Interactive && meta.scene_seq != self.scene_seq
     }
 
     fn on_encoded(&mut self, e: Encoded) {
@@ -714,7 +826,7 @@ impl Session {
             Format::Png => m.encode_png_seconds.observe(encode_time),
         }
         metrics::inc(if e.meta.still { &m.frames_still_total } else { &m.frames_interactive_total });
-        if e.meta.frame < self.last_out_frame {
+        if e.meta.frame < self.last_out_frame || self.outdated(&e.meta) {
             // A newer frame was encoded first (JPEG is quicker than PNG): this one is stale.
             metrics::inc(&m.frames_superseded_total);
             self.frames_dropped += 1;
@@ -731,8 +843,10 @@ impl Session {
             "encode_ms": ms(encode_time),
             "queue_ms": ms(e.queue_time),
             "still": e.meta.still,
+            "refining": e.meta.kind == Kind::Refine,
             "scene_seq": e.meta.scene_seq,
             "algorithm": e.meta.algorithm,
+            "quality": e.meta.quality,
         })
         .to_string();
         let mut msg = Vec::with_capacity(4 + header.len() + bytes.len());
@@ -763,6 +877,8 @@ impl Session {
                 "frames_sent": self.frames_sent,
                 "frames_dropped": self.frames_dropped,
                 "queue_depth": self.state.render.queue_depth(),
+                "quality": e.meta.quality,
+                "refining": e.meta.kind == Kind::Refine,
                 "renderer": e.stats,
             }));
         }
