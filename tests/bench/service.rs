@@ -2,8 +2,9 @@
 //!
 //! ```sh
 //! cargo run --release -p mmvi-tests --bin bench-service -- \
-//!     [--sessions 1,4,8] [--seconds 20] [--rate 30] [--size 128] [--demo-size 64] [--encode-size 512]
-//!     [--encode-reps 20] [--url ws://HOST:PORT/ws] [--algorithm standard|deferred|reference] [--json]
+//!     [--sessions 1,4,8] [--seconds 20] [--rate 30] [--size 128 | --width W --height H]
+//!     [--demo-size 64] [--encode-size 512] [--encode-reps 20 (0: no encode benchmark)]
+//!     [--url ws://HOST:PORT/ws] [--algorithm standard|deferred|reference] [--json]
 //! ```
 //!
 //! `--scenario soak --minutes T` (issue #21) instead runs N sessions (the largest of
@@ -18,12 +19,15 @@
 //! Without `--url` it starts the service in-process on 127.0.0.1 (port 0) with the default
 //! renderer (`MMVI_ADAPTER` picks the adapter; lavapipe without a GPU) and the demo phantom.
 //!
-//! For each session count N, N WebSocket clients run at once, each like a user dragging the
-//! camera: `--rate` camera updates per second for `--seconds`, not waiting for frames.
-//! Reported: frames per second delivered per session (interactive frames while updates
-//! arrive), the latency from a scene message to the frame that shows it (a frame with
-//! `scene_seq` k shows message k and all before it; p50, p95), and the render/encode times and
-//! sizes from the frame headers. Then one full-size `--encode-size`² frame is rendered through `POST /api/render`
+//! For each session count N, N WebSocket clients run at once, each like a user who opens the
+//! viewer and drags the camera (issue #12): `hello` with a `--width` × `--height` window (default
+//! `--size` square); the time to the first frame and to the first full still; then `--rate`
+//! camera updates per second for `--seconds`, not waiting for frames; then the user lets go and
+//! the time from the last update to the full still of that scene is taken. Reported: time to
+//! first frame, frames per second delivered per session during the drag, the latency from a
+//! scene message to the frame that shows it (a frame with `scene_seq` k shows message k and all
+//! before it; p50, p95), the release-to-still time, the mean frame scale (`quality.scale`), and
+//! the render/encode times and sizes from the frame headers. `--algorithm` goes in `hello`. Then one full-size `--encode-size`² frame is rendered through `POST /api/render`
 //! and encoded `--encode-reps` times as JPEG (interactive quality) and PNG (the still format).
 
 use std::time::Instant;
@@ -39,6 +43,8 @@ struct Args {
     seconds: f64,
     rate: f64,
     size: u32,
+    width: Option<u32>,
+    height: Option<u32>,
     demo_size: usize,
     encode_size: u32,
     encode_reps: usize,
@@ -55,6 +61,8 @@ fn parse_args() -> Result<Args, String> {
         seconds: 20.0,
         rate: 30.0,
         size: 128,
+        width: None,
+        height: None,
         demo_size: 64,
         encode_size: 512,
         encode_reps: 20,
@@ -78,6 +86,8 @@ fn parse_args() -> Result<Args, String> {
             "--seconds" => a.seconds = num(val()?)?,
             "--rate" => a.rate = num(val()?)?,
             "--size" => a.size = num(val()?)? as u32,
+            "--width" => a.width = Some(num(val()?)? as u32),
+            "--height" => a.height = Some(num(val()?)? as u32),
             "--demo-size" => a.demo_size = num(val()?)? as usize,
             "--encode-size" => a.encode_size = num(val()?)? as u32,
             "--encode-reps" => a.encode_reps = num(val()?)? as usize,
@@ -109,6 +119,10 @@ fn parse_args() -> Result<Args, String> {
 struct SessionStats {
     frames: u64,
     elapsed: f64,
+    first_frame_ms: f64,
+    first_still_ms: f64,
+    release_to_still_ms: f64,
+    scales: Vec<f64>,
     latencies_ms: Vec<f64>,
     render_ms: Vec<f64>,
     encode_ms: Vec<f64>,
@@ -120,7 +134,7 @@ struct SessionStats {
 /// scene message it shows.
 async fn session(
     url: String,
-    size: u32,
+    (width, height): (u32, u32),
     seconds: f64,
     rate: f64,
     index: usize,
@@ -128,30 +142,31 @@ async fn session(
 ) -> SessionStats {
     use futures_util::{SinkExt, StreamExt};
     use tokio_tungstenite::tungstenite::Message;
-    let mut c = WsClient::connect(&url).await;
-    c.hello(json!({"type": "hello", "volume": "demo", "width": size, "height": size})).await;
-    let mut versions = 2; // 0 and 1 (hello)
-    if let Some(a) = &algorithm {
-        c.frames_until_still(1).await;
-        c.send(&json!({"type": "scene", "scene": {}, "algorithm": a})).await;
-        versions += 1;
-    }
-    c.frames_until_still(1).await; // warm: the first frame compiles pipelines, uploads the volume
-    let (mut tx, mut rx) = c.ws.split();
     let mut st = SessionStats::default();
+    let mut c = WsClient::connect(&url).await;
+    let mut hello = json!({"type": "hello", "volume": "demo", "width": width, "height": height});
+    if let Some(a) = &algorithm {
+        hello["algorithm"] = json!(a);
+    }
+    let t_hello = Instant::now();
+    c.hello(hello).await;
+    c.next_frame().await;
+    st.first_frame_ms = t_hello.elapsed().as_secs_f64() * 1e3;
+    c.frames_until_still(1).await;
+    st.first_still_ms = t_hello.elapsed().as_secs_f64() * 1e3;
+    let versions = 2; // 0 and 1 (hello)
+    let (mut tx, mut rx) = c.ws.split();
     let mut sent_at: Vec<Instant> = vec![Instant::now(); versions];
     let mut tick = tokio::time::interval(std::time::Duration::from_secs_f64(1.0 / rate));
     let t0 = Instant::now();
     let end = t0 + std::time::Duration::from_secs_f64(seconds);
+    let give_up = end + std::time::Duration::from_secs(900);
     loop {
         tokio::select! {
             _ = tick.tick(), if Instant::now() < end => {
                 let seq = sent_at.len() as f64;
                 let azimuth = (index as f64 * 45.0 + seq * 2.0) % 360.0;
-                let mut m = json!({"type": "scene", "scene": {"camera": {"azimuth_deg": azimuth}}});
-                if let Some(a) = &algorithm {
-                    m["algorithm"] = json!(a);
-                }
+                let m = json!({"type": "scene", "scene": {"camera": {"azimuth_deg": azimuth}}});
                 sent_at.push(Instant::now());
                 tx.send(Message::Text(m.to_string().into())).await.expect("send");
             }
@@ -159,14 +174,23 @@ async fn session(
                 Some(Ok(Message::Binary(b))) => {
                     let f = mmvi_tests::service::parse_frame(&b);
                     let now = Instant::now();
+                    let seq = f.scene_seq() as usize;
                     if now >= end {
-                        break; // the still after input stops is not part of the figures
+                        // Released: wait for the still of the last scene.
+                        if f.still() && seq + 1 >= sent_at.len() {
+                            let last = *sent_at.last().expect("updates were sent");
+                            st.release_to_still_ms = now.duration_since(last).as_secs_f64() * 1e3;
+                            break;
+                        }
+                        continue;
                     }
                     st.frames += 1;
-                    let seq = f.scene_seq() as usize;
                     if seq >= versions && seq < sent_at.len() {
                         st.latencies_ms.push(now.duration_since(sent_at[seq]).as_secs_f64() * 1e3);
                     }
+                    st.scales.push(f.header["quality"]["scale"].as_f64().unwrap_or_else(|| {
+                        f.header["width"].as_f64().unwrap_or(0.0) / width as f64
+                    }));
                     st.render_ms.push(f.header["render_ms"].as_f64().unwrap_or(0.0));
                     st.encode_ms.push(f.header["encode_ms"].as_f64().unwrap_or(0.0));
                     st.bytes.push(f.image.len() as f64);
@@ -181,7 +205,7 @@ async fn session(
                 Some(Err(e)) => panic!("session {index}: {e}"),
                 None => panic!("session {index} closed"),
             },
-            _ = tokio::time::sleep_until((end + std::time::Duration::from_secs(600)).into()) => break,
+            _ = tokio::time::sleep_until(give_up.into()) => break,
         }
     }
     st.elapsed = seconds;
@@ -451,8 +475,10 @@ async fn main() {
         None => Value::Null,
     };
     eprintln!(
-        "bench-service: {url}, renderer {renderer}, frame {0}x{0}, demo {1}³",
-        args.size, args.demo_size
+        "bench-service: {url}, renderer {renderer}, window {}x{}, demo {}³",
+        args.width.unwrap_or(args.size),
+        args.height.unwrap_or(args.size),
+        args.demo_size
     );
 
     if args.scenario == "soak" {
@@ -473,7 +499,7 @@ async fn main() {
             .map(|i| {
                 tokio::spawn(session(
                     url.clone(),
-                    args.size,
+                    (args.width.unwrap_or(args.size), args.height.unwrap_or(args.size)),
                     args.seconds,
                     args.rate,
                     i,
@@ -490,8 +516,19 @@ async fn main() {
         let render: Vec<f64> = all.iter().flat_map(|s| s.render_ms.iter().copied()).collect();
         let enc: Vec<f64> = all.iter().flat_map(|s| s.encode_ms.iter().copied()).collect();
         let bytes: Vec<f64> = all.iter().flat_map(|s| s.bytes.iter().copied()).collect();
+        let scales: Vec<f64> = all.iter().flat_map(|s| s.scales.iter().copied()).collect();
+        let per = |f: fn(&SessionStats) -> f64| all.iter().map(f).collect::<Vec<f64>>();
+        let max = |v: Vec<f64>| v.into_iter().fold(f64::NAN, f64::max);
         let row = json!({
             "sessions": n,
+            "algorithm": args.algorithm.clone().unwrap_or_else(|| "default".into()),
+            "window": [args.width.unwrap_or(args.size), args.height.unwrap_or(args.size)],
+            "first_frame_ms_mean": mean(&per(|s| s.first_frame_ms)),
+            "first_frame_ms_max": max(per(|s| s.first_frame_ms)),
+            "first_still_ms_max": max(per(|s| s.first_still_ms)),
+            "release_to_still_ms_mean": mean(&per(|s| s.release_to_still_ms)),
+            "release_to_still_ms_max": max(per(|s| s.release_to_still_ms)),
+            "frame_scale_mean": mean(&scales),
             "fps_per_session_mean": mean(&fps),
             "fps_per_session_min": fps.iter().copied().fold(f64::INFINITY, f64::min),
             "fps_total": fps.iter().sum::<f64>(),
@@ -507,7 +544,7 @@ async fn main() {
     }
 
     let mut encode_rows = Vec::new();
-    if let Some(addr) = http_addr {
+    if let Some(addr) = http_addr.filter(|_| args.encode_reps > 0) {
         let s = args.encode_size;
         eprintln!("bench-service: rendering one {s}x{s} frame for the encode benchmark");
         let t = Instant::now();
@@ -551,21 +588,27 @@ async fn main() {
         );
     } else {
         println!(
-            "| sessions | fps per session (mean / min) | total fps | latency p50 / p95 (ms) | render ms | encode ms | bytes/frame |"
+            "| sessions | first frame ms | first still ms | fps per session (mean / min) | total fps | latency p50 / p95 (ms) | release to still ms (mean / max) | frame scale | render ms | encode ms | bytes/frame |"
         );
-        println!("|---|---|---|---|---|---|---|");
+        println!("|---|---|---|---|---|---|---|---|---|---|---|");
+        let f = |r: &Value, k: &str| r[k].as_f64().unwrap_or(f64::NAN);
         for r in &rows {
             println!(
-                "| {} | {:.2} / {:.2} | {:.2} | {:.0} / {:.0} | {:.0} | {:.2} | {:.0} |",
+                "| {} | {:.0} | {:.0} | {:.2} / {:.2} | {:.2} | {:.0} / {:.0} | {:.0} / {:.0} | {:.3} | {:.0} | {:.2} | {:.0} |",
                 r["sessions"],
-                r["fps_per_session_mean"].as_f64().unwrap_or(0.0),
-                r["fps_per_session_min"].as_f64().unwrap_or(0.0),
-                r["fps_total"].as_f64().unwrap_or(0.0),
-                r["latency_ms_p50"].as_f64().unwrap_or(0.0),
-                r["latency_ms_p95"].as_f64().unwrap_or(0.0),
-                r["render_ms_mean"].as_f64().unwrap_or(0.0),
-                r["encode_ms_mean"].as_f64().unwrap_or(0.0),
-                r["frame_bytes_mean"].as_f64().unwrap_or(0.0),
+                f(r, "first_frame_ms_max"),
+                f(r, "first_still_ms_max"),
+                f(r, "fps_per_session_mean"),
+                f(r, "fps_per_session_min"),
+                f(r, "fps_total"),
+                f(r, "latency_ms_p50"),
+                f(r, "latency_ms_p95"),
+                f(r, "release_to_still_ms_mean"),
+                f(r, "release_to_still_ms_max"),
+                f(r, "frame_scale_mean"),
+                f(r, "render_ms_mean"),
+                f(r, "encode_ms_mean"),
+                f(r, "frame_bytes_mean"),
             );
         }
         println!();
