@@ -139,6 +139,11 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         };
         // The line scripts and tests wait for.
         println!("mmvi: listening on http://{}", server.addr());
+        if state.config.serves_demo() {
+            // Load the demo, compile the pipelines and learn the first frame costs now, not
+            // when the first user is waiting.
+            tokio::spawn(crate::service::warm::warm_up(state.clone(), "demo"));
+        }
         server.run_until(stop_signal()).await;
         anyhow::Ok(())
     })

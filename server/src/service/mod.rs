@@ -11,6 +11,7 @@
 //! - [`gpu_backend`]: the GPU renderer behind that trait (the default);
 //! - [`ws`]: WebSocket sessions; [`rest`]: REST handlers; [`jobs`]: upload jobs;
 //! - [`origin`]: `Host` and `Origin` checks (DNS rebinding, cross-site use);
+//! - [`warm`]: the warm-up `mmvi serve` runs at start (pipelines, residency, first costs);
 //! - [`encode`], [`metrics`], [`error`], [`web`] (the embedded viewer), [`openapi`].
 //!
 //! [`app`] builds the router from an [`AppState`]; [`Server`] binds it, and shuts everything
@@ -33,6 +34,7 @@ pub mod render_thread;
 pub mod rest;
 pub mod scene_model;
 pub mod volumes;
+pub mod warm;
 pub mod web;
 pub mod ws;
 
