@@ -17,8 +17,14 @@ def test_hello_gives_ready_and_a_still(client: Client) -> None:
         assert s.ready["protocol"] == mc.PROTOCOL_VERSION
         assert s.algorithm == "deferred" and s.size == SIZE
         assert [m["name"] for m in s.ready["volume"]["modalities"]] == ["CT", "MRI", "vessels", "labels"]
-        first = s.next_frame()
-        assert first.still and first.format == "png" and first.header["scene_seq"] == 1
+        # A preview within the server's budget, finer steps, then the still.
+        frames = [s.next_frame()]
+        while not frames[-1].still:
+            frames.append(s.next_frame())
+        assert all(f.refining and f.quality["scale"] < 1.0 for f in frames[:-1])
+        first = frames[-1]
+        assert first.format == "png" and first.header["scene_seq"] == 1 and not first.refining
+        assert first.quality["scale"] == 1.0
         assert first.array().shape == (64, 64, 4)
 
 
@@ -34,7 +40,7 @@ def test_still_equals_rest_render_byte_for_byte(client: Client) -> None:
 
 def test_turning_a_light_streams_frames(client: Client) -> None:
     with client.session("demo", size=SIZE) as s:
-        s.next_frame()  # the still after hello
+        s.next_frame(still=True)  # the still after hello
         seen = []
         for i in range(10):
             seq = s.send_scene({"lights": [directional_light(-50 + 36 * i, 45)]})
@@ -42,11 +48,14 @@ def test_turning_a_light_streams_frames(client: Client) -> None:
             assert f.header["scene_seq"] >= seq
             seen.append(f)
         assert len(seen) == 10
-        # Interactive frames: JPEG at interactive_scale of the size; the last scene is the one held.
+        # Interactive frames: JPEG at the quality level's scale of the size (at most
+        # interactive_scale; the server's frame-time budget picks it); the last scene is held.
         inter = [f for f in seen if not f.still]
         assert inter, "frames while the scene changes are interactive"
-        scale = s.ready["interactive_scale"]
-        assert all(f.format == "jpeg" and f.width == round(SIZE[0] * scale) for f in inter)
+        cap = s.ready["interactive_scale"]
+        for f in inter:
+            scale = f.header["quality"]["scale"]
+            assert f.format == "jpeg" and scale <= cap and f.width == round(SIZE[0] * scale), f.header
         assert s.scene["lights"][0]["azimuth_deg"] == -50 + 36 * 9
         final = s.still()
         assert final.header["scene_seq"] == s.scene_seq and final.width == SIZE[0]

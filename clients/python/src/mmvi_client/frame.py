@@ -58,6 +58,19 @@ class Frame:
         """True for REST renders and session stills (full quality), False for interactive frames."""
         return bool(self.header.get("still", True))
 
+    @property
+    def refining(self) -> bool:
+        """True for a session's refinement step after the user stopped (finer frames follow,
+        ending with the still)."""
+        return bool(self.header.get("refining", False))
+
+    @property
+    def quality(self) -> dict[str, Any] | None:
+        """The frame's quality level (``level``, ``levels``, ``scale``, ``step_voxels``, ...;
+        docs/protocol.md, "Quality levels"), or None for REST renders."""
+        q = self.header.get("quality")
+        return q if isinstance(q, dict) else None
+
     def save(self, path: str | os.PathLike[str]) -> None:
         """Writes the encoded bytes unchanged, all or nothing (temporary file, sync, rename)."""
         from .scene import write_atomic

@@ -4,9 +4,10 @@ A :class:`Session` says ``hello``, waits for ``ready`` and then:
 
 - :meth:`Session.send_scene` sends a partial scene (merged on the server into the session's
   scene) and returns the scene version it makes;
-- iterating over the session yields every frame as it comes, interactive (smaller, JPEG, while
-  updates arrive) and still (full size, PNG, after the server's ``still_delay_ms`` or on
-  request);
+- iterating over the session yields every frame as it comes: interactive (smaller, JPEG,
+  while updates arrive, sized by the server's frame-time budget), refinement steps
+  (``Frame.refining``, after ``hello`` and after the server's ``still_delay_ms``) and the
+  still that ends them (full size, PNG; also on request);
 - :meth:`Session.next_frame` waits for one frame, e.g. the first that shows a given version;
 - :meth:`Session.still` asks for a full-quality still of the current scene and returns it.
 
