@@ -73,6 +73,10 @@ const VOLUMES = {
 
 const publicVolume = (v) => ({ id: v.id, name: v.name, source: 'builtin', dims: v.dims, modalities: v.modalities });
 const ALGORITHMS = ['deferred', 'standard', 'reference'];
+/** Frame scale per quality level, coarsest first; the last level is the full still. */
+const LEVEL_SCALES = [0.125, 0.25, 0.5, 1];
+const BUDGET_MS = 60;
+const STILL_DELAY_MS = 250;
 
 // ---- PNG ------------------------------------------------------------------------------------------
 const CRC = new Uint32Array(256).map((_, n) => {
@@ -298,45 +302,82 @@ let sessions = 0;
 
 function session(ws) {
   sessions += 1;
-  const s = { seq: 0, volume: null, scene: structuredClone(DEFAULT_SCENE), algorithm: 'deferred', w: 640, h: 400, frame: 0, dirty: false, still: false, idle: null, busy: false };
+  const s = { seq: 0, volume: null, scene: structuredClone(DEFAULT_SCENE), algorithm: 'deferred', w: 640, h: 400, frame: 0, dirty: false, still: false, refine: null, msPerPixel: null, idle: null, busy: false };
   const send = (m) => ws.readyState === 1 && ws.send(JSON.stringify(m));
   const error = (code, message) => send({ type: 'error', code, message });
 
-  function frame(still, seq) {
-    const k = still ? 1 : 0.5;
-    const w = Math.max(8, Math.round(s.w * k));
-    const h = Math.max(8, Math.round(s.h * k));
+  // Progressive refinement as the service does it (docs/protocol.md): an interactive frame
+  // at the coarsest level that fits the frame-time budget (learned from the frames rendered),
+  // then, after STILL_DELAY_MS of quiet, the finer levels (`refining: true`) up to the full
+  // still. A newer scene cancels the refinement.
+  function frame(level, seq) {
+    const last = LEVEL_SCALES.length - 1;
+    const scale = LEVEL_SCALES[level];
+    const w = Math.max(8, Math.round(s.w * scale));
+    const h = Math.max(8, Math.round(s.h * scale));
     const t0 = performance.now();
     const rgb = render(s.volume, s.scene, w, h);
     const t1 = performance.now();
     const png = encodePng(rgb, w, h);
     const t2 = performance.now();
+    const perPixel = (t2 - t0) / (w * h);
+    s.msPerPixel = s.msPerPixel === null ? perPixel : 0.7 * s.msPerPixel + 0.3 * perPixel;
     s.frame += 1;
-    const header = { frame: s.frame, format: 'png', width: w, height: h, render_ms: +(t1 - t0).toFixed(2), encode_ms: +(t2 - t1).toFixed(2), still, scene_seq: seq };
+    const still = level === last;
+    const header = {
+      frame: s.frame,
+      format: 'png',
+      width: w,
+      height: h,
+      render_ms: +(t1 - t0).toFixed(2),
+      encode_ms: +(t2 - t1).toFixed(2),
+      still,
+      refining: s.refine !== null && !still,
+      scene_seq: seq,
+      algorithm: s.algorithm,
+      quality: { level, levels: LEVEL_SCALES.length, scale, step_voxels: 0.5 / scale, layers: 31, light_oversampling: 1, gradient_shading: 0.6, budget_ms: BUDGET_MS, predicted_ms: +(perPixel * w * h).toFixed(2) },
+    };
     ws.send(encodeFrame(header, png));
   }
 
-  // Newest scene wins: at most one frame in progress; a still follows 250 ms of quiet.
+  /** The finest level whose predicted time fits the budget (never the still's). */
+  function budgetLevel() {
+    if (s.msPerPixel === null) return 0;
+    let level = 0;
+    for (let l = 0; l < LEVEL_SCALES.length - 1; l++) if (s.msPerPixel * s.w * s.h * LEVEL_SCALES[l] ** 2 <= BUDGET_MS) level = l;
+    return level;
+  }
+
   function pump() {
     if (s.busy || !s.volume || ws.readyState !== 1) return;
-    if (!s.dirty && !s.still) return;
+    if (!s.dirty && !s.still && s.refine === null) return;
     s.busy = true;
     setImmediate(() => {
-      const still = s.still;
-      s.still = false;
-      s.dirty = false;
+      const last = LEVEL_SCALES.length - 1;
+      let level;
+      if (s.dirty) {
+        // Interaction: a budget frame; the refinement starts again after the quiet time.
+        s.dirty = false;
+        s.refine = null;
+        level = budgetLevel();
+        clearTimeout(s.idle);
+        s.idle = setTimeout(() => {
+          s.refine = Math.min(last, level + 1);
+          pump();
+        }, STILL_DELAY_MS);
+      } else if (s.still) {
+        s.still = false;
+        s.refine = null;
+        level = last;
+      } else {
+        level = s.refine;
+      }
       try {
-        frame(still, s.seq);
+        frame(level, s.seq);
       } finally {
         s.busy = false;
       }
-      if (!still) {
-        clearTimeout(s.idle);
-        s.idle = setTimeout(() => {
-          s.still = true;
-          pump();
-        }, 250);
-      }
+      if (s.refine !== null) s.refine = level >= last ? null : level + 1;
       setTimeout(pump, 0);
     });
   }
@@ -363,6 +404,8 @@ function session(ws) {
         }
         const v = VOLUMES[m.volume];
         if (!v) return error('volume_not_found', `volume ${JSON.stringify(m.volume)} not found`);
+        if (m.algorithm !== undefined && !ALGORITHMS.includes(m.algorithm)) return error('invalid', `unknown algorithm ${m.algorithm}`);
+        s.algorithm = m.algorithm || 'deferred';
         if (Number.isInteger(m.width) && Number.isInteger(m.height) && m.width <= 4096 && m.height <= 4096) {
           s.w = m.width;
           s.h = m.height;
@@ -382,11 +425,12 @@ function session(ws) {
           renderer: 'mock (CPU)',
           width: s.w,
           height: s.h,
-          still_delay_ms: 250,
-          interactive_scale: 0.5,
+          still_delay_ms: STILL_DELAY_MS,
+          interactive_budget_ms: BUDGET_MS,
           limits: { max_frame_edge: 4096, max_message_bytes: 65536, max_messages_per_sec: 120, message_burst: 240 },
         });
-        s.still = true;
+        // A quick preview within the budget first, then the refinement up to the still.
+        s.dirty = true;
         return pump();
       }
       case 'resize': {

@@ -17,7 +17,14 @@
 //                         machine; the page starts on `standard` (#a=standard) and switches to
 //                         deferred for the light step)
 //   MMVI_BROWSER_SCALE    the page's resolution setting (?scale=) during the test (default 0.2:
-//                         lavapipe renders on the CPU, and the test is about the page, not pixels)
+//                         lavapipe renders on the CPU, and the test is about the page, not pixels;
+//                         the "interactive" suite runs at the page's default resolution)
+//   MMVI_BROWSER_WEB      serve the page's files from this folder instead of the server's (a
+//                         debug build of mmvi serves the web/ of the checkout it was built in;
+//                         this tests a web/ edit against a binary built elsewhere). The
+//                         WebSocket and /api/ still go to the server.
+//
+// One suite alone: `tests/browser/run --test-name-pattern='interactive'` (node's test filter).
 
 import assert from 'node:assert/strict';
 import { spawn } from 'node:child_process';
@@ -38,6 +45,7 @@ const WAIT_MS = +(process.env.MMVI_BROWSER_TIMEOUT_MS || 240_000);
 const STEP_TIMEOUT = { timeout: WAIT_MS * 3 };
 const SCALE = +(process.env.MMVI_BROWSER_SCALE || 0.2);
 const SERVE_ARGS = (process.env.MMVI_SERVE_ARGS ?? '--demo-size 64').split(/\s+/).filter(Boolean);
+const WEB_DIR = process.env.MMVI_BROWSER_WEB ? path.resolve(process.env.MMVI_BROWSER_WEB) : null;
 
 fs.mkdirSync(ART, { recursive: true });
 
@@ -214,6 +222,25 @@ async function tap(page, cdp, selector) {
   return page.tap(selector);
 }
 
+const WEB_MIME = { '.html': 'text/html; charset=utf-8', '.js': 'text/javascript; charset=utf-8', '.css': 'text/css; charset=utf-8', '.json': 'application/json', '.svg': 'image/svg+xml', '.png': 'image/png' };
+
+/** A browser context; with MMVI_BROWSER_WEB its page files come from that folder. */
+async function newContext(options) {
+  const context = await browser.newContext(options);
+  if (WEB_DIR) {
+    await context.route(
+      (url) => url.href.startsWith(server.url) && !url.pathname.startsWith('/api/') && url.pathname !== '/ws',
+      async (route) => {
+        const p = new URL(route.request().url()).pathname;
+        const file = path.resolve(WEB_DIR, '.' + (p === '/' ? '/index.html' : p));
+        if (!file.startsWith(WEB_DIR + path.sep) || !fs.existsSync(file)) return route.fulfill({ status: 404, body: 'not found' });
+        return route.fulfill({ status: 200, contentType: WEB_MIME[path.extname(file)] || 'application/octet-stream', body: fs.readFileSync(file) });
+      },
+    );
+  }
+  return context;
+}
+
 function pngSize(buf) {
   assert.deepEqual([...buf.subarray(0, 8)], [0x89, 0x50, 0x4e, 0x47, 0x0d, 0x0a, 0x1a, 0x0a], 'PNG signature');
   assert.equal(buf.subarray(12, 16).toString('ascii'), 'IHDR');
@@ -266,7 +293,7 @@ for (const vp of VIEWPORTS) {
     };
 
     before(async () => {
-      context = await browser.newContext({ ...vp.context, acceptDownloads: true });
+      context = await newContext({ ...vp.context, acceptDownloads: true });
       page = await context.newPage();
       page.on('pageerror', (e) => errors.push(`pageerror: ${e.message}`));
       page.on('console', (m) => m.type() === 'error' && errors.push(`console: ${m.text()}`));
@@ -537,3 +564,71 @@ for (const vp of VIEWPORTS) {
     });
   });
 }
+
+// The page as a user meets it: its default resolution (no ?scale=), the server's default
+// algorithm, 1280×800. With a frame-time budget on the server (docs/protocol.md, `quality`),
+// a drag keeps frames coming at reduced size and the refinement ends on the full still.
+describe('interactive at the default resolution (1280×800)', () => {
+  let context;
+  let page;
+  const errors = [];
+  const shot = (step) => page.screenshot({ path: path.join(ART, `interactive-${step}.png`) });
+
+  before(async () => {
+    context = await newContext({ viewport: { width: 1280, height: 800 }, deviceScaleFactor: 1 });
+    page = await context.newPage();
+    page.on('pageerror', (e) => errors.push(`pageerror: ${e.message}`));
+    page.on('console', (m) => m.type() === 'error' && errors.push(`console: ${m.text()}`));
+  });
+
+  after(async () => {
+    fs.writeFileSync(path.join(ART, 'interactive-console.log'), errors.join('\n') + '\n');
+    await context?.close();
+  });
+
+  test('a 5 s drag yields at least 10 distinct frames, and a full still follows the release', STEP_TIMEOUT, async () => {
+    await page.goto(server.url);
+    await settled(page, FRESH, 'after loading the page at its default resolution');
+    assert.equal(await page.locator('#res-scale').inputValue(), '1', 'the default resolution');
+    await shot('1-first-still');
+    const box = await page.locator('#viewport').boundingBox();
+    const c = { x: box.x + box.width / 2, y: box.y + box.height / 2 };
+    const t0 = await page.evaluate(() => performance.now());
+    const fpsSeen = [];
+    await page.mouse.move(c.x - 150, c.y);
+    await page.mouse.down();
+    const start = Date.now();
+    for (let i = 0; Date.now() - start < 5000; i++) {
+      // Back and forth, 300 px wide, about 30 moves a second.
+      const k = ((i % 60) / 30) * Math.PI;
+      await page.mouse.move(c.x - 150 * Math.cos(k), c.y + 40 * Math.sin(k));
+      if (i % 8 === 7) fpsSeen.push(await page.evaluate(() => document.querySelector('#stats dd')?.textContent ?? null));
+      await page.waitForTimeout(33);
+    }
+    const t1 = await page.evaluate(() => performance.now());
+    await page.mouse.up();
+    const during = await page.evaluate(([a, b]) => window.mmvi.frameLog.filter((f) => f.t >= a && f.t <= b), [t0, t1]);
+    const distinct = new Set(during.map((f) => f.hash)).size;
+    await shot('2-during-drag');
+    assert.ok(distinct >= 10, `a 5 s drag gave ${distinct} distinct frames (${during.length} frames: ${JSON.stringify(during.slice(-3))})`);
+    // "fps 0" never shows while frames arrive (the first sample may come before the second frame).
+    assert.ok(!fpsSeen.slice(1).includes('0'), `fps readings during the drag: ${fpsSeen.join(', ')}`);
+
+    const n = { frames: await page.evaluate(() => window.mmvi.frameCount), errors: await page.evaluate(() => window.mmvi.errors.length) };
+    const h = await settled(page, n, 'after releasing the drag');
+    assert.equal(h.still, true, 'a full still after the release');
+    assert.notEqual(h.refining, true, 'the still ends the refinement');
+    await shot('3-still-after-release');
+    const view = await page.evaluate(() => {
+      const r = document.getElementById('refining');
+      const cv = document.getElementById('frame');
+      return { refiningHidden: r.hidden, canvas: [cv.width, cv.height], log: window.mmvi.frameLog.slice(-12) };
+    });
+    assert.ok(view.refiningHidden, 'no "refining" indicator on the still');
+    if (during.some((f) => f.level !== null)) {
+      // A server with the frame-time budget: frames below the window size are drawn scaled up.
+      assert.deepEqual(view.canvas, [h.width, h.height], 'the canvas has the still\'s size');
+    }
+    assert.deepEqual(errors, [], 'no script errors');
+  });
+});

@@ -4,7 +4,7 @@ import { Connection, socketUrl } from './connection.js';
 import { drawLightMarkers, LightsPanel } from './lights.js';
 import { attachOrbit, defaultCamera, fitDistance, orbit, zoom } from './orbit.js';
 import { FrameStats, StatsOverlay } from './overlay.js';
-import { describeError, isAuthError, normalizeStats, normalizeVolume, normalizeVolumeList, resizeMsg, sceneMsg, stillMsg } from './protocol.js';
+import { describeError, drawSize, isAuthError, normalizeStats, normalizeVolume, normalizeVolumeList, refinementIndicator, resizeMsg, sceneMsg, stillMsg } from './protocol.js';
 import {
   ALGORITHMS,
   applyScene,
@@ -40,6 +40,7 @@ const MAX_BUFFERED_BYTES = 256 * 1024;
 const MAX_FRAME_EDGE = 4096;
 const STILL_TIMEOUT_MS = 60_000;
 const TOKEN_KEY = 'mmvi.token';
+const FRAME_LOG = 600;
 
 const ALGORITHM_NOTES = {
   deferred: 'Light-space deferred shading (the paper’s method): shadows from every light at interactive rates.',
@@ -74,6 +75,9 @@ const app = {
   // that waits on the download event reads the frame it got, not the last one drawn).
   savedHeader: null,
   lastFrameAt: 0,
+  // The frames drawn, newest last (at most FRAME_LOG): {t, frame, still, refining, scene_seq,
+  // level, width, height, hash}, for the tests and for poking around from the console.
+  frameLog: [],
   hasFrame: false,
   pendingHash: decodeHash(location.hash),
   firstReady: true,
@@ -144,21 +148,54 @@ async function showFrame(frame) {
     return; // a newer frame is already on screen
   }
   drawnSeq = seq;
-  if (canvas.width !== bitmap.width || canvas.height !== bitmap.height) {
-    canvas.width = bitmap.width;
-    canvas.height = bitmap.height;
+  // A frame rendered below the window size (while interacting, the server picks a smaller
+  // one to keep within its frame-time budget) is drawn smoothly scaled to the size asked for;
+  // the canvas keeps that size, so the view does not jump between frames.
+  const size = drawSize({ ...frame.header, width: bitmap.width, height: bitmap.height }, { w: canvas.width, h: canvas.height });
+  if (canvas.width !== size.w || canvas.height !== size.h) {
+    canvas.width = size.w;
+    canvas.height = size.h;
   }
+  ctx2d.imageSmoothingEnabled = true;
   ctx2d.imageSmoothingQuality = 'high';
-  ctx2d.drawImage(bitmap, 0, 0);
+  ctx2d.drawImage(bitmap, 0, 0, canvas.width, canvas.height);
   bitmap.close();
   app.frameCount += 1;
   app.lastHeader = frame.header;
   app.lastFrameAt = performance.now();
+  app.frameLog.push({
+    t: app.lastFrameAt,
+    frame: frame.header.frame ?? null,
+    still: frame.header.still === true,
+    refining: frame.header.refining === true,
+    scene_seq: frame.header.scene_seq ?? null,
+    level: frame.header.quality?.level ?? null,
+    width: bitmap.width,
+    height: bitmap.height,
+    hash: frame.hash,
+  });
+  if (app.frameLog.length > FRAME_LOG) app.frameLog.shift();
+  showRefinement(frame.header);
   if (!app.hasFrame) {
     app.hasFrame = true;
     setCenter(null);
   }
   canvas.classList.remove('stale');
+}
+
+/** The small "refining 2/4" badge over the view: on while finer frames follow, off on the still. */
+function showRefinement(header) {
+  const r = refinementIndicator(header);
+  const box = $('refining');
+  box.hidden = !r.visible;
+  if (r.visible) $('refining-text').textContent = r.text;
+}
+
+/** FNV-1a over the image bytes: tells distinct frames apart (tests, console). */
+function imageHash(bytes) {
+  let h = 0x811c9dc5;
+  for (let i = 0; i < bytes.length; i++) h = Math.imul(h ^ bytes[i], 0x01000193);
+  return (h >>> 0).toString(16);
 }
 
 function setCenter(text, { error = false } = {}) {
@@ -810,6 +847,7 @@ function connect() {
     const f = e.detail;
     app.stats.frame(performance.now(), f.header, f.bytes);
     if (app.still && f.header.still) saveStill(f);
+    f.hash = imageHash(f.image);
     showFrame(f);
   });
   conn.addEventListener('stats', (e) => app.stats.serverStats(normalizeStats(e.detail)));

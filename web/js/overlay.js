@@ -1,7 +1,20 @@
-// Frame statistics: fps, latency (scene sent -> frame shown), render/encode ms, bytes.
+// Frame statistics: fps, latency (scene sent -> frame shown), render/encode ms, bytes, and
+// the quality level the server chose for the last frame.
+//
+// fps counts the frames actually received: over the last `windowMs` when at least two came in
+// it, else from the gap between the last two frames (a slow server sending one frame every 3 s
+// shows 0.3 fps, not 0). Only when no frame has come for a while (several of those gaps, at
+// least IDLE_MS) is the stream idle: `fps` is then null and the overlay says "idle".
 //
 // `FrameStats` is pure (times are passed in) so the node tests can drive it; `StatsOverlay`
 // renders it into an element.
+
+import { frameQuality } from './protocol.js';
+
+/** Least quiet time before a stream counts as idle. */
+export const IDLE_MS = 1500;
+/** Frame times kept, whatever the window. */
+const KEEP_FRAMES = 120;
 
 export class FrameStats {
   constructor(windowMs = 2000) {
@@ -38,7 +51,7 @@ export class FrameStats {
   /** A frame arrived at time t. */
   frame(t, header, bytes) {
     this.frames.push({ t, bytes });
-    while (this.frames.length && this.frames[0].t < t - this.windowMs) this.frames.shift();
+    while (this.frames.length > KEEP_FRAMES) this.frames.shift();
     const seq = header?.scene_seq;
     if (Number.isFinite(seq)) {
       // Latency of the newest scene version this frame shows, the first time one shows it.
@@ -59,18 +72,30 @@ export class FrameStats {
     this.server = { ...this.server, ...s };
   }
 
+  /** {fps, idle}: fps from the frames received (null before two frames, and when idle). */
+  rate(now) {
+    const f = this.frames;
+    if (f.length < 2) return { fps: null, idle: f.length === 0 || now - f[0].t > IDLE_MS };
+    const last = f[f.length - 1].t;
+    const gap = last - f[f.length - 2].t;
+    if (now - last > Math.max(IDLE_MS, 3 * gap)) return { fps: null, idle: true };
+    let first = f.length - 1;
+    while (first > 0 && f[first - 1].t >= now - this.windowMs) first -= 1;
+    const n = f.length - 1 - first;
+    let fps;
+    if (n >= 1 && last > f[first].t) fps = (n * 1000) / (last - f[first].t);
+    else fps = gap > 0 ? 1000 / gap : null;
+    return { fps, idle: false };
+  }
+
   summary(now) {
-    const recent = this.frames.filter((f) => f.t >= now - this.windowMs);
-    let fps = 0;
-    if (recent.length >= 2) {
-      const span = recent[recent.length - 1].t - recent[0].t;
-      fps = span > 0 ? ((recent.length - 1) * 1000) / span : 0;
-      // No frame for a while: the stream is idle, not fast.
-      if (now - recent[recent.length - 1].t > 1000) fps = 0;
-    }
+    const { fps, idle } = this.rate(now);
     const l = this.last || {};
     return {
       fps,
+      idle,
+      quality: frameQuality(l),
+      refining: l.refining === true,
       latencyMs: this.latencyMs,
       renderMs: Number.isFinite(l.render_ms) ? l.render_ms : null,
       encodeMs: Number.isFinite(l.encode_ms) ? l.encode_ms : null,
@@ -85,6 +110,21 @@ export class FrameStats {
   }
 }
 
+/** The fps cell: a rate while frames arrive, "idle" when they stopped, "–" before any. */
+export function fpsText(s) {
+  if (Number.isFinite(s.fps) && s.fps > 0) return s.fps.toFixed(s.fps < 10 ? 1 : 0);
+  return s.idle && s.total > 0 ? 'idle' : '–';
+}
+
+/** The quality cell: "level 2/4 · 50 % · refining" from a frame's checked `quality`. */
+export function qualityText(q, refining = false) {
+  const parts = [];
+  if (q.level !== null && q.levels !== null) parts.push(`level ${q.level + 1}/${q.levels}`);
+  if (q.scale !== null) parts.push(`${Math.round(q.scale * 100)} %`);
+  if (refining) parts.push('refining');
+  return parts.join(' · ') || '–';
+}
+
 export function formatBytes(n) {
   if (n === null || n === undefined) return '–';
   if (n < 1024) return `${n} B`;
@@ -97,13 +137,14 @@ const ms = (x) => (x === null || x === undefined ? '–' : `${x < 10 ? x.toFixed
 /** Rows shown in the overlay, as [label, text]. */
 export function overlayRows(s, server = {}) {
   const rows = [
-    ['fps', s.fps ? s.fps.toFixed(s.fps < 10 ? 1 : 0) : '0'],
+    ['fps', fpsText(s)],
     ['latency', ms(s.latencyMs)],
     ['render', ms(s.renderMs)],
     ['encode', ms(s.encodeMs)],
     ['frame', formatBytes(s.bytes)],
     ['size', s.width ? `${s.width}×${s.height} ${s.format || ''}${s.still ? ' · still' : ''}` : '–'],
   ];
+  if (s.quality) rows.push(['quality', qualityText(s.quality, s.refining)]);
   const names = {
     renderer: 'renderer',
     adapter: 'adapter',

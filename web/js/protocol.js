@@ -7,14 +7,19 @@
 export const PROTOCOL_VERSION = 1;
 
 // ---- client -> server ----------------------------------------------------------------
-/** `hello`; `size` ({width, height}) lets the first frame come at the right size. */
-export const helloMsg = (volume, token, size = null) => {
+/**
+ * `hello`; `size` ({width, height}) lets the first frame come at the right size, and
+ * `algorithm` makes the first frame come from that renderer (without it the server picks its
+ * default, so a link naming `standard` would first render a `deferred` frame).
+ */
+export const helloMsg = (volume, token, size = null, algorithm = null) => {
   const m = { type: 'hello', protocol: PROTOCOL_VERSION, volume };
   if (token) m.token = token;
   if (size) {
     m.width = size.width;
     m.height = size.height;
   }
+  if (typeof algorithm === 'string' && algorithm) m.algorithm = algorithm;
   return m;
 };
 export const sceneMsg = (scene, algorithm) => {
@@ -56,6 +61,69 @@ export function encodeFrame(header, image) {
 export function sniffFormat(image) {
   if (image[0] === 0x89 && image[1] === 0x50 && image[2] === 0x4e && image[3] === 0x47) return 'png';
   return 'jpeg';
+}
+
+// ---- frame quality and progressive refinement -------------------------------------------
+// While the user interacts the server renders within a frame-time budget: frames may be
+// smaller than the window and of a coarser quality level; after the user stops it sends finer
+// frames (`refining: true`) ending with the full still (`still: true`, `refining: false`).
+// Servers before this contract send neither `quality` nor `refining`.
+
+const num = (x) => (typeof x === 'number' && Number.isFinite(x) ? x : null);
+
+/**
+ * The frame header's `quality` object, checked: {level, levels, scale, step_voxels, layers,
+ * light_oversampling, gradient_shading, budget_ms, predicted_ms} with null for what is missing
+ * or not a number; null when the header has no usable `quality` (an older server). `scale`
+ * (image size ÷ the window size asked for) is kept only in (0, 4].
+ */
+export function frameQuality(header) {
+  const q = header?.quality;
+  if (!q || typeof q !== 'object' || Array.isArray(q)) return null;
+  const out = {};
+  for (const k of ['level', 'levels', 'scale', 'step_voxels', 'layers', 'light_oversampling', 'gradient_shading', 'budget_ms', 'predicted_ms']) out[k] = num(q[k]);
+  if (out.level !== null) out.level = Math.max(0, Math.round(out.level));
+  if (out.levels !== null) out.levels = Math.max(1, Math.round(out.levels));
+  if (out.level !== null && out.levels !== null && out.level >= out.levels) out.level = out.levels - 1;
+  if (out.scale !== null && !(out.scale > 0 && out.scale <= 4)) out.scale = null;
+  return out;
+}
+
+/**
+ * What the "refining" indicator shows for a frame: {visible, text, level, levels}. Visible on
+ * frames of a refinement (`refining: true`, never on a still), with the level counted from 1
+ * ("refining 2/4"); hidden on the full still, on interactive frames and on frames of servers
+ * that send no refinement.
+ */
+export function refinementIndicator(header) {
+  const q = frameQuality(header);
+  const level = q?.level ?? null;
+  const levels = q?.levels ?? null;
+  const visible = header?.refining === true && header?.still !== true;
+  let text = '';
+  if (visible) text = level !== null && levels !== null ? `refining ${level + 1}/${levels}` : 'refining';
+  return { visible, text, level, levels };
+}
+
+/**
+ * The size to draw a frame at: the window size the client asked for when the header says the
+ * image is a scaled one (`quality.scale`), else the image's own size. `current` ({w, h}, the
+ * canvas now) is kept when it is within 2 px, so rounding does not resize the canvas (which
+ * clears it) on every frame.
+ */
+export function drawSize(header, current = null) {
+  const w0 = num(header?.width);
+  const h0 = num(header?.height);
+  if (!(w0 > 0 && h0 > 0)) return current;
+  const s = frameQuality(header)?.scale ?? null;
+  let w = w0;
+  let h = h0;
+  if (s !== null && s !== 1) {
+    w = Math.max(1, Math.round(w0 / s));
+    h = Math.max(1, Math.round(h0 / s));
+  }
+  if (current && Math.abs(current.w - w) <= 2 && Math.abs(current.h - h) <= 2) return current;
+  return { w, h };
 }
 
 // ---- server -> client text messages ------------------------------------------------------
@@ -196,7 +264,6 @@ export function normalizeStats(m) {
   const r = m && typeof m.renderer === 'object' && m.renderer !== null ? m.renderer : null;
   if (r) {
     const d = typeof r.deferred === 'object' && r.deferred !== null ? r.deferred : null;
-    const num = (x) => (typeof x === 'number' && Number.isFinite(x) ? x : null);
     const cast = num(d?.light_rays_cast);
     const skipped = num(d?.light_rays_skipped);
     out.light_rays = cast !== null && skipped !== null ? `${cast} cast · ${skipped} skipped` : null;

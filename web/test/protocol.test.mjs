@@ -2,7 +2,7 @@ import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import * as p from '../js/protocol.js';
 import { backoffDelay, socketUrl } from '../js/connection.js';
-import { FrameStats, formatBytes, overlayRows } from '../js/overlay.js';
+import { FrameStats, formatBytes, fpsText, IDLE_MS, overlayRows, qualityText } from '../js/overlay.js';
 
 test('frame encode/parse round trip', () => {
   const png = Uint8Array.from([0x89, 0x50, 0x4e, 0x47, 1, 2, 3]);
@@ -158,7 +158,9 @@ test('frame stats: fps, latency, last frame', () => {
   assert.equal(sum.latencyMs, 100);
   assert.equal(Math.round(sum.fps), 20);
   assert.equal(sum.bytes, 4096);
-  assert.equal(s.summary(5000).fps, 0, 'idle stream');
+  assert.equal(s.summary(5000).fps, null, 'idle stream');
+  assert.equal(s.summary(5000).idle, true);
+  assert.equal(fpsText(s.summary(5000)), 'idle', 'an idle stream says so, not "0"');
   const rows = overlayRows(sum, { adapter: 'llvmpipe' });
   assert.ok(rows.some(([k, v]) => k === 'frame' && v === '4.0 KiB'));
   assert.ok(rows.some(([k]) => k === 'adapter'));
@@ -200,4 +202,84 @@ test('normalizeStats: the deferred counters of renderer.deferred, cleared for ot
   // Garbage is ignored, not thrown.
   assert.deepEqual(p.normalizeStats({ renderer: { deferred: { light_rays_cast: 'x', passes: 'y' } } }), { light_rays: null, passes: null, frame_gpu_bytes: null });
   assert.deepEqual(p.normalizeStats(null), {});
+});
+
+test('fps comes from the frames received: slow frames show a slow rate, never 0', () => {
+  const s = new FrameStats(2000);
+  assert.equal(fpsText(s.summary(0)), '–', 'no frame yet');
+  // One frame every 2.5 s: never two in the 2 s window, still a rate while they arrive.
+  for (let i = 0; i < 5; i++) s.frame(1000 + i * 2500, {}, 10);
+  const last = 1000 + 4 * 2500;
+  for (const now of [last, last + 1000, last + 2400, last + 5000]) {
+    const sum = s.summary(now);
+    assert.equal(sum.idle, false, `not idle ${now - last} ms after a frame`);
+    assert.ok(Math.abs(sum.fps - 0.4) < 1e-9, `0.4 fps at +${now - last} ms, got ${sum.fps}`);
+    assert.notEqual(fpsText(sum), '0');
+  }
+  // Idle only after several of those gaps.
+  assert.equal(s.summary(last + 3 * 2500 + 1).idle, true);
+  // Fast frames: the window's rate; a burst pause shorter than IDLE_MS is not idle.
+  const f = new FrameStats(2000);
+  for (let i = 0; i <= 20; i++) f.frame(i * 100, {}, 10);
+  assert.equal(Math.round(f.summary(2000).fps), 10);
+  assert.equal(f.summary(2000 + IDLE_MS - 1).idle, false);
+  assert.equal(f.summary(2000 + IDLE_MS + 1).idle, true);
+  // A single frame after an idle spell: the gap is no rate yet, but the frame counts again.
+  f.frame(10_000, {}, 10);
+  f.frame(10_250, {}, 10);
+  assert.equal(f.summary(10_300).fps, 4);
+});
+
+test('frameQuality reads the quality object and ignores garbage', () => {
+  const h = { quality: { level: 1, levels: 4, scale: 0.25, step_voxels: 1.5, layers: 15, light_oversampling: 0.5, gradient_shading: 0, budget_ms: 100, predicted_ms: 80.5 } };
+  assert.deepEqual(p.frameQuality(h), h.quality);
+  assert.equal(p.frameQuality({}), null, 'an older server: no quality');
+  assert.equal(p.frameQuality({ quality: 'high' }), null);
+  assert.equal(p.frameQuality({ quality: [1] }), null);
+  const bad = p.frameQuality({ quality: { level: 9, levels: 4, scale: -1, layers: 'x' } });
+  assert.equal(bad.level, 3, 'a level past the last is the last');
+  assert.equal(bad.scale, null);
+  assert.equal(bad.layers, null);
+  assert.equal(bad.budget_ms, null);
+});
+
+test('the refining indicator: level counted from 1, hidden on the still and without refinement', () => {
+  const r = p.refinementIndicator({ refining: true, still: false, quality: { level: 1, levels: 4, scale: 0.5 } });
+  assert.deepEqual(r, { visible: true, text: 'refining 2/4', level: 1, levels: 4 });
+  const still = p.refinementIndicator({ refining: false, still: true, quality: { level: 3, levels: 4, scale: 1 } });
+  assert.equal(still.visible, false, 'the full still ends the refinement');
+  assert.equal(still.text, '');
+  assert.equal(p.refinementIndicator({ still: true, refining: true }).visible, false, 'a still is never "refining"');
+  assert.equal(p.refinementIndicator({ quality: { level: 0, levels: 4, scale: 0.125 } }).visible, false, 'an interactive frame');
+  assert.equal(p.refinementIndicator({ frame: 3, still: false }).visible, false, 'an older server');
+  assert.deepEqual(p.refinementIndicator({ refining: true }), { visible: true, text: 'refining', level: null, levels: null });
+  assert.equal(p.refinementIndicator(null).visible, false);
+});
+
+test('drawSize: a scaled frame is drawn at the window size it stands for', () => {
+  assert.deepEqual(p.drawSize({ width: 160, height: 100, quality: { scale: 0.125 } }), { w: 1280, h: 800 });
+  assert.deepEqual(p.drawSize({ width: 640, height: 400 }), { w: 640, h: 400 }, 'no quality: its own size');
+  assert.deepEqual(p.drawSize({ width: 640, height: 400, quality: { scale: 1 } }), { w: 640, h: 400 });
+  // Rounding (422×264 at scale 0.33 stands for 1279×800) keeps the canvas as it is.
+  const cur = { w: 1280, h: 800 };
+  assert.deepEqual(p.drawSize({ width: 422, height: 264, quality: { scale: 0.33 } }), { w: 1279, h: 800 });
+  assert.equal(p.drawSize({ width: 422, height: 264, quality: { scale: 0.33 } }, cur), cur);
+  assert.equal(p.drawSize({ width: 0, height: 0 }, cur), cur, 'a header without a size keeps the canvas');
+  assert.deepEqual(p.drawSize({ width: 320, height: 200, quality: { scale: 0.5 } }, cur), { w: 640, h: 400 }, 'a real change resizes');
+});
+
+test('the overlay shows the quality level of the last frame', () => {
+  const s = new FrameStats(2000);
+  s.frame(0, { width: 160, height: 100, refining: true, quality: { level: 1, levels: 4, scale: 0.25, budget_ms: 100 } }, 10);
+  const rows = overlayRows(s.summary(10), {});
+  assert.deepEqual(rows.find(([k]) => k === 'quality'), ['quality', 'level 2/4 · 25 % · refining']);
+  s.frame(20, { width: 640, height: 400 }, 10);
+  assert.ok(!overlayRows(s.summary(30), {}).some(([k]) => k === 'quality'), 'no row for an older server');
+  assert.equal(qualityText({ level: null, levels: null, scale: null, budget_ms: null }), '–');
+});
+
+test('hello carries the algorithm when one is asked for', () => {
+  assert.deepEqual(p.helloMsg('demo', null, { width: 8, height: 8 }, 'standard'), { type: 'hello', protocol: 1, volume: 'demo', width: 8, height: 8, algorithm: 'standard' });
+  assert.equal('algorithm' in p.helloMsg('demo', null, null, null), false);
+  assert.equal('algorithm' in p.helloMsg('demo', null, null, ''), false);
 });
