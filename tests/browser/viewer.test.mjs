@@ -317,6 +317,9 @@ for (const vp of VIEWPORTS) {
       assert.ok(coverage > 0.01 && std > 2, `the canvas looks blank (coverage ${coverage.toFixed(3)}, std ${std.toFixed(2)})`);
       assert.equal(await page.evaluate(() => window.mmvi.conn.state), 'ready');
       assert.ok(await page.locator('.tf-editor').count() >= 1, 'a transfer-function editor per modality');
+      // hello names the link's algorithm, so even the very first frame is rendered by it.
+      const first = await page.evaluate(() => window.mmvi.frameLog[0]);
+      assert.equal(first.algorithm, 'standard', `the first frame after #a=standard: ${JSON.stringify(first)}`);
       assert.deepEqual(errors, [], 'no script errors');
     });
 

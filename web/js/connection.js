@@ -27,7 +27,11 @@ export function socketUrl(location, path = 'ws') {
 }
 
 export class Connection extends EventTarget {
-  constructor(url, { token = null, WebSocketImpl = globalThis.WebSocket, helloSize = () => null } = {}) {
+  /**
+   * `helloSize()` and `helloAlgorithm()` are asked at every hello: the frame size and the
+   * algorithm the first frame should have (null: the server's default).
+   */
+  constructor(url, { token = null, WebSocketImpl = globalThis.WebSocket, helloSize = () => null, helloAlgorithm = () => null } = {}) {
     super();
     this.url = url;
     this.token = token;
@@ -39,6 +43,13 @@ export class Connection extends EventTarget {
     this.WebSocketImpl = WebSocketImpl;
     this.gotReady = false;
     this.helloSize = helloSize;
+    this.helloAlgorithm = helloAlgorithm;
+    this.helloSentAlgorithm = null;
+  }
+
+  _hello(ws, algorithm) {
+    this.helloSentAlgorithm = algorithm || null;
+    ws.send(JSON.stringify(helloMsg(this.volume, this.token, this.helloSize(), algorithm)));
   }
 
   _setState(state, extra = {}) {
@@ -101,7 +112,7 @@ export class Connection extends EventTarget {
     this.authFailed = false;
     ws.onopen = () => {
       this._setState('waiting');
-      ws.send(JSON.stringify(helloMsg(this.volume, this.token, this.helloSize())));
+      this._hello(ws, this.helloAlgorithm());
     };
     ws.onmessage = (ev) => this._onMessage(ev);
     ws.onerror = () => {
@@ -155,6 +166,14 @@ export class Connection extends EventTarget {
         this._emit('stats', m);
         break;
       case 'error':
+        if (!this.gotReady && this.helloSentAlgorithm && /algorithm/i.test(`${m.code} ${m.message}`) && this.ws?.readyState === 1) {
+          // A server that does not offer the algorithm asked for: hello again with its default
+          // (the page then picks one the server offers).
+          const refused = this.helloSentAlgorithm;
+          this._hello(this.ws, null);
+          this._emit('message', { type: 'algorithm_refused', algorithm: refused, message: m.message });
+          break;
+        }
         if (isAuthError(m) && !this.gotReady) {
           // The session cannot go on without another token: stop retrying.
           this.authFailed = true;

@@ -169,6 +169,7 @@ async function showFrame(frame) {
     still: frame.header.still === true,
     refining: frame.header.refining === true,
     scene_seq: frame.header.scene_seq ?? null,
+    algorithm: frame.header.algorithm ?? null,
     level: frame.header.quality?.level ?? null,
     width: bitmap.width,
     height: bitmap.height,
@@ -839,6 +840,9 @@ function connect() {
       sentSize = { w, h };
       return { width: w, height: h };
     },
+    // The first frame comes from the algorithm the link names (#a=standard); later hellos
+    // (reconnects, another volume) keep the one in use.
+    helloAlgorithm: () => (app.volume ? app.state.algorithm : app.pendingHash?.algorithm ?? (app.firstReady ? null : app.state.algorithm)),
   });
   app.conn = conn;
   conn.addEventListener('state', (e) => showConnState(e.detail));

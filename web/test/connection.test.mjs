@@ -147,3 +147,36 @@ test('a junk binary message is reported, not thrown', () => {
   assert.equal(events.at(-1)[1].code, 'bad_frame');
   c.close();
 });
+
+test('hello carries the algorithm; a server without it is asked again with its default', () => {
+  let algorithm = 'standard';
+  const { c, events } = connect({ helloAlgorithm: () => algorithm });
+  c.open('demo');
+  const ws = FakeWS.all[0];
+  ws.open();
+  assert.equal(ws.sent[0].algorithm, 'standard');
+  ws.text({ type: 'ready', volume: { id: 'demo' } });
+  assert.equal(c.state, 'ready');
+  // Another connection, to a server that does not offer the algorithm.
+  algorithm = 'deferred';
+  c.retryNow();
+  const ws2 = FakeWS.all[1];
+  ws2.open();
+  assert.equal(ws2.sent[0].algorithm, 'deferred');
+  ws2.text({ type: 'error', code: 'invalid', message: 'algorithm: "deferred" is not one of standard, reference' });
+  assert.equal(ws2.sent.length, 2, 'a second hello');
+  assert.equal('algorithm' in ws2.sent[1], false, 'without the algorithm');
+  assert.ok(events.some(([t, d]) => t === 'message' && d.type === 'algorithm_refused' && d.algorithm === 'deferred'));
+  assert.ok(!events.some(([t, d]) => t === 'error' && /deferred/.test(d.message)), 'not shown as an error');
+  ws2.text({ type: 'ready', volume: { id: 'demo' } });
+  assert.equal(c.state, 'ready');
+  // Refused again without an algorithm: a real error, no loop.
+  c.retryNow();
+  const ws3 = FakeWS.all[2];
+  algorithm = null;
+  ws3.open();
+  assert.equal('algorithm' in ws3.sent[0], false);
+  ws3.text({ type: 'error', code: 'invalid', message: 'algorithm: nope' });
+  assert.equal(ws3.sent.length, 1);
+  assert.ok(events.some(([t, d]) => t === 'error' && d.message === 'algorithm: nope'));
+});
