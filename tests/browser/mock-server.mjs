@@ -279,7 +279,12 @@ function merge(base, patch) {
   return out;
 }
 
-function checkScene(scene) {
+function checkScene(scene, volume) {
+  // Like the service: a transfer function of a modality the volume lacks is refused.
+  const names = new Set((volume?.modalities || []).map((m) => m.name));
+  for (const name of Object.keys(scene.transfer_functions || {})) {
+    if (volume && !names.has(name)) return `scene.transfer_functions.${name}: the volume has no modality ${JSON.stringify(name)}`;
+  }
   const bad = [];
   const walk = (x, where) => {
     if (typeof x === 'number' && !Number.isFinite(x)) bad.push(where);
@@ -444,8 +449,8 @@ function session(ws) {
         return pump();
       }
       case 'scene': {
-        const problem = checkScene(m.scene || {});
-        if (problem) return error('bad_scene', problem);
+        const problem = checkScene(m.scene || {}, s.volume);
+        if (problem) return error('invalid', problem);
         if (m.algorithm !== undefined && !ALGORITHMS.includes(m.algorithm)) return error('bad_algorithm', `unknown algorithm ${m.algorithm}`);
         s.scene = merge(s.scene, m.scene || {});
         if (m.algorithm) s.algorithm = m.algorithm;

@@ -19,7 +19,7 @@
 //   MMVI_BROWSER_SCALE    the page's resolution setting (?scale=) during the test (default 0.2:
 //                         lavapipe renders on the CPU, and the test is about the page, not pixels;
 //                         the "interactive" suite runs at the page's default resolution)
-//   MMVI_BROWSER_WEB      serve the page's files from this folder instead of the server's (a
+//   MMVI_BROWSER_WEB      serve the page's files from this folder (relative to the repository) instead of the server's (a
 //                         debug build of mmvi serves the web/ of the checkout it was built in;
 //                         this tests a web/ edit against a binary built elsewhere). The
 //                         WebSocket and /api/ still go to the server.
@@ -45,7 +45,7 @@ const WAIT_MS = +(process.env.MMVI_BROWSER_TIMEOUT_MS || 240_000);
 const STEP_TIMEOUT = { timeout: WAIT_MS * 3 };
 const SCALE = +(process.env.MMVI_BROWSER_SCALE || 0.2);
 const SERVE_ARGS = (process.env.MMVI_SERVE_ARGS ?? '--demo-size 64').split(/\s+/).filter(Boolean);
-const WEB_DIR = process.env.MMVI_BROWSER_WEB ? path.resolve(process.env.MMVI_BROWSER_WEB) : null;
+const WEB_DIR = process.env.MMVI_BROWSER_WEB ? path.resolve(ROOT, process.env.MMVI_BROWSER_WEB) : null;
 
 fs.mkdirSync(ART, { recursive: true });
 
@@ -550,6 +550,45 @@ for (const vp of VIEWPORTS) {
       await page.setInputFiles('#import-file', { name: 'notes.json', mimeType: 'application/json', buffer: Buffer.from('{"hello": 1}') });
       await page.locator('.toast-error', { hasText: 'none of the scene fields' }).waitFor({ timeout: 5000 });
       await shot('7b-import-error');
+    });
+
+    test('importing a scene naming a modality the volume lacks keeps the session working and the link clean', STEP_TIMEOUT, async (t) => {
+      if (vp.name === 'phone') return t.skip('the desktop run covers import');
+      const names = await page.evaluate(() => Object.keys(window.mmvi.state.tfs));
+      const tf = { points: [[0, 1, 1, 1, 0], [0.5, 1, 0.5, 0.2, 0.3], [1, 1, 1, 1, 1]] };
+      const doc = { camera: { azimuth_deg: 77, elevation_deg: 20, distance: 3.2, fov_y_deg: 30 }, transfer_functions: { [names[0]]: tf, T1: tf } };
+      const n = await mark(page);
+      await page.setInputFiles('#import-file', { name: 'other-volume.json', mimeType: 'application/json', buffer: Buffer.from(JSON.stringify(doc)) });
+      await page.locator('.toast-warn', { hasText: 'T1' }).waitFor({ timeout: 5000 });
+      // settled() fails on a server error: the scene sent named no unknown modality.
+      await settled(page, n, 'after importing a scene with an unknown modality');
+      const st = await page.evaluate(() => ({ names: Object.keys(window.mmvi.state.tfs), az: window.mmvi.state.camera.azimuth_deg }));
+      assert.deepEqual(st.names.sort(), [...names].sort(), 'no transfer function for T1');
+      assert.ok(Math.abs(st.az - 77) < 1e-6, 'the rest of the scene was imported');
+
+      // A state the server refuses anyway (as a page before this check would have sent it):
+      // the page goes back to the last accepted state, and the link never holds the refused one.
+      await page.waitForTimeout(500);
+      const hash0 = await page.evaluate(() => location.hash);
+      const e0 = await page.evaluate(() => window.mmvi.errors.length);
+      await page.evaluate((t1) => {
+        window.mmvi.state.tfs.T1 = { points: t1.points, visible: true };
+        window.mmvi.state.camera = { ...window.mmvi.state.camera, azimuth_deg: 123 };
+        window.mmvi.debugChanged();
+      }, tf);
+      await page.waitForFunction((k) => window.mmvi.errors.length > k && window.mmvi.errors.at(-1).refused, e0, { timeout: WAIT_MS });
+      const m = await mark(page);
+      await settled(page, m, 'after the server refused a scene');
+      await page.waitForTimeout(500); // the hash is written 300 ms after the last change
+      const back = await page.evaluate(() => ({ names: Object.keys(window.mmvi.state.tfs), az: window.mmvi.state.camera.azimuth_deg, hash: location.hash }));
+      assert.ok(!back.names.includes('T1'), 'the refused transfer function is gone');
+      assert.ok(Math.abs(back.az - 77) < 1e-6, `the accepted camera is back (${back.az})`);
+      assert.equal(back.hash, hash0, 'the link still holds the accepted state');
+      await shot('7c-import-unknown-modality');
+      // A reload with that link works.
+      await page.reload();
+      await settled(page, FRESH, 'after reloading following a refused scene');
+      assert.ok(Math.abs((await page.evaluate(() => window.mmvi.state.camera.azimuth_deg)) - 77) < 1e-6);
     });
 
     test('a reload restores the view from the URL hash', STEP_TIMEOUT, async () => {

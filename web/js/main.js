@@ -41,6 +41,8 @@ const MAX_FRAME_EDGE = 4096;
 const STILL_TIMEOUT_MS = 60_000;
 const TOKEN_KEY = 'mmvi.token';
 const FRAME_LOG = 600;
+/** Error codes with which the server refuses a scene or resize message (docs/protocol.md). */
+const REFUSAL_CODES = new Set(['invalid', 'frame_too_large', 'message_too_large']);
 
 const ALGORITHM_NOTES = {
   deferred: 'Light-space deferred shading (the paper’s method): shadows from every light at interactive rates.',
@@ -79,12 +81,18 @@ const app = {
   // level, width, height, hash}, for the tests and for poking around from the console.
   frameLog: [],
   hasFrame: false,
+  // State of each scene version sent and not yet shown (scene_seq -> state), and the newest
+  // state a frame has shown (what the server accepted; the URL holds it).
+  sentStates: new Map(),
+  accepted: null,
   pendingHash: decodeHash(location.hash),
   firstReady: true,
   still: null,
   writtenHash: null,
 };
 window.mmvi = app; // for the browser tests and for poking around from the console
+/** Sends app.state as if a control had changed it (tests, console). */
+app.debugChanged = () => changed({ camera: true, lights: true });
 
 // ---- tokens ------------------------------------------------------------------------------
 function initialToken() {
@@ -227,6 +235,7 @@ function sendResize(force = false) {
   if (app.conn.send(resizeMsg(w, h))) {
     sentSize = { w, h };
     app.stats.sent(performance.now(), ++app.sentSeq);
+    noteSent(app.sentSeq, null);
   }
 }
 
@@ -268,7 +277,55 @@ function flushScene() {
     dirty = false;
     lastSend = performance.now();
     app.stats.sent(lastSend, ++app.sentSeq);
+    noteSent(app.sentSeq, app.state);
   }
+}
+
+// ---- what the server accepted ---------------------------------------------------------------
+// The server numbers the scene and resize messages it accepts (frame header `scene_seq`) and
+// refuses an invalid scene, keeping the one before. The page remembers the state of every
+// version it sent; a frame showing version q means the state sent as q is the server's
+// scene: only such a state goes into the URL, and a refusal brings it back.
+const SENT_KEEP = 64;
+
+/** Version `seq` went out showing `state` (null: a resize, the scene of the version before). */
+function noteSent(seq, state) {
+  const prev = [...app.sentStates.values()].at(-1) ?? app.accepted;
+  const snap = state ? structuredClone(state) : prev;
+  if (!snap) return;
+  app.sentStates.set(seq, snap);
+  if (app.sentStates.size > SENT_KEEP) app.sentStates.delete(app.sentStates.keys().next().value);
+}
+
+/** A frame arrived: the versions it shows are accepted. */
+function acceptFrame(header) {
+  const q = header?.scene_seq;
+  let best = null;
+  for (const [k, st] of app.sentStates) {
+    if (Number.isFinite(q) && k > q) break;
+    best = st;
+    app.sentStates.delete(k);
+  }
+  if (best && best !== app.accepted) {
+    app.accepted = best;
+    scheduleHash();
+  }
+}
+
+/**
+ * The server refused a scene or resize message (it got no version and the server's scene
+ * stayed as it was): back to the last accepted state, so that the next full scene is not
+ * refused the same way, and nothing refused reaches the link.
+ */
+function onRefused(text) {
+  app.sentSeq = Math.max(1, app.sentSeq - 1);
+  app.sentStates.clear();
+  if (!app.accepted) return;
+  app.state = structuredClone(app.accepted);
+  syncPanels();
+  dirty = true;
+  changed({ camera: true, lights: true });
+  toast(`The server refused the change (${text}); the last scene it accepted is back.`, { kind: 'error', title: 'Change refused', key: 'refused', timeoutMs: 9000 });
 }
 
 /** Everything that changes the scene ends here. */
@@ -286,9 +343,10 @@ function scheduleHash() {
   hashTimer = setTimeout(writeHash, 300);
 }
 
+/** The link holds the newest state the server accepted, never one it refused. */
 function writeHash() {
-  if (!app.volumeId) return;
-  const h = encodeHash(app.volumeId, app.state);
+  if (!app.volumeId || !app.accepted) return;
+  const h = encodeHash(app.volumeId, app.accepted);
   app.writtenHash = h;
   history.replaceState(null, '', `${location.pathname}${location.search}#${h}`);
 }
@@ -388,6 +446,7 @@ function setPanCap(on) {
 async function onReady(msg) {
   const id = app.volumeId;
   app.sentSeq = 1;
+  app.sentStates.clear();
   app.stats.reset();
   let meta = normalizeVolume(msg);
   if (!meta.id) meta.id = id;
@@ -812,12 +871,19 @@ function onServerError(m) {
   // A server whose scene has no pan target: stop panning rather than failing every frame.
   if (app.caps.pan && /target/.test(text) && app.state.camera.target?.some((x) => x !== 0)) {
     setPanCap(false);
+    app.sentSeq = Math.max(1, app.sentSeq - 1); // the refused scene got no version
+    app.sentStates.clear();
     app.state.camera = { ...app.state.camera, target: [0, 0, 0] };
     toast('This server does not support panning; the view is centred again.', { key: 'pan' });
     changed({ camera: true });
     return;
   }
   if (app.still && /still/i.test(code + text)) finishStill();
+  else if (app.conn.state === 'ready' && REFUSAL_CODES.has(code)) {
+    app.errors.at(-1).refused = true;
+    onRefused(text);
+    return;
+  }
   // A refused token before the session is ready: the token dialog says it.
   if (isAuthError(m) && app.conn.state !== 'ready') return;
   if (app.conn.state === 'waiting') {
@@ -850,6 +916,7 @@ function connect() {
   conn.addEventListener('frame', (e) => {
     const f = e.detail;
     app.stats.frame(performance.now(), f.header, f.bytes);
+    acceptFrame(f.header);
     if (app.still && f.header.still) saveStill(f);
     f.hash = imageHash(f.image);
     showFrame(f);
@@ -894,10 +961,15 @@ function initButtons() {
     e.target.value = '';
     if (!file) return;
     try {
-      app.state = importDocument(app.state, await readJsonFile(file));
+      const skipped = [];
+      app.state = importDocument(app.state, await readJsonFile(file), skipped);
       syncPanels();
       changed({ camera: true, lights: true });
-      toast(`${file.name} loaded.`, { kind: 'ok', key: 'import', timeoutMs: 3000 });
+      if (skipped.length) {
+        const have = Object.keys(app.state.tfs).join(', ') || 'none';
+        const list = skipped.map((n) => `“${n}”`).join(', ');
+        toast(`${file.name} loaded without the transfer function${skipped.length > 1 ? 's' : ''} of ${list}: ${app.volumeId} has no such modality (it has ${have}).`, { kind: 'warn', title: 'Imported in part', key: 'import', timeoutMs: 9000 });
+      } else toast(`${file.name} loaded.`, { kind: 'ok', key: 'import', timeoutMs: 3000 });
     } catch (err) {
       toast(err.message, { kind: 'error', title: 'Import failed', key: 'import' });
     }

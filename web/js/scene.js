@@ -261,10 +261,33 @@ export function decodeHash(hash) {
   return out;
 }
 
-/** A state restored from a decoded hash on top of `base`. */
+/**
+ * Splits a scene's transfer functions into those of modalities the volume has and the rest:
+ * {scene (a copy without the unknown ones), unknown: [names]}. A server refuses a scene that
+ * names a modality the volume lacks, and every later full scene with it, so such names are
+ * dropped before anything is sent; when none is left the scene loses `transfer_functions`.
+ * `names` null or empty: nothing is known yet, all kept.
+ */
+export function splitModalities(scene, names) {
+  const tfs = scene?.transfer_functions;
+  if (!names || !names.length || !tfs || typeof tfs !== 'object' || Array.isArray(tfs)) return { scene, unknown: [] };
+  const known = new Set(names);
+  const unknown = Object.keys(tfs).filter((n) => !known.has(n));
+  if (!unknown.length) return { scene, unknown };
+  const kept = Object.fromEntries(Object.entries(tfs).filter(([n]) => known.has(n)));
+  // None left: the scene says nothing about this volume's modalities (rather than "all of
+  // them invisible", which is what an empty map would mean).
+  const { transfer_functions: _dropped, ...rest } = scene;
+  return { scene: Object.keys(kept).length ? { ...rest, transfer_functions: kept } : rest, unknown };
+}
+
+/**
+ * A state restored from a decoded hash on top of `base`. Transfer functions of modalities
+ * `base` does not have (a link made for another volume, or an old damaged one) are ignored.
+ */
 export function stateFromHash(base, decoded) {
   let s = structuredClone(base);
-  if (decoded.scene) s = applyScene(s, decoded.scene);
+  if (decoded.scene) s = applyScene(s, splitModalities(decoded.scene, Object.keys(base.tfs)).scene);
   if (decoded.algorithm) s.algorithm = decoded.algorithm;
   for (const name of decoded.hidden) if (s.tfs[name]) s.tfs[name].visible = false;
   return s;
@@ -283,11 +306,18 @@ export function exportDocument(state) {
   return scene;
 }
 
-/** Reads an imported scene into a state. Throws a readable Error when it is not a scene. */
-export function importDocument(state, doc) {
+/**
+ * Reads an imported scene into a state. Throws a readable Error when it is not a scene.
+ * Transfer functions of modalities the state has no editor for (`state.tfs`, the volume's
+ * modalities) are skipped: `skipped` (an array, optional) receives their names.
+ */
+export function importDocument(state, doc, skipped = []) {
   if (!doc || typeof doc !== 'object' || Array.isArray(doc)) throw new Error('the file is not a scene (expected a JSON object)');
   const known = ['camera', 'lights', 'transfer_functions', 'ambient', 'background', 'shading', 'quality'];
   if (!known.some((k) => k in doc)) throw new Error('the file has none of the scene fields (camera, lights, transfer_functions, …)');
+  const split = splitModalities(doc, Object.keys(state.tfs));
+  skipped.push(...split.unknown);
+  doc = split.scene;
   const s = applyScene(state, doc);
   if (doc.transfer_functions && typeof doc.transfer_functions === 'object') {
     // As on the server: a modality the scene does not name is invisible.

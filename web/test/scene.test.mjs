@@ -157,3 +157,39 @@ test('pickAlgorithm: the server default first, a shared link wins, an unoffered 
   assert.equal(sc.pickAlgorithm('deferred', {}, { first: true }), 'deferred');
   assert.equal(sc.pickAlgorithm('deferred', null, {}), 'deferred');
 });
+
+test('import skips transfer functions of modalities the volume lacks, and says which', () => {
+  const base = sc.defaultState();
+  base.tfs = sc.tfsForModalities(['CT', 'MRI']);
+  const tf = { points: [[0, 1, 1, 1, 0], [0.5, 1, 0, 0, 0.4], [1, 1, 1, 1, 1]] };
+  const skipped = [];
+  const r = sc.importDocument(base, { camera: { azimuth_deg: 12 }, transfer_functions: { CT: tf, T1: tf } }, skipped);
+  assert.deepEqual(skipped, ['T1']);
+  assert.deepEqual(Object.keys(r.tfs).sort(), ['CT', 'MRI'], 'no editor, and nothing sent, for T1');
+  assert.equal(r.tfs.CT.visible, true);
+  assert.equal(r.tfs.MRI.visible, false, 'a known modality the scene leaves out is hidden, as on the server');
+  assert.ok(!('T1' in sc.buildScene(r).transfer_functions), 'the scene sent names no unknown modality');
+  assert.equal(r.camera.azimuth_deg, 12);
+  // Only unknown modalities: the scene says nothing about this volume's, nothing is hidden.
+  const only = [];
+  const r2 = sc.importDocument(base, { lights: [], transfer_functions: { T1: tf, PET: tf } }, only);
+  assert.deepEqual(only, ['T1', 'PET']);
+  assert.equal(r2.tfs.CT.visible, true);
+  assert.equal(r2.tfs.MRI.visible, true);
+  assert.equal(r2.lights.length, 0);
+});
+
+test('splitModalities and a link naming an unknown modality', () => {
+  const tf = { points: [[0, 1, 1, 1, 0], [1, 1, 1, 1, 1]] };
+  const scene = { ambient: 0.2, transfer_functions: { CT: tf, T1: tf } };
+  assert.deepEqual(sc.splitModalities(scene, ['CT']), { scene: { ambient: 0.2, transfer_functions: { CT: tf } }, unknown: ['T1'] });
+  assert.equal(sc.splitModalities(scene, null).scene, scene, 'nothing known: all kept');
+  assert.deepEqual(sc.splitModalities({ ambient: 1 }, ['CT']), { scene: { ambient: 1 }, unknown: [] });
+  // A link written before this check (an unknown modality in the hash) restores without it.
+  const base = sc.defaultState();
+  base.tfs = sc.tfsForModalities(['CT']);
+  const s = sc.stateFromHash(base, sc.decodeHash(`v=demo&a=standard&s=${Buffer.from(JSON.stringify(scene)).toString('base64url')}`));
+  assert.deepEqual(Object.keys(s.tfs), ['CT']);
+  assert.equal(s.algorithm, 'standard');
+  assert.equal(s.ambient, 0.2);
+});
