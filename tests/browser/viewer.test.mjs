@@ -19,10 +19,10 @@
 //   MMVI_BROWSER_SCALE    the page's resolution setting (?scale=) during the test (default 0.2:
 //                         lavapipe renders on the CPU, and the test is about the page, not pixels;
 //                         the "interactive" suite runs at the page's default resolution)
-//   MMVI_BROWSER_WEB      serve the page's files from this folder (relative to the repository) instead of the server's (a
-//                         debug build of mmvi serves the web/ of the checkout it was built in;
-//                         this tests a web/ edit against a binary built elsewhere). The
-//                         WebSocket and /api/ still go to the server.
+//   MMVI_BROWSER_WEB      serve the page's files from this folder (relative to the repository)
+//                         instead of the server's (a debug mmvi serves the web/ of the checkout
+//                         it was built in; this tests a web/ edit against a binary built
+//                         elsewhere). The WebSocket and /api/ still go to the server.
 //
 // One suite alone: `tests/browser/run --test-name-pattern='interactive'` (node's test filter).
 
@@ -263,7 +263,12 @@ before(async () => {
   browser = await chromium.launch({
     executablePath: CHROMIUM,
     headless: true,
-    args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking', '--disable-component-update', '--disable-sync'],
+    args: [
+      '--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking', '--disable-component-update', '--disable-sync',
+      // Page files fulfilled by the test have no address: Chromium would then block their
+      // WebSocket to 127.0.0.1 as a request into the local network.
+      ...(WEB_DIR ? ['--disable-features=LocalNetworkAccessChecks'] : []),
+    ],
   });
 });
 
@@ -455,6 +460,88 @@ for (const vp of VIEWPORTS) {
       assert.ok(alpha1 > alpha0 + 0.3, `the point's opacity went up (${alpha0} -> ${alpha1})`);
       const d = meanDiff(before, await signature(page));
       assert.ok(d > 0.5, `the frame did not change (mean difference ${d.toFixed(3)})`);
+    });
+
+    test('undo restores a transfer-function edit, redo brings it back; a click adds a point on the curve; reset', STEP_TIMEOUT, async () => {
+      await openPanel();
+      const editor = page.locator('.tf-editor').first();
+      await editor.scrollIntoViewIfNeeded();
+      const name = await editor.getAttribute('data-modality');
+      const tfOf = () => page.evaluate((m) => window.mmvi.state.tfs[m].points, name);
+      const undo = async () => (cdp ? tap(page, cdp, '#btn-undo') : page.keyboard.press('Control+z'));
+      const redo = async () => (cdp ? tap(page, cdp, '#btn-redo') : page.keyboard.press('Control+Shift+z'));
+      await page.waitForTimeout(700); // a new undo step
+      const points0 = await tfOf();
+      const sig0 = await signature(page);
+      // An edit: the first interior point to full opacity.
+      const { from, to } = await page.evaluate((m) => {
+        const ed = window.mmvi.editors.get(m);
+        const r = ed.canvas.getBoundingClientRect();
+        const p = ed.pointClientXY(1);
+        return { from: p, to: { x: p.x + 10, y: r.top + 6 } };
+      }, name);
+      let n = await mark(page);
+      await drag(page, cdp, from, to, 8);
+      await settled(page, n, 'after a transfer-function edit');
+      const points1 = await tfOf();
+      assert.notDeepEqual(points1, points0, 'the edit changed the curve');
+      const sig1 = await signature(page);
+      await page.waitForTimeout(700);
+      // Undo: the curve, and the frame, as before the edit.
+      if (!cdp) await page.locator('#viewport').click({ position: { x: 5, y: 5 } }).catch(() => {});
+      n = await mark(page);
+      await undo();
+      await settled(page, n, 'after undo');
+      assert.deepEqual(await tfOf(), points0, 'undo restored the curve');
+      const sigU = await signature(page);
+      assert.ok(meanDiff(sigU, sig0) < meanDiff(sigU, sig1), 'the frame after undo is the one before the edit');
+      await shot('4b-after-undo');
+      n = await mark(page);
+      await redo();
+      await settled(page, n, 'after redo');
+      assert.deepEqual(await tfOf(), points1, 'redo brought the edit back');
+      await page.waitForTimeout(700);
+
+      // A click on empty space, high up in the editor: a point on the curve at that value.
+      const spot = await page.evaluate((m) => {
+        const ed = window.mmvi.editors.get(m);
+        const r = ed.canvas.getBoundingClientRect();
+        const xs = ed.points.map((p) => p[0]);
+        let v = 0.5;
+        for (let k = 0.15; k <= 0.85; k += 0.05) if (xs.every((x) => Math.abs(x - k) > 0.06)) { v = k; break; }
+        const pad = 7;
+        return { v, x: r.left + pad + v * (r.width - 2 * pad), y: r.top + 8 };
+      }, name);
+      const before = await tfOf();
+      n = await mark(page);
+      if (cdp) await page.touchscreen.tap(spot.x, spot.y);
+      else await page.mouse.click(spot.x, spot.y);
+      await settled(page, n, 'after a click in the editor');
+      const after = await tfOf();
+      assert.equal(after.length, before.length + 1, 'one point added');
+      const added = after.find((p) => !before.some((q) => q[0] === p[0]));
+      const curve = await page.evaluate(([pts, v]) => {
+        // The curve's opacity at v, linear between the points as tf.js evaluates it.
+        for (let i = 1; i < pts.length; i++) if (pts[i][0] >= v) {
+          const [a, b] = [pts[i - 1], pts[i]];
+          const t = (v - a[0]) / Math.max(1e-9, b[0] - a[0]);
+          return a[4] + t * (b[4] - a[4]);
+        }
+        return pts.at(-1)[4];
+      }, [before, added[0]]);
+      assert.ok(Math.abs(added[4] - curve) < 2e-3, `the new point sits on the curve (opacity ${added[4]}, curve ${curve}), not at the click height`);
+      await page.waitForTimeout(700);
+
+      // Reset transfer functions: the volume's defaults; undo brings the edits back.
+      const defaults = await page.evaluate(() => window.mmvi.defaultTfs());
+      n = await mark(page);
+      await tap(page, cdp, '#btn-reset-tf');
+      await settled(page, n, 'after resetting the transfer functions');
+      assert.deepEqual(await page.evaluate(() => window.mmvi.state.tfs), defaults);
+      n = await mark(page);
+      await undo();
+      await settled(page, n, 'after undoing the reset');
+      assert.deepEqual(await tfOf(), after, 'undo brought the edited curve back');
     });
 
     test('the screenshot button downloads a full-quality PNG', STEP_TIMEOUT, async () => {

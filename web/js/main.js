@@ -1,6 +1,7 @@
 // The viewer: wires the connection, the view, the panels and the URL together.
 
 import { Connection, socketUrl } from './connection.js';
+import { History } from './history.js';
 import { drawLightMarkers, LightsPanel } from './lights.js';
 import { attachOrbit, defaultCamera, fitDistance, orbit, zoom } from './orbit.js';
 import { FrameStats, StatsOverlay } from './overlay.js';
@@ -61,6 +62,7 @@ const app = {
   caps: { pan: true, qualityKeys: null },
   conn: null,
   stats: new FrameStats(),
+  history: new History(),
   editors: new Map(),
   lights: null,
   showLights: false,
@@ -93,6 +95,7 @@ const app = {
 window.mmvi = app; // for the browser tests and for poking around from the console
 /** Sends app.state as if a control had changed it (tests, console). */
 app.debugChanged = () => changed({ camera: true, lights: true });
+app.defaultTfs = () => defaultTfs();
 
 // ---- tokens ------------------------------------------------------------------------------
 function initialToken() {
@@ -324,16 +327,74 @@ function onRefused(text) {
   app.state = structuredClone(app.accepted);
   syncPanels();
   dirty = true;
-  changed({ camera: true, lights: true });
+  changed({ camera: true, lights: true, record: false });
   toast(`The server refused the change (${text}); the last scene it accepted is back.`, { kind: 'error', title: 'Change refused', key: 'refused', timeoutMs: 9000 });
 }
 
-/** Everything that changes the scene ends here. */
-function changed({ camera = false, lights = false } = {}) {
+/**
+ * Everything that changes the scene ends here. `record: false` for changes that are no step
+ * of their own (an undo, a refused scene put back); `step: true` starts a new undo step even
+ * right after another change.
+ */
+function changed({ camera = false, lights = false, record = true, step = false } = {}) {
+  if (record) app.history.record(app.state, performance.now(), { step });
+  else app.history.replace(app.state);
+  syncUndo();
   scheduleSend();
   scheduleHash();
   if (camera || lights) drawMarkers();
   if (camera) app.lights?.drawGizmos();
+}
+
+// ---- undo / redo and resets -------------------------------------------------------------------
+function syncUndo() {
+  $('btn-undo').disabled = !app.history.canUndo;
+  $('btn-redo').disabled = !app.history.canRedo;
+}
+
+function restore(state) {
+  if (!state) return false;
+  app.state = state;
+  syncPanels();
+  changed({ camera: true, lights: true, record: false });
+  return true;
+}
+
+function undo() {
+  if (!restore(app.history.undo())) toast('Nothing to undo.', { key: 'undo', timeoutMs: 1500 });
+}
+
+function redo() {
+  if (!restore(app.history.redo())) toast('Nothing to redo.', { key: 'undo', timeoutMs: 1500 });
+}
+
+/** The volume's default transfer functions (the server's suggestion, else presets). */
+function defaultTfs() {
+  return tfsForModalities(app.volume?.modalities || [], {}, app.volume?.defaultScene?.transfer_functions || {});
+}
+
+function resetTfs() {
+  app.state = { ...app.state, tfs: defaultTfs() };
+  syncPanels();
+  changed({ step: true });
+}
+
+/** Everything of the scene back to the volume's default (the algorithm stays). */
+function resetScene() {
+  let s = { ...defaultState(), algorithm: app.state.algorithm };
+  if (app.volume?.defaultScene) {
+    try {
+      s = applyScene(s, app.volume.defaultScene);
+    } catch {
+      // a server default that is not a scene: ours
+    }
+  }
+  s.camera.distance = fitDistance(s.camera.distance, viewAspect());
+  s.tfs = defaultTfs();
+  if (!app.caps.pan) s.camera.target = [0, 0, 0];
+  app.state = s;
+  syncPanels();
+  changed({ camera: true, lights: true, step: true });
 }
 
 // ---- URL hash ------------------------------------------------------------------------------
@@ -489,6 +550,8 @@ function adoptVolume(meta) {
   app.pendingHash = null;
   s.algorithm = pickAlgorithm(s.algorithm, meta, { first, requested: fromHash ? h.algorithm : null });
   app.state = s;
+  app.history.reset(s);
+  syncUndo();
   buildEditors();
   syncPanels();
   drawMarkers();
@@ -733,7 +796,8 @@ function resetView() {
   }
   cam.distance = fitDistance(cam.distance, viewAspect());
   rows.fov.set(cam.fov_y_deg);
-  setCamera(cam);
+  app.state.camera = cam;
+  changed({ camera: true, step: true });
 }
 
 // ---- screenshot ---------------------------------------------------------------------------------
@@ -942,6 +1006,10 @@ function toggleCheck(id) {
 function initButtons() {
   for (const b of document.querySelectorAll('[data-icon]')) b.prepend(icon(b.dataset.icon, b.classList.contains('btn') ? 14 : 18));
   $('btn-reset').addEventListener('click', resetView);
+  $('btn-reset-tf').addEventListener('click', resetTfs);
+  $('btn-reset-scene').addEventListener('click', resetScene);
+  $('btn-undo').addEventListener('click', undo);
+  $('btn-redo').addEventListener('click', redo);
   $('btn-screenshot').addEventListener('click', screenshot);
   $('btn-help').addEventListener('click', () => $('help-dialog').showModal());
   $('btn-panel').addEventListener('click', () => togglePanel());
@@ -981,9 +1049,21 @@ function initButtons() {
   if (phone) toggleCheck('show-stats');
 }
 
+/** Whether a key press belongs to a text field (which has its own undo). */
+const typing = (t) => t.closest?.('dialog') || (t.tagName === 'INPUT' && !['range', 'checkbox', 'radio', 'color', 'button'].includes(t.type)) || t.tagName === 'TEXTAREA';
+
 document.addEventListener('keydown', (e) => {
-  if (e.ctrlKey || e.metaKey || e.altKey) return;
   const t = e.target;
+  if ((e.ctrlKey || e.metaKey) && !e.altKey && !typing(t)) {
+    const k = e.key.toLowerCase();
+    if (k === 'z' || k === 'y') {
+      if (k === 'y' || e.shiftKey) redo();
+      else undo();
+      e.preventDefault();
+    }
+    return;
+  }
+  if (e.ctrlKey || e.metaKey || e.altKey) return;
   if (t.closest?.('dialog') || ['INPUT', 'SELECT', 'TEXTAREA'].includes(t.tagName) || t.classList?.contains('tf-canvas')) return;
   const step = e.shiftKey ? 15 : 5;
   const cam = app.state.camera;

@@ -3,7 +3,7 @@
 // colour-map presets and a visibility toggle.
 //
 // Mouse/touch: drag a point to move it (value across, opacity up); press on empty space to
-// add a point there; double-click or right-click a point to remove it; click a colour stop
+// add a point on the curve at that value (then drag it to set its opacity); double-click or right-click a point to remove it; click a colour stop
 // (the markers under the curve) to pick its colour. Keyboard (canvas focused): arrows move
 // the selected point, Delete removes it, Tab/Shift+Tab selects the next/previous point.
 
@@ -29,6 +29,8 @@ import {
 import { el, fitCanvas, icon } from './ui.js';
 
 const PAD_X = 7;
+/** Pointer travel before a pressed point starts to move. */
+const DRAG_SLOP_PX = 4;
 const PAD_TOP = 8;
 const PAD_BOTTOM = 6;
 const GRID_ALPHAS = [0.01, 0.05, 0.1, 0.25, 0.5, 1];
@@ -92,7 +94,7 @@ export class TFEditor {
       class: 'tf-canvas',
       tabindex: 0,
       role: 'application',
-      'aria-label': `Opacity curve of ${m.name}: drag points, press to add, double-click to remove`,
+      'aria-label': `Opacity curve of ${m.name}: drag points, click to add one on the curve, double-click to remove`,
     });
     this.strip = el('canvas', { class: 'tf-strip', title: 'Colour stops: click one to change its colour' });
     this.colorInput = el('input', { type: 'color', class: 'offscreen', tabindex: -1, 'aria-hidden': 'true' });
@@ -182,13 +184,18 @@ export class TFEditor {
       const p = this._local(e);
       let i = hitTest(this.points, p.x, p.y, this._toScreen, e.pointerType === 'touch' ? 16 : 9);
       if (i < 0) {
-        const r = insertPoint(this.points, this._value(p.x), this._alpha(p.y));
+        // A new point on the curve at the pressed value, with the curve's opacity there (not
+        // the press height: a stray click must not make an opaque blob); dragging it then
+        // sets its opacity.
+        const r = insertPoint(this.points, this._value(p.x));
         this.points = r.points;
         i = r.index;
         this._emit(true);
       }
       this.selected = i;
-      this.drag = { id: e.pointerId, index: i };
+      // The point follows the pointer only once it has moved a few pixels: a click does not
+      // move it.
+      this.drag = { id: e.pointerId, index: i, x: p.x, y: p.y, moved: false };
       c.setPointerCapture(e.pointerId);
       c.focus({ preventScroll: true });
       this.draw();
@@ -197,6 +204,8 @@ export class TFEditor {
     c.addEventListener('pointermove', (e) => {
       const p = this._local(e);
       if (this.drag && this.drag.id === e.pointerId) {
+        if (!this.drag.moved && Math.hypot(p.x - this.drag.x, p.y - this.drag.y) < DRAG_SLOP_PX) return;
+        this.drag.moved = true;
         this.points = movePoint(this.points, this.drag.index, this._value(p.x), this._alpha(p.y));
         this.draw();
         this._emit(true);
@@ -451,7 +460,7 @@ export class TFEditor {
     const i = this.selected >= 0 ? this.selected : this.hover;
     this.removeBtn.disabled = !(this.selected > 0 && this.selected < this.points.length - 1);
     if (i < 0 || !this.points[i]) {
-      this.readout.textContent = 'Press: add a point · drag: move · double-click: remove';
+      this.readout.textContent = 'Click: add a point on the curve · drag: move · double-click: remove';
       this.readout.classList.add('hint');
       return;
     }
