@@ -387,7 +387,12 @@ function session(ws) {
     });
   }
 
-  const stats = setInterval(() => send({ type: 'stats', frame: s.frame, queue_depth: s.dirty ? 1 : 0, frames_sent: s.frame, frames_dropped: 0, renderer: { name: 'mock' } }), 1000);
+  // Like lavapipe's buffer limit (docs/deferred.md, Memory): 31 layers fit up to about 735².
+  const stats = setInterval(() => {
+    const asked = s.scene.quality?.layers ?? 31;
+    const deferred = s.algorithm === 'deferred' ? { layers: s.w * s.h > 735 * 735 ? Math.min(asked, 15) : asked, layers_requested: asked } : undefined;
+    send({ type: 'stats', frame: s.frame, still: s.refine === null && !s.dirty, algorithm: s.algorithm, queue_depth: s.dirty ? 1 : 0, frames_sent: s.frame, frames_dropped: 0, renderer: { name: 'mock', algorithm: s.algorithm, deferred } });
+  }, 1000);
 
   ws.on('message', (data, isBinary) => {
     if (isBinary) return error('bad_message', 'binary messages are not part of the protocol');

@@ -323,6 +323,10 @@ for (const vp of VIEWPORTS) {
       assert.equal(await page.evaluate(() => window.mmvi.conn.state), 'ready');
       assert.ok(await page.locator('.tf-editor').count() >= 1, 'a transfer-function editor per modality');
       // hello names the link's algorithm, so even the very first frame is rendered by it.
+      assert.equal(await page.locator('#stats').isHidden(), true, 'the statistics overlay starts off');
+      // The jargon has tooltips.
+      const tips = await page.evaluate(() => Object.fromEntries([...document.querySelectorAll('.row .label.has-tip')].map((l) => [l.textContent, l.title])));
+      for (const k of ['Layers', 'Light entry', 'Light samples', 'Phase g']) assert.ok((tips[k] || '').length > 30, `a tooltip for ${k}: ${JSON.stringify(tips)}`);
       const first = await page.evaluate(() => window.mmvi.frameLog[0]);
       assert.equal(first.algorithm, 'standard', `the first frame after #a=standard: ${JSON.stringify(first)}`);
       assert.deepEqual(errors, [], 'no script errors');
@@ -397,6 +401,8 @@ for (const vp of VIEWPORTS) {
       // `standard` has no lights (a headlight only): use a renderer that has them.
       const { algorithm, offered } = await page.evaluate(() => ({ algorithm: window.mmvi.state.algorithm, offered: window.mmvi.volume.algorithms || [] }));
       const switched = algorithm === 'standard';
+      // Lights do nothing in standard, and the lights panel says so.
+      assert.equal(await page.locator('#lights-note').isVisible(), switched, 'the lights panel says whether lights take effect');
       if (switched) {
         const pick = offered.includes('deferred') ? 'deferred' : 'reference';
         const n = await mark(page);
@@ -409,6 +415,7 @@ for (const vp of VIEWPORTS) {
       await tap(page, cdp, '#btn-add-light');
       await settled(page, n, 'after adding a light');
       await shot('3-light-added');
+      assert.equal(await page.locator('#lights-note').isVisible(), false, 'no note with a renderer that has lights');
       assert.equal(await page.evaluate(() => window.mmvi.state.lights.length), lights0 + 1);
       assert.equal(await page.locator('.light-card').count(), lights0 + 1);
       const d = meanDiff(before, await signature(page));
@@ -754,6 +761,12 @@ describe('interactive at the default resolution (1280×800)', () => {
       return { refiningHidden: r.hidden, canvas: [cv.width, cv.height], log: window.mmvi.frameLog.slice(-12) };
     });
     assert.ok(view.refiningHidden, 'no "refining" indicator on the still');
+    // At 1280×800 a deferred frame may not fit 31 layers into the adapter's buffers: the page
+    // says when the server lowered them.
+    await page.waitForTimeout(1200); // the stats of the still
+    const layers = await page.evaluate(() => ({ s: window.mmvi.stats.server, low: window.mmvi.layersLowered, note: !document.getElementById('layers-note').hidden }));
+    const lowered = Number.isFinite(layers.s.layers_used) && layers.s.layers_used < layers.s.layers_requested;
+    assert.equal(layers.note, lowered, `the layers note follows the stats: ${JSON.stringify(layers)}`);
     if (during.some((f) => f.level !== null)) {
       // A server with the frame-time budget: frames below the window size are drawn scaled up.
       assert.deepEqual(view.canvas, [h.width, h.height], 'the canvas has the still\'s size');

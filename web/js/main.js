@@ -5,7 +5,7 @@ import { History } from './history.js';
 import { drawLightMarkers, LightsPanel } from './lights.js';
 import { attachOrbit, defaultCamera, fitDistance, orbit, zoom } from './orbit.js';
 import { FrameStats, StatsOverlay } from './overlay.js';
-import { describeError, drawSize, isAuthError, normalizeStats, normalizeVolume, normalizeVolumeList, refinementIndicator, resizeMsg, sceneMsg, stillMsg } from './protocol.js';
+import { describeError, drawSize, isAuthError, layersLowered, normalizeStats, normalizeVolume, normalizeVolumeList, refinementIndicator, resizeMsg, sceneMsg, stillMsg } from './protocol.js';
 import {
   ALGORITHMS,
   applyScene,
@@ -655,7 +655,11 @@ function buildPanels() {
       if (!o.interactive) sendResize();
     },
   });
-  q.append(rows.layers, rows.step, rows.oversampling, rows.entry, rows.scale);
+  q.append(rows.layers, el('p', { id: 'layers-note', class: 'note warn-note', role: 'status', hidden: true }), rows.step, rows.oversampling, rows.entry, rows.scale);
+  addTip(rows.layers, TIPS.layers);
+  addTip(rows.step, TIPS.step);
+  addTip(rows.oversampling, TIPS.oversampling);
+  addTip(rows.entry, TIPS.entry);
 
   const s = $('scene-rows');
   rows.fov = rangeRow({
@@ -714,10 +718,39 @@ function buildPanels() {
   rows.background = el('label', { class: 'row' }, el('span', { class: 'label' }, 'Background'), bg);
   rows.background.set = (c) => (bg.value = linearToHex(c));
   s.append(rows.fov, rows.ambient, rows.phase, rows.gradient, rows.background);
+  addTip(rows.phase, TIPS.phase);
+  addTip(rows.gradient, TIPS.gradient);
+  addTip(rows.ambient, TIPS.ambient);
 
   for (const input of document.querySelectorAll('input[name="algorithm"]')) {
     input.addEventListener('change', () => setAlgorithm(input.value));
   }
+}
+
+/** "The server used 15 layers, not 31" under the layers row, while it does. */
+function showLayersLowered(low) {
+  app.layersLowered = low;
+  const note = $('layers-note');
+  note.hidden = !low;
+  if (low) note.textContent = `The server rendered with ${low.from} → ${low.to} layers: ${low.from} do not fit a frame of this size on its adapter.`;
+}
+
+/** Tooltips: what the renderer's jargon means. */
+const TIPS = {
+  layers: 'Visibility layers: how many depth nodes per pixel the deferred renderer keeps of what the camera sees. More resolve more overlapping structures; fewer need less GPU memory. The server lowers them where a frame would not fit its adapter.',
+  step: 'Distance between samples along a ray, in voxels: smaller is finer and slower.',
+  oversampling: 'Light samples: the resolution of each light’s image relative to the view. Higher gives sharper shadows and costs time.',
+  entry: 'Light entry: where light rays start. exact: where they enter the volume, so every occluder casts its shadow (no light leaks). paper: at the nearest visible depth, as in the paper (fastest, light can leak past occluders in front).',
+  phase: 'Phase g (Henyey–Greenstein): how light scatters. 0 evenly in all directions; towards +1 forward (bright when looking into a light); towards −1 back towards the light.',
+  gradient: 'Gradient shading: how much the surface-like shading from the data’s gradient adds to the scattered light.',
+  ambient: 'Ambient: light that reaches every sample, shadowed or not.',
+};
+
+function addTip(row, text) {
+  const label = row.querySelector('.label');
+  label.title = text;
+  label.classList.add('has-tip');
+  row.dataset.tip = text;
 }
 
 function setQuality(patch) {
@@ -743,6 +776,13 @@ function syncAlgorithm() {
     input.disabled = Boolean(app.volume?.algorithms && !app.volume.algorithms.includes(input.value));
   }
   $('algorithm-note').textContent = ALGORITHM_NOTES[a] || '';
+  // `standard` has no lights: say so where the lights are, with a way to a renderer that has.
+  const offered = (x) => !app.volume?.algorithms || app.volume.algorithms.includes(x);
+  const lit = offered('deferred') ? 'deferred' : offered('reference') ? 'reference' : null;
+  $('lights-note').hidden = a !== 'standard';
+  $('btn-lights-renderer').hidden = !lit;
+  if (lit) $('btn-lights-renderer').textContent = `Use ${lit}`;
+  $('btn-lights-renderer').dataset.algorithm = lit || '';
   const deferred = a === 'deferred';
   const known = app.caps.qualityKeys;
   for (const [r, key] of [[rows.layers, 'layers'], [rows.oversampling, 'light_oversampling'], [rows.entry, 'entry_points'], [rows.step, 'step_voxels']]) {
@@ -750,7 +790,9 @@ function syncAlgorithm() {
     const used = offered && (key === 'step_voxels' || deferred);
     r.classList.toggle('disabled', !used);
     r.input.disabled = !used;
-    r.title = !offered ? 'This server’s renderer has no such setting' : used ? '' : 'Only the deferred renderer uses this';
+    const why = !offered ? 'This server’s renderer has no such setting' : used ? '' : 'Only the deferred renderer uses this';
+    r.title = why;
+    r.querySelector('.label').title = [r.dataset.tip, why].filter(Boolean).join('\n\n');
   }
 }
 
@@ -985,7 +1027,11 @@ function connect() {
     f.hash = imageHash(f.image);
     showFrame(f);
   });
-  conn.addEventListener('stats', (e) => app.stats.serverStats(normalizeStats(e.detail)));
+  conn.addEventListener('stats', (e) => {
+    const st = normalizeStats(e.detail);
+    app.stats.serverStats(st);
+    if (st.still !== false) showLayersLowered(layersLowered(st));
+  });
   conn.addEventListener('error', (e) => onServerError(e.detail));
 }
 
@@ -1043,10 +1089,11 @@ function initButtons() {
     }
   });
   $('show-stats').addEventListener('change', (e) => ($('stats').hidden = !e.target.checked));
-  // Phones start with the view alone, the controls and statistics one tap away.
+  $('btn-lights-renderer').addEventListener('click', (e) => setAlgorithm(e.currentTarget.dataset.algorithm));
+  // The view alone at first (statistics with I or the checkbox); phones also start with the
+  // controls one tap away.
   const phone = matchMedia('(max-width: 760px)').matches;
   togglePanel(!phone);
-  if (phone) toggleCheck('show-stats');
 }
 
 /** Whether a key press belongs to a text field (which has its own undo). */

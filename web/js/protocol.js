@@ -251,16 +251,31 @@ export function normalizeVolumeList(json) {
 }
 
 /**
+ * Whether the server rendered with fewer visibility layers than the scene asks for:
+ * {from, to} (e.g. 31 → 15), or null. From normalized stats of a still (interactive frames
+ * may use fewer on purpose to keep within the frame-time budget).
+ */
+export function layersLowered(stats) {
+  const used = stats?.layers_used;
+  const asked = stats?.layers_requested;
+  if (stats?.still === false) return null;
+  if (!Number.isFinite(used) || !Number.isFinite(asked) || used >= asked) return null;
+  return { from: asked, to: used };
+}
+
+/**
  * Frame statistics from a `stats` message, whatever subset the server sends: its numbers and
  * strings, plus, from `renderer.deferred` (docs/deferred.md), `light_rays` ("N cast · M
- * skipped"), `passes` ("visibility 9.1 · light[0] 25.3 …", ms) and `frame_gpu_bytes`. These
- * three are null for a frame of another algorithm, so that they do not linger.
+ * skipped"), `passes` ("visibility 9.1 · light[0] 25.3 …", ms), `frame_gpu_bytes`,
+ * `layers_used` and `layers_requested`. These are null for a frame of another algorithm, so
+ * that they do not linger.
  */
 export function normalizeStats(m) {
   const out = {};
   for (const [k, v] of Object.entries(m || {})) {
     if (k !== 'type' && (typeof v === 'number' || typeof v === 'string')) out[k] = v;
   }
+  if (typeof m?.still === 'boolean') out.still = m.still;
   const r = m && typeof m.renderer === 'object' && m.renderer !== null ? m.renderer : null;
   if (r) {
     const d = typeof r.deferred === 'object' && r.deferred !== null ? r.deferred : null;
@@ -272,6 +287,10 @@ export function normalizeStats(m) {
       : [];
     out.passes = passes.length ? passes.join(' · ') : null;
     out.frame_gpu_bytes = num(d?.frame_gpu_bytes);
+    // The layers the frame used and the scene's: the server lowers them where a frame would
+    // not fit the adapter's buffers (docs/deferred.md, Memory).
+    out.layers_used = num(d?.layers);
+    out.layers_requested = num(d?.layers_requested);
   }
   return out;
 }

@@ -200,7 +200,7 @@ test('normalizeStats: the deferred counters of renderer.deferred, cleared for ot
   assert.ok(!after.some(([k]) => k === 'light rays' || k === 'passes (ms)' || k === 'GPU frame'), JSON.stringify(after));
   assert.ok(after.some(([k, v]) => k === 'algorithm' && v === 'standard'));
   // Garbage is ignored, not thrown.
-  assert.deepEqual(p.normalizeStats({ renderer: { deferred: { light_rays_cast: 'x', passes: 'y' } } }), { light_rays: null, passes: null, frame_gpu_bytes: null });
+  assert.deepEqual(p.normalizeStats({ renderer: { deferred: { light_rays_cast: 'x', passes: 'y' } } }), { light_rays: null, passes: null, frame_gpu_bytes: null, layers_used: null, layers_requested: null });
   assert.deepEqual(p.normalizeStats(null), {});
 });
 
@@ -282,4 +282,13 @@ test('hello carries the algorithm when one is asked for', () => {
   assert.deepEqual(p.helloMsg('demo', null, { width: 8, height: 8 }, 'standard'), { type: 'hello', protocol: 1, volume: 'demo', width: 8, height: 8, algorithm: 'standard' });
   assert.equal('algorithm' in p.helloMsg('demo', null, null, null), false);
   assert.equal('algorithm' in p.helloMsg('demo', null, null, ''), false);
+});
+
+test('layersLowered: a still with fewer layers than asked for says 31 → 15', () => {
+  const st = (layers, requested, still = true) => p.normalizeStats({ type: 'stats', still, algorithm: 'deferred', renderer: { deferred: { layers, layers_requested: requested } } });
+  assert.deepEqual(p.layersLowered(st(15, 31)), { from: 31, to: 15 });
+  assert.equal(p.layersLowered(st(31, 31)), null);
+  assert.equal(p.layersLowered(st(15, 31, false)), null, 'interactive frames may lower them on purpose');
+  assert.equal(p.layersLowered(p.normalizeStats({ type: 'stats', algorithm: 'standard', renderer: {} })), null, 'another algorithm');
+  assert.equal(p.layersLowered(p.normalizeStats({ type: 'stats', renderer: { deferred: { layers: 15 } } })), null, 'an older server without layers_requested');
 });
