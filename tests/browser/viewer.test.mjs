@@ -551,6 +551,53 @@ for (const vp of VIEWPORTS) {
       assert.deepEqual(await tfOf(), after, 'undo brought the edited curve back');
     });
 
+    test('a preset, the opacity slider and solo change the frame', STEP_TIMEOUT, async () => {
+      await openPanel();
+      const editor = page.locator('.tf-editor').first();
+      await editor.scrollIntoViewIfNeeded();
+      const name = await editor.getAttribute('data-modality');
+      const presets = await editor.locator('.tissue-preset option').evaluateAll((os) => os.map((o) => o.value).filter(Boolean));
+      assert.ok(presets.length >= 1, 'presets offered');
+      const pick = presets.includes('CT bone') ? 'CT bone' : presets[0];
+      let before = await signature(page);
+      let n = await mark(page);
+      await editor.locator('.tissue-preset').selectOption(pick);
+      await settled(page, n, `after the preset ${pick}`);
+      await shot(`4c-preset`);
+      let d = meanDiff(before, await signature(page));
+      assert.ok(d > 0.5, `the preset ${pick} changed the frame (mean difference ${d.toFixed(3)})`);
+
+      // Opacity slider: the scene's opacities scale, the curve stays.
+      const curve = await page.evaluate((m) => window.mmvi.state.tfs[m].points, name);
+      before = await signature(page);
+      n = await mark(page);
+      await editor.locator('.opacity-slider').evaluate((e) => {
+        e.value = '0.05';
+        e.dispatchEvent(new Event('input', { bubbles: true }));
+        e.dispatchEvent(new Event('change', { bubbles: true }));
+      });
+      await settled(page, n, 'after the opacity slider');
+      const tf = await page.evaluate((m) => window.mmvi.state.tfs[m], name);
+      assert.equal(tf.opacity, 0.05);
+      assert.deepEqual(tf.points, curve, 'the curve is unchanged');
+      d = meanDiff(before, await signature(page));
+      assert.ok(d > 0.5, `lower opacity changed the frame (mean difference ${d.toFixed(3)})`);
+
+      // Solo: only this modality; again: the others as before.
+      const vis = () => page.evaluate(() => Object.fromEntries(Object.entries(window.mmvi.state.tfs).map(([k, v]) => [k, v.visible !== false])));
+      const vis0 = await vis();
+      n = await mark(page);
+      await tap(page, cdp, `.tf-editor[data-modality="${name}"] .solo-btn`);
+      await settled(page, n, 'after solo');
+      const soloed = await vis();
+      assert.ok(Object.entries(soloed).every(([k, v]) => v === (k === name)), `only ${name} visible: ${JSON.stringify(soloed)}`);
+      assert.equal(await editor.locator('.solo-btn').getAttribute('aria-pressed'), 'true');
+      n = await mark(page);
+      await tap(page, cdp, `.tf-editor[data-modality="${name}"] .solo-btn`);
+      await settled(page, n, 'after solo again');
+      assert.deepEqual(await vis(), vis0, 'visibility as before the solo');
+    });
+
     test('the screenshot button downloads a full-quality PNG', STEP_TIMEOUT, async () => {
       await closePanelOnPhone();
       const [download] = await Promise.all([page.waitForEvent('download', { timeout: WAIT_MS }), tap(page, cdp, '#btn-screenshot')]);

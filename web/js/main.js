@@ -64,6 +64,7 @@ const app = {
   stats: new FrameStats(),
   history: new History(),
   editors: new Map(),
+  solo: null, // {name, before: {modality: visible}} while one modality is soloed
   lights: null,
   showLights: false,
   // `?scale=0.25` starts with a lower resolution (slow servers, CPU renderers).
@@ -576,9 +577,10 @@ function buildEditors() {
       tf,
       (next) => {
         app.state.tfs[m.name] = next;
+        syncSolo();
         changed();
       },
-      { logScale: () => $('tf-log').checked },
+      { logScale: () => $('tf-log').checked, onSolo: solo },
     );
     app.editors.set(m.name, ed);
     list.append(ed.root);
@@ -587,6 +589,32 @@ function buildEditors() {
 }
 
 $('tf-log').addEventListener('change', () => app.editors.forEach((e) => e.draw()));
+
+/**
+ * Solo: only `name` visible; the same button again brings back the visibility from before
+ * (as does solo on another modality, which then soloes that one).
+ */
+function solo(name) {
+  const tfs = app.state.tfs;
+  if (app.solo?.name === name) {
+    for (const [n, tf] of Object.entries(tfs)) tf.visible = app.solo.before[n] ?? tf.visible;
+    app.solo = null;
+  } else {
+    const before = app.solo?.before ?? Object.fromEntries(Object.entries(tfs).map(([n, tf]) => [n, tf.visible !== false]));
+    for (const [n, tf] of Object.entries(tfs)) tf.visible = n === name;
+    app.solo = { name, before };
+  }
+  app.state = { ...app.state, tfs: structuredClone(tfs) };
+  syncPanels();
+  changed({ step: true });
+}
+
+/** The solo buttons' state: a solo holds while exactly its modality is visible. */
+function syncSolo() {
+  const visible = Object.entries(app.state.tfs).filter(([, tf]) => tf.visible !== false).map(([n]) => n);
+  if (app.solo && !(visible.length === 1 && visible[0] === app.solo.name)) app.solo = null;
+  for (const [n, ed] of app.editors) ed.setSolo(app.solo?.name === n);
+}
 
 // ---- lights ----------------------------------------------------------------------------------
 app.lights = new LightsPanel(
@@ -810,6 +838,7 @@ function syncPanels() {
   rows.background.set(s.background);
   syncAlgorithm();
   for (const [name, ed] of app.editors) if (s.tfs[name]) ed.setTF(s.tfs[name]);
+  syncSolo();
   app.lights.render();
   $('btn-add-light').disabled = s.lights.length >= 8;
 }

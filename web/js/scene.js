@@ -1,13 +1,15 @@
 // The viewer's state and the scene JSON it sends (docs/scene.md), the URL-hash encoding
 // that makes a view shareable, and JSON export/import.
 //
-// State = {camera, lights, tfs: {MODALITY: {points, visible}}, ambient, background,
+// State = {camera, lights, tfs: {MODALITY: {points, visible, opacity?}}, ambient, background,
 //          shading, quality, algorithm}. Colours in the state are linear, as in the scene.
+// `opacity` (default 1) multiplies the curve's opacities in the scene sent (the per-modality
+// opacity slider), so the curve itself stays as drawn.
 //
 // DOM-free apart from `downloadJson` / `readJsonFile`, which only touch the DOM when called.
 
 import { defaultCamera, isPanned, LIMITS, wrapDeg } from './orbit.js';
-import { hiddenPoints, labelPoints, normalizePoints, presetPoints, roundPoints, withEndPoints } from './tf.js';
+import { hiddenPoints, labelPoints, normalizePoints, presetPoints, roundPoints, scaleOpacity, withEndPoints } from './tf.js';
 
 export const ALGORITHMS = ['deferred', 'standard', 'reference'];
 
@@ -76,7 +78,10 @@ export function tfsForModalities(modalities, prev = {}, suggested = {}) {
   const out = {};
   modalities.forEach((m, i) => {
     const name = typeof m === 'string' ? m : m.name;
-    if (prev[name]) out[name] = { points: withEndPoints(prev[name].points), visible: prev[name].visible !== false };
+    if (prev[name]) {
+      out[name] = { points: withEndPoints(prev[name].points), visible: prev[name].visible !== false };
+      if (Number.isFinite(prev[name].opacity) && prev[name].opacity !== 1) out[name].opacity = prev[name].opacity;
+    }
     else if (suggested[name]?.points) {
       const pts = withEndPoints(suggested[name].points);
       // The server names invisible modalities (label volumes) with zero opacity: start them
@@ -133,7 +138,8 @@ export function buildScene(state, opts = {}) {
   });
   const transfer_functions = {};
   for (const [name, tf] of Object.entries(state.tfs)) {
-    transfer_functions[name] = { points: tf.visible === false ? hiddenPoints() : roundPoints(tf.points) };
+    const k = Number.isFinite(tf.opacity) ? tf.opacity : 1;
+    transfer_functions[name] = { points: tf.visible === false ? hiddenPoints() : roundPoints(k === 1 ? tf.points : scaleOpacity(tf.points, k)) };
   }
   // `opts.qualityKeys`: the quality fields the server's scene has (a server refuses unknown
   // fields); without it, all of them.
@@ -208,7 +214,8 @@ export function applyScene(state, scene) {
 }
 
 // ---- URL hash --------------------------------------------------------------------------
-// "#v=<volume>&a=<algorithm>&s=<base64url(JSON scene, with hidden TFs' real points)>&h=<hidden>"
+// "#v=<volume>&a=<algorithm>&s=<base64url(JSON scene, with hidden TFs' real points)>&h=<hidden>
+//  &o=<modality:opacity,...>" (o: the opacity sliders not at 1; the scene has the unscaled curves)
 
 function toBase64Url(text) {
   const bytes = new TextEncoder().encode(text);
@@ -226,7 +233,10 @@ function fromBase64Url(s) {
 
 /** The URL hash (without '#') for a volume id and a state. */
 export function encodeHash(volume, state) {
-  const shown = { ...state, tfs: Object.fromEntries(Object.entries(state.tfs).map(([k, v]) => [k, { ...v, visible: true }])) };
+  const shown = { ...state, tfs: Object.fromEntries(Object.entries(state.tfs).map(([k, v]) => [k, { ...v, visible: true, opacity: 1 }])) };
+  const opacity = Object.entries(state.tfs)
+    .filter(([, v]) => Number.isFinite(v.opacity) && v.opacity !== 1)
+    .map(([k, v]) => `${k}:${r4(v.opacity)}`);
   const scene = buildScene(shown, { pan: true });
   const hidden = Object.entries(state.tfs)
     .filter(([, v]) => v.visible === false)
@@ -236,6 +246,7 @@ export function encodeHash(volume, state) {
   p.set('a', state.algorithm);
   p.set('s', toBase64Url(JSON.stringify(scene)));
   if (hidden.length) p.set('h', hidden.join(','));
+  if (opacity.length) p.set('o', opacity.join(','));
   return p.toString();
 }
 
@@ -244,11 +255,16 @@ export function encodeHash(volume, state) {
  * unreadable. Never throws.
  */
 export function decodeHash(hash) {
-  const out = { volume: null, algorithm: null, scene: null, hidden: [] };
+  const out = { volume: null, algorithm: null, scene: null, hidden: [], opacity: {} };
   const p = new URLSearchParams(String(hash || '').replace(/^#/, ''));
   if (p.get('v')) out.volume = p.get('v');
   if (ALGORITHMS.includes(p.get('a'))) out.algorithm = p.get('a');
   if (p.get('h')) out.hidden = p.get('h').split(',').filter(Boolean);
+  for (const item of (p.get('o') || '').split(',')) {
+    const i = item.lastIndexOf(':');
+    const k = i > 0 ? +item.slice(i + 1) : NaN;
+    if (Number.isFinite(k) && k >= 0 && k <= 1) out.opacity[item.slice(0, i)] = k;
+  }
   const s = p.get('s');
   if (s) {
     try {
@@ -290,6 +306,7 @@ export function stateFromHash(base, decoded) {
   if (decoded.scene) s = applyScene(s, splitModalities(decoded.scene, Object.keys(base.tfs)).scene);
   if (decoded.algorithm) s.algorithm = decoded.algorithm;
   for (const name of decoded.hidden) if (s.tfs[name]) s.tfs[name].visible = false;
+  for (const [name, k] of Object.entries(decoded.opacity || {})) if (s.tfs[name]) s.tfs[name].opacity = k;
   return s;
 }
 

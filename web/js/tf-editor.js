@@ -1,6 +1,7 @@
 // One transfer-function editor per modality: the opacity curve over the modality's
 // histogram (linear or log), draggable control points, a colour strip with colour stops,
-// colour-map presets and a visibility toggle.
+// colour maps, tissue presets (whole curves: CT bone, lung, …), a visibility toggle, a solo
+// button and an opacity slider (a factor on the whole curve's opacity).
 //
 // Mouse/touch: drag a point to move it (value across, opacity up); press on empty space to
 // add a point on the curve at that value (then drag it to set its opacity); double-click or right-click a point to remove it; click a colour stop
@@ -22,6 +23,8 @@ import {
   linearToSrgb,
   movePoint,
   PRESET_NAMES,
+  presetsFor,
+  presetTF,
   removePoint,
   sample,
   setPointColor,
@@ -46,12 +49,14 @@ export class TFEditor {
    * @param modality {name, range, unit, histogram, labels}
    * @param tf {points, visible}
    * @param onChange (tf, {interactive}) => void
-   * @param options {logScale: () => boolean}
+   * @param options {logScale: () => boolean, onSolo: (name) => void}
    */
   constructor(modality, tf, onChange, options = {}) {
     this.modality = modality;
     this.points = tf.points.map((p) => p.slice());
     this.visible = tf.visible !== false;
+    this.opacity = Number.isFinite(tf.opacity) ? tf.opacity : 1;
+    this.onSolo = options.onSolo || null;
     this.onChange = onChange;
     this.logScale = options.logScale || (() => false);
     this.selected = -1;
@@ -89,6 +94,42 @@ export class TFEditor {
       this.draw();
       this._emit(false);
     });
+    const presets = presetsFor(m);
+    this.tissue = presets.length
+      ? el(
+          'select',
+          { class: 'preset tissue-preset', title: 'Preset: a whole curve (colour and opacity) for a tissue or channel', 'aria-label': `Preset for ${m.name}` },
+          el('option', { value: '' }, 'Preset…'),
+          presets.map((n) => el('option', { value: n }, n)),
+        )
+      : null;
+    this.tissue?.addEventListener('change', () => {
+      const pts = presetTF(this.tissue.value, m);
+      this.tissue.value = '';
+      if (!pts) return;
+      this.points = pts;
+      this.selected = -1;
+      if (!this.visible) {
+        this.visible = true;
+        this.visibleBox.checked = true;
+        this.root.classList.remove('hidden-modality');
+      }
+      this.draw();
+      this._emit(false);
+    });
+    this.soloBtn = el(
+      'button',
+      { class: 'icon-btn small solo-btn', type: 'button', title: `Solo: show only ${m.name} (again: show the others as before)`, 'aria-label': `Solo ${m.name}`, 'aria-pressed': 'false', onclick: () => this.onSolo?.(m.name) },
+      'S',
+    );
+    this.opacityOut = el('output', { class: 'value' }, pct(this.opacity));
+    this.opacityInput = el('input', { type: 'range', min: 0, max: 1, step: 0.01, value: this.opacity, class: 'opacity-slider', 'aria-label': `Opacity of ${m.name}`, title: 'Opacity: scales the whole curve' });
+    this.opacityInput.addEventListener('input', () => {
+      this.opacity = +this.opacityInput.value;
+      this.opacityOut.textContent = pct(this.opacity);
+      this._emit(true);
+    });
+    this.opacityInput.addEventListener('change', () => this._emit(false));
     const range = m.range ? `${fmt(m.range[0])} – ${fmt(m.range[1])}${m.unit ? ' ' + m.unit : ''}` : '';
     this.canvas = el('canvas', {
       class: 'tf-canvas',
@@ -114,8 +155,9 @@ export class TFEditor {
         el('span', { class: 'tf-name', title: m.name }, m.name),
         m.labels ? el('span', { class: 'badge' }, 'labels') : null,
         el('span', { class: 'tf-range' }, range),
-        this.preset,
+        this.soloBtn,
       ),
+      el('div', { class: 'tf-tools' }, this.tissue, this.preset, el('label', { class: 'tf-opacity' }, el('span', { class: 'label' }, 'Opacity'), this.opacityInput, this.opacityOut)),
       this.canvas,
       this.strip,
       el('div', { class: 'tf-foot' }, this.readout, this.removeBtn),
@@ -128,6 +170,9 @@ export class TFEditor {
   setTF(tf) {
     this.points = tf.points.map((p) => p.slice());
     this.visible = tf.visible !== false;
+    this.opacity = Number.isFinite(tf.opacity) ? tf.opacity : 1;
+    this.opacityInput.value = this.opacity;
+    this.opacityOut.textContent = pct(this.opacity);
     this.visibleBox.checked = this.visible;
     this.root.classList.toggle('hidden-modality', !this.visible);
     if (this.selected >= this.points.length) this.selected = -1;
@@ -135,7 +180,15 @@ export class TFEditor {
   }
 
   tf() {
-    return { points: this.points.map((p) => p.slice()), visible: this.visible };
+    const out = { points: this.points.map((p) => p.slice()), visible: this.visible };
+    if (this.opacity !== 1) out.opacity = this.opacity;
+    return out;
+  }
+
+  /** Shows whether this modality is soloed. */
+  setSolo(on) {
+    this.soloBtn.setAttribute('aria-pressed', String(Boolean(on)));
+    this.soloBtn.classList.toggle('on', Boolean(on));
   }
 
   _emit(interactive) {
@@ -471,6 +524,8 @@ export class TFEditor {
     this.readout.textContent = `value ${p[0].toFixed(3)}${raw} · opacity ${p[4] < 0.1 ? p[4].toFixed(4) : p[4].toFixed(3)}`;
   }
 }
+
+const pct = (k) => `${Math.round(k * 100)} %`;
 
 function mix(a, b, t) {
   return a.map((x, i) => x * (1 - t) + b[i] * t);

@@ -319,3 +319,72 @@ export function cssGradient(points, n = 16) {
   }
   return `linear-gradient(90deg, ${stops.join(', ')})`;
 }
+
+// ---- transfer-function presets ---------------------------------------------------------------
+// Whole curves (colour and opacity) for common tissue classes. CT presets are in Hounsfield
+// units and need the modality's window in HU; the others are in the modality's normalized
+// value (0 = window low, 1 = window high). Colours are sRGB hex.
+
+const hu = (stops) => ({ unit: 'HU', stops });
+const rel = (stops) => ({ unit: null, stops });
+
+export const TF_PRESETS = {
+  'CT bone': hu([[-1000, '#000000', 0], [150, '#c9a27a', 0], [300, '#e8d3b0', 0.25], [700, '#f6ecd8', 0.6], [1500, '#ffffff', 0.85], [3000, '#ffffff', 0.9]]),
+  'CT soft tissue': hu([[-1000, '#000000', 0], [-200, '#8a5a3c', 0], [-80, '#d9a066', 0.02], [20, '#c0503a', 0.08], [80, '#e07a5f', 0.15], [250, '#f2cc8f', 0.05], [400, '#ffffff', 0.3], [3000, '#ffffff', 0.35]]),
+  'CT lung': hu([[-1000, '#000000', 0], [-950, '#2d4b7a', 0], [-850, '#6f95c9', 0.04], [-650, '#c7d9f2', 0.12], [-450, '#eef3fb', 0.04], [-300, '#f2d0c0', 0], [3000, '#ffffff', 0]]),
+  'CT angio': hu([[-1000, '#000000', 0], [100, '#7a1010', 0], [180, '#c2261f', 0.15], [300, '#e5533d', 0.45], [500, '#f7c6a3', 0.65], [1200, '#ffffff', 0.8], [3000, '#ffffff', 0.85]]),
+  'MR T1': rel([[0, '#000000', 0], [0.15, '#3a2a22', 0], [0.35, '#8c6d5a', 0.02], [0.6, '#d8b7a0', 0.1], [0.85, '#fff1e0', 0.3], [1, '#ffffff', 0.45]]),
+  'MR T2': rel([[0, '#000000', 0], [0.2, '#1c2447', 0], [0.45, '#3b4f8c', 0.02], [0.75, '#8fb3e6', 0.12], [1, '#e8f4ff', 0.4]]),
+  'Microscopy (green)': rel([[0, '#000000', 0], [0.08, '#002a10', 0], [0.3, '#00a040', 0.03], [1, '#60ff90', 0.6]]),
+  'Microscopy (magenta)': rel([[0, '#000000', 0], [0.08, '#2a0026', 0], [0.3, '#b000a0', 0.03], [1, '#ff70f0', 0.6]]),
+};
+
+/** Whether a modality's values are Hounsfield units. */
+export const isHU = (modality) => /^hu$/i.test(String(modality?.unit || '').trim());
+
+/**
+ * The preset names that fit a modality: none for labels, the CT ones for HU (with a window),
+ * the others for everything that is not a label volume.
+ */
+export function presetsFor(modality) {
+  if (modality?.labels) return [];
+  const huOk = isHU(modality) && Array.isArray(modality.range) && modality.range[1] > modality.range[0];
+  return Object.entries(TF_PRESETS)
+    .filter(([, p]) => (p.unit === 'HU' ? huOk : true))
+    .map(([name]) => name);
+}
+
+/**
+ * The points of preset `name` for a modality: HU stops mapped through its window (a stop
+ * outside it is cut at the edge, the curve evaluated there), others as they are. Returns null
+ * for a preset that does not fit the modality.
+ */
+export function presetTF(name, modality) {
+  const p = TF_PRESETS[name];
+  if (!p || !presetsFor(modality).includes(name)) return null;
+  let stops = p.stops.map(([x, hex, a]) => [x, ...hexToLinear(hex), a]);
+  if (p.unit === 'HU') {
+    const [lo, hi] = modality.range;
+    const at = (x) => {
+      // The stops' piecewise-linear curve at HU x.
+      if (x <= stops[0][0]) return stops[0].slice(1);
+      for (let i = 1; i < stops.length; i++) {
+        if (stops[i][0] >= x) {
+          const [a, b] = [stops[i - 1], stops[i]];
+          const t = (x - a[0]) / (b[0] - a[0]);
+          return a.slice(1).map((c, k) => c + t * (b[k + 1] - c));
+        }
+      }
+      return stops[stops.length - 1].slice(1);
+    };
+    const inside = stops.filter(([x]) => x > lo && x < hi);
+    stops = [[lo, ...at(lo)], ...inside, [hi, ...at(hi)]].map(([x, ...c]) => [(x - lo) / (hi - lo), ...c]);
+  }
+  return withEndPoints(stops);
+}
+
+/** The opacities of `points` times `k` (the per-modality opacity slider), clamped to [0, 1]. */
+export function scaleOpacity(points, k) {
+  const f = clamp01(Number.isFinite(+k) ? +k : 1);
+  return points.map((p) => [p[0], p[1], p[2], p[3], clamp01(p[4] * f)]);
+}

@@ -62,7 +62,7 @@ test('hash round trip restores the state, hidden modalities included', () => {
 });
 
 test('decodeHash tolerates empty and damaged hashes', () => {
-  assert.deepEqual(sc.decodeHash(''), { volume: null, algorithm: null, scene: null, hidden: [] });
+  assert.deepEqual(sc.decodeHash(''), { volume: null, algorithm: null, scene: null, hidden: [], opacity: {} });
   const d = sc.decodeHash('#v=demo&a=bogus&s=%%%not-base64');
   assert.equal(d.volume, 'demo');
   assert.equal(d.algorithm, null);
@@ -192,4 +192,25 @@ test('splitModalities and a link naming an unknown modality', () => {
   assert.deepEqual(Object.keys(s.tfs), ['CT']);
   assert.equal(s.algorithm, 'standard');
   assert.equal(s.ambient, 0.2);
+});
+
+test('the opacity slider scales the scene sent and survives the link', () => {
+  const base = sc.defaultState();
+  base.tfs = sc.tfsForModalities(['CT', 'MRI']);
+  base.tfs.CT.points = [[0, 1, 1, 1, 0], [0.5, 1, 0, 0, 0.8], [1, 1, 1, 1, 1]];
+  base.tfs.CT.opacity = 0.25;
+  const scene = sc.buildScene(base);
+  assert.deepEqual(scene.transfer_functions.CT.points.map((p) => p[4]), [0, 0.2, 0.25]);
+  assert.deepEqual(scene.transfer_functions.MRI.points, sc.buildScene({ ...base, tfs: { MRI: base.tfs.MRI } }).transfer_functions.MRI.points, 'MRI unscaled');
+  const hash = sc.encodeHash('demo', base);
+  assert.match(hash, /o=CT%3A0\.25/);
+  const fresh = sc.defaultState();
+  fresh.tfs = sc.tfsForModalities(['CT', 'MRI']);
+  const back = sc.stateFromHash(fresh, sc.decodeHash(hash));
+  assert.equal(back.tfs.CT.opacity, 0.25);
+  assert.deepEqual(back.tfs.CT.points, base.tfs.CT.points, 'the link keeps the curve unscaled');
+  assert.equal(back.tfs.MRI.opacity, undefined);
+  assert.deepEqual(sc.decodeHash('o=CT:2,MRI:x,:0.5').opacity, {}, 'out-of-range and broken entries are ignored');
+  // tfsForModalities keeps the slider for a kept curve.
+  assert.equal(sc.tfsForModalities(['CT'], base.tfs).CT.opacity, 0.25);
 });

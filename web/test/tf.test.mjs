@@ -188,3 +188,40 @@ test('labelPoints: one colour per label, steps halfway, background transparent',
   assert.deepEqual(tf.evaluate(p, 0.2), tf.evaluate(p, 0.3));
   assert.equal(tf.linearToHex(at(1).slice(0, 3)), tf.LABEL_COLORS[0]);
 });
+
+test('presets: CT ones in HU through the window, none for labels, MR/microscopy everywhere else', async () => {
+  const t = await import('../js/tf.js');
+  const ct = { name: 'CT', unit: 'HU', range: [-1000, 2000], labels: false };
+  const mr = { name: 'T1', unit: '', range: [0, 4095], labels: false };
+  assert.ok(t.presetsFor(ct).includes('CT bone'));
+  assert.ok(t.presetsFor(ct).includes('MR T1'));
+  assert.ok(!t.presetsFor(mr).some((n) => n.startsWith('CT')), 'no HU presets without HU');
+  assert.deepEqual(t.presetsFor({ ...ct, labels: true }), []);
+  assert.ok(!t.presetsFor({ ...ct, range: null }).includes('CT bone'), 'HU presets need the window');
+  for (const name of t.presetsFor(ct)) {
+    const pts = t.presetTF(name, ct);
+    assert.equal(pts[0][0], 0);
+    assert.equal(pts.at(-1)[0], 1);
+    for (let i = 1; i < pts.length; i++) assert.ok(pts[i][0] >= pts[i - 1][0], `${name}: sorted`);
+    assert.ok(pts.every((p) => p.every((x) => x >= 0 && x <= 1)), `${name}: in range`);
+    assert.ok(pts.some((p) => p[4] > 0), `${name}: shows something`);
+  }
+  // CT bone: transparent at soft tissue (40 HU), opaque-ish at dense bone (1500 HU).
+  const bone = t.presetTF('CT bone', ct);
+  const v = (h) => (h + 1000) / 3000;
+  assert.equal(t.evaluate(bone, v(40))[3], 0);
+  assert.ok(t.evaluate(bone, v(1500))[3] > 0.8);
+  // A narrow window cuts the curve at its edges, evaluated there.
+  const narrow = t.presetTF('CT bone', { ...ct, range: [0, 1000] });
+  assert.ok(Math.abs(narrow.at(-1)[4] - t.evaluate(bone, v(1000))[3]) < 1e-9);
+  assert.equal(t.presetTF('CT bone', mr), null);
+  assert.equal(t.presetTF('nope', ct), null);
+});
+
+test('scaleOpacity multiplies the opacities and keeps colours and values', async () => {
+  const t = await import('../js/tf.js');
+  const pts = [[0, 1, 0, 0, 0], [0.5, 0, 1, 0, 0.8], [1, 0, 0, 1, 1]];
+  assert.deepEqual(t.scaleOpacity(pts, 0.5), [[0, 1, 0, 0, 0], [0.5, 0, 1, 0, 0.4], [1, 0, 0, 1, 0.5]]);
+  assert.deepEqual(t.scaleOpacity(pts, 7), pts, 'at most 1×');
+  assert.deepEqual(t.scaleOpacity(pts, NaN), pts);
+});
