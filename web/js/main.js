@@ -324,8 +324,9 @@ function acceptFrame(header) {
 function onRefused(text) {
   app.sentSeq = Math.max(1, app.sentSeq - 1);
   app.sentStates.clear();
-  if (!app.accepted) return;
-  app.state = structuredClone(app.accepted);
+  // Nothing accepted yet in this session (a link the server refuses from the start): the
+  // volume's default scene.
+  app.state = app.accepted ? structuredClone(app.accepted) : defaultSceneState();
   syncPanels();
   dirty = true;
   changed({ camera: true, lights: true, record: false });
@@ -380,8 +381,8 @@ function resetTfs() {
   changed({ step: true });
 }
 
-/** Everything of the scene back to the volume's default (the algorithm stays). */
-function resetScene() {
+/** The volume's default scene as a state (the algorithm stays the current one). */
+function defaultSceneState() {
   let s = { ...defaultState(), algorithm: app.state.algorithm };
   if (app.volume?.defaultScene) {
     try {
@@ -393,7 +394,12 @@ function resetScene() {
   s.camera.distance = fitDistance(s.camera.distance, viewAspect());
   s.tfs = defaultTfs();
   if (!app.caps.pan) s.camera.target = [0, 0, 0];
-  app.state = s;
+  return s;
+}
+
+/** Everything of the scene back to the volume's default (the algorithm stays). */
+function resetScene() {
+  app.state = defaultSceneState();
   syncPanels();
   changed({ camera: true, lights: true, step: true });
 }
@@ -551,6 +557,8 @@ function adoptVolume(meta) {
   app.pendingHash = null;
   s.algorithm = pickAlgorithm(s.algorithm, meta, { first, requested: fromHash ? h.algorithm : null });
   app.state = s;
+  app.accepted = null; // states of another volume say nothing about this one
+  app.sentStates.clear();
   app.history.reset(s);
   syncUndo();
   buildEditors();
