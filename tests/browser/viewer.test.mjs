@@ -750,7 +750,9 @@ for (const vp of VIEWPORTS) {
 
 // The page as a user meets it: its default resolution (no ?scale=), the server's default
 // algorithm, 1280×800. With a frame-time budget on the server (docs/protocol.md, `quality`),
-// a drag keeps frames coming at reduced size and the refinement ends on the full still.
+// a drag keeps frames coming at reduced size and the refinement ends on the full still. The
+// still after the release is a full-size deferred frame: with a debug build on lavapipe it
+// can take longer than MMVI_BROWSER_TIMEOUT_MS; use a release build (MMVI_BIN) or raise it.
 describe('interactive at the default resolution (1280×800)', () => {
   let context;
   let page;
@@ -771,9 +773,10 @@ describe('interactive at the default resolution (1280×800)', () => {
 
   test('a 5 s drag yields at least 10 distinct frames, and a full still follows the release', STEP_TIMEOUT, async () => {
     await page.goto(server.url);
-    await settled(page, FRESH, 'after loading the page at its default resolution');
+    // The first frame (the server's quick preview) is enough: the drag cancels the refinement.
+    await page.waitForFunction(() => window.mmvi.frameCount >= 1 && window.mmvi.conn.state === 'ready' && !window.mmvi.sendPending(), null, { timeout: WAIT_MS, polling: 100 });
     assert.equal(await page.locator('#res-scale').inputValue(), '1', 'the default resolution');
-    await shot('1-first-still');
+    await shot('1-first-frame');
     const box = await page.locator('#viewport').boundingBox();
     const c = { x: box.x + box.width / 2, y: box.y + box.height / 2 };
     const t0 = await page.evaluate(() => performance.now());
