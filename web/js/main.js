@@ -520,6 +520,8 @@ async function onReady(msg) {
   if (!meta.id) meta.id = id;
   learnCaps(meta.defaultScene);
   if (meta.renderer) app.stats.server.renderer = meta.renderer;
+  // The server's frame-time budget for interactive frames (absent on older servers).
+  app.stats.server.interactive_budget_ms = Number.isFinite(msg?.interactive_budget_ms) ? msg.interactive_budget_ms : null;
   const sameVolume = app.volume && app.volume.id === meta.id;
   const needDetails = !meta.modalities.length || meta.modalities.some((m) => !m.histogram);
 

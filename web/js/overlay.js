@@ -157,13 +157,14 @@ export function overlayRows(s, server = {}) {
     light_rays: 'light rays',
     passes: 'passes (ms)',
     frame_gpu_bytes: 'GPU frame',
+    interactive_budget_ms: 'budget',
   };
   const seen = new Set();
   for (const [k, label] of Object.entries(names)) {
     if (server[k] === undefined || server[k] === null || seen.has(label)) continue;
     seen.add(label);
     const v = server[k];
-    rows.push([label, k === 'queue_ms' ? ms(+v) : k === 'frame_gpu_bytes' ? formatBytes(+v) : String(v)]);
+    rows.push([label, k === 'queue_ms' || k === 'interactive_budget_ms' ? ms(+v) : k === 'frame_gpu_bytes' ? formatBytes(+v) : String(v)]);
   }
   return rows;
 }

@@ -276,6 +276,8 @@ test('the overlay shows the quality level of the last frame', () => {
   s.frame(20, { width: 640, height: 400 }, 10);
   assert.ok(!overlayRows(s.summary(30), {}).some(([k]) => k === 'quality'), 'no row for an older server');
   assert.equal(qualityText({ level: null, levels: null, scale: null, budget_ms: null }), '–');
+  assert.deepEqual(overlayRows(s.summary(30), { interactive_budget_ms: 100 }).find(([k]) => k === 'budget'), ['budget', '100 ms'], 'ready.interactive_budget_ms');
+  assert.ok(!overlayRows(s.summary(30), { interactive_budget_ms: null }).some(([k]) => k === 'budget'));
 });
 
 test('hello carries the algorithm when one is asked for', () => {
