@@ -17,7 +17,14 @@
 //                         machine; the page starts on `standard` (#a=standard) and switches to
 //                         deferred for the light step)
 //   MMVI_BROWSER_SCALE    the page's resolution setting (?scale=) during the test (default 0.2:
-//                         lavapipe renders on the CPU, and the test is about the page, not pixels)
+//                         lavapipe renders on the CPU, and the test is about the page, not pixels;
+//                         the "interactive" suite runs at the page's default resolution)
+//   MMVI_BROWSER_WEB      serve the page's files from this folder (relative to the repository)
+//                         instead of the server's (a debug mmvi serves the web/ of the checkout
+//                         it was built in; this tests a web/ edit against a binary built
+//                         elsewhere). The WebSocket and /api/ still go to the server.
+//
+// One suite alone: `tests/browser/run --test-name-pattern='interactive'` (node's test filter).
 
 import assert from 'node:assert/strict';
 import { spawn } from 'node:child_process';
@@ -38,6 +45,7 @@ const WAIT_MS = +(process.env.MMVI_BROWSER_TIMEOUT_MS || 240_000);
 const STEP_TIMEOUT = { timeout: WAIT_MS * 3 };
 const SCALE = +(process.env.MMVI_BROWSER_SCALE || 0.2);
 const SERVE_ARGS = (process.env.MMVI_SERVE_ARGS ?? '--demo-size 64').split(/\s+/).filter(Boolean);
+const WEB_DIR = process.env.MMVI_BROWSER_WEB ? path.resolve(ROOT, process.env.MMVI_BROWSER_WEB) : null;
 
 fs.mkdirSync(ART, { recursive: true });
 
@@ -214,6 +222,25 @@ async function tap(page, cdp, selector) {
   return page.tap(selector);
 }
 
+const WEB_MIME = { '.html': 'text/html; charset=utf-8', '.js': 'text/javascript; charset=utf-8', '.css': 'text/css; charset=utf-8', '.json': 'application/json', '.svg': 'image/svg+xml', '.png': 'image/png' };
+
+/** A browser context; with MMVI_BROWSER_WEB its page files come from that folder. */
+async function newContext(options) {
+  const context = await browser.newContext(options);
+  if (WEB_DIR) {
+    await context.route(
+      (url) => url.href.startsWith(server.url) && !url.pathname.startsWith('/api/') && url.pathname !== '/ws',
+      async (route) => {
+        const p = new URL(route.request().url()).pathname;
+        const file = path.resolve(WEB_DIR, '.' + (p === '/' ? '/index.html' : p));
+        if (!file.startsWith(WEB_DIR + path.sep) || !fs.existsSync(file)) return route.fulfill({ status: 404, body: 'not found' });
+        return route.fulfill({ status: 200, contentType: WEB_MIME[path.extname(file)] || 'application/octet-stream', body: fs.readFileSync(file) });
+      },
+    );
+  }
+  return context;
+}
+
 function pngSize(buf) {
   assert.deepEqual([...buf.subarray(0, 8)], [0x89, 0x50, 0x4e, 0x47, 0x0d, 0x0a, 0x1a, 0x0a], 'PNG signature');
   assert.equal(buf.subarray(12, 16).toString('ascii'), 'IHDR');
@@ -236,7 +263,12 @@ before(async () => {
   browser = await chromium.launch({
     executablePath: CHROMIUM,
     headless: true,
-    args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking', '--disable-component-update', '--disable-sync'],
+    args: [
+      '--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking', '--disable-component-update', '--disable-sync',
+      // Page files fulfilled by the test have no address: Chromium would then block their
+      // WebSocket to 127.0.0.1 as a request into the local network.
+      ...(WEB_DIR ? ['--disable-features=LocalNetworkAccessChecks'] : []),
+    ],
   });
 });
 
@@ -266,7 +298,7 @@ for (const vp of VIEWPORTS) {
     };
 
     before(async () => {
-      context = await browser.newContext({ ...vp.context, acceptDownloads: true });
+      context = await newContext({ ...vp.context, acceptDownloads: true });
       page = await context.newPage();
       page.on('pageerror', (e) => errors.push(`pageerror: ${e.message}`));
       page.on('console', (m) => m.type() === 'error' && errors.push(`console: ${m.text()}`));
@@ -290,6 +322,13 @@ for (const vp of VIEWPORTS) {
       assert.ok(coverage > 0.01 && std > 2, `the canvas looks blank (coverage ${coverage.toFixed(3)}, std ${std.toFixed(2)})`);
       assert.equal(await page.evaluate(() => window.mmvi.conn.state), 'ready');
       assert.ok(await page.locator('.tf-editor').count() >= 1, 'a transfer-function editor per modality');
+      // hello names the link's algorithm, so even the very first frame is rendered by it.
+      assert.equal(await page.locator('#stats').isHidden(), true, 'the statistics overlay starts off');
+      // The jargon has tooltips.
+      const tips = await page.evaluate(() => Object.fromEntries([...document.querySelectorAll('.row .label.has-tip')].map((l) => [l.textContent, l.title])));
+      for (const k of ['Layers', 'Light entry', 'Light samples', 'Phase g']) assert.ok((tips[k] || '').length > 30, `a tooltip for ${k}: ${JSON.stringify(tips)}`);
+      const first = await page.evaluate(() => window.mmvi.frameLog[0]);
+      assert.equal(first.algorithm, 'standard', `the first frame after #a=standard: ${JSON.stringify(first)}`);
       assert.deepEqual(errors, [], 'no script errors');
     });
 
@@ -362,6 +401,8 @@ for (const vp of VIEWPORTS) {
       // `standard` has no lights (a headlight only): use a renderer that has them.
       const { algorithm, offered } = await page.evaluate(() => ({ algorithm: window.mmvi.state.algorithm, offered: window.mmvi.volume.algorithms || [] }));
       const switched = algorithm === 'standard';
+      // Lights do nothing in standard, and the lights panel says so.
+      assert.equal(await page.locator('#lights-note').isVisible(), switched, 'the lights panel says whether lights take effect');
       if (switched) {
         const pick = offered.includes('deferred') ? 'deferred' : 'reference';
         const n = await mark(page);
@@ -374,6 +415,7 @@ for (const vp of VIEWPORTS) {
       await tap(page, cdp, '#btn-add-light');
       await settled(page, n, 'after adding a light');
       await shot('3-light-added');
+      assert.equal(await page.locator('#lights-note').isVisible(), false, 'no note with a renderer that has lights');
       assert.equal(await page.evaluate(() => window.mmvi.state.lights.length), lights0 + 1);
       assert.equal(await page.locator('.light-card').count(), lights0 + 1);
       const d = meanDiff(before, await signature(page));
@@ -425,6 +467,135 @@ for (const vp of VIEWPORTS) {
       assert.ok(alpha1 > alpha0 + 0.3, `the point's opacity went up (${alpha0} -> ${alpha1})`);
       const d = meanDiff(before, await signature(page));
       assert.ok(d > 0.5, `the frame did not change (mean difference ${d.toFixed(3)})`);
+    });
+
+    test('undo restores a transfer-function edit, redo brings it back; a click adds a point on the curve; reset', STEP_TIMEOUT, async () => {
+      await openPanel();
+      const editor = page.locator('.tf-editor').first();
+      await editor.scrollIntoViewIfNeeded();
+      const name = await editor.getAttribute('data-modality');
+      const tfOf = () => page.evaluate((m) => window.mmvi.state.tfs[m].points, name);
+      const undo = async () => (cdp ? tap(page, cdp, '#btn-undo') : page.keyboard.press('Control+z'));
+      const redo = async () => (cdp ? tap(page, cdp, '#btn-redo') : page.keyboard.press('Control+Shift+z'));
+      await page.waitForTimeout(700); // a new undo step
+      const points0 = await tfOf();
+      const sig0 = await signature(page);
+      // An edit: the first interior point to full opacity.
+      const { from, to } = await page.evaluate((m) => {
+        const ed = window.mmvi.editors.get(m);
+        const r = ed.canvas.getBoundingClientRect();
+        const p = ed.pointClientXY(1);
+        return { from: p, to: { x: p.x + 10, y: r.top + 6 } };
+      }, name);
+      let n = await mark(page);
+      await drag(page, cdp, from, to, 8);
+      await settled(page, n, 'after a transfer-function edit');
+      const points1 = await tfOf();
+      assert.notDeepEqual(points1, points0, 'the edit changed the curve');
+      const sig1 = await signature(page);
+      await page.waitForTimeout(700);
+      // Undo: the curve, and the frame, as before the edit.
+      if (!cdp) await page.locator('#viewport').click({ position: { x: 5, y: 5 } }).catch(() => {});
+      n = await mark(page);
+      await undo();
+      await settled(page, n, 'after undo');
+      assert.deepEqual(await tfOf(), points0, 'undo restored the curve');
+      const sigU = await signature(page);
+      assert.ok(meanDiff(sigU, sig0) < meanDiff(sigU, sig1), 'the frame after undo is the one before the edit');
+      await shot('4b-after-undo');
+      n = await mark(page);
+      await redo();
+      await settled(page, n, 'after redo');
+      assert.deepEqual(await tfOf(), points1, 'redo brought the edit back');
+      await page.waitForTimeout(700);
+
+      // A click on empty space, high up in the editor: a point on the curve at that value.
+      const spot = await page.evaluate((m) => {
+        const ed = window.mmvi.editors.get(m);
+        const r = ed.canvas.getBoundingClientRect();
+        const xs = ed.points.map((p) => p[0]);
+        let v = 0.5;
+        for (let k = 0.15; k <= 0.85; k += 0.05) if (xs.every((x) => Math.abs(x - k) > 0.06)) { v = k; break; }
+        const pad = 7;
+        return { v, x: r.left + pad + v * (r.width - 2 * pad), y: r.top + 8 };
+      }, name);
+      const before = await tfOf();
+      n = await mark(page);
+      if (cdp) await page.touchscreen.tap(spot.x, spot.y);
+      else await page.mouse.click(spot.x, spot.y);
+      await settled(page, n, 'after a click in the editor');
+      const after = await tfOf();
+      assert.equal(after.length, before.length + 1, 'one point added');
+      const added = after.find((p) => !before.some((q) => q[0] === p[0]));
+      const curve = await page.evaluate(([pts, v]) => {
+        // The curve's opacity at v, linear between the points as tf.js evaluates it.
+        for (let i = 1; i < pts.length; i++) if (pts[i][0] >= v) {
+          const [a, b] = [pts[i - 1], pts[i]];
+          const t = (v - a[0]) / Math.max(1e-9, b[0] - a[0]);
+          return a[4] + t * (b[4] - a[4]);
+        }
+        return pts.at(-1)[4];
+      }, [before, added[0]]);
+      assert.ok(Math.abs(added[4] - curve) < 2e-3, `the new point sits on the curve (opacity ${added[4]}, curve ${curve}), not at the click height`);
+      await page.waitForTimeout(700);
+
+      // Reset transfer functions: the volume's defaults; undo brings the edits back.
+      const defaults = await page.evaluate(() => window.mmvi.defaultTfs());
+      n = await mark(page);
+      await tap(page, cdp, '#btn-reset-tf');
+      await settled(page, n, 'after resetting the transfer functions');
+      assert.deepEqual(await page.evaluate(() => window.mmvi.state.tfs), defaults);
+      n = await mark(page);
+      await undo();
+      await settled(page, n, 'after undoing the reset');
+      assert.deepEqual(await tfOf(), after, 'undo brought the edited curve back');
+    });
+
+    test('a preset, the opacity slider and solo change the frame', STEP_TIMEOUT, async () => {
+      await openPanel();
+      const editor = page.locator('.tf-editor').first();
+      await editor.scrollIntoViewIfNeeded();
+      const name = await editor.getAttribute('data-modality');
+      const presets = await editor.locator('.tissue-preset option').evaluateAll((os) => os.map((o) => o.value).filter(Boolean));
+      assert.ok(presets.length >= 1, 'presets offered');
+      const pick = presets.includes('CT bone') ? 'CT bone' : presets[0];
+      let before = await signature(page);
+      let n = await mark(page);
+      await editor.locator('.tissue-preset').selectOption(pick);
+      await settled(page, n, `after the preset ${pick}`);
+      await shot(`4c-preset`);
+      let d = meanDiff(before, await signature(page));
+      assert.ok(d > 0.5, `the preset ${pick} changed the frame (mean difference ${d.toFixed(3)})`);
+
+      // Opacity slider: the scene's opacities scale, the curve stays.
+      const curve = await page.evaluate((m) => window.mmvi.state.tfs[m].points, name);
+      before = await signature(page);
+      n = await mark(page);
+      await editor.locator('.opacity-slider').evaluate((e) => {
+        e.value = '0.05';
+        e.dispatchEvent(new Event('input', { bubbles: true }));
+        e.dispatchEvent(new Event('change', { bubbles: true }));
+      });
+      await settled(page, n, 'after the opacity slider');
+      const tf = await page.evaluate((m) => window.mmvi.state.tfs[m], name);
+      assert.equal(tf.opacity, 0.05);
+      assert.deepEqual(tf.points, curve, 'the curve is unchanged');
+      d = meanDiff(before, await signature(page));
+      assert.ok(d > 0.5, `lower opacity changed the frame (mean difference ${d.toFixed(3)})`);
+
+      // Solo: only this modality; again: the others as before.
+      const vis = () => page.evaluate(() => Object.fromEntries(Object.entries(window.mmvi.state.tfs).map(([k, v]) => [k, v.visible !== false])));
+      const vis0 = await vis();
+      n = await mark(page);
+      await tap(page, cdp, `.tf-editor[data-modality="${name}"] .solo-btn`);
+      await settled(page, n, 'after solo');
+      const soloed = await vis();
+      assert.ok(Object.entries(soloed).every(([k, v]) => v === (k === name)), `only ${name} visible: ${JSON.stringify(soloed)}`);
+      assert.equal(await editor.locator('.solo-btn').getAttribute('aria-pressed'), 'true');
+      n = await mark(page);
+      await tap(page, cdp, `.tf-editor[data-modality="${name}"] .solo-btn`);
+      await settled(page, n, 'after solo again');
+      assert.deepEqual(await vis(), vis0, 'visibility as before the solo');
     });
 
     test('the screenshot button downloads a full-quality PNG', STEP_TIMEOUT, async () => {
@@ -522,6 +693,45 @@ for (const vp of VIEWPORTS) {
       await shot('7b-import-error');
     });
 
+    test('importing a scene naming a modality the volume lacks keeps the session working and the link clean', STEP_TIMEOUT, async (t) => {
+      if (vp.name === 'phone') return t.skip('the desktop run covers import');
+      const names = await page.evaluate(() => Object.keys(window.mmvi.state.tfs));
+      const tf = { points: [[0, 1, 1, 1, 0], [0.5, 1, 0.5, 0.2, 0.3], [1, 1, 1, 1, 1]] };
+      const doc = { camera: { azimuth_deg: 77, elevation_deg: 20, distance: 3.2, fov_y_deg: 30 }, transfer_functions: { [names[0]]: tf, T1: tf } };
+      const n = await mark(page);
+      await page.setInputFiles('#import-file', { name: 'other-volume.json', mimeType: 'application/json', buffer: Buffer.from(JSON.stringify(doc)) });
+      await page.locator('.toast-warn', { hasText: 'T1' }).waitFor({ timeout: 5000 });
+      // settled() fails on a server error: the scene sent named no unknown modality.
+      await settled(page, n, 'after importing a scene with an unknown modality');
+      const st = await page.evaluate(() => ({ names: Object.keys(window.mmvi.state.tfs), az: window.mmvi.state.camera.azimuth_deg }));
+      assert.deepEqual(st.names.sort(), [...names].sort(), 'no transfer function for T1');
+      assert.ok(Math.abs(st.az - 77) < 1e-6, 'the rest of the scene was imported');
+
+      // A state the server refuses anyway (as a page before this check would have sent it):
+      // the page goes back to the last accepted state, and the link never holds the refused one.
+      await page.waitForTimeout(500);
+      const hash0 = await page.evaluate(() => location.hash);
+      const e0 = await page.evaluate(() => window.mmvi.errors.length);
+      await page.evaluate((t1) => {
+        window.mmvi.state.tfs.T1 = { points: t1.points, visible: true };
+        window.mmvi.state.camera = { ...window.mmvi.state.camera, azimuth_deg: 123 };
+        window.mmvi.debugChanged();
+      }, tf);
+      await page.waitForFunction((k) => window.mmvi.errors.length > k && window.mmvi.errors.at(-1).refused, e0, { timeout: WAIT_MS });
+      const m = await mark(page);
+      await settled(page, m, 'after the server refused a scene');
+      await page.waitForTimeout(500); // the hash is written 300 ms after the last change
+      const back = await page.evaluate(() => ({ names: Object.keys(window.mmvi.state.tfs), az: window.mmvi.state.camera.azimuth_deg, hash: location.hash }));
+      assert.ok(!back.names.includes('T1'), 'the refused transfer function is gone');
+      assert.ok(Math.abs(back.az - 77) < 1e-6, `the accepted camera is back (${back.az})`);
+      assert.equal(back.hash, hash0, 'the link still holds the accepted state');
+      await shot('7c-import-unknown-modality');
+      // A reload with that link works.
+      await page.reload();
+      await settled(page, FRESH, 'after reloading following a refused scene');
+      assert.ok(Math.abs((await page.evaluate(() => window.mmvi.state.camera.azimuth_deg)) - 77) < 1e-6);
+    });
+
     test('a reload restores the view from the URL hash', STEP_TIMEOUT, async () => {
       await page.waitForTimeout(500); // the hash is written 300 ms after the last change
       const before = await page.evaluate(() => ({ camera: window.mmvi.state.camera, lights: window.mmvi.state.lights.length, hash: location.hash }));
@@ -537,3 +747,80 @@ for (const vp of VIEWPORTS) {
     });
   });
 }
+
+// The page as a user meets it: its default resolution (no ?scale=), the server's default
+// algorithm, 1280×800. With a frame-time budget on the server (docs/protocol.md, `quality`),
+// a drag keeps frames coming at reduced size and the refinement ends on the full still. The
+// still after the release is a full-size deferred frame: with a debug build on lavapipe it
+// can take longer than MMVI_BROWSER_TIMEOUT_MS; use a release build (MMVI_BIN) or raise it.
+describe('interactive at the default resolution (1280×800)', () => {
+  let context;
+  let page;
+  const errors = [];
+  const shot = (step) => page.screenshot({ path: path.join(ART, `interactive-${step}.png`) });
+
+  before(async () => {
+    context = await newContext({ viewport: { width: 1280, height: 800 }, deviceScaleFactor: 1 });
+    page = await context.newPage();
+    page.on('pageerror', (e) => errors.push(`pageerror: ${e.message}`));
+    page.on('console', (m) => m.type() === 'error' && errors.push(`console: ${m.text()}`));
+  });
+
+  after(async () => {
+    fs.writeFileSync(path.join(ART, 'interactive-console.log'), errors.join('\n') + '\n');
+    await context?.close();
+  });
+
+  test('a 5 s drag yields at least 10 distinct frames, and a full still follows the release', STEP_TIMEOUT, async () => {
+    await page.goto(server.url);
+    // The first frame (the server's quick preview) is enough: the drag cancels the refinement.
+    await page.waitForFunction(() => window.mmvi.frameCount >= 1 && window.mmvi.conn.state === 'ready' && !window.mmvi.sendPending(), null, { timeout: WAIT_MS, polling: 100 });
+    assert.equal(await page.locator('#res-scale').inputValue(), '1', 'the default resolution');
+    await shot('1-first-frame');
+    const box = await page.locator('#viewport').boundingBox();
+    const c = { x: box.x + box.width / 2, y: box.y + box.height / 2 };
+    const t0 = await page.evaluate(() => performance.now());
+    const fpsSeen = [];
+    await page.mouse.move(c.x - 150, c.y);
+    await page.mouse.down();
+    const start = Date.now();
+    for (let i = 0; Date.now() - start < 5000; i++) {
+      // Back and forth, 300 px wide, about 30 moves a second.
+      const k = ((i % 60) / 30) * Math.PI;
+      await page.mouse.move(c.x - 150 * Math.cos(k), c.y + 40 * Math.sin(k));
+      if (i % 8 === 7) fpsSeen.push(await page.evaluate(() => document.querySelector('#stats dd')?.textContent ?? null));
+      await page.waitForTimeout(33);
+    }
+    const t1 = await page.evaluate(() => performance.now());
+    await page.mouse.up();
+    const during = await page.evaluate(([a, b]) => window.mmvi.frameLog.filter((f) => f.t >= a && f.t <= b), [t0, t1]);
+    const distinct = new Set(during.map((f) => f.hash)).size;
+    await shot('2-during-drag');
+    assert.ok(distinct >= 10, `a 5 s drag gave ${distinct} distinct frames (${during.length} frames: ${JSON.stringify(during.slice(-3))})`);
+    // "fps 0" never shows while frames arrive (the first sample may come before the second frame).
+    assert.ok(!fpsSeen.slice(1).includes('0'), `fps readings during the drag: ${fpsSeen.join(', ')}`);
+
+    const n = { frames: await page.evaluate(() => window.mmvi.frameCount), errors: await page.evaluate(() => window.mmvi.errors.length) };
+    const h = await settled(page, n, 'after releasing the drag');
+    assert.equal(h.still, true, 'a full still after the release');
+    assert.notEqual(h.refining, true, 'the still ends the refinement');
+    await shot('3-still-after-release');
+    const view = await page.evaluate(() => {
+      const r = document.getElementById('refining');
+      const cv = document.getElementById('frame');
+      return { refiningHidden: r.hidden, canvas: [cv.width, cv.height], log: window.mmvi.frameLog.slice(-12) };
+    });
+    assert.ok(view.refiningHidden, 'no "refining" indicator on the still');
+    // At 1280×800 a deferred frame may not fit 31 layers into the adapter's buffers: the page
+    // says when the server lowered them.
+    await page.waitForTimeout(1200); // the stats of the still
+    const layers = await page.evaluate(() => ({ s: window.mmvi.stats.server, low: window.mmvi.layersLowered, note: !document.getElementById('layers-note').hidden }));
+    const lowered = Number.isFinite(layers.s.layers_used) && layers.s.layers_used < layers.s.layers_requested;
+    assert.equal(layers.note, lowered, `the layers note follows the stats: ${JSON.stringify(layers)}`);
+    if (during.some((f) => f.level !== null)) {
+      // A server with the frame-time budget: frames below the window size are drawn scaled up.
+      assert.deepEqual(view.canvas, [h.width, h.height], 'the canvas has the still\'s size');
+    }
+    assert.deepEqual(errors, [], 'no script errors');
+  });
+});

@@ -1,10 +1,11 @@
 // The viewer: wires the connection, the view, the panels and the URL together.
 
 import { Connection, socketUrl } from './connection.js';
+import { History } from './history.js';
 import { drawLightMarkers, LightsPanel } from './lights.js';
 import { attachOrbit, defaultCamera, fitDistance, orbit, zoom } from './orbit.js';
 import { FrameStats, StatsOverlay } from './overlay.js';
-import { describeError, isAuthError, normalizeStats, normalizeVolume, normalizeVolumeList, resizeMsg, sceneMsg, stillMsg } from './protocol.js';
+import { describeError, drawSize, isAuthError, layersLowered, normalizeStats, normalizeVolume, normalizeVolumeList, refinementIndicator, resizeMsg, sceneMsg, stillMsg } from './protocol.js';
 import {
   ALGORITHMS,
   applyScene,
@@ -40,6 +41,9 @@ const MAX_BUFFERED_BYTES = 256 * 1024;
 const MAX_FRAME_EDGE = 4096;
 const STILL_TIMEOUT_MS = 60_000;
 const TOKEN_KEY = 'mmvi.token';
+const FRAME_LOG = 600;
+/** Error codes with which the server refuses a scene or resize message (docs/protocol.md). */
+const REFUSAL_CODES = new Set(['invalid', 'frame_too_large', 'message_too_large']);
 
 const ALGORITHM_NOTES = {
   deferred: 'Light-space deferred shading (the paper’s method): shadows from every light at interactive rates.',
@@ -58,7 +62,9 @@ const app = {
   caps: { pan: true, qualityKeys: null },
   conn: null,
   stats: new FrameStats(),
+  history: new History(),
   editors: new Map(),
+  solo: null, // {name, before: {modality: visible}} while one modality is soloed
   lights: null,
   showLights: false,
   // `?scale=0.25` starts with a lower resolution (slow servers, CPU renderers).
@@ -74,13 +80,23 @@ const app = {
   // that waits on the download event reads the frame it got, not the last one drawn).
   savedHeader: null,
   lastFrameAt: 0,
+  // The frames drawn, newest last (at most FRAME_LOG): {t, frame, still, refining, scene_seq,
+  // level, width, height, hash}, for the tests and for poking around from the console.
+  frameLog: [],
   hasFrame: false,
+  // State of each scene version sent and not yet shown (scene_seq -> state), and the newest
+  // state a frame has shown (what the server accepted; the URL holds it).
+  sentStates: new Map(),
+  accepted: null,
   pendingHash: decodeHash(location.hash),
   firstReady: true,
   still: null,
   writtenHash: null,
 };
 window.mmvi = app; // for the browser tests and for poking around from the console
+/** Sends app.state as if a control had changed it (tests, console). */
+app.debugChanged = () => changed({ camera: true, lights: true });
+app.defaultTfs = () => defaultTfs();
 
 // ---- tokens ------------------------------------------------------------------------------
 function initialToken() {
@@ -144,21 +160,55 @@ async function showFrame(frame) {
     return; // a newer frame is already on screen
   }
   drawnSeq = seq;
-  if (canvas.width !== bitmap.width || canvas.height !== bitmap.height) {
-    canvas.width = bitmap.width;
-    canvas.height = bitmap.height;
+  // A frame rendered below the window size (while interacting, the server picks a smaller
+  // one to keep within its frame-time budget) is drawn smoothly scaled to the size asked for;
+  // the canvas keeps that size, so the view does not jump between frames.
+  const size = drawSize({ ...frame.header, width: bitmap.width, height: bitmap.height }, { w: canvas.width, h: canvas.height });
+  if (canvas.width !== size.w || canvas.height !== size.h) {
+    canvas.width = size.w;
+    canvas.height = size.h;
   }
+  ctx2d.imageSmoothingEnabled = true;
   ctx2d.imageSmoothingQuality = 'high';
-  ctx2d.drawImage(bitmap, 0, 0);
+  ctx2d.drawImage(bitmap, 0, 0, canvas.width, canvas.height);
   bitmap.close();
   app.frameCount += 1;
   app.lastHeader = frame.header;
   app.lastFrameAt = performance.now();
+  app.frameLog.push({
+    t: app.lastFrameAt,
+    frame: frame.header.frame ?? null,
+    still: frame.header.still === true,
+    refining: frame.header.refining === true,
+    scene_seq: frame.header.scene_seq ?? null,
+    algorithm: frame.header.algorithm ?? null,
+    level: frame.header.quality?.level ?? null,
+    width: bitmap.width,
+    height: bitmap.height,
+    hash: frame.hash,
+  });
+  if (app.frameLog.length > FRAME_LOG) app.frameLog.shift();
+  showRefinement(frame.header);
   if (!app.hasFrame) {
     app.hasFrame = true;
     setCenter(null);
   }
   canvas.classList.remove('stale');
+}
+
+/** The small "refining 2/4" badge over the view: on while finer frames follow, off on the still. */
+function showRefinement(header) {
+  const r = refinementIndicator(header);
+  const box = $('refining');
+  box.hidden = !r.visible;
+  if (r.visible) $('refining-text').textContent = r.text;
+}
+
+/** FNV-1a over the image bytes: tells distinct frames apart (tests, console). */
+function imageHash(bytes) {
+  let h = 0x811c9dc5;
+  for (let i = 0; i < bytes.length; i++) h = Math.imul(h ^ bytes[i], 0x01000193);
+  return (h >>> 0).toString(16);
 }
 
 function setCenter(text, { error = false } = {}) {
@@ -189,6 +239,7 @@ function sendResize(force = false) {
   if (app.conn.send(resizeMsg(w, h))) {
     sentSize = { w, h };
     app.stats.sent(performance.now(), ++app.sentSeq);
+    noteSent(app.sentSeq, null);
   }
 }
 
@@ -230,15 +281,127 @@ function flushScene() {
     dirty = false;
     lastSend = performance.now();
     app.stats.sent(lastSend, ++app.sentSeq);
+    noteSent(app.sentSeq, app.state);
   }
 }
 
-/** Everything that changes the scene ends here. */
-function changed({ camera = false, lights = false } = {}) {
+// ---- what the server accepted ---------------------------------------------------------------
+// The server numbers the scene and resize messages it accepts (frame header `scene_seq`) and
+// refuses an invalid scene, keeping the one before. The page remembers the state of every
+// version it sent; a frame showing version q means the state sent as q is the server's
+// scene: only such a state goes into the URL, and a refusal brings it back.
+const SENT_KEEP = 64;
+
+/** Version `seq` went out showing `state` (null: a resize, the scene of the version before). */
+function noteSent(seq, state) {
+  const prev = [...app.sentStates.values()].at(-1) ?? app.accepted;
+  const snap = state ? structuredClone(state) : prev;
+  if (!snap) return;
+  app.sentStates.set(seq, snap);
+  if (app.sentStates.size > SENT_KEEP) app.sentStates.delete(app.sentStates.keys().next().value);
+}
+
+/** A frame arrived: the versions it shows are accepted. */
+function acceptFrame(header) {
+  const q = header?.scene_seq;
+  let best = null;
+  for (const [k, st] of app.sentStates) {
+    if (Number.isFinite(q) && k > q) break;
+    best = st;
+    app.sentStates.delete(k);
+  }
+  if (best && best !== app.accepted) {
+    app.accepted = best;
+    scheduleHash();
+  }
+}
+
+/**
+ * The server refused a scene or resize message (it got no version and the server's scene
+ * stayed as it was): back to the last accepted state, so that the next full scene is not
+ * refused the same way, and nothing refused reaches the link.
+ */
+function onRefused(text) {
+  app.sentSeq = Math.max(1, app.sentSeq - 1);
+  app.sentStates.clear();
+  // Nothing accepted yet in this session (a link the server refuses from the start): the
+  // volume's default scene.
+  app.state = app.accepted ? structuredClone(app.accepted) : defaultSceneState();
+  syncPanels();
+  dirty = true;
+  changed({ camera: true, lights: true, record: false });
+  toast(`The server refused the change (${text}); the last scene it accepted is back.`, { kind: 'error', title: 'Change refused', key: 'refused', timeoutMs: 9000 });
+}
+
+/**
+ * Everything that changes the scene ends here. `record: false` for changes that are no step
+ * of their own (an undo, a refused scene put back); `step: true` starts a new undo step even
+ * right after another change.
+ */
+function changed({ camera = false, lights = false, record = true, step = false } = {}) {
+  if (record) app.history.record(app.state, performance.now(), { step });
+  else app.history.replace(app.state);
+  syncUndo();
   scheduleSend();
   scheduleHash();
   if (camera || lights) drawMarkers();
   if (camera) app.lights?.drawGizmos();
+}
+
+// ---- undo / redo and resets -------------------------------------------------------------------
+function syncUndo() {
+  $('btn-undo').disabled = !app.history.canUndo;
+  $('btn-redo').disabled = !app.history.canRedo;
+}
+
+function restore(state) {
+  if (!state) return false;
+  app.state = state;
+  syncPanels();
+  changed({ camera: true, lights: true, record: false });
+  return true;
+}
+
+function undo() {
+  if (!restore(app.history.undo())) toast('Nothing to undo.', { key: 'undo', timeoutMs: 1500 });
+}
+
+function redo() {
+  if (!restore(app.history.redo())) toast('Nothing to redo.', { key: 'undo', timeoutMs: 1500 });
+}
+
+/** The volume's default transfer functions (the server's suggestion, else presets). */
+function defaultTfs() {
+  return tfsForModalities(app.volume?.modalities || [], {}, app.volume?.defaultScene?.transfer_functions || {});
+}
+
+function resetTfs() {
+  app.state = { ...app.state, tfs: defaultTfs() };
+  syncPanels();
+  changed({ step: true });
+}
+
+/** The volume's default scene as a state (the algorithm stays the current one). */
+function defaultSceneState() {
+  let s = { ...defaultState(), algorithm: app.state.algorithm };
+  if (app.volume?.defaultScene) {
+    try {
+      s = applyScene(s, app.volume.defaultScene);
+    } catch {
+      // a server default that is not a scene: ours
+    }
+  }
+  s.camera.distance = fitDistance(s.camera.distance, viewAspect());
+  s.tfs = defaultTfs();
+  if (!app.caps.pan) s.camera.target = [0, 0, 0];
+  return s;
+}
+
+/** Everything of the scene back to the volume's default (the algorithm stays). */
+function resetScene() {
+  app.state = defaultSceneState();
+  syncPanels();
+  changed({ camera: true, lights: true, step: true });
 }
 
 // ---- URL hash ------------------------------------------------------------------------------
@@ -248,9 +411,10 @@ function scheduleHash() {
   hashTimer = setTimeout(writeHash, 300);
 }
 
+/** The link holds the newest state the server accepted, never one it refused. */
 function writeHash() {
-  if (!app.volumeId) return;
-  const h = encodeHash(app.volumeId, app.state);
+  if (!app.volumeId || !app.accepted) return;
+  const h = encodeHash(app.volumeId, app.accepted);
   app.writtenHash = h;
   history.replaceState(null, '', `${location.pathname}${location.search}#${h}`);
 }
@@ -350,11 +514,14 @@ function setPanCap(on) {
 async function onReady(msg) {
   const id = app.volumeId;
   app.sentSeq = 1;
+  app.sentStates.clear();
   app.stats.reset();
   let meta = normalizeVolume(msg);
   if (!meta.id) meta.id = id;
   learnCaps(meta.defaultScene);
   if (meta.renderer) app.stats.server.renderer = meta.renderer;
+  // The server's frame-time budget for interactive frames (absent on older servers).
+  app.stats.server.interactive_budget_ms = Number.isFinite(msg?.interactive_budget_ms) ? msg.interactive_budget_ms : null;
   const sameVolume = app.volume && app.volume.id === meta.id;
   const needDetails = !meta.modalities.length || meta.modalities.some((m) => !m.histogram);
 
@@ -392,6 +559,10 @@ function adoptVolume(meta) {
   app.pendingHash = null;
   s.algorithm = pickAlgorithm(s.algorithm, meta, { first, requested: fromHash ? h.algorithm : null });
   app.state = s;
+  app.accepted = null; // states of another volume say nothing about this one
+  app.sentStates.clear();
+  app.history.reset(s);
+  syncUndo();
   buildEditors();
   syncPanels();
   drawMarkers();
@@ -416,9 +587,10 @@ function buildEditors() {
       tf,
       (next) => {
         app.state.tfs[m.name] = next;
+        syncSolo();
         changed();
       },
-      { logScale: () => $('tf-log').checked },
+      { logScale: () => $('tf-log').checked, onSolo: solo },
     );
     app.editors.set(m.name, ed);
     list.append(ed.root);
@@ -427,6 +599,32 @@ function buildEditors() {
 }
 
 $('tf-log').addEventListener('change', () => app.editors.forEach((e) => e.draw()));
+
+/**
+ * Solo: only `name` visible; the same button again brings back the visibility from before
+ * (as does solo on another modality, which then soloes that one).
+ */
+function solo(name) {
+  const tfs = app.state.tfs;
+  if (app.solo?.name === name) {
+    for (const [n, tf] of Object.entries(tfs)) tf.visible = app.solo.before[n] ?? tf.visible;
+    app.solo = null;
+  } else {
+    const before = app.solo?.before ?? Object.fromEntries(Object.entries(tfs).map(([n, tf]) => [n, tf.visible !== false]));
+    for (const [n, tf] of Object.entries(tfs)) tf.visible = n === name;
+    app.solo = { name, before };
+  }
+  app.state = { ...app.state, tfs: structuredClone(tfs) };
+  syncPanels();
+  changed({ step: true });
+}
+
+/** The solo buttons' state: a solo holds while exactly its modality is visible. */
+function syncSolo() {
+  const visible = Object.entries(app.state.tfs).filter(([, tf]) => tf.visible !== false).map(([n]) => n);
+  if (app.solo && !(visible.length === 1 && visible[0] === app.solo.name)) app.solo = null;
+  for (const [n, ed] of app.editors) ed.setSolo(app.solo?.name === n);
+}
 
 // ---- lights ----------------------------------------------------------------------------------
 app.lights = new LightsPanel(
@@ -495,7 +693,11 @@ function buildPanels() {
       if (!o.interactive) sendResize();
     },
   });
-  q.append(rows.layers, rows.step, rows.oversampling, rows.entry, rows.scale);
+  q.append(rows.layers, el('p', { id: 'layers-note', class: 'note warn-note', role: 'status', hidden: true }), rows.step, rows.oversampling, rows.entry, rows.scale);
+  addTip(rows.layers, TIPS.layers);
+  addTip(rows.step, TIPS.step);
+  addTip(rows.oversampling, TIPS.oversampling);
+  addTip(rows.entry, TIPS.entry);
 
   const s = $('scene-rows');
   rows.fov = rangeRow({
@@ -554,10 +756,39 @@ function buildPanels() {
   rows.background = el('label', { class: 'row' }, el('span', { class: 'label' }, 'Background'), bg);
   rows.background.set = (c) => (bg.value = linearToHex(c));
   s.append(rows.fov, rows.ambient, rows.phase, rows.gradient, rows.background);
+  addTip(rows.phase, TIPS.phase);
+  addTip(rows.gradient, TIPS.gradient);
+  addTip(rows.ambient, TIPS.ambient);
 
   for (const input of document.querySelectorAll('input[name="algorithm"]')) {
     input.addEventListener('change', () => setAlgorithm(input.value));
   }
+}
+
+/** "The server used 15 layers, not 31" under the layers row, while it does. */
+function showLayersLowered(low) {
+  app.layersLowered = low;
+  const note = $('layers-note');
+  note.hidden = !low;
+  if (low) note.textContent = `The server rendered with ${low.from} → ${low.to} layers: ${low.from} do not fit a frame of this size on its adapter.`;
+}
+
+/** Tooltips: what the renderer's jargon means. */
+const TIPS = {
+  layers: 'Visibility layers: how many depth nodes per pixel the deferred renderer keeps of what the camera sees. More resolve more overlapping structures; fewer need less GPU memory. The server lowers them where a frame would not fit its adapter.',
+  step: 'Distance between samples along a ray, in voxels: smaller is finer and slower.',
+  oversampling: 'Light samples: the resolution of each light’s image relative to the view. Higher gives sharper shadows and costs time.',
+  entry: 'Light entry: where light rays start. exact: where they enter the volume, so every occluder casts its shadow (no light leaks). paper: at the nearest visible depth, as in the paper (fastest, light can leak past occluders in front).',
+  phase: 'Phase g (Henyey–Greenstein): how light scatters. 0 evenly in all directions; towards +1 forward (bright when looking into a light); towards −1 back towards the light.',
+  gradient: 'Gradient shading: how much the surface-like shading from the data’s gradient adds to the scattered light.',
+  ambient: 'Ambient: light that reaches every sample, shadowed or not.',
+};
+
+function addTip(row, text) {
+  const label = row.querySelector('.label');
+  label.title = text;
+  label.classList.add('has-tip');
+  row.dataset.tip = text;
 }
 
 function setQuality(patch) {
@@ -583,6 +814,13 @@ function syncAlgorithm() {
     input.disabled = Boolean(app.volume?.algorithms && !app.volume.algorithms.includes(input.value));
   }
   $('algorithm-note').textContent = ALGORITHM_NOTES[a] || '';
+  // `standard` has no lights: say so where the lights are, with a way to a renderer that has.
+  const offered = (x) => !app.volume?.algorithms || app.volume.algorithms.includes(x);
+  const lit = offered('deferred') ? 'deferred' : offered('reference') ? 'reference' : null;
+  $('lights-note').hidden = a !== 'standard';
+  $('btn-lights-renderer').hidden = !lit;
+  if (lit) $('btn-lights-renderer').textContent = `Use ${lit}`;
+  $('btn-lights-renderer').dataset.algorithm = lit || '';
   const deferred = a === 'deferred';
   const known = app.caps.qualityKeys;
   for (const [r, key] of [[rows.layers, 'layers'], [rows.oversampling, 'light_oversampling'], [rows.entry, 'entry_points'], [rows.step, 'step_voxels']]) {
@@ -590,7 +828,9 @@ function syncAlgorithm() {
     const used = offered && (key === 'step_voxels' || deferred);
     r.classList.toggle('disabled', !used);
     r.input.disabled = !used;
-    r.title = !offered ? 'This server’s renderer has no such setting' : used ? '' : 'Only the deferred renderer uses this';
+    const why = !offered ? 'This server’s renderer has no such setting' : used ? '' : 'Only the deferred renderer uses this';
+    r.title = why;
+    r.querySelector('.label').title = [r.dataset.tip, why].filter(Boolean).join('\n\n');
   }
 }
 
@@ -608,6 +848,7 @@ function syncPanels() {
   rows.background.set(s.background);
   syncAlgorithm();
   for (const [name, ed] of app.editors) if (s.tfs[name]) ed.setTF(s.tfs[name]);
+  syncSolo();
   app.lights.render();
   $('btn-add-light').disabled = s.lights.length >= 8;
 }
@@ -636,7 +877,8 @@ function resetView() {
   }
   cam.distance = fitDistance(cam.distance, viewAspect());
   rows.fov.set(cam.fov_y_deg);
-  setCamera(cam);
+  app.state.camera = cam;
+  changed({ camera: true, step: true });
 }
 
 // ---- screenshot ---------------------------------------------------------------------------------
@@ -774,12 +1016,19 @@ function onServerError(m) {
   // A server whose scene has no pan target: stop panning rather than failing every frame.
   if (app.caps.pan && /target/.test(text) && app.state.camera.target?.some((x) => x !== 0)) {
     setPanCap(false);
+    app.sentSeq = Math.max(1, app.sentSeq - 1); // the refused scene got no version
+    app.sentStates.clear();
     app.state.camera = { ...app.state.camera, target: [0, 0, 0] };
     toast('This server does not support panning; the view is centred again.', { key: 'pan' });
     changed({ camera: true });
     return;
   }
   if (app.still && /still/i.test(code + text)) finishStill();
+  else if (app.conn.state === 'ready' && REFUSAL_CODES.has(code)) {
+    app.errors.at(-1).refused = true;
+    onRefused(text);
+    return;
+  }
   // A refused token before the session is ready: the token dialog says it.
   if (isAuthError(m) && app.conn.state !== 'ready') return;
   if (app.conn.state === 'waiting') {
@@ -802,6 +1051,9 @@ function connect() {
       sentSize = { w, h };
       return { width: w, height: h };
     },
+    // The first frame comes from the algorithm the link names (#a=standard); later hellos
+    // (reconnects, another volume) keep the one in use.
+    helloAlgorithm: () => (app.volume ? app.state.algorithm : app.pendingHash?.algorithm ?? (app.firstReady ? null : app.state.algorithm)),
   });
   app.conn = conn;
   conn.addEventListener('state', (e) => showConnState(e.detail));
@@ -809,10 +1061,16 @@ function connect() {
   conn.addEventListener('frame', (e) => {
     const f = e.detail;
     app.stats.frame(performance.now(), f.header, f.bytes);
+    acceptFrame(f.header);
     if (app.still && f.header.still) saveStill(f);
+    f.hash = imageHash(f.image);
     showFrame(f);
   });
-  conn.addEventListener('stats', (e) => app.stats.serverStats(normalizeStats(e.detail)));
+  conn.addEventListener('stats', (e) => {
+    const st = normalizeStats(e.detail);
+    app.stats.serverStats(st);
+    if (st.still !== false) showLayersLowered(layersLowered(st));
+  });
   conn.addEventListener('error', (e) => onServerError(e.detail));
 }
 
@@ -833,6 +1091,10 @@ function toggleCheck(id) {
 function initButtons() {
   for (const b of document.querySelectorAll('[data-icon]')) b.prepend(icon(b.dataset.icon, b.classList.contains('btn') ? 14 : 18));
   $('btn-reset').addEventListener('click', resetView);
+  $('btn-reset-tf').addEventListener('click', resetTfs);
+  $('btn-reset-scene').addEventListener('click', resetScene);
+  $('btn-undo').addEventListener('click', undo);
+  $('btn-redo').addEventListener('click', redo);
   $('btn-screenshot').addEventListener('click', screenshot);
   $('btn-help').addEventListener('click', () => $('help-dialog').showModal());
   $('btn-panel').addEventListener('click', () => togglePanel());
@@ -852,24 +1114,42 @@ function initButtons() {
     e.target.value = '';
     if (!file) return;
     try {
-      app.state = importDocument(app.state, await readJsonFile(file));
+      const skipped = [];
+      app.state = importDocument(app.state, await readJsonFile(file), skipped);
       syncPanels();
       changed({ camera: true, lights: true });
-      toast(`${file.name} loaded.`, { kind: 'ok', key: 'import', timeoutMs: 3000 });
+      if (skipped.length) {
+        const have = Object.keys(app.state.tfs).join(', ') || 'none';
+        const list = skipped.map((n) => `“${n}”`).join(', ');
+        toast(`${file.name} loaded without the transfer function${skipped.length > 1 ? 's' : ''} of ${list}: ${app.volumeId} has no such modality (it has ${have}).`, { kind: 'warn', title: 'Imported in part', key: 'import', timeoutMs: 9000 });
+      } else toast(`${file.name} loaded.`, { kind: 'ok', key: 'import', timeoutMs: 3000 });
     } catch (err) {
       toast(err.message, { kind: 'error', title: 'Import failed', key: 'import' });
     }
   });
   $('show-stats').addEventListener('change', (e) => ($('stats').hidden = !e.target.checked));
-  // Phones start with the view alone, the controls and statistics one tap away.
+  $('btn-lights-renderer').addEventListener('click', (e) => setAlgorithm(e.currentTarget.dataset.algorithm));
+  // The view alone at first (statistics with I or the checkbox); phones also start with the
+  // controls one tap away.
   const phone = matchMedia('(max-width: 760px)').matches;
   togglePanel(!phone);
-  if (phone) toggleCheck('show-stats');
 }
 
+/** Whether a key press belongs to a text field (which has its own undo). */
+const typing = (t) => t.closest?.('dialog') || (t.tagName === 'INPUT' && !['range', 'checkbox', 'radio', 'color', 'button'].includes(t.type)) || t.tagName === 'TEXTAREA';
+
 document.addEventListener('keydown', (e) => {
-  if (e.ctrlKey || e.metaKey || e.altKey) return;
   const t = e.target;
+  if ((e.ctrlKey || e.metaKey) && !e.altKey && !typing(t)) {
+    const k = e.key.toLowerCase();
+    if (k === 'z' || k === 'y') {
+      if (k === 'y' || e.shiftKey) redo();
+      else undo();
+      e.preventDefault();
+    }
+    return;
+  }
+  if (e.ctrlKey || e.metaKey || e.altKey) return;
   if (t.closest?.('dialog') || ['INPUT', 'SELECT', 'TEXTAREA'].includes(t.tagName) || t.classList?.contains('tf-canvas')) return;
   const step = e.shiftKey ? 15 : 5;
   const cam = app.state.camera;
