@@ -5,6 +5,7 @@
 //!     [--sessions 1,4,8] [--seconds 20] [--rate 30] [--size 128 | --width W --height H]
 //!     [--demo-size 64] [--encode-size 512] [--encode-reps 20 (0: no encode benchmark)]
 //!     [--url ws://HOST:PORT/ws] [--algorithm standard|deferred|reference] [--json]
+//!     [--release-wait-secs 900 (how long to wait for the still after the drag; 0: not)]
 //! ```
 //!
 //! `--scenario soak --minutes T` (issue #21) instead runs N sessions (the largest of
@@ -53,6 +54,8 @@ struct Args {
     json: bool,
     scenario: String,
     minutes: f64,
+    /// How long a session waits for the still after it lets go (0: not at all).
+    release_wait: f64,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -71,6 +74,7 @@ fn parse_args() -> Result<Args, String> {
         json: false,
         scenario: "drag".into(),
         minutes: 10.0,
+        release_wait: 900.0,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -96,6 +100,7 @@ fn parse_args() -> Result<Args, String> {
             "--json" => a.json = true,
             "--scenario" => a.scenario = val()?,
             "--minutes" => a.minutes = num(val()?)?,
+            "--release-wait-secs" => a.release_wait = num(val()?)?,
             "-h" | "--help" => {
                 println!("see the comment at the top of tests/bench/service.rs");
                 std::process::exit(0);
@@ -139,10 +144,11 @@ async fn session(
     rate: f64,
     index: usize,
     algorithm: Option<String>,
+    release_wait: f64,
 ) -> SessionStats {
     use futures_util::{SinkExt, StreamExt};
     use tokio_tungstenite::tungstenite::Message;
-    let mut st = SessionStats::default();
+    let mut st = SessionStats { release_to_still_ms: f64::NAN, ..Default::default() };
     let mut c = WsClient::connect(&url).await;
     let mut hello = json!({"type": "hello", "volume": "demo", "width": width, "height": height});
     if let Some(a) = &algorithm {
@@ -160,7 +166,7 @@ async fn session(
     let mut tick = tokio::time::interval(std::time::Duration::from_secs_f64(1.0 / rate));
     let t0 = Instant::now();
     let end = t0 + std::time::Duration::from_secs_f64(seconds);
-    let give_up = end + std::time::Duration::from_secs(900);
+    let give_up = end + std::time::Duration::from_secs_f64(release_wait.max(0.0));
     loop {
         tokio::select! {
             _ = tick.tick(), if Instant::now() < end => {
@@ -504,6 +510,7 @@ async fn main() {
                     args.rate,
                     i,
                     args.algorithm.clone(),
+                    args.release_wait,
                 ))
             })
             .collect();
