@@ -110,7 +110,12 @@ pub fn algorithm(state: &AppState, v: Option<&Value>) -> ApiResult<String> {
 
 pub async fn health(State(state): State<AppState>) -> Response {
     let info = state.render.info();
-    let status = if state.is_shutting_down() { "shutting_down" } else { "ok" };
+    let alive = state.render.is_alive();
+    let status = match (state.is_shutting_down(), alive) {
+        (true, _) => "shutting_down",
+        (false, false) => "render_thread_stopped",
+        (false, true) => "ok",
+    };
     let body = json!({
         "status": status,
         "version": env!("CARGO_PKG_VERSION"),
@@ -124,8 +129,9 @@ pub async fn health(State(state): State<AppState>) -> Response {
         "uploads": state.config.data_dir.is_some(),
         "uptime_secs": state.started.elapsed().as_secs(),
         "protocol": super::ws::PROTOCOL_VERSION,
+        "interactive_budget_ms": state.config.interactive_budget_ms,
     });
-    let code = if state.is_shutting_down() { StatusCode::SERVICE_UNAVAILABLE } else { StatusCode::OK };
+    let code = if status == "ok" { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
     (code, Json(body)).into_response()
 }
 
