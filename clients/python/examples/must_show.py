@@ -119,7 +119,7 @@ def main() -> int:
 
     # 3. Ten frames from a session while a light turns once around.
     with c.session("demo", size=size) as s:
-        s.next_frame()  # the still after hello
+        s.next_frame(still=True)  # after hello: a preview, finer steps, the still
         frames = []
         for i in range(10):
             seq = s.send_scene({"lights": [directional_light(-50 + 36 * i, 45, intensity=1.4)]})
