@@ -68,7 +68,9 @@ fn gpu_a_cancelled_frame_stops_and_the_renderer_goes_on() {
             let r = renderer.render_cancellable(&handle, &scene, algorithm, 1024, 1024, &late);
             match r {
                 Err(e @ RenderError::Cancelled { .. }) => assert!(e.is_cancelled() && !e.is_bad_input()),
-                other => panic!("{algorithm}: a 1024² reference frame finished in {:?}? {other:?}", t0.elapsed()),
+                other => {
+                    panic!("{algorithm}: a 1024² reference frame finished in {:?}? {other:?}", t0.elapsed())
+                }
             }
         }
         // The next frame renders as usual.

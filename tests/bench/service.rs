@@ -6,6 +6,7 @@
 //!     [--demo-size 64] [--encode-size 512] [--encode-reps 20 (0: no encode benchmark)]
 //!     [--url ws://HOST:PORT/ws] [--algorithm standard|deferred|reference] [--json]
 //!     [--release-wait-secs 900 (how long to wait for the still after the drag; 0: not)]
+//!     [--drag-after-first-frame (start dragging at the first frame, not the first still)]
 //! ```
 //!
 //! `--scenario soak --minutes T` (issue #21) instead runs N sessions (the largest of
@@ -56,6 +57,8 @@ struct Args {
     minutes: f64,
     /// How long a session waits for the still after it lets go (0: not at all).
     release_wait: f64,
+    /// Whether a session waits for the first still after hello before it drags.
+    first_still: bool,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -75,6 +78,7 @@ fn parse_args() -> Result<Args, String> {
         scenario: "drag".into(),
         minutes: 10.0,
         release_wait: 900.0,
+        first_still: true,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -101,6 +105,7 @@ fn parse_args() -> Result<Args, String> {
             "--scenario" => a.scenario = val()?,
             "--minutes" => a.minutes = num(val()?)?,
             "--release-wait-secs" => a.release_wait = num(val()?)?,
+            "--drag-after-first-frame" => a.first_still = false,
             "-h" | "--help" => {
                 println!("see the comment at the top of tests/bench/service.rs");
                 std::process::exit(0);
@@ -145,6 +150,7 @@ async fn session(
     index: usize,
     algorithm: Option<String>,
     release_wait: f64,
+    first_still: bool,
 ) -> SessionStats {
     use futures_util::{SinkExt, StreamExt};
     use tokio_tungstenite::tungstenite::Message;
@@ -158,8 +164,11 @@ async fn session(
     c.hello(hello).await;
     c.next_frame().await;
     st.first_frame_ms = t_hello.elapsed().as_secs_f64() * 1e3;
-    c.frames_until_still(1).await;
-    st.first_still_ms = t_hello.elapsed().as_secs_f64() * 1e3;
+    st.first_still_ms = f64::NAN;
+    if first_still {
+        c.frames_until_still(1).await;
+        st.first_still_ms = t_hello.elapsed().as_secs_f64() * 1e3;
+    }
     let versions = 2; // 0 and 1 (hello)
     let (mut tx, mut rx) = c.ws.split();
     let mut sent_at: Vec<Instant> = vec![Instant::now(); versions];
@@ -511,6 +520,7 @@ async fn main() {
                     i,
                     args.algorithm.clone(),
                     args.release_wait,
+                    args.first_still,
                 ))
             })
             .collect();

@@ -91,6 +91,16 @@ impl Default for ChunkPacer {
 }
 
 impl ChunkPacer {
+    /// The default pacer, or one aiming at `MMVI_SLICE_MS` milliseconds per slice when that is
+    /// set (a positive number; `0` dispatches whole passes).
+    pub fn from_env() -> ChunkPacer {
+        let mut p = ChunkPacer::default();
+        if let Some(ms) = std::env::var("MMVI_SLICE_MS").ok().and_then(|v| v.trim().parse::<u64>().ok()) {
+            p.set_target(if ms == 0 { Duration::MAX } else { Duration::from_millis(ms) });
+        }
+        p
+    }
+
     /// The slice duration aimed at (how late a cancellation can take effect).
     pub fn target(&self) -> Duration {
         self.target
@@ -128,18 +138,26 @@ impl ChunkPacer {
     }
 }
 
+/// One pass to slice: its image is `width` invocations wide and `height` rows tall; no slice
+/// has more than `max_rows` rows.
+#[derive(Clone, Copy, Debug)]
+pub struct PassShape {
+    pub pass: SlicedPass,
+    pub width: u32,
+    pub height: u32,
+    pub max_rows: u32,
+}
+
 /// Runs one pass in slices: for each slice `dispatch(first_row, rows)` records it (into an
 /// encoder the callback submits and waits for), then the token is checked.
 pub fn for_each_slice(
     pacer: &mut ChunkPacer,
     cancel: &CancelToken,
-    pass: SlicedPass,
-    width: u32,
-    height: u32,
-    max_rows: u32,
+    shape: PassShape,
     what: &str,
     mut dispatch: impl FnMut(u32, u32) -> Result<()>,
 ) -> Result<()> {
+    let PassShape { pass, width, height, max_rows } = shape;
     let mut row = 0;
     while row < height {
         cancel.check(what)?;
@@ -174,7 +192,8 @@ mod tests {
 
         let mut rows = Vec::new();
         let mut q = ChunkPacer::default();
-        for_each_slice(&mut q, &CancelToken::new(), SlicedPass::Standard, 64, 100, 24, "t", |r, n| {
+        let shape = PassShape { pass: SlicedPass::Standard, width: 64, height: 100, max_rows: 24 };
+        for_each_slice(&mut q, &CancelToken::new(), shape, "t", |r, n| {
             rows.push((r, n));
             Ok(())
         })
@@ -189,7 +208,8 @@ mod tests {
         let cancel = CancelToken::new();
         let mut p = ChunkPacer::default();
         let mut done = 0;
-        let r = for_each_slice(&mut p, &cancel, SlicedPass::Light, 8, 64, 8, "frame", |_, _| {
+        let shape = PassShape { pass: SlicedPass::Light, width: 8, height: 64, max_rows: 8 };
+        let r = for_each_slice(&mut p, &cancel, shape, "frame", |_, _| {
             done += 1;
             if done == 2 {
                 cancel.clone().cancel();

@@ -272,7 +272,7 @@ impl Renderer {
             next_key: 1,
             frame: None,
             deferred: deferred::DeferredState::default(),
-            pacer: ChunkPacer::default(),
+            pacer: ChunkPacer::from_env(),
         })
     }
 
@@ -442,6 +442,7 @@ impl Renderer {
         Ok(&self.pipelines[&key])
     }
 
+    #[allow(clippy::too_many_arguments)] // the public entry points' arguments, passed on
     fn render_impl(
         &mut self,
         handle: &VolumeHandle,
@@ -504,45 +505,37 @@ impl Renderer {
             Pass::Reference => chunks::SlicedPass::Reference,
         };
         let mut first = true;
-        chunks::for_each_slice(
-            &mut self.pacer,
-            cancel,
-            sliced,
-            width,
-            height,
-            rows_per_dispatch,
-            &what,
-            |row, rows| {
-                uniform.misc[0] = row;
-                uniform.misc[1] = rows;
-                ctx.queue().write_buffer(&frame.uniform, 0, bytemuck::bytes_of(&uniform));
-                let mut encoder = ctx.device().create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                    label: Some("Renderer::render"),
+        let shape = chunks::PassShape { pass: sliced, width, height, max_rows: rows_per_dispatch };
+        chunks::for_each_slice(&mut self.pacer, cancel, shape, &what, |row, rows| {
+            uniform.misc[0] = row;
+            uniform.misc[1] = rows;
+            ctx.queue().write_buffer(&frame.uniform, 0, bytemuck::bytes_of(&uniform));
+            let mut encoder = ctx
+                .device()
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("Renderer::render") });
+            if first {
+                encoder.clear_buffer(&frame.counters, 0, None);
+                first = false;
+            }
+            {
+                let mut cpass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some(match pass {
+                        Pass::Standard => "StandardPass::dispatch",
+                        Pass::Reference => "ReferencePass::dispatch",
+                    }),
+                    timestamp_writes: None,
                 });
-                if first {
-                    encoder.clear_buffer(&frame.counters, 0, None);
-                    first = false;
-                }
-                {
-                    let mut cpass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                        label: Some(match pass {
-                            Pass::Standard => "StandardPass::dispatch",
-                            Pass::Reference => "ReferencePass::dispatch",
-                        }),
-                        timestamp_writes: None,
-                    });
-                    cpass.set_pipeline(pipeline);
-                    cpass.set_bind_group(0, raw_bind_group, &[]);
-                    cpass.set_bind_group(1, &frame.bind_group, &[]);
-                    cpass.dispatch_workgroups(width.div_ceil(8), rows.div_ceil(8), 1);
-                }
-                if row + rows >= height {
-                    frame.record_copies(&mut encoder);
-                }
-                let submission = ctx.queue().submit([encoder.finish()]);
-                ctx.wait(submission, &what)
-            },
-        )?;
+                cpass.set_pipeline(pipeline);
+                cpass.set_bind_group(0, raw_bind_group, &[]);
+                cpass.set_bind_group(1, &frame.bind_group, &[]);
+                cpass.dispatch_workgroups(width.div_ceil(8), rows.div_ceil(8), 1);
+            }
+            if row + rows >= height {
+                frame.record_copies(&mut encoder);
+            }
+            let submission = ctx.queue().submit([encoder.finish()]);
+            ctx.wait(submission, &what)
+        })?;
         let read = frame.read(&ctx)?;
         ctx.take_errors(&what)?;
         Ok(Frame {

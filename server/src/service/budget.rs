@@ -3,8 +3,9 @@
 //!
 //! A **quality level** changes only what the scene's own quality knobs allow: the frame scale
 //! (1/8 of the window at the coarsest), the ray step, the deferred renderer's visibility layers
-//! and light oversampling. The algorithm, lights, transfer functions and shading are never
-//! changed, so every level shows the same picture, only coarser. The last level is the scene
+//! and light oversampling, and at the very coarsest the gradient shading. The algorithm,
+//! lights and transfer functions are never changed, so every level shows the same picture,
+//! only coarser. The last level is the scene
 //! itself at the window's size: the still, equal to `POST /api/render`.
 //!
 //! The **cost model** predicts a frame's render time as `c × work`, where `work` counts the
@@ -68,14 +69,19 @@ impl QualityLevel {
     }
 }
 
-/// (scale, step factor, most layers, most light oversampling) of the levels below full.
-const LADDER: [(f64, f64, u64, f64); 6] = [
-    (0.125, 4.0, 7, 0.5),
-    (1.0 / 6.0, 3.0, 7, 0.75),
-    (0.25, 2.0, 15, 1.0),
-    (1.0 / 3.0, 2.0, 15, 1.0),
-    (0.5, 1.5, 15, 1.5),
-    (std::f64::consts::FRAC_1_SQRT_2, 1.0, 63, 4.0),
+/// (scale, step factor, most layers, most light oversampling, gradient shading kept) of the
+/// levels below full. The three coarsest share the smallest frame (1/8): on a slow adapter the
+/// step and the light image go coarser first, and at the very coarsest the gradient shading
+/// (six more samples per shaded sample) is left out.
+const LADDER: [(f64, f64, u64, f64, bool); 8] = [
+    (0.125, 16.0, 7, 0.25, false),
+    (0.125, 8.0, 7, 0.25, true),
+    (0.125, 4.0, 7, 0.5, true),
+    (1.0 / 6.0, 3.0, 7, 0.75, true),
+    (0.25, 2.0, 15, 1.0, true),
+    (1.0 / 3.0, 2.0, 15, 1.0, true),
+    (0.5, 1.5, 15, 1.5, true),
+    (std::f64::consts::FRAC_1_SQRT_2, 1.0, 63, 4.0, true),
 ];
 
 /// The ray step's largest value in a scene (`Quality::step_voxels`).
@@ -93,7 +99,7 @@ pub fn ladder(scene: &Value, max_scale: f64) -> Vec<QualityLevel> {
     let over = num(scene, &["quality", "light_oversampling"], 2.0);
     let gradient = num(scene, &["shading", "gradient_shading"], 0.5);
     let mut out: Vec<QualityLevel> = Vec::new();
-    let mut push = |scale: f64, step: f64, layers: u64, over: f64| {
+    let mut push = |scale: f64, step: f64, layers: u64, over: f64, keep_gradient: bool| {
         out.push(QualityLevel {
             level: 0,
             levels: 0,
@@ -101,24 +107,24 @@ pub fn ladder(scene: &Value, max_scale: f64) -> Vec<QualityLevel> {
             step_voxels: step,
             layers,
             light_oversampling: over,
-            gradient_shading: gradient,
+            gradient_shading: if keep_gradient { gradient } else { 0.0 },
         })
     };
     let cap = max_scale.clamp(0.01, 1.0);
-    for (i, &(s, f, l, o)) in LADDER.iter().enumerate() {
+    for (i, &(s, f, l, o, g)) in LADDER.iter().enumerate() {
         if s >= cap {
             // The first rung at or above the cap, at the cap.
             if cap < 1.0 {
-                push(cap, (step * f).min(MAX_STEP), layers.min(l), over.min(o));
+                push(cap, (step * f).min(MAX_STEP), layers.min(l), over.min(o), g);
             }
             break;
         }
-        push(s, (step * f).min(MAX_STEP), layers.min(l), over.min(o));
+        push(s, (step * f).min(MAX_STEP), layers.min(l), over.min(o), g);
         if i + 1 == LADDER.len() && cap < 1.0 {
-            push(cap, step, layers, over);
+            push(cap, step, layers, over, true);
         }
     }
-    push(1.0, step, layers, over);
+    push(1.0, step, layers, over, true);
     let n = out.len();
     for (i, l) in out.iter_mut().enumerate() {
         l.level = i;
@@ -149,6 +155,11 @@ pub fn apply(scene: &Value, level: &QualityLevel) -> Value {
             q.insert("light_oversampling".into(), json!(level.light_oversampling));
         }
     }
+    if let Some(sh) = s.as_object_mut().map(|o| o.entry("shading").or_insert_with(|| json!({}))) {
+        if let Some(sh) = sh.as_object_mut() {
+            sh.insert("gradient_shading".into(), json!(level.gradient_shading));
+        }
+    }
     s
 }
 
@@ -164,7 +175,9 @@ pub fn work(
     let (w, h) = level.size(width, height);
     let pixels = w as f64 * h as f64;
     let longest = dims.iter().copied().max().unwrap_or(1).max(1) as f64;
-    let per_ray = longest / level.step_voxels.max(0.05);
+    // Gradient shading: six more fetches per shaded sample.
+    let per_ray =
+        longest / level.step_voxels.max(0.05) * if level.gradient_shading > 0.0 { 1.0 } else { 0.6 };
     let lights = scene.get("lights").and_then(Value::as_array).map_or(1, |l| l.len()).max(1) as f64;
     match algorithm {
         // One shadow ray per view sample and light.
@@ -317,12 +330,16 @@ mod tests {
         let l = ladder(&scene(), 1.0);
         assert_eq!(l.first().unwrap().scale, 0.125);
         assert_eq!(l.last().unwrap().scale, 1.0);
-        assert!(l.windows(2).all(|w| w[0].scale < w[1].scale && w[0].step_voxels >= w[1].step_voxels));
+        assert!(l.windows(2).all(|w| w[0].scale <= w[1].scale && w[0].step_voxels >= w[1].step_voxels));
+        let knobs = |q: &QualityLevel| (q.scale, q.step_voxels, q.light_oversampling, q.gradient_shading);
+        assert!(l.windows(2).all(|w| knobs(&w[0]) != knobs(&w[1])), "no two levels alike");
         assert!(l.iter().enumerate().all(|(i, q)| q.level == i && q.levels == l.len()));
         let full = l.last().unwrap();
         assert_eq!(apply(&scene(), full), scene(), "the still is the scene, unchanged");
         let coarse = apply(&scene(), &l[0]);
-        assert_eq!(coarse["quality"]["step_voxels"], 2.0);
+        assert_eq!(coarse["quality"]["step_voxels"], 8.0);
+        assert_eq!(coarse["shading"]["gradient_shading"], 0.0, "the coarsest drops gradient shading");
+        assert_eq!(apply(&scene(), &l[1])["shading"]["gradient_shading"], 0.5);
         assert_eq!(coarse["quality"]["layers"], 7);
         assert_eq!(coarse["lights"], scene()["lights"], "lights are never changed");
         // A cap: nothing above it but the still, and a level exactly at it.

@@ -4,8 +4,9 @@
 //! within the budget instead of after seconds of shader compilation and a blind guess.
 //!
 //! Each algorithm renders its default scene twice at the coarsest quality level of a 640×400
-//! window: the first frame compiles and uploads (not learned from), the second is timed. The
-//! jobs are refinement-priority: a user's interactive frame preempts them.
+//! window and once at the next level: only the second frame is timed (the others compile
+//! pipelines and upload). The jobs are refinement-priority: a user's interactive frame preempts
+//! them.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -36,13 +37,15 @@ pub async fn warm_up(state: AppState, id: &str) {
             return;
         }
     };
-    let level = budget::ladder(&scene, 1.0).swap_remove(0);
-    let scene = Arc::new(budget::apply(&scene, &level));
-    let (width, height) = level.size(WINDOW.0, WINDOW.1);
+    let ladder = budget::ladder(&scene, 1.0);
     let slot = state.render.slot();
     for algorithm in state.render.info().algorithms.clone() {
-        let work = budget::work(&algorithm, &scene, &level, WINDOW.0, WINDOW.1, volume.meta.dims);
-        for pass in 0..2 {
+        // The coarsest level (timed on its second frame) and the next one, to compile its
+        // pipelines (with gradient shading, which the coarsest leaves out; not timed).
+        for (pass, level) in [(0, &ladder[0]), (1, &ladder[0]), (2, &ladder[1.min(ladder.len() - 1)])] {
+            let scene = Arc::new(budget::apply(&scene, level));
+            let (width, height) = level.size(WINDOW.0, WINDOW.1);
+            let work = budget::work(&algorithm, &scene, level, WINDOW.0, WINDOW.1, volume.meta.dims);
             if state.is_shutting_down() {
                 return;
             }

@@ -722,6 +722,9 @@ impl Session {
         if want == Kind::Interactive {
             self.state.costs.note_interactive(self.slot);
         }
+        // The first frame of a scene version (a preview after hello) is as urgent as an
+        // interactive one: it is what the user waits for.
+        let urgent = want == Kind::Interactive || self.refined.is_none();
         let (pick, kind, budget_ms) = self.choose(want, &volume);
         let cfg = &self.state.config;
         let (width, height) = pick.level.size(self.width, self.height);
@@ -765,7 +768,7 @@ impl Session {
             width,
             height,
             submitted: Instant::now(),
-            priority: if kind == Kind::Interactive { Priority::Interactive } else { Priority::Refine },
+            priority: if urgent && kind != Kind::Still { Priority::Interactive } else { Priority::Refine },
             deadline: None,
             reply: Box::new(move |done| {
                 let _ = tx.send((meta, done));

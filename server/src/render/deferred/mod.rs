@@ -754,7 +754,8 @@ impl Renderer {
                 }
                 return Ok(());
             }
-            chunks::for_each_slice(pacer, cancel, sp, threads, rows, u32::MAX, &what, |row, n| {
+            let shape = chunks::PassShape { pass: sp, width: threads, height: rows, max_rows: u32::MAX };
+            chunks::for_each_slice(pacer, cancel, shape, &what, |row, n| {
                 q.write_buffer(&frame.frame_uniform, misc_offset, bytemuck::bytes_of(&[row, n]));
                 record(encoder, (threads.div_ceil(8), n.div_ceil(8)), None);
                 if last && row + n >= rows {
