@@ -5,7 +5,7 @@
 // it puts the light in that direction, on the side facing the viewer; with "behind" (or
 // Shift held) the light goes to the far side, behind the volume.
 
-import { anglesFromDir, cameraBasis, dirFromAngles, directionToGizmo, dot, gizmoToDirection, ndcToPixels, project } from './orbit.js';
+import { anglesFromDir, cameraBasis, dirFromAngles, directionToGizmo, dot, edgeMarker, gizmoToDirection, ndcToPixels, project } from './orbit.js';
 import { defaultLight } from './scene.js';
 import { hexToLinear, linearToHex, linearToSrgb } from './tf.js';
 import { el, fitCanvas, icon, rangeRow, selectRow } from './ui.js';
@@ -277,10 +277,15 @@ function drawGizmo(canvas, cam, light, behindBox) {
   if (behindBox) behindBox.checked = g.back;
 }
 
+/** How far from the view's edge a marker stays (CSS px): a disc is drawn whole, an arrow fits. */
+export const MARKER_MARGIN = 16;
+
 /**
  * Draws the light markers over the view (the "show lights" toggle): the bounding sphere as
- * a dashed circle, each light as a coloured disc with its number, a directional light with a
- * short arrow towards the centre.
+ * a dashed circle, each light in the view as a coloured disc with its number (a directional
+ * light with a short arrow towards the centre), and each light outside the view (or behind
+ * the camera) as an arrow on the view's edge, pointing towards it, coloured like it and
+ * numbered.
  */
 export function drawLightMarkers(canvas, state, show) {
   const dpr = fitCanvas(canvas);
@@ -310,11 +315,23 @@ export function drawLightMarkers(canvas, state, show) {
     ctx.stroke();
     ctx.setLineDash([]);
   }
+  const label = (text, x, y) => {
+    ctx.fillStyle = '#0b0e13';
+    ctx.font = 'bold 11px system-ui, sans-serif';
+    ctx.textAlign = 'center';
+    ctx.textBaseline = 'middle';
+    ctx.fillText(text, x, y + 0.5);
+  };
   state.lights.forEach((l, i) => {
     const pos = lightPosition(l);
-    const p = toPx(pos);
-    if (!p) return;
     const col = cssColor(l.color);
+    const m = edgeMarker(cam, pos, w, h, MARKER_MARGIN);
+    if (!m.inside) {
+      drawEdgeArrow(ctx, m, col);
+      label(String(i + 1), m.x - Math.cos(m.angle) * 3, m.y - Math.sin(m.angle) * 3);
+      return;
+    }
+    const p = [m.x, m.y];
     if (l.type === 'directional' && c) {
       const tip = toPx(pos.map((x) => x * 0.8));
       if (tip) {
@@ -333,10 +350,29 @@ export function drawLightMarkers(canvas, state, show) {
     ctx.lineWidth = 2;
     ctx.strokeStyle = 'rgba(10,12,16,0.85)';
     ctx.stroke();
-    ctx.fillStyle = '#0b0e13';
-    ctx.font = 'bold 11px system-ui, sans-serif';
-    ctx.textAlign = 'center';
-    ctx.textBaseline = 'middle';
-    ctx.fillText(String(i + 1), p[0], p[1] + 0.5);
+    label(String(i + 1), p[0], p[1]);
   });
+}
+
+/** An arrow head at an edge marker {x, y, angle}, its tip pointing along `angle`. */
+function drawEdgeArrow(ctx, m, colour) {
+  const len = 26;
+  const half = 11;
+  const ux = Math.cos(m.angle);
+  const uy = Math.sin(m.angle);
+  // The tip sits at the edge point moved outwards so that the head stays inside the margin.
+  const tx = m.x + ux * (MARKER_MARGIN - 4);
+  const ty = m.y + uy * (MARKER_MARGIN - 4);
+  const bx = tx - ux * len;
+  const by = ty - uy * len;
+  ctx.beginPath();
+  ctx.moveTo(tx, ty);
+  ctx.lineTo(bx - uy * half, by + ux * half);
+  ctx.lineTo(bx + uy * half, by - ux * half);
+  ctx.closePath();
+  ctx.fillStyle = colour;
+  ctx.fill();
+  ctx.lineWidth = 2;
+  ctx.strokeStyle = 'rgba(10,12,16,0.85)';
+  ctx.stroke();
 }

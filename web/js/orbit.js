@@ -152,6 +152,39 @@ export function project(cam, p, aspect) {
 /** NDC to CSS pixels in a viewport of (width, height). */
 export const ndcToPixels = (ndc, width, height) => [((ndc.x + 1) / 2) * width, ((1 - ndc.y) / 2) * height];
 
+/**
+ * Where to draw a marker for world point `p` in a view of `width` × `height` CSS pixels:
+ * `{inside: true, x, y}` when it projects into the view (at least `margin` px from every
+ * edge, in front of the camera), else `{inside: false, x, y, angle}`: a point on the view's
+ * edge, inset by `margin`, in the screen direction of `p` from the view's centre, and the
+ * angle (radians, screen x right, y down) from the centre towards `p`, which an arrow there
+ * points along. The screen direction is the point's offset along the camera's right and up
+ * axes, which holds for points behind the camera too (their projection would be mirrored).
+ */
+export function edgeMarker(cam, p, width, height, margin = 0) {
+  const w = Math.max(1, width);
+  const h = Math.max(1, height);
+  const m = Math.min(margin, w / 2, h / 2);
+  const n = project(cam, p, w / h);
+  if (n.depth > 1e-6 && Number.isFinite(n.x) && Number.isFinite(n.y)) {
+    const [x, y] = ndcToPixels(n, w, h);
+    if (x >= m && x <= w - m && y >= m && y <= h - m) return { inside: true, x, y };
+  }
+  const { eye: e, right, up } = cameraBasis(cam);
+  const d = sub(p, e);
+  let dx = dot(d, right);
+  let dy = -dot(d, up); // screen y grows downwards
+  if (Math.hypot(dx, dy) < 1e-12) {
+    // Straight behind the camera: any edge is as good; the bottom one.
+    dx = 0;
+    dy = 1;
+  }
+  const hw = w / 2 - m;
+  const hh = h / 2 - m;
+  const t = Math.min(Math.abs(dx) > 1e-12 ? hw / Math.abs(dx) : Infinity, Math.abs(dy) > 1e-12 ? hh / Math.abs(dy) : Infinity);
+  return { inside: false, x: w / 2 + dx * t, y: h / 2 + dy * t, angle: Math.atan2(dy, dx) };
+}
+
 // ---- the light gizmo -----------------------------------------------------------------
 // A small sphere seen from the camera: a point (x, y) on its disc (x right, y up, unit
 // radius) is a direction on the front hemisphere (towards the viewer), or, with `back`,

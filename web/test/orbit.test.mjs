@@ -154,3 +154,61 @@ test('fitDistance moves back for portrait views so that the width fits', () => {
   const t = Math.tan((15 * Math.PI) / 180);
   close(o.fitDistance(2.5, 0.6) * t * 0.6, 2.5 * t);
 });
+
+test('edgeMarker: a point in the view is drawn where it projects', () => {
+  const c = cam(0, 0, 4, 30);
+  const m = o.edgeMarker(c, [0, 0, 0], 400, 200, 16);
+  assert.equal(m.inside, true);
+  close(m.x, 200);
+  close(m.y, 100);
+});
+
+test('edgeMarker: a point off to the right gets the right edge, pointing right', () => {
+  const c = cam(0, 0, 4, 30);
+  const { right } = o.cameraBasis(c);
+  const m = o.edgeMarker(c, o.scale(right, 50), 400, 200, 16);
+  assert.equal(m.inside, false);
+  close(m.x, 400 - 16);
+  close(m.y, 100);
+  close(m.angle, 0);
+});
+
+test('edgeMarker: above and to the left hits the edge it crosses first, along the direction', () => {
+  const c = cam(30, 20, 3, 30);
+  const { right, up } = o.cameraBasis(c);
+  // 3 units left and 1 up at the target's depth: the direction (-3, -1) on screen (y down).
+  const p = o.add(o.scale(right, -30), o.scale(up, 10));
+  const m = o.edgeMarker(c, p, 400, 200, 10);
+  assert.equal(m.inside, false);
+  close(m.angle, Math.atan2(-1, -3), 1e-9);
+  // The left edge (inset 10) comes first: x = 10, y = 100 - 190/3.
+  close(m.x, 10);
+  close(m.y, 100 - 190 / 3, 1e-9);
+});
+
+test('edgeMarker: a point behind the camera points the way to turn, not mirrored', () => {
+  const c = cam(0, 0, 4, 30);
+  const { eye, forward, right } = o.cameraBasis(c);
+  // Behind the eye and a little to the right: its projection would land on the left.
+  const p = o.add(o.add(eye, o.scale(forward, -5)), o.scale(right, 1));
+  const m = o.edgeMarker(c, p, 300, 300, 12);
+  assert.equal(m.inside, false);
+  close(m.angle, 0);
+  close(m.x, 300 - 12);
+  // Straight behind: the bottom edge.
+  const b = o.edgeMarker(c, o.add(eye, o.scale(forward, -5)), 300, 300, 12);
+  assert.equal(b.inside, false);
+  close(b.angle, Math.PI / 2);
+  close(b.y, 300 - 12);
+});
+
+test('edgeMarker: a point inside the view but within the margin counts as outside', () => {
+  const c = cam(0, 0, 4, 30);
+  const { right } = o.cameraBasis(c);
+  // Half-width at the target's depth is 4·tan(15°)·aspect(1) = 1.0718: 0.99 of it is near the edge.
+  const p = o.scale(right, 4 * Math.tan((15 * Math.PI) / 180) * 0.99);
+  const m = o.edgeMarker(c, p, 200, 200, 16);
+  assert.equal(m.inside, false);
+  close(m.x, 200 - 16);
+  assert.ok(o.edgeMarker(c, p, 200, 200, 0).inside);
+});
