@@ -444,6 +444,52 @@ for (const vp of VIEWPORTS) {
       await shot('3b-light-turned');
     });
 
+    test('show lights puts an arrow on the edge for a light outside the view; orientation, scale bar and legend over the view', STEP_TIMEOUT, async () => {
+      await openPanel();
+      if (!(await page.locator('#show-lights').isChecked())) await tap(page, cdp, 'label:has(#show-lights)');
+      assert.equal(await page.locator('#show-lights').isChecked(), true);
+      const cam0 = await page.evaluate(() => window.mmvi.state.camera);
+      // From the subject's right (azimuth 0, elevation 0), as close as the viewer goes: the
+      // lights (a directional one is drawn 1.35 radii out) leave the view.
+      const seen = await page.evaluate(() => {
+        const m = window.mmvi;
+        if (!m.state.lights.length) m.state.lights = [{ type: 'directional', azimuth_deg: 20, elevation_deg: 40, distance: 3, color: [1, 0.5, 0.2], intensity: 1 }];
+        m.state.camera = { ...m.state.camera, azimuth_deg: 0, elevation_deg: 0, distance: 1.05, target: [0, 0, 0] };
+        m.debugChanged();
+        const c = document.getElementById('markers');
+        const k = c.width / c.clientWidth;
+        const g = c.getContext('2d');
+        const alphaAt = (x, y) => g.getImageData(Math.round(x * k), Math.round(y * k), 1, 1).data[3];
+        const a = document.getElementById('annotations');
+        const ad = a.getContext('2d').getImageData(0, 0, a.width, a.height).data;
+        let painted = 0;
+        for (let i = 3; i < ad.length; i += 4) if (ad[i] > 0) painted++;
+        return { marks: m.lightMarks.map((x) => ({ ...x, alpha: alphaAt(x.x, x.y) })), w: c.clientWidth, h: c.clientHeight, drawn: m.drawnAnnotations, painted };
+      });
+      await shot('3b-edge-arrows');
+      const out = seen.marks.filter((x) => !x.inside);
+      assert.ok(out.length >= 1, `a light outside the view: ${JSON.stringify(seen.marks)}`);
+      for (const x of out) {
+        const onEdge = Math.min(x.x, x.y, seen.w - x.x, seen.h - x.y);
+        assert.ok(Math.abs(onEdge - 16) < 1, `the arrow sits on the edge: ${JSON.stringify(x)}`);
+        assert.ok(x.alpha > 0, `the arrow is drawn: ${JSON.stringify(x)}`);
+      }
+      // Orientation from the subject's right: anterior on the right, superior at the top.
+      assert.deepEqual(seen.drawn?.letters, { right: 'A', left: 'P', top: 'S', bottom: 'I', toward: 'R' });
+      assert.ok(seen.drawn.bar && seen.drawn.bar.px > 10, `a scale bar: ${JSON.stringify(seen.drawn.bar)}`);
+      assert.match(seen.drawn.bar.text, /^[\d.]+ (µm|mm|cm|m)$/);
+      assert.ok(seen.drawn.legend.length >= 1, 'a legend entry per visible modality');
+      assert.ok(seen.painted > 100, 'the annotations are drawn over the view');
+      // Back to the camera before, lights hidden again.
+      const n = await mark(page);
+      await page.evaluate((c) => {
+        window.mmvi.state.camera = c;
+        window.mmvi.debugChanged();
+      }, cam0);
+      await tap(page, cdp, 'label:has(#show-lights)');
+      await settled(page, n, 'after putting the camera back');
+    });
+
     test('editing a transfer-function point changes the frame', STEP_TIMEOUT, async () => {
       await openPanel();
       const editor = page.locator('.tf-editor').first();
@@ -611,6 +657,9 @@ for (const vp of VIEWPORTS) {
       // later one (the phone's panel closing resizes the view), so it says nothing.
       const h = await page.evaluate(() => window.mmvi.savedHeader);
       assert.ok(h && h.still, 'the download came from a still frame');
+      // The orientation letters, scale bar and legend are drawn into it.
+      const drawn = await page.evaluate(() => window.mmvi.savedAnnotations);
+      assert.ok(drawn?.letters && drawn.bar && drawn.legend.length >= 1, `annotations in the screenshot: ${JSON.stringify(drawn)}`);
       await shot('5-after-screenshot');
     });
 

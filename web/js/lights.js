@@ -285,14 +285,16 @@ export const MARKER_MARGIN = 16;
  * a dashed circle, each light in the view as a coloured disc with its number (a directional
  * light with a short arrow towards the centre), and each light outside the view (or behind
  * the camera) as an arrow on the view's edge, pointing towards it, coloured like it and
- * numbered.
+ * numbered. Returns where each light went: [{light, inside, x, y, angle?}] in CSS pixels
+ * ([] when hidden).
  */
 export function drawLightMarkers(canvas, state, show) {
   const dpr = fitCanvas(canvas);
   const ctx = canvas.getContext('2d');
   ctx.setTransform(1, 0, 0, 1, 0, 0);
   ctx.clearRect(0, 0, canvas.width, canvas.height);
-  if (!show) return;
+  if (!show) return [];
+  const marks = [];
   const w = canvas.clientWidth;
   const h = canvas.clientHeight;
   const aspect = w / h;
@@ -326,6 +328,7 @@ export function drawLightMarkers(canvas, state, show) {
     const pos = lightPosition(l);
     const col = cssColor(l.color);
     const m = edgeMarker(cam, pos, w, h, MARKER_MARGIN);
+    marks.push({ light: i, ...m });
     if (!m.inside) {
       drawEdgeArrow(ctx, m, col);
       label(String(i + 1), m.x - Math.cos(m.angle) * 3, m.y - Math.sin(m.angle) * 3);
@@ -352,6 +355,7 @@ export function drawLightMarkers(canvas, state, show) {
     ctx.stroke();
     label(String(i + 1), p[0], p[1]);
   });
+  return marks;
 }
 
 /** An arrow head at an edge marker {x, y, angle}, its tip pointing along `angle`. */

@@ -1,5 +1,6 @@
 // The viewer: wires the connection, the view, the panels and the URL together.
 
+import { drawAnnotations } from './annotations.js';
 import { Connection, socketUrl } from './connection.js';
 import { History } from './history.js';
 import { drawLightMarkers, LightsPanel } from './lights.js';
@@ -27,7 +28,7 @@ import {
 } from './scene.js';
 import { TFEditor } from './tf-editor.js';
 import { hexToLinear, linearToHex } from './tf.js';
-import { el, icon, rangeRow, selectRow, toast } from './ui.js';
+import { el, fitCanvas, icon, rangeRow, selectRow, toast } from './ui.js';
 
 const $ = (id) => document.getElementById(id);
 
@@ -345,6 +346,7 @@ function changed({ camera = false, lights = false, record = true, step = false }
   scheduleSend();
   scheduleHash();
   if (camera || lights) drawMarkers();
+  else drawViewAnnotations(); // the legend follows the transfer functions
   if (camera) app.lights?.drawGizmos();
 }
 
@@ -491,7 +493,7 @@ function mergeVolume(a, b) {
     const o = byName.get(m.name) || {};
     return { ...m, range: m.range || o.range || null, unit: m.unit || o.unit || '', histogram: m.histogram || o.histogram || null, labels: m.labels || o.labels || false };
   });
-  return { ...b, ...a, modalities, algorithms: a.algorithms || b.algorithms, defaultScene: a.defaultScene || b.defaultScene };
+  return { ...b, ...a, modalities, algorithms: a.algorithms || b.algorithms, defaultScene: a.defaultScene || b.defaultScene, dims: a.dims || b.dims, spacing: a.spacing || b.spacing, bounds: a.bounds || b.bounds };
 }
 
 /** What the server's scene takes, from the full scene it sends in `ready`. */
@@ -646,7 +648,21 @@ $('show-lights').addEventListener('change', (e) => {
 });
 
 function drawMarkers() {
-  drawLightMarkers($('markers'), app.state, app.showLights);
+  app.lightMarks = drawLightMarkers($('markers'), app.state, app.showLights);
+  drawViewAnnotations();
+}
+
+// ---- orientation marker, scale bar, legend ------------------------------------------------------
+/** Which annotations are drawn over the view and into screenshots (the checkbox: all or none). */
+app.annotations = true;
+
+function drawViewAnnotations() {
+  const c = $('annotations');
+  const dpr = fitCanvas(c);
+  const ctx = c.getContext('2d');
+  ctx.setTransform(1, 0, 0, 1, 0, 0);
+  ctx.clearRect(0, 0, c.width, c.height);
+  app.drawnAnnotations = app.annotations && app.volume ? drawAnnotations(ctx, c.width, c.height, app.state, app.volume, dpr) : null;
 }
 
 // ---- rendering and scene panels ----------------------------------------------------------------
@@ -895,6 +911,8 @@ function screenshot() {
   btn.classList.add('busy-btn');
   $('busy').hidden = false;
   app.still = {
+    // What the still shows, for the annotations drawn into it.
+    state: structuredClone(app.state),
     timer: setTimeout(() => {
       finishStill();
       toast('The server sent no full-quality frame in time.', { kind: 'error', key: 'still' });
@@ -911,24 +929,34 @@ function finishStill() {
 }
 
 async function saveStill(frame) {
+  const shown = app.still?.state || app.state;
   finishStill();
   app.savedHeader = frame.header;
   const stamp = new Date().toISOString().replace(/[:]/g, '-').replace(/\..*/, '');
   const name = `mmvi-${app.volumeId || 'view'}-${stamp}.png`;
-  let blob;
-  if (frame.header.format === 'png') {
-    blob = new Blob([frame.image], { type: 'image/png' });
-  } else {
-    // A JPEG still: re-encode as PNG so that the download is what it says it is.
-    const bmp = await createImageBitmap(new Blob([frame.image], { type: frame.mime }));
-    const c = document.createElement('canvas');
-    c.width = bmp.width;
-    c.height = bmp.height;
-    c.getContext('2d').drawImage(bmp, 0, 0);
-    blob = await new Promise((res) => c.toBlob(res, 'image/png'));
-  }
+  const blob = await annotatedPng(new Blob([frame.image], { type: frame.mime }), shown);
   downloadBlob(name, blob);
   toast(`${name} · ${frame.header.width}×${frame.header.height}`, { kind: 'ok', title: 'Screenshot saved', key: 'still', timeoutMs: 3500 });
+}
+
+/**
+ * The image as a PNG with the orientation marker, scale bar and legend drawn in (when they
+ * are on), sized as on screen relative to the image's height; a PNG without them is passed
+ * through as it is.
+ */
+async function annotatedPng(image, state) {
+  if (!app.annotations && image.type === 'image/png') return image;
+  const bmp = await createImageBitmap(image);
+  const c = document.createElement('canvas');
+  c.width = bmp.width;
+  c.height = bmp.height;
+  const ctx = c.getContext('2d');
+  ctx.drawImage(bmp, 0, 0);
+  bmp.close();
+  // Sized as on screen relative to the image (a smaller image than the view: smaller, down to half).
+  const ui = Math.max(0.5, c.height / Math.max(1, viewport.clientHeight));
+  app.savedAnnotations = app.annotations && app.volume ? drawAnnotations(ctx, c.width, c.height, state, app.volume, ui) : null;
+  return new Promise((res) => c.toBlob(res, 'image/png'));
 }
 
 // ---- connection -------------------------------------------------------------------------------
@@ -1128,6 +1156,10 @@ function initButtons() {
     }
   });
   $('show-stats').addEventListener('change', (e) => ($('stats').hidden = !e.target.checked));
+  $('show-annotations').addEventListener('change', (e) => {
+    app.annotations = e.target.checked;
+    drawViewAnnotations();
+  });
   $('btn-lights-renderer').addEventListener('click', (e) => setAlgorithm(e.currentTarget.dataset.algorithm));
   // The view alone at first (statistics with I or the checkbox); phones also start with the
   // controls one tap away.
@@ -1167,6 +1199,7 @@ document.addEventListener('keydown', (e) => {
     a: addLight,
     l: () => toggleCheck('show-lights'),
     i: () => toggleCheck('show-stats'),
+    o: () => toggleCheck('show-annotations'),
     p: () => togglePanel(),
     h: () => $('help-dialog').showModal(),
     '?': () => $('help-dialog').showModal(),

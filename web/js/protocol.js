@@ -192,6 +192,9 @@ function rangeOf(m) {
   return null;
 }
 
+/** Three finite numbers, or null. */
+const vec3 = (a) => (Array.isArray(a) && a.length === 3 && a.every((x) => Number.isFinite(+x)) ? a.map(Number) : null);
+
 /** One modality entry: {name, range, unit, labels, histogram}. */
 export function normalizeModality(m, i) {
   if (typeof m === 'string') return { name: m, range: null, unit: '', labels: false, histogram: null };
@@ -231,6 +234,9 @@ export function normalizeVolume(meta) {
     name: String(v.name ?? v.title ?? id),
     modalities,
     dims: Array.isArray(v.dims) ? v.dims : Array.isArray(v.shape) ? v.shape : null,
+    spacing: vec3(v.spacing),
+    // The world box (RAS+ mm): sets the scale bar (distances in the scene are in its half diagonals).
+    bounds: vec3(v.bounds_min) && vec3(v.bounds_max) ? { min: vec3(v.bounds_min), max: vec3(v.bounds_max) } : null,
     algorithms,
     defaultAlgorithm: typeof v.algorithm === 'string' ? v.algorithm : typeof v.default_algorithm === 'string' ? v.default_algorithm : null,
     defaultScene: v.scene && typeof v.scene === 'object' ? v.scene : v.default_scene && typeof v.default_scene === 'object' ? v.default_scene : null,
