@@ -32,8 +32,12 @@ import fs from 'node:fs';
 import net from 'node:net';
 import path from 'node:path';
 import { after, before, describe, test } from 'node:test';
+import { createRequire } from 'node:module';
 import { fileURLToPath } from 'node:url';
 import { chromium } from 'playwright-core';
+
+// axe-core's browser build, injected into the page for the accessibility step.
+const AXE_SOURCE = createRequire(import.meta.url)('axe-core').source;
 
 const here = path.dirname(fileURLToPath(import.meta.url));
 const ROOT = path.resolve(here, '../..');
@@ -644,23 +648,103 @@ for (const vp of VIEWPORTS) {
       assert.deepEqual(await vis(), vis0, 'visibility as before the solo');
     });
 
-    test('the screenshot button downloads a full-quality PNG', STEP_TIMEOUT, async () => {
+    test('the screenshot button downloads a full-quality PNG at the view\'s resolution', STEP_TIMEOUT, async () => {
       await closePanelOnPhone();
+      // The view's pixels (device pixels, at most 2 per CSS pixel), not the live frames'
+      // lowered resolution (?scale=).
+      const view = await page.evaluate(() => {
+        const v = document.getElementById('viewport');
+        const dpr = Math.min(window.devicePixelRatio || 1, 2);
+        return { w: v.clientWidth * dpr, h: v.clientHeight * dpr, choice: window.mmvi.shotSize, size: window.mmvi.shotPixels() };
+      });
+      assert.equal(view.choice, 'view', 'screenshots are of the view\'s size by default');
+      assert.deepEqual(view.size, { w: Math.round(view.w), h: Math.round(view.h) });
+      // A debug build on lavapipe renders a full-size still slowly: this one is of the view's
+      // size times the test's resolution scale (any factor is a size the page takes).
+      await page.evaluate((k) => (window.mmvi.shotSize = `x${k}`), SCALE);
+      const want = { width: Math.round(view.w * SCALE), height: Math.round(view.h * SCALE) };
       const [download] = await Promise.all([page.waitForEvent('download', { timeout: WAIT_MS }), tap(page, cdp, '#btn-screenshot')]);
       const file = path.join(ART, `${vp.name}-5-screenshot-download.png`);
       await download.saveAs(file);
       assert.match(download.suggestedFilename(), /^mmvi-.*\.png$/);
       const size = pngSize(fs.readFileSync(file));
-      assert.ok(size.width >= 16 && size.height >= 16, `a real image: ${JSON.stringify(size)}`);
-      // The header of the frame that was saved, recorded before the download started: the
-      // last frame *drawn* can still be the interactive one while the still decodes, or a
-      // later one (the phone's panel closing resizes the view), so it says nothing.
-      const h = await page.evaluate(() => window.mmvi.savedHeader);
-      assert.ok(h && h.still, 'the download came from a still frame');
+      // What was saved, recorded before the download started.
+      const saved = await page.evaluate(() => window.mmvi.savedShot);
+      if (SERVER === 'mock') {
+        // The mock has no POST /api/render: the page falls back to the live session's still.
+        assert.equal(saved?.via, 'still');
+        assert.ok(size.width >= 16 && size.height >= 16, `a real image: ${JSON.stringify(size)}`);
+      } else {
+        assert.equal(saved?.via, 'render', 'rendered as a still through POST /api/render');
+        assert.deepEqual(size, want, 'the screenshot has the view\'s resolution');
+      }
+      await page.evaluate(() => (window.mmvi.shotSize = 'view'));
       // The orientation letters, scale bar and legend are drawn into it.
       const drawn = await page.evaluate(() => window.mmvi.savedAnnotations);
       assert.ok(drawn?.letters && drawn.bar && drawn.legend.length >= 1, `annotations in the screenshot: ${JSON.stringify(drawn)}`);
       await shot('5-after-screenshot');
+    });
+
+    test('accessibility: no serious or critical axe-core violations; toasts take turns in one region; Tab leaves the curve', STEP_TIMEOUT, async () => {
+      await openPanel();
+      await page.addScriptTag({ content: AXE_SOURCE });
+      const violations = await page.evaluate(async () => {
+        // eslint-disable-next-line no-undef
+        const r = await axe.run(document, { runOnly: { type: 'tag', values: ['wcag2a', 'wcag2aa', 'wcag21a', 'wcag21aa', 'wcag22aa'] }, resultTypes: ['violations'] });
+        return r.violations.map((v) => ({ id: v.id, impact: v.impact, help: v.help, nodes: v.nodes.slice(0, 6).map((n) => `${n.target.join(' ')}: ${n.failureSummary}`) }));
+      });
+      fs.writeFileSync(path.join(ART, `${vp.name}-axe.json`), JSON.stringify(violations, null, 2));
+      const bad = violations.filter((v) => v.impact === 'serious' || v.impact === 'critical');
+      assert.deepEqual(bad, [], `axe-core: ${JSON.stringify(bad, null, 2)}`);
+
+      if (vp.context.hasTouch) {
+        // Phone targets: every visible control (a checkbox by its label) at least 24 × 24 CSS px.
+        const small = await page.evaluate(() => {
+          const out = [];
+          for (const e of document.querySelectorAll('#panel button, #panel input:not(.offscreen), #panel select, #panel summary, .topbar button, .topbar select, .tf-canvas')) {
+            if (e.closest('[hidden]') || !e.getClientRects().length) continue;
+            const t = (e.type === 'checkbox' || e.type === 'radio') && e.closest('label') ? e.closest('label') : e;
+            const r = t.getBoundingClientRect();
+            if (r.width < 24 - 0.01 || r.height < 24 - 0.01) out.push(`${e.tagName} ${e.id || e.className} ${e.getAttribute('aria-label') || e.textContent.trim().slice(0, 30)}: ${r.width.toFixed(1)}×${r.height.toFixed(1)}`);
+          }
+          return out;
+        });
+        assert.deepEqual(small, [], 'targets under 24 px on the phone');
+      }
+
+      // Toasts: one at a time in one region; a newer one displaces the one shown, which comes
+      // back when the newer one goes.
+      const toasts = await page.evaluate(async () => {
+        const ui = await import(new URL('js/ui.js', document.baseURI).href);
+        const count = () => document.querySelectorAll('#toasts .toast').length;
+        const text = () => document.querySelector('#toasts .toast')?.textContent || '';
+        ui.clearToasts();
+        ui.toast('first message', { key: 't-1', timeoutMs: 0 });
+        ui.toast('second message', { key: 't-2', timeoutMs: 0 });
+        ui.toast('third message', { key: 't-3', timeoutMs: 0 });
+        const shown = { count: count(), text: text(), more: document.querySelector('#toasts .toast-more')?.textContent || '' };
+        document.querySelector('#toasts .toast .toast-close').click();
+        const after = { count: count(), text: text() };
+        ui.dismissToast('t-2');
+        ui.dismissToast('t-1');
+        return { shown, after, left: count() };
+      });
+      assert.equal(toasts.shown.count, 1, 'one toast on screen');
+      assert.match(toasts.shown.text, /third message/);
+      assert.match(toasts.shown.more, /\+2 more/);
+      assert.equal(toasts.after.count, 1);
+      assert.match(toasts.after.text, /second message/, 'dismissing the newest brings back the one it displaced');
+      assert.equal(toasts.left, 0);
+
+      // Tab moves on from a transfer-function curve (its points are picked with ] and [).
+      if (!vp.context.hasTouch) {
+        await page.locator('.tf-canvas').first().focus();
+        await page.keyboard.press(']');
+        await page.keyboard.press('Tab');
+        const still = await page.evaluate(() => document.activeElement?.classList.contains('tf-canvas'));
+        assert.equal(still, false, 'Tab left the curve');
+      }
+      await shot('5b-accessibility');
     });
 
     test('a dropped connection reconnects and frames resume', STEP_TIMEOUT, async () => {

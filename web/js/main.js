@@ -28,7 +28,7 @@ import {
 } from './scene.js';
 import { TFEditor } from './tf-editor.js';
 import { hexToLinear, linearToHex } from './tf.js';
-import { el, fitCanvas, icon, rangeRow, selectRow, toast } from './ui.js';
+import { dismissToast, el, fitCanvas, icon, rangeRow, selectRow, toast } from './ui.js';
 
 const $ = (id) => document.getElementById(id);
 
@@ -80,6 +80,9 @@ const app = {
   // Header of the frame the last screenshot saved (set before the download starts, so a test
   // that waits on the download event reads the frame it got, not the last one drawn).
   savedHeader: null,
+  // The last screenshot saved: {via: 'render' | 'still', width, height, algorithm, renderMs}.
+  savedShot: null,
+  shotSize: 'view',
   lastFrameAt: 0,
   // The frames drawn, newest last (at most FRAME_LOG): {t, frame, still, refining, scene_seq,
   // level, width, height, hash}, for the tests and for poking around from the console.
@@ -247,6 +250,7 @@ function sendResize(force = false) {
 let resizeTimer = null;
 new ResizeObserver(() => {
   drawMarkers();
+  if (rows.shot) syncShotSize();
   clearTimeout(resizeTimer);
   resizeTimer = setTimeout(() => sendResize(), 120);
 }).observe(viewport);
@@ -709,7 +713,18 @@ function buildPanels() {
       if (!o.interactive) sendResize();
     },
   });
-  q.append(rows.layers, el('p', { id: 'layers-note', class: 'note warn-note', role: 'status', hidden: true }), rows.step, rows.oversampling, rows.entry, rows.scale);
+  rows.shot = selectRow({
+    id: 'shot-size',
+    label: 'Screenshot',
+    options: SHOT_SIZES,
+    value: app.shotSize,
+    onchange: (v) => {
+      app.shotSize = v;
+      syncShotSize();
+    },
+  });
+  q.append(rows.layers, el('p', { id: 'layers-note', class: 'note warn-note', role: 'status', hidden: true }), rows.step, rows.oversampling, rows.entry, rows.scale, rows.shot);
+  addTip(rows.shot, TIPS.shot);
   addTip(rows.layers, TIPS.layers);
   addTip(rows.step, TIPS.step);
   addTip(rows.oversampling, TIPS.oversampling);
@@ -798,6 +813,7 @@ const TIPS = {
   phase: 'Phase g (Henyey–Greenstein): how light scatters. 0 evenly in all directions; towards +1 forward (bright when looking into a light); towards −1 back towards the light.',
   gradient: 'Gradient shading: how much the surface-like shading from the data’s gradient adds to the scattered light.',
   ambient: 'Ambient: light that reaches every sample, shadowed or not.',
+  shot: 'Screenshot size: the server renders the current scene as a full-quality still at this size (the view’s size is its pixels, whatever the resolution setting above).',
 };
 
 function addTip(row, text) {
@@ -805,6 +821,14 @@ function addTip(row, text) {
   label.title = text;
   label.classList.add('has-tip');
   row.dataset.tip = text;
+}
+
+/** The screenshot button says the size it will save. */
+function syncShotSize() {
+  const { w, h } = shotSize();
+  $('btn-screenshot').title = `Screenshot: a full-quality PNG of ${w}×${h} (S)`;
+  const opt = rows.shot?.input.querySelector('option[value="view"]');
+  if (opt) opt.textContent = `the view’s size (${w} × ${h})`;
 }
 
 function setQuality(patch) {
@@ -867,6 +891,7 @@ function syncPanels() {
   syncSolo();
   app.lights.render();
   $('btn-add-light').disabled = s.lights.length >= 8;
+  syncShotSize();
 }
 
 // ---- camera ----------------------------------------------------------------------------------
@@ -898,27 +923,103 @@ function resetView() {
 }
 
 // ---- screenshot ---------------------------------------------------------------------------------
-function screenshot() {
+/** Screenshot sizes offered: the view's pixels (whatever the resolution setting), scaled, or fixed. */
+const SHOT_SIZES = [
+  ['view', 'the view’s size'],
+  ['x0.5', 'half the view'],
+  ['x2', 'twice the view'],
+  ['1920x1080', '1920 × 1080'],
+  ['3840x2160', '3840 × 2160'],
+];
+
+app.shotPixels = () => shotSize();
+
+/** The screenshot's pixels for a SHOT_SIZES value, within the server's frame-edge limit. */
+function shotSize(choice = app.shotSize) {
+  const dpr = Math.min(window.devicePixelRatio || 1, 2);
+  let w = viewport.clientWidth * dpr;
+  let h = viewport.clientHeight * dpr;
+  const fixed = /^(\d+)x(\d+)$/.exec(choice);
+  if (fixed) [w, h] = [+fixed[1], +fixed[2]];
+  else if (/^x[\d.]+$/.test(choice)) {
+    const k = +choice.slice(1);
+    w *= k;
+    h *= k;
+  }
+  const edge = +app.volume?.limits?.max_frame_edge || MAX_FRAME_EDGE;
+  const k = Math.min(1, edge / Math.max(w, h, 1));
+  return { w: Math.max(16, Math.round(w * k)), h: Math.max(16, Math.round(h * k)) };
+}
+
+/**
+ * A screenshot: the current scene rendered as a still through the server (`POST
+ * /api/render`) at the size picked (the view's pixels by default, not the lowered
+ * resolution of the live frames), with the annotations drawn in. A server that will not
+ * render it (no such endpoint, a size it refuses) gets the still of the live session.
+ */
+async function screenshot() {
   if (app.conn.state !== 'ready') {
     toast('Not connected: the screenshot needs the server.', { kind: 'error', key: 'still' });
     return;
   }
   if (app.still) return; // one at a time
+  const { w, h } = shotSize();
+  const state = structuredClone(app.state);
+  const abort = new AbortController();
+  startStill({ via: 'render', state, abort });
+  try {
+    const headers = { 'Content-Type': 'application/json', ...(token ? { Authorization: `Bearer ${token}` } : {}) };
+    const body = { volume: app.volumeId, scene: buildScene(state, { pan: app.caps.pan, qualityKeys: app.caps.qualityKeys }), algorithm: state.algorithm, width: w, height: h, format: 'png' };
+    const r = await fetch(new URL('api/render', location.href), { method: 'POST', headers, body: JSON.stringify(body), signal: abort.signal });
+    if (!r.ok) {
+      let why = `${r.status} ${r.statusText}`;
+      try {
+        const j = await r.json();
+        why = j.error?.message || j.message || (typeof j.error === 'string' ? j.error : why);
+      } catch {
+        // not JSON
+      }
+      throw new Error(why);
+    }
+    const image = await r.blob();
+    if (app.still?.abort !== abort) return; // given up meanwhile
+    finishStill();
+    const name = shotName();
+    app.savedShot = { via: 'render', width: w, height: h, algorithm: r.headers.get('x-mmvi-algorithm') || state.algorithm, renderMs: +r.headers.get('x-mmvi-render-ms') || null };
+    downloadBlob(name, await annotatedPng(new Blob([image], { type: image.type || 'image/png' }), state));
+    toast(`${name} · ${w}×${h}`, { kind: 'ok', title: 'Screenshot saved', key: 'still', timeoutMs: 3500 });
+  } catch (e) {
+    if (app.still?.abort !== abort) return;
+    finishStill();
+    if (e.name === 'AbortError') return;
+    toast(`The server did not render the ${w}×${h} screenshot (${e.message}); saving the live view’s still instead.`, { kind: 'warn', key: 'shot-fallback', timeoutMs: 9000 });
+    liveStill();
+  }
+}
+
+/** The live session's next still, saved as the screenshot (at the live frames' size). */
+function liveStill() {
+  if (app.still || app.conn.state !== 'ready') return;
   flushScene();
   if (!app.conn.send(stillMsg())) return;
   app.stats.sent(performance.now(), null);
-  const btn = $('btn-screenshot');
-  btn.classList.add('busy-btn');
+  startStill({ via: 'ws', state: structuredClone(app.state) });
+}
+
+function startStill(still) {
+  $('btn-screenshot').classList.add('busy-btn');
   $('busy').hidden = false;
   app.still = {
-    // What the still shows, for the annotations drawn into it.
-    state: structuredClone(app.state),
+    ...still,
     timer: setTimeout(() => {
+      still.abort?.abort();
       finishStill();
       toast('The server sent no full-quality frame in time.', { kind: 'error', key: 'still' });
     }, STILL_TIMEOUT_MS),
   };
 }
+
+const shotName = () => `mmvi-${app.volumeId || 'view'}-${new Date().toISOString().replace(/[:]/g, '-').replace(/\..*/, '')}.png`;
 
 function finishStill() {
   if (!app.still) return;
@@ -932,8 +1033,8 @@ async function saveStill(frame) {
   const shown = app.still?.state || app.state;
   finishStill();
   app.savedHeader = frame.header;
-  const stamp = new Date().toISOString().replace(/[:]/g, '-').replace(/\..*/, '');
-  const name = `mmvi-${app.volumeId || 'view'}-${stamp}.png`;
+  app.savedShot = { via: 'still', width: frame.header.width, height: frame.header.height, algorithm: frame.header.algorithm ?? null, renderMs: frame.header.render_ms ?? null };
+  const name = shotName();
   const blob = await annotatedPng(new Blob([frame.image], { type: frame.mime }), shown);
   downloadBlob(name, blob);
   toast(`${name} · ${frame.header.width}×${frame.header.height}`, { kind: 'ok', title: 'Screenshot saved', key: 'still', timeoutMs: 3500 });
@@ -1008,7 +1109,7 @@ function showConnState(d) {
 }
 
 function toastGone(key) {
-  document.querySelector(`#toasts [data-key="${key}"]`)?.remove();
+  dismissToast(key);
 }
 
 $('btn-retry').addEventListener('click', () => {
@@ -1090,7 +1191,7 @@ function connect() {
     const f = e.detail;
     app.stats.frame(performance.now(), f.header, f.bytes);
     acceptFrame(f.header);
-    if (app.still && f.header.still) saveStill(f);
+    if (app.still?.via === 'ws' && f.header.still) saveStill(f);
     f.hash = imageHash(f.image);
     showFrame(f);
   });

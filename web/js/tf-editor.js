@@ -6,7 +6,9 @@
 // Mouse/touch: drag a point to move it (value across, opacity up); press on empty space to
 // add a point on the curve at that value (then drag it to set its opacity); double-click or right-click a point to remove it; click a colour stop
 // (the markers under the curve) to pick its colour. Keyboard (canvas focused): arrows move
-// the selected point, Delete removes it, Tab/Shift+Tab selects the next/previous point.
+// the selected point, Delete removes it, ] / [ (or Page Down / Page Up) select the next /
+// previous point, Home / End the first / last. Tab always moves on to the next control, so
+// the canvas never holds the focus.
 
 import {
   alphaToAxis,
@@ -135,7 +137,7 @@ export class TFEditor {
       class: 'tf-canvas',
       tabindex: 0,
       role: 'application',
-      'aria-label': `Opacity curve of ${m.name}: drag points, click to add one on the curve, double-click to remove`,
+      'aria-label': `Opacity curve of ${m.name}: drag points, click to add one on the curve, double-click to remove; keys: ] and [ select a point, arrows move it, Delete removes it`,
     });
     this.strip = el('canvas', { class: 'tf-strip', title: 'Colour stops: click one to change its colour' });
     this.colorInput = el('input', { type: 'color', class: 'offscreen', tabindex: -1, 'aria-hidden': 'true' });
@@ -325,12 +327,14 @@ export class TFEditor {
 
   _key(e) {
     const n = this.points.length;
-    if (e.key === 'Tab' && n) {
-      const next = this.selected + (e.shiftKey ? -1 : 1);
-      if (next < 0 || next >= n) return; // leave the canvas
+    const pick = { ']': 1, PageDown: 1, '[': -1, PageUp: -1 }[e.key];
+    if ((pick || e.key === 'Home' || e.key === 'End') && n) {
+      let next = e.key === 'Home' ? 0 : e.key === 'End' ? n - 1 : this.selected < 0 ? (pick > 0 ? 0 : n - 1) : this.selected + pick;
+      next = Math.max(0, Math.min(n - 1, next));
       this.selected = next;
       this.draw();
       e.preventDefault();
+      e.stopPropagation();
       return;
     }
     if (this.selected < 0) return;

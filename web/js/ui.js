@@ -51,22 +51,79 @@ export function icon(name, size = 18) {
   return svg;
 }
 
+// ---- toasts: one region, one message at a time --------------------------------------------
+// The newest message shows; one it displaces waits (its time paused) and comes back when the
+// newer one goes, so messages never stack over the view. A message with the same key
+// replaces the one before, shown or waiting. "+2 more" says how many wait.
 let toastBox = null;
+let shown = null; // {el, key, remaining, since, timer}
+const waiting = []; // displaced messages, oldest first
+const MAX_WAITING = 5;
 
-/** Shows a message for a while. kind: 'error' | 'info' | 'ok'. Same-key toasts replace each other. */
+function showToast(item) {
+  shown = item;
+  item.since = performance.now();
+  if (item.remaining > 0) item.timer = setTimeout(() => closeToast(item), item.remaining);
+  renderToasts();
+}
+
+function renderToasts() {
+  toastBox.replaceChildren(...(shown ? [shown.el] : []));
+  if (shown && waiting.length) toastBox.append(el('div', { class: 'toast-more', 'aria-hidden': 'true' }, `+${waiting.length} more`));
+}
+
+function closeToast(item) {
+  clearTimeout(item.timer);
+  const i = waiting.indexOf(item);
+  if (i >= 0) waiting.splice(i, 1);
+  if (shown !== item) {
+    renderToasts(); // the "+N more" count
+    return;
+  }
+  shown = null;
+  const next = waiting.pop();
+  if (next) showToast(next);
+  else renderToasts();
+}
+
+/** Removes every message, shown or waiting. */
+export function clearToasts() {
+  for (const t of [shown, ...waiting]) if (t) clearTimeout(t.timer);
+  waiting.length = 0;
+  shown = null;
+  if (toastBox) renderToasts();
+}
+
+/** Removes the message with this key, shown or waiting. */
+export function dismissToast(key) {
+  const item = [shown, ...waiting].find((t) => t && t.key === key);
+  if (item) closeToast(item);
+}
+
+/**
+ * Shows a message (kind: 'error' | 'warn' | 'info' | 'ok') for `timeoutMs` (0: until
+ * dismissed) of the time it is on screen. Same-key messages replace each other.
+ */
 export function toast(message, { kind = 'info', title = null, timeoutMs = 6000, key = null } = {}) {
   toastBox ||= document.getElementById('toasts');
   if (!toastBox) return;
-  if (key) toastBox.querySelector(`[data-key="${CSS.escape(key)}"]`)?.remove();
+  if (key) dismissToast(key);
+  const item = { key, remaining: timeoutMs || 0, timer: null, since: 0 };
   const t = el(
     'div',
     { class: `toast toast-${kind}`, role: kind === 'error' ? 'alert' : 'status', dataset: key ? { key } : {} },
     el('div', { class: 'toast-body' }, title ? el('strong', {}, title) : null, el('span', {}, message)),
-    el('button', { class: 'icon-btn toast-close', title: 'Dismiss', 'aria-label': 'Dismiss', onclick: () => t.remove() }, icon('close', 14)),
+    el('button', { class: 'icon-btn toast-close', title: 'Dismiss', 'aria-label': 'Dismiss', onclick: () => closeToast(item) }, icon('close', 14)),
   );
-  toastBox.append(t);
-  while (toastBox.children.length > 4) toastBox.firstElementChild.remove();
-  if (timeoutMs) setTimeout(() => t.remove(), timeoutMs);
+  item.el = t;
+  if (shown) {
+    // Pause the one on screen; it comes back after this one.
+    clearTimeout(shown.timer);
+    if (shown.remaining > 0) shown.remaining = Math.max(1500, shown.remaining - (performance.now() - shown.since));
+    waiting.push(shown);
+    while (waiting.length > MAX_WAITING) waiting.shift();
+  }
+  showToast(item);
   return t;
 }
 
