@@ -648,6 +648,58 @@ for (const vp of VIEWPORTS) {
       assert.deepEqual(await vis(), vis0, 'visibility as before the solo');
     });
 
+    test('a label modality gets a label list, and a label toggle hides one label', STEP_TIMEOUT, async (t) => {
+      await openPanel();
+      const editor = page.locator('.label-editor').first();
+      if (!(await editor.count())) {
+        t.skip('this volume has no label modality');
+        return;
+      }
+      await editor.scrollIntoViewIfNeeded();
+      const name = await editor.getAttribute('data-modality');
+      assert.equal(await editor.locator('select.preset').count(), 0, 'no colour maps for labels');
+      const rows = await editor.locator('.label-row').evaluateAll((rs) =>
+        rs.map((r) => ({ value: r.dataset.value, on: r.querySelector('input[type=checkbox]').checked, text: r.querySelector('.label-value').textContent, name: r.querySelector('.label-name').textContent, voxels: +(/(\d+) voxels/.exec(r.title)?.[1] ?? -1) })),
+      );
+      assert.ok(rows.length >= 2, `labels listed: ${JSON.stringify(rows)}`);
+      for (const r of rows) assert.match(r.text, /^-?\d+$/, 'label values are integers');
+      // Solo the labels so that the frame shows only them, then hide the largest label.
+      let n = await mark(page);
+      await tap(page, cdp, `.tf-editor[data-modality="${name}"] .solo-btn`);
+      await settled(page, n, 'after solo on the labels');
+      // The visible label with the most voxels (the demo's scene shows only some of its labels).
+      const target = rows.filter((r) => r.on).sort((a, b) => b.voxels - a.voxels)[0];
+      assert.ok(target, `a visible label: ${JSON.stringify(rows)}`);
+      const box = `.label-editor[data-modality="${name}"] .label-row[data-value="${target.value}"] input[type=checkbox]`;
+      assert.equal(await page.locator(box).isChecked(), true, `${target.name} starts visible`);
+      const before = await signature(page);
+      await shot('4d-labels');
+      n = await mark(page);
+      await tap(page, cdp, box);
+      await settled(page, n, `after hiding ${target.name}`);
+      await shot('4e-label-hidden');
+      assert.equal(await page.locator(box).isChecked(), false);
+      const alpha = await page.evaluate(([m, v]) => {
+        const mod = window.mmvi.volume.modalities.find((x) => x.name === m);
+        const [lo, hi] = mod.range;
+        const x = (v - lo) / (hi - lo);
+        // The step function at the label's value: its opacity.
+        const pts = window.mmvi.state.tfs[m].points;
+        let a = pts[0][4];
+        for (const p of pts) if (p[0] <= x + 1e-9) a = p[4];
+        return a;
+      }, [name, +target.value]);
+      assert.equal(alpha, 0, 'the hidden label has no opacity in the scene');
+      const d = meanDiff(before, await signature(page));
+      assert.ok(d > 0.3, `hiding ${target.name} changed the frame (mean difference ${d.toFixed(3)})`);
+      // Back: the label and the others' visibility (two undo steps).
+      n = await mark(page);
+      await tap(page, cdp, '#btn-undo');
+      await tap(page, cdp, '#btn-undo');
+      await settled(page, n, 'after undoing the label toggle and the solo');
+      assert.equal(await page.locator(box).isChecked(), true);
+    });
+
     test('the screenshot button downloads a full-quality PNG at the view\'s resolution', STEP_TIMEOUT, async () => {
       await closePanelOnPhone();
       // The view's pixels (device pixels, at most 2 per CSS pixel), not the live frames'

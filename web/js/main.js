@@ -26,6 +26,7 @@ import {
   stateFromHash,
   tfsForModalities,
 } from './scene.js';
+import { isLabelList, LabelEditor } from './label-editor.js';
 import { TFEditor } from './tf-editor.js';
 import { hexToLinear, linearToHex } from './tf.js';
 import { dismissToast, el, fitCanvas, icon, rangeRow, selectRow, toast } from './ui.js';
@@ -495,7 +496,7 @@ function mergeVolume(a, b) {
   const byName = new Map(b.modalities.map((m) => [m.name, m]));
   const modalities = (a.modalities.length ? a.modalities : b.modalities).map((m) => {
     const o = byName.get(m.name) || {};
-    return { ...m, range: m.range || o.range || null, unit: m.unit || o.unit || '', histogram: m.histogram || o.histogram || null, labels: m.labels || o.labels || false };
+    return { ...m, range: m.range || o.range || null, unit: m.unit || o.unit || '', histogram: m.histogram || o.histogram || null, labels: m.labels || o.labels || false, labelNames: m.labelNames || o.labelNames || null };
   });
   return { ...b, ...a, modalities, algorithms: a.algorithms || b.algorithms, defaultScene: a.defaultScene || b.defaultScene, dims: a.dims || b.dims, spacing: a.spacing || b.spacing, bounds: a.bounds || b.bounds };
 }
@@ -588,7 +589,8 @@ function buildEditors() {
   }
   for (const m of mods) {
     const tf = app.state.tfs[m.name];
-    const ed = new TFEditor(
+    const Editor = isLabelList(m) ? LabelEditor : TFEditor;
+    const ed = new Editor(
       m,
       tf,
       (next) => {

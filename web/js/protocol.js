@@ -195,9 +195,17 @@ function rangeOf(m) {
 /** Three finite numbers, or null. */
 const vec3 = (a) => (Array.isArray(a) && a.length === 3 && a.every((x) => Number.isFinite(+x)) ? a.map(Number) : null);
 
+/** `label_names` as {value: name} with integer keys and non-empty names, or null. */
+function labelNamesOf(n) {
+  if (!n || typeof n !== 'object' || Array.isArray(n)) return null;
+  const out = {};
+  for (const [k, v] of Object.entries(n)) if (Number.isInteger(Number(k)) && typeof v === 'string' && v.trim()) out[String(Number(k))] = v.trim();
+  return Object.keys(out).length ? out : null;
+}
+
 /** One modality entry: {name, range, unit, labels, histogram}. */
 export function normalizeModality(m, i) {
-  if (typeof m === 'string') return { name: m, range: null, unit: '', labels: false, histogram: null };
+  if (typeof m === 'string') return { name: m, range: null, unit: '', labels: false, histogram: null, labelNames: null };
   const name = String(m?.name ?? m?.id ?? `modality ${i + 1}`);
   return {
     name,
@@ -205,6 +213,8 @@ export function normalizeModality(m, i) {
     unit: String(m?.unit ?? m?.units ?? ''),
     labels: Boolean(m?.labels ?? m?.is_labels ?? m?.kind === 'labels'),
     histogram: histogramOf(m?.histogram),
+    // A label modality's names (label value -> name), when the server has a lookup table.
+    labelNames: labelNamesOf(m?.label_names),
   };
 }
 

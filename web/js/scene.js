@@ -8,6 +8,7 @@
 //
 // DOM-free apart from `downloadJson` / `readJsonFile`, which only touch the DOM when called.
 
+import { defaultLabelPoints } from './labels.js';
 import { defaultCamera, isPanned, LIMITS, wrapDeg } from './orbit.js';
 import { hiddenPoints, labelPoints, normalizePoints, presetPoints, roundPoints, scaleOpacity, withEndPoints } from './tf.js';
 
@@ -66,6 +67,14 @@ export function defaultState() {
 }
 
 /** Number of labels above 0 in a label modality (from its window), or 0 when unknown or huge. */
+/** A label modality's default curve: its label list's step function, else one step per integer. */
+function labelDefault(m) {
+  if (!m?.labels) return null;
+  const list = defaultLabelPoints(m);
+  if (list) return list;
+  return labelCount(m) > 0 ? labelPoints(labelCount(m)) : null;
+}
+
 function labelCount(m) {
   const r = m.range;
   if (!Array.isArray(r)) return 0;
@@ -86,10 +95,10 @@ export function tfsForModalities(modalities, prev = {}, suggested = {}) {
       const pts = withEndPoints(suggested[name].points);
       // The server names invisible modalities (label volumes) with zero opacity: start them
       // hidden, with a curve that shows something when they are turned on.
-      if (pts.every((p) => p[4] === 0)) out[name] = { points: labelCount(m) && m.labels ? labelPoints(labelCount(m)) : presetPoints(DEFAULT_PRESETS[i % DEFAULT_PRESETS.length]), visible: false };
+      if (pts.every((p) => p[4] === 0)) out[name] = { points: labelDefault(m) || presetPoints(DEFAULT_PRESETS[i % DEFAULT_PRESETS.length]), visible: false };
       else out[name] = { points: pts, visible: true };
     }
-    else if (m.labels && labelCount(m) > 0) out[name] = { points: labelPoints(labelCount(m)), visible: true };
+    else if (labelDefault(m)) out[name] = { points: labelDefault(m), visible: true };
     else out[name] = { points: presetPoints(DEFAULT_PRESETS[i % DEFAULT_PRESETS.length]), visible: true };
   });
   return out;

@@ -31,6 +31,7 @@ import {
   sample,
   setPointColor,
 } from './tf.js';
+import { labelReadout } from './labels.js';
 import { el, fitCanvas, icon } from './ui.js';
 
 const PAD_X = 7;
@@ -82,13 +83,16 @@ export class TFEditor {
         this._emit(false);
       },
     });
-    this.preset = el(
-      'select',
-      { class: 'preset', title: 'Colour map', 'aria-label': `Colour map for ${m.name}` },
-      el('option', { value: '' }, 'Colour map…'),
-      PRESET_NAMES.map((n) => el('option', { value: n }, n)),
-    );
-    this.preset.addEventListener('change', () => {
+    // Labels are categories: no colour maps for them.
+    this.preset = m.labels
+      ? null
+      : el(
+          'select',
+          { class: 'preset', title: 'Colour map', 'aria-label': `Colour map for ${m.name}` },
+          el('option', { value: '' }, 'Colour map…'),
+          PRESET_NAMES.map((n) => el('option', { value: n }, n)),
+        );
+    this.preset?.addEventListener('change', () => {
       if (!this.preset.value) return;
       this.points = applyColormap(this.points, this.preset.value);
       this.preset.value = '';
@@ -525,7 +529,9 @@ export class TFEditor {
     const p = this.points[i];
     const r = this.modality.range;
     const raw = r ? ` (${fmt(r[0] + p[0] * (r[1] - r[0]))}${this.modality.unit ? ' ' + this.modality.unit : ''})` : '';
-    this.readout.textContent = `value ${p[0].toFixed(3)}${raw} · opacity ${p[4] < 0.1 ? p[4].toFixed(4) : p[4].toFixed(3)}`;
+    // A label modality (one whose labels are too many to list) reads as the nearest label, an integer, and its name.
+    const value = this.modality.labels && labelReadout(p[0], this.modality) ? `label ${labelReadout(p[0], this.modality)}` : `value ${p[0].toFixed(3)}${raw}`;
+    this.readout.textContent = `${value} · opacity ${p[4] < 0.1 ? p[4].toFixed(4) : p[4].toFixed(3)}`;
   }
 }
 
