@@ -691,7 +691,9 @@ for (const vp of VIEWPORTS) {
       }, [name, +target.value]);
       assert.equal(alpha, 0, 'the hidden label has no opacity in the scene');
       const d = meanDiff(before, await signature(page));
-      assert.ok(d > 0.3, `hiding ${target.name} changed the frame (mean difference ${d.toFixed(3)})`);
+      // Renders are deterministic, so any difference is the label going; a small label at the
+      // test's low resolution changes few pixels (0.15 on the phone for the demo's label 6).
+      assert.ok(d > 0.05, `hiding ${target.name} changed the frame (mean difference ${d.toFixed(3)})`);
       // Back: the label and the others' visibility (two undo steps).
       n = await mark(page);
       await tap(page, cdp, '#btn-undo');
