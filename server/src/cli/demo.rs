@@ -60,7 +60,7 @@ fn export(volume: &MultiVolume, dir: &Path) -> anyhow::Result<()> {
             path: PathBuf::from(file),
             labels: m.labels,
             window: m.window,
-            spacing: None,
+            ..Default::default()
         });
     }
     let manifest = dir.join("manifest.toml");

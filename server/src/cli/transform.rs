@@ -366,8 +366,7 @@ fn export_synthetic(v: &crate::volume::ResampledVolume, dir: &Path) -> anyhow::R
             name: m.name.clone(),
             path: PathBuf::from(file),
             labels: false,
-            window: None,
-            spacing: None,
+            ..Default::default()
         });
     }
     let manifest = dir.join("manifest.toml");

@@ -12,6 +12,9 @@
 //! name = "atlas"
 //! path = "aal.nii.gz"
 //! labels = true
+//! label_names = "aal.txt"      # optional: a lookup table (.txt, .csv, .ctbl), relative to
+//!                              # the manifest, or inline: label_names = { 1 = "Precentral_L" };
+//!                              # without it, a table beside the file with its stem (aal.txt)
 //!
 //! [[modality]]
 //! name = "scan"
@@ -23,11 +26,12 @@
 //! origin = [0.0, 0.0, 0.0]
 //! ```
 
-use std::collections::HashSet;
+use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use super::label_names::{LabelNames, check_inline, read_label_table, table_beside};
 use super::raw::RawSpec;
 use super::read::{check_spacing, check_window, file_stem, write_atomic};
 use super::{LoadLimits, MultiVolume, ReadOptions, Result, VolumeError};
@@ -47,6 +51,11 @@ pub struct ManifestEntry {
     pub window: Option<[f64; 2]>,
     /// Spacing in mm for files that carry none (TIFF, raw).
     pub spacing: Option<[f64; 3]>,
+    /// Names of a label modality's labels given inline (`label_names = { 1 = "..." }`).
+    pub label_names: Option<LabelNames>,
+    /// A lookup table of a label modality's names (`label_names = "aal.txt"`), relative to
+    /// the manifest (or absolute).
+    pub label_table: Option<PathBuf>,
 }
 
 /// A parsed and checked manifest (files not yet read).
@@ -88,6 +97,8 @@ struct EntryToml {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     spacing: Option<[f64; 3]>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    label_names: Option<LabelNamesToml>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     dims: Option<[u64; 3]>,
     #[serde(default, rename = "type", skip_serializing_if = "Option::is_none")]
     voxel_type: Option<String>,
@@ -95,6 +106,14 @@ struct EntryToml {
     endian: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     origin: Option<[f64; 3]>,
+}
+
+/// `label_names`: a lookup table's path, or the names inline (label value → name).
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(untagged)]
+enum LabelNamesToml {
+    File(String),
+    Inline(BTreeMap<String, String>),
 }
 
 fn is_false(b: &bool) -> bool {
@@ -159,6 +178,21 @@ pub fn parse_manifest(path: &Path, text: &str) -> Result<Manifest> {
         } else {
             None
         };
+        let (label_names, label_table) = match e.label_names {
+            None => (None, None),
+            Some(_) if !e.labels => {
+                return Err(VolumeError::field(
+                    path,
+                    at("label_names"),
+                    "only for a label modality (`labels = true`)",
+                ));
+            }
+            Some(LabelNamesToml::File(f)) if f.trim().is_empty() => {
+                return Err(VolumeError::field(path, at("label_names"), "empty"));
+            }
+            Some(LabelNamesToml::File(f)) => (None, Some(PathBuf::from(f))),
+            Some(LabelNamesToml::Inline(n)) => (Some(check_inline(path, &at("label_names"), &n)?), None),
+        };
         let resolved_path = if rel.is_absolute() { rel.clone() } else { dir.join(&rel) };
         modalities.push(ManifestModality {
             entry: ManifestEntry {
@@ -167,6 +201,8 @@ pub fn parse_manifest(path: &Path, text: &str) -> Result<Manifest> {
                 labels: e.labels,
                 window: e.window,
                 spacing: e.spacing,
+                label_names,
+                label_table,
             },
             resolved_path,
             raw,
@@ -231,6 +267,28 @@ pub fn load_manifest_with(path: &Path, limits: &LoadLimits) -> Result<MultiVolum
     Ok(MultiVolume { name: manifest.name, modalities })
 }
 
+impl ManifestModality {
+    /// The names of this label modality's labels: the manifest's (inline, or its lookup table,
+    /// relative to the manifest at `manifest`), else a table beside the file with the file's
+    /// stem (`aal.nii.gz` → `aal.txt`, `.csv` or `.ctbl`); `None` for an intensity modality
+    /// or a label modality without names. A table that is named but unreadable or malformed
+    /// is an error naming it; one found beside the file is used only when it parses.
+    pub fn label_names(&self, manifest: &Path) -> Result<Option<LabelNames>> {
+        if !self.entry.labels {
+            return Ok(None);
+        }
+        if let Some(n) = &self.entry.label_names {
+            return Ok(Some(n.clone()));
+        }
+        if let Some(t) = &self.entry.label_table {
+            let dir = manifest.parent().unwrap_or(Path::new("."));
+            let file = if t.is_absolute() { t.clone() } else { dir.join(t) };
+            return read_label_table(&file).map(Some);
+        }
+        Ok(table_beside(&self.resolved_path).and_then(|t| read_label_table(&t).ok()))
+    }
+}
+
 fn read_text(path: &Path) -> Result<String> {
     use std::io::Read;
     let f = std::fs::File::open(path).map_err(|e| VolumeError::io(path, e))?;
@@ -260,6 +318,13 @@ pub fn write_manifest(path: &Path, name: &str, entries: &[ManifestEntry]) -> Res
                 window: e.window,
                 labels: e.labels,
                 spacing: e.spacing,
+                label_names: match (&e.label_names, &e.label_table) {
+                    (Some(n), _) => Some(LabelNamesToml::Inline(
+                        n.iter().map(|(k, v)| (k.to_string(), v.clone())).collect(),
+                    )),
+                    (None, Some(t)) => Some(LabelNamesToml::File(t.to_string_lossy().replace('\\', "/"))),
+                    (None, None) => None,
+                },
                 dims: None,
                 voxel_type: None,
                 endian: None,
@@ -332,6 +397,74 @@ spacing = [1.0, 2.0, 3.0]
     }
 
     #[test]
+    fn manifest_label_names_inline_file_or_beside() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.toml");
+        std::fs::write(dir.path().join("aal.nii.gz"), b"x").unwrap();
+        std::fs::write(dir.path().join("mask.nii"), b"x").unwrap();
+        std::fs::write(dir.path().join("names.csv"), "value,name\n1,left\n2,right\n").unwrap();
+        std::fs::write(
+            dir.path().join("aal.txt"),
+            "PreCG.L\tPrecentral_L\t2001\nPreCG.R\tPrecentral_R\t2002\n",
+        )
+        .unwrap();
+        let text = r#"
+[[modality]]
+name = "inline"
+path = "mask.nii"
+labels = true
+label_names = { 1 = "lesion", 2 = "oedema" }
+[[modality]]
+name = "file"
+path = "mask.nii"
+labels = true
+label_names = "names.csv"
+[[modality]]
+name = "beside"
+path = "aal.nii.gz"
+labels = true
+[[modality]]
+name = "none"
+path = "mask.nii"
+labels = true
+[[modality]]
+name = "t1"
+path = "aal.nii.gz"
+"#;
+        let m = parse_manifest(&p, text).unwrap();
+        let names: Vec<Option<LabelNames>> =
+            m.modalities.iter().map(|x| x.label_names(&p).unwrap()).collect();
+        assert_eq!(names[0].as_ref().unwrap()[&2], "oedema");
+        assert_eq!(names[1].as_ref().unwrap()[&1], "left");
+        assert_eq!(names[2].as_ref().unwrap()[&2002], "Precentral_R");
+        assert_eq!(names[3], None, "no table beside mask.nii");
+        assert_eq!(names[4], None, "an intensity modality has no label names");
+        // A named table that is missing or malformed is an error naming it.
+        let bad = parse_manifest(&p, "[[modality]]\npath='mask.nii'\nlabels=true\nlabel_names='gone.txt'\n")
+            .unwrap();
+        let e = bad.modalities[0].label_names(&p).unwrap_err().to_string();
+        assert!(e.contains("gone.txt"), "{e}");
+        std::fs::write(dir.path().join("dup.txt"), "1 a\n1 b\n").unwrap();
+        let dup = parse_manifest(&p, "[[modality]]\npath='mask.nii'\nlabels=true\nlabel_names='dup.txt'\n")
+            .unwrap();
+        let e = dup.modalities[0].label_names(&p).unwrap_err().to_string();
+        assert!(e.contains("dup.txt") && e.contains("line 2"), "{e}");
+        // Refused while parsing: names on an intensity modality, a key that is no label value.
+        let e = parse_manifest(&p, "[[modality]]\npath='a.nii'\nlabel_names={ 1 = 'x' }\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("modality[0].label_names") && e.contains("labels = true"), "{e}");
+        let e = parse_manifest(&p, "[[modality]]\npath='a.nii'\nlabels=true\nlabel_names={ one = 'x' }\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("modality[0].label_names") && e.contains("`one`"), "{e}");
+        let e = parse_manifest(&p, "[[modality]]\npath='a.nii'\nlabels=true\nlabel_names=3\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("label_names"), "{e}");
+    }
+
+    #[test]
     fn manifest_write_then_parse() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("m.toml");
@@ -347,6 +480,14 @@ spacing = [1.0, 2.0, 3.0]
                 path: "m/mask.nrrd".into(),
                 labels: true,
                 spacing: Some([0.5, 0.5, 2.0]),
+                label_names: Some([(1, "lesion".to_string()), (-3, "x y".to_string())].into()),
+                ..Default::default()
+            },
+            ManifestEntry {
+                name: "atlas".into(),
+                path: "aal.nii.gz".into(),
+                labels: true,
+                label_table: Some("tables/aal.txt".into()),
                 ..Default::default()
             },
         ];

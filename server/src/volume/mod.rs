@@ -5,6 +5,7 @@ pub mod confine;
 pub mod error;
 #[cfg(test)]
 mod header_fuzz;
+pub mod label_names;
 pub mod limits;
 pub mod manifest;
 pub mod metaimage;
