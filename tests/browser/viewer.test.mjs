@@ -798,6 +798,7 @@ for (const vp of VIEWPORTS) {
         const still = await page.evaluate(() => document.activeElement?.classList.contains('tf-canvas'));
         assert.equal(still, false, 'Tab left the curve');
       }
+      await page.evaluate(() => document.activeElement?.blur());
       await shot('5b-accessibility');
     });
 

@@ -904,7 +904,11 @@ function setCamera(cam) {
 
 attachOrbit(viewport, () => app.state.camera, setCamera, {
   canPan: () => app.caps.pan,
-  onStart: () => viewport.classList.add('dragging'),
+  onStart: () => {
+    viewport.classList.add('dragging');
+    // The view takes the focus from a panel control, so the arrow keys orbit afterwards.
+    if (document.activeElement !== viewport) viewport.focus({ preventScroll: true });
+  },
   onEnd: () => viewport.classList.remove('dragging'),
 });
 
