@@ -32,8 +32,12 @@ import fs from 'node:fs';
 import net from 'node:net';
 import path from 'node:path';
 import { after, before, describe, test } from 'node:test';
+import { createRequire } from 'node:module';
 import { fileURLToPath } from 'node:url';
 import { chromium } from 'playwright-core';
+
+// axe-core's browser build, injected into the page for the accessibility step.
+const AXE_SOURCE = createRequire(import.meta.url)('axe-core').source;
 
 const here = path.dirname(fileURLToPath(import.meta.url));
 const ROOT = path.resolve(here, '../..');
@@ -444,6 +448,52 @@ for (const vp of VIEWPORTS) {
       await shot('3b-light-turned');
     });
 
+    test('show lights puts an arrow on the edge for a light outside the view; orientation, scale bar and legend over the view', STEP_TIMEOUT, async () => {
+      await openPanel();
+      if (!(await page.locator('#show-lights').isChecked())) await tap(page, cdp, 'label:has(#show-lights)');
+      assert.equal(await page.locator('#show-lights').isChecked(), true);
+      const cam0 = await page.evaluate(() => window.mmvi.state.camera);
+      // From the subject's right (azimuth 0, elevation 0), as close as the viewer goes: the
+      // lights (a directional one is drawn 1.35 radii out) leave the view.
+      const seen = await page.evaluate(() => {
+        const m = window.mmvi;
+        if (!m.state.lights.length) m.state.lights = [{ type: 'directional', azimuth_deg: 20, elevation_deg: 40, distance: 3, color: [1, 0.5, 0.2], intensity: 1 }];
+        m.state.camera = { ...m.state.camera, azimuth_deg: 0, elevation_deg: 0, distance: 1.05, target: [0, 0, 0] };
+        m.debugChanged();
+        const c = document.getElementById('markers');
+        const k = c.width / c.clientWidth;
+        const g = c.getContext('2d');
+        const alphaAt = (x, y) => g.getImageData(Math.round(x * k), Math.round(y * k), 1, 1).data[3];
+        const a = document.getElementById('annotations');
+        const ad = a.getContext('2d').getImageData(0, 0, a.width, a.height).data;
+        let painted = 0;
+        for (let i = 3; i < ad.length; i += 4) if (ad[i] > 0) painted++;
+        return { marks: m.lightMarks.map((x) => ({ ...x, alpha: alphaAt(x.x, x.y) })), w: c.clientWidth, h: c.clientHeight, drawn: m.drawnAnnotations, painted };
+      });
+      await shot('3b-edge-arrows');
+      const out = seen.marks.filter((x) => !x.inside);
+      assert.ok(out.length >= 1, `a light outside the view: ${JSON.stringify(seen.marks)}`);
+      for (const x of out) {
+        const onEdge = Math.min(x.x, x.y, seen.w - x.x, seen.h - x.y);
+        assert.ok(Math.abs(onEdge - 16) < 1, `the arrow sits on the edge: ${JSON.stringify(x)}`);
+        assert.ok(x.alpha > 0, `the arrow is drawn: ${JSON.stringify(x)}`);
+      }
+      // Orientation from the subject's right: anterior on the right, superior at the top.
+      assert.deepEqual(seen.drawn?.letters, { right: 'A', left: 'P', top: 'S', bottom: 'I', toward: 'R' });
+      assert.ok(seen.drawn.bar && seen.drawn.bar.px > 10, `a scale bar: ${JSON.stringify(seen.drawn.bar)}`);
+      assert.match(seen.drawn.bar.text, /^[\d.]+ (µm|mm|cm|m)$/);
+      assert.ok(seen.drawn.legend.length >= 1, 'a legend entry per visible modality');
+      assert.ok(seen.painted > 100, 'the annotations are drawn over the view');
+      // Back to the camera before, lights hidden again.
+      const n = await mark(page);
+      await page.evaluate((c) => {
+        window.mmvi.state.camera = c;
+        window.mmvi.debugChanged();
+      }, cam0);
+      await tap(page, cdp, 'label:has(#show-lights)');
+      await settled(page, n, 'after putting the camera back');
+    });
+
     test('editing a transfer-function point changes the frame', STEP_TIMEOUT, async () => {
       await openPanel();
       const editor = page.locator('.tf-editor').first();
@@ -598,20 +648,158 @@ for (const vp of VIEWPORTS) {
       assert.deepEqual(await vis(), vis0, 'visibility as before the solo');
     });
 
-    test('the screenshot button downloads a full-quality PNG', STEP_TIMEOUT, async () => {
+    test('a label modality gets a label list, and a label toggle hides one label', STEP_TIMEOUT, async (t) => {
+      await openPanel();
+      const editor = page.locator('.label-editor').first();
+      if (!(await editor.count())) {
+        t.skip('this volume has no label modality');
+        return;
+      }
+      await editor.scrollIntoViewIfNeeded();
+      const name = await editor.getAttribute('data-modality');
+      assert.equal(await editor.locator('select.preset').count(), 0, 'no colour maps for labels');
+      const rows = await editor.locator('.label-row').evaluateAll((rs) =>
+        rs.map((r) => ({ value: r.dataset.value, on: r.querySelector('input[type=checkbox]').checked, text: r.querySelector('.label-value').textContent, name: r.querySelector('.label-name').textContent, voxels: +(/(\d+) voxels/.exec(r.title)?.[1] ?? -1) })),
+      );
+      assert.ok(rows.length >= 2, `labels listed: ${JSON.stringify(rows)}`);
+      for (const r of rows) assert.match(r.text, /^-?\d+$/, 'label values are integers');
+      // Solo the labels so that the frame shows only them, then hide the largest label.
+      let n = await mark(page);
+      await tap(page, cdp, `.tf-editor[data-modality="${name}"] .solo-btn`);
+      await settled(page, n, 'after solo on the labels');
+      // The visible label with the most voxels (the demo's scene shows only some of its labels).
+      const target = rows.filter((r) => r.on).sort((a, b) => b.voxels - a.voxels)[0];
+      assert.ok(target, `a visible label: ${JSON.stringify(rows)}`);
+      const box = `.label-editor[data-modality="${name}"] .label-row[data-value="${target.value}"] input[type=checkbox]`;
+      assert.equal(await page.locator(box).isChecked(), true, `${target.name} starts visible`);
+      const before = await signature(page);
+      await shot('4d-labels');
+      n = await mark(page);
+      await tap(page, cdp, box);
+      await settled(page, n, `after hiding ${target.name}`);
+      await shot('4e-label-hidden');
+      assert.equal(await page.locator(box).isChecked(), false);
+      const alpha = await page.evaluate(([m, v]) => {
+        const mod = window.mmvi.volume.modalities.find((x) => x.name === m);
+        const [lo, hi] = mod.range;
+        const x = (v - lo) / (hi - lo);
+        // The step function at the label's value: its opacity.
+        const pts = window.mmvi.state.tfs[m].points;
+        let a = pts[0][4];
+        for (const p of pts) if (p[0] <= x + 1e-9) a = p[4];
+        return a;
+      }, [name, +target.value]);
+      assert.equal(alpha, 0, 'the hidden label has no opacity in the scene');
+      const d = meanDiff(before, await signature(page));
+      // Renders are deterministic, so any difference is the label going; a small label at the
+      // test's low resolution changes few pixels (0.15 on the phone for the demo's label 6).
+      assert.ok(d > 0.05, `hiding ${target.name} changed the frame (mean difference ${d.toFixed(3)})`);
+      // Back: the label and the others' visibility (two undo steps).
+      n = await mark(page);
+      await tap(page, cdp, '#btn-undo');
+      await tap(page, cdp, '#btn-undo');
+      await settled(page, n, 'after undoing the label toggle and the solo');
+      assert.equal(await page.locator(box).isChecked(), true);
+    });
+
+    test('the screenshot button downloads a full-quality PNG at the view\'s resolution', STEP_TIMEOUT, async () => {
       await closePanelOnPhone();
+      // The view's pixels (device pixels, at most 2 per CSS pixel), not the live frames'
+      // lowered resolution (?scale=).
+      const view = await page.evaluate(() => {
+        const v = document.getElementById('viewport');
+        const dpr = Math.min(window.devicePixelRatio || 1, 2);
+        return { w: v.clientWidth * dpr, h: v.clientHeight * dpr, choice: window.mmvi.shotSize, size: window.mmvi.shotPixels() };
+      });
+      assert.equal(view.choice, 'view', 'screenshots are of the view\'s size by default');
+      assert.deepEqual(view.size, { w: Math.round(view.w), h: Math.round(view.h) });
+      // A debug build on lavapipe renders a full-size still slowly: this one is of the view's
+      // size times the test's resolution scale (any factor is a size the page takes).
+      await page.evaluate((k) => (window.mmvi.shotSize = `x${k}`), SCALE);
+      const want = { width: Math.round(view.w * SCALE), height: Math.round(view.h * SCALE) };
       const [download] = await Promise.all([page.waitForEvent('download', { timeout: WAIT_MS }), tap(page, cdp, '#btn-screenshot')]);
       const file = path.join(ART, `${vp.name}-5-screenshot-download.png`);
       await download.saveAs(file);
       assert.match(download.suggestedFilename(), /^mmvi-.*\.png$/);
       const size = pngSize(fs.readFileSync(file));
-      assert.ok(size.width >= 16 && size.height >= 16, `a real image: ${JSON.stringify(size)}`);
-      // The header of the frame that was saved, recorded before the download started: the
-      // last frame *drawn* can still be the interactive one while the still decodes, or a
-      // later one (the phone's panel closing resizes the view), so it says nothing.
-      const h = await page.evaluate(() => window.mmvi.savedHeader);
-      assert.ok(h && h.still, 'the download came from a still frame');
+      // What was saved, recorded before the download started.
+      const saved = await page.evaluate(() => window.mmvi.savedShot);
+      if (SERVER === 'mock') {
+        // The mock has no POST /api/render: the page falls back to the live session's still.
+        assert.equal(saved?.via, 'still');
+        assert.ok(size.width >= 16 && size.height >= 16, `a real image: ${JSON.stringify(size)}`);
+      } else {
+        assert.equal(saved?.via, 'render', 'rendered as a still through POST /api/render');
+        assert.deepEqual(size, want, 'the screenshot has the view\'s resolution');
+      }
+      await page.evaluate(() => (window.mmvi.shotSize = 'view'));
+      // The orientation letters, scale bar and legend are drawn into it.
+      const drawn = await page.evaluate(() => window.mmvi.savedAnnotations);
+      assert.ok(drawn?.letters && drawn.bar && drawn.legend.length >= 1, `annotations in the screenshot: ${JSON.stringify(drawn)}`);
       await shot('5-after-screenshot');
+    });
+
+    test('accessibility: no serious or critical axe-core violations; toasts take turns in one region; Tab leaves the curve', STEP_TIMEOUT, async () => {
+      await openPanel();
+      await page.addScriptTag({ content: AXE_SOURCE });
+      const violations = await page.evaluate(async () => {
+        // eslint-disable-next-line no-undef
+        const r = await axe.run(document, { runOnly: { type: 'tag', values: ['wcag2a', 'wcag2aa', 'wcag21a', 'wcag21aa', 'wcag22aa'] }, resultTypes: ['violations'] });
+        return r.violations.map((v) => ({ id: v.id, impact: v.impact, help: v.help, nodes: v.nodes.slice(0, 6).map((n) => `${n.target.join(' ')}: ${n.failureSummary}`) }));
+      });
+      fs.writeFileSync(path.join(ART, `${vp.name}-axe.json`), JSON.stringify(violations, null, 2));
+      const bad = violations.filter((v) => v.impact === 'serious' || v.impact === 'critical');
+      assert.deepEqual(bad, [], `axe-core: ${JSON.stringify(bad, null, 2)}`);
+
+      if (vp.context.hasTouch) {
+        // Phone targets: every visible control (a checkbox by its label) at least 24 × 24 CSS px.
+        const small = await page.evaluate(() => {
+          const out = [];
+          for (const e of document.querySelectorAll('#panel button, #panel input:not(.offscreen), #panel select, #panel summary, .topbar button, .topbar select, .tf-canvas')) {
+            if (e.closest('[hidden]') || !e.getClientRects().length) continue;
+            const t = (e.type === 'checkbox' || e.type === 'radio') && e.closest('label') ? e.closest('label') : e;
+            const r = t.getBoundingClientRect();
+            if (r.width < 24 - 0.01 || r.height < 24 - 0.01) out.push(`${e.tagName} ${e.id || e.className} ${e.getAttribute('aria-label') || e.textContent.trim().slice(0, 30)}: ${r.width.toFixed(1)}×${r.height.toFixed(1)}`);
+          }
+          return out;
+        });
+        assert.deepEqual(small, [], 'targets under 24 px on the phone');
+      }
+
+      // Toasts: one at a time in one region; a newer one displaces the one shown, which comes
+      // back when the newer one goes.
+      const toasts = await page.evaluate(async () => {
+        const ui = await import(new URL('js/ui.js', document.baseURI).href);
+        const count = () => document.querySelectorAll('#toasts .toast').length;
+        const text = () => document.querySelector('#toasts .toast')?.textContent || '';
+        ui.clearToasts();
+        ui.toast('first message', { key: 't-1', timeoutMs: 0 });
+        ui.toast('second message', { key: 't-2', timeoutMs: 0 });
+        ui.toast('third message', { key: 't-3', timeoutMs: 0 });
+        const shown = { count: count(), text: text(), more: document.querySelector('#toasts .toast-more')?.textContent || '' };
+        document.querySelector('#toasts .toast .toast-close').click();
+        const after = { count: count(), text: text() };
+        ui.dismissToast('t-2');
+        ui.dismissToast('t-1');
+        return { shown, after, left: count() };
+      });
+      assert.equal(toasts.shown.count, 1, 'one toast on screen');
+      assert.match(toasts.shown.text, /third message/);
+      assert.match(toasts.shown.more, /\+2 more/);
+      assert.equal(toasts.after.count, 1);
+      assert.match(toasts.after.text, /second message/, 'dismissing the newest brings back the one it displaced');
+      assert.equal(toasts.left, 0);
+
+      // Tab moves on from a transfer-function curve (its points are picked with ] and [).
+      if (!vp.context.hasTouch) {
+        await page.locator('.tf-canvas').first().focus();
+        await page.keyboard.press(']');
+        await page.keyboard.press('Tab');
+        const still = await page.evaluate(() => document.activeElement?.classList.contains('tf-canvas'));
+        assert.equal(still, false, 'Tab left the curve');
+      }
+      await page.evaluate(() => document.activeElement?.blur());
+      await shot('5b-accessibility');
     });
 
     test('a dropped connection reconnects and frames resume', STEP_TIMEOUT, async () => {

@@ -6,7 +6,9 @@
 // Mouse/touch: drag a point to move it (value across, opacity up); press on empty space to
 // add a point on the curve at that value (then drag it to set its opacity); double-click or right-click a point to remove it; click a colour stop
 // (the markers under the curve) to pick its colour. Keyboard (canvas focused): arrows move
-// the selected point, Delete removes it, Tab/Shift+Tab selects the next/previous point.
+// the selected point, Delete removes it, ] / [ (or Page Down / Page Up) select the next /
+// previous point, Home / End the first / last. Tab always moves on to the next control, so
+// the canvas never holds the focus.
 
 import {
   alphaToAxis,
@@ -29,6 +31,7 @@ import {
   sample,
   setPointColor,
 } from './tf.js';
+import { labelReadout } from './labels.js';
 import { el, fitCanvas, icon } from './ui.js';
 
 const PAD_X = 7;
@@ -80,13 +83,16 @@ export class TFEditor {
         this._emit(false);
       },
     });
-    this.preset = el(
-      'select',
-      { class: 'preset', title: 'Colour map', 'aria-label': `Colour map for ${m.name}` },
-      el('option', { value: '' }, 'Colour map…'),
-      PRESET_NAMES.map((n) => el('option', { value: n }, n)),
-    );
-    this.preset.addEventListener('change', () => {
+    // Labels are categories: no colour maps for them.
+    this.preset = m.labels
+      ? null
+      : el(
+          'select',
+          { class: 'preset', title: 'Colour map', 'aria-label': `Colour map for ${m.name}` },
+          el('option', { value: '' }, 'Colour map…'),
+          PRESET_NAMES.map((n) => el('option', { value: n }, n)),
+        );
+    this.preset?.addEventListener('change', () => {
       if (!this.preset.value) return;
       this.points = applyColormap(this.points, this.preset.value);
       this.preset.value = '';
@@ -135,7 +141,7 @@ export class TFEditor {
       class: 'tf-canvas',
       tabindex: 0,
       role: 'application',
-      'aria-label': `Opacity curve of ${m.name}: drag points, click to add one on the curve, double-click to remove`,
+      'aria-label': `Opacity curve of ${m.name}: drag points, click to add one on the curve, double-click to remove; keys: ] and [ select a point, arrows move it, Delete removes it`,
     });
     this.strip = el('canvas', { class: 'tf-strip', title: 'Colour stops: click one to change its colour' });
     this.colorInput = el('input', { type: 'color', class: 'offscreen', tabindex: -1, 'aria-hidden': 'true' });
@@ -325,12 +331,14 @@ export class TFEditor {
 
   _key(e) {
     const n = this.points.length;
-    if (e.key === 'Tab' && n) {
-      const next = this.selected + (e.shiftKey ? -1 : 1);
-      if (next < 0 || next >= n) return; // leave the canvas
+    const pick = { ']': 1, PageDown: 1, '[': -1, PageUp: -1 }[e.key];
+    if ((pick || e.key === 'Home' || e.key === 'End') && n) {
+      let next = e.key === 'Home' ? 0 : e.key === 'End' ? n - 1 : this.selected < 0 ? (pick > 0 ? 0 : n - 1) : this.selected + pick;
+      next = Math.max(0, Math.min(n - 1, next));
       this.selected = next;
       this.draw();
       e.preventDefault();
+      e.stopPropagation();
       return;
     }
     if (this.selected < 0) return;
@@ -521,7 +529,9 @@ export class TFEditor {
     const p = this.points[i];
     const r = this.modality.range;
     const raw = r ? ` (${fmt(r[0] + p[0] * (r[1] - r[0]))}${this.modality.unit ? ' ' + this.modality.unit : ''})` : '';
-    this.readout.textContent = `value ${p[0].toFixed(3)}${raw} · opacity ${p[4] < 0.1 ? p[4].toFixed(4) : p[4].toFixed(3)}`;
+    // A label modality (one whose labels are too many to list) reads as the nearest label, an integer, and its name.
+    const value = this.modality.labels && labelReadout(p[0], this.modality) ? `label ${labelReadout(p[0], this.modality)}` : `value ${p[0].toFixed(3)}${raw}`;
+    this.readout.textContent = `${value} · opacity ${p[4] < 0.1 ? p[4].toFixed(4) : p[4].toFixed(3)}`;
   }
 }
 
