@@ -142,16 +142,19 @@ struct SessionStats {
 /// One session: updates at `rate` per second for `seconds` (a user dragging the camera, open
 /// loop: input does not wait for frames), every frame recorded with its latency from the
 /// scene message it shows.
-async fn session(
-    url: String,
-    (width, height): (u32, u32),
+/// What one dragging session does.
+#[derive(Clone)]
+struct Drag {
+    window: (u32, u32),
     seconds: f64,
     rate: f64,
-    index: usize,
     algorithm: Option<String>,
     release_wait: f64,
     first_still: bool,
-) -> SessionStats {
+}
+
+async fn session(url: String, drag: Drag, index: usize) -> SessionStats {
+    let Drag { window: (width, height), seconds, rate, algorithm, release_wait, first_still } = drag;
     use futures_util::{SinkExt, StreamExt};
     use tokio_tungstenite::tungstenite::Message;
     let mut st = SessionStats { release_to_still_ms: f64::NAN, ..Default::default() };
@@ -512,16 +515,15 @@ async fn main() {
     for &n in &args.sessions {
         let tasks: Vec<_> = (0..n)
             .map(|i| {
-                tokio::spawn(session(
-                    url.clone(),
-                    (args.width.unwrap_or(args.size), args.height.unwrap_or(args.size)),
-                    args.seconds,
-                    args.rate,
-                    i,
-                    args.algorithm.clone(),
-                    args.release_wait,
-                    args.first_still,
-                ))
+                let drag = Drag {
+                    window: (args.width.unwrap_or(args.size), args.height.unwrap_or(args.size)),
+                    seconds: args.seconds,
+                    rate: args.rate,
+                    algorithm: args.algorithm.clone(),
+                    release_wait: args.release_wait,
+                    first_still: args.first_still,
+                };
+                tokio::spawn(session(url.clone(), drag, i))
             })
             .collect();
         let mut all = Vec::new();

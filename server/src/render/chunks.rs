@@ -3,10 +3,11 @@
 //! whose deadline passed or whose server is stopping is abandoned within one slice, not
 //! finished.
 //!
-//! The slice size is paced: [`ChunkPacer`] learns each pass's cost per invocation on this
-//! adapter (an exponential average over the slices it times) and sizes the next slice of that
-//! pass to take about [`ChunkPacer::target`] (default 40 ms). On a fast GPU a slice is the whole
-//! image; on lavapipe a full-size light pass becomes dozens of slices. Slicing never changes
+//! The slice size is paced: each pass of a frame starts with a slice of at most 4096
+//! invocations, and [`ChunkPacer`] learns the pass's cost per invocation in this frame (an
+//! exponential average over the slices it times) and sizes the next slice to take about
+//! [`ChunkPacer::target`] (default 40 ms; `MMVI_SLICE_MS`; GPU timestamps for pass timing only when slicing is off). On a fast GPU a pass is a few
+//! slices; on lavapipe a full-size light pass becomes hundreds. Slicing never changes
 //! a pixel: every pass computes each pixel (or light texel) on its own, and the splats of the
 //! light pass are order-independent sums.
 //!
@@ -79,8 +80,9 @@ pub struct ChunkPacer {
     cost: HashMap<SlicedPass, f64>,
 }
 
-/// Rows of the first slice of a pass never timed before.
-const FIRST_ROWS: u32 = 16;
+/// Invocations of the first slice of a pass in a frame (at most 16 rows): small, so that a
+/// pass whose cost is not known yet in this frame cannot run long unchecked.
+const FIRST_INVOCATIONS: u32 = 4096;
 /// Weight of the newest slice in the smoothed cost.
 const SMOOTHING: f64 = 0.5;
 
@@ -117,13 +119,27 @@ impl ChunkPacer {
         let rows = match self.cost.get(&pass) {
             Some(&c) if c > 0.0 => {
                 let per_row = c * width.max(1) as f64;
-                (self.target.as_secs_f64() / per_row).floor().clamp(8.0, u32::MAX as f64) as u32
+                (self.target.as_secs_f64() / per_row).floor().clamp(1.0, u32::MAX as f64) as u32
             }
             Some(_) => u32::MAX,
-            None => FIRST_ROWS,
+            None => (FIRST_INVOCATIONS / width.max(1)).clamp(1, 16),
         };
-        let rows = if rows >= left { left } else { (rows / 8).max(1) * 8 };
+        // Whole workgroups (8 rows) where the slice is that large.
+        let rows = if rows >= left {
+            left
+        } else if rows >= 8 {
+            rows / 8 * 8
+        } else {
+            rows
+        };
         rows.clamp(1, left.max(1))
+    }
+
+    /// Forgets the costs learned: called at the start of every frame, since a pass's cost per
+    /// invocation changes with the frame's quality (step, layers, light image) by orders of
+    /// magnitude, and a slice sized from a cheaper frame could run for minutes.
+    pub fn begin_frame(&mut self) {
+        self.cost.clear();
     }
 
     /// Records that a slice of `rows` rows, `width` wide, took `elapsed`.
@@ -178,7 +194,9 @@ mod tests {
     fn slices_cover_the_image_and_follow_the_cost() {
         let mut p = ChunkPacer::default();
         p.set_target(Duration::from_millis(40));
-        assert_eq!(p.rows(SlicedPass::Light, 512, 512), FIRST_ROWS, "an unknown pass starts small");
+        assert_eq!(p.rows(SlicedPass::Light, 512, 512), 8, "an unknown pass starts small: 4096 invocations");
+        assert_eq!(p.rows(SlicedPass::Light, 4000, 4000), 1);
+        assert_eq!(p.rows(SlicedPass::Light, 64, 512), 16);
         // 1 µs per texel: 512 wide = 0.512 ms a row; 40 ms = 78 rows -> 72 (a multiple of 8).
         p.record(SlicedPass::Light, 512, 16, Duration::from_micros(512 * 16));
         assert_eq!(p.rows(SlicedPass::Light, 512, 512), 72);
@@ -186,9 +204,12 @@ mod tests {
         // A fast pass takes the whole image.
         p.record(SlicedPass::Resolve, 512, 16, Duration::from_nanos(10));
         assert_eq!(p.rows(SlicedPass::Resolve, 512, 512), 512);
-        // A very slow pass still moves 8 rows at a time.
+        // A very slow pass moves one row at a time.
         p.record(SlicedPass::Entry, 512, 8, Duration::from_secs(10));
-        assert_eq!(p.rows(SlicedPass::Entry, 512, 512), 8);
+        assert_eq!(p.rows(SlicedPass::Entry, 512, 512), 1);
+        // A new frame starts small again.
+        p.begin_frame();
+        assert_eq!(p.rows(SlicedPass::Resolve, 512, 512), 8);
 
         let mut rows = Vec::new();
         let mut q = ChunkPacer::default();

@@ -457,6 +457,7 @@ impl Renderer {
         self.ctx.check_lost()?;
         check_size(width, height)?;
         scene.validate()?;
+        self.pacer.begin_frame();
         let (pass, rows_per_dispatch) = match algorithm {
             Algorithm::Standard => (Pass::Standard, StandardPass::rows_per_dispatch(width, height)),
             Algorithm::Reference => (Pass::Reference, ReferencePass::rows_per_dispatch(width, height)),

@@ -369,9 +369,9 @@ mod tests {
         let p0 = f.within(&costs, &l, 100.0, false);
         costs.observe(VolumeKey(1), "deferred", p0.work, Duration::from_millis(200));
         assert_eq!(f.within(&costs, &l, 100.0, false).level.level, 0);
-        // 10⁴× faster (a GPU): the finest level below full, or full when allowed.
+        // 10⁶× faster (a GPU): the finest level below full, or full when allowed.
         let fast = CostModel::default();
-        fast.observe(VolumeKey(1), "deferred", p0.work, Duration::from_micros(20));
+        fast.observe(VolumeKey(1), "deferred", p0.work, Duration::from_nanos(200));
         assert_eq!(f.within(&fast, &l, 100.0, false).level.level, l.len() - 2);
         assert!(f.within(&fast, &l, 100.0, true).level.is_full());
         // In between: a level whose prediction fits.

@@ -587,7 +587,10 @@ impl Renderer {
             );
         }
         let n_lights = scene.lights.len().min(MAX_LIGHTS);
-        let timestamps = opts.pass_timing && ctx.has_timestamps();
+        // GPU timestamps time whole passes: only when slicing is off (`MMVI_SLICE_MS=0`);
+        // sliced passes are timed on the CPU (each slice is waited for anyway).
+        let timestamps =
+            opts.pass_timing && ctx.has_timestamps() && self.pacer.target() == std::time::Duration::MAX;
         let cpu_timing = opts.pass_timing && !timestamps;
 
         let base_key = DeferredKey {
