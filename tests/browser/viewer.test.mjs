@@ -24,7 +24,10 @@
 //                         it was built in; this tests a web/ edit against a binary built
 //                         elsewhere). The WebSocket and /api/ still go to the server.
 //
-// One suite alone: `tests/browser/run --test-name-pattern='interactive'` (node's test filter).
+//   MMVI_BROWSER_INTERACTIVE=1  also run the "interactive" suite (a frame-rate check; skipped,
+//                         and reported skipped, otherwise)
+//
+// One suite alone: `MMVI_BROWSER_INTERACTIVE=1 tests/browser/run --test-name-pattern='interactive'`.
 
 import assert from 'node:assert/strict';
 import { spawn } from 'node:child_process';
@@ -941,7 +944,12 @@ for (const vp of VIEWPORTS) {
 // a drag keeps frames coming at reduced size and the refinement ends on the full still. The
 // still after the release is a full-size deferred frame: with a debug build on lavapipe it
 // can take longer than MMVI_BROWSER_TIMEOUT_MS; use a release build (MMVI_BIN) or raise it.
-describe('interactive at the default resolution (1280×800)', () => {
+// It asserts a frame rate (10 distinct frames in a 5 s drag) and waits for a full-size
+// deferred still, so it runs only when asked for (MMVI_BROWSER_INTERACTIVE=1) on a machine
+// with nothing else running, as a check of the interactive service, not in the default suite:
+// under load (a parallel build) lavapipe halves its speed and the count falls short.
+const INTERACTIVE = process.env.MMVI_BROWSER_INTERACTIVE === '1';
+describe('interactive at the default resolution (1280×800)', { skip: !INTERACTIVE && 'set MMVI_BROWSER_INTERACTIVE=1 to run it (asserts a frame rate; needs an idle machine)' }, () => {
   let context;
   let page;
   const errors = [];
