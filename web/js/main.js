@@ -1,10 +1,12 @@
 // The viewer: wires the connection, the view, the panels and the URL together.
 
+import { drawAnnotations } from './annotations.js';
 import { Connection, socketUrl } from './connection.js';
+import { History } from './history.js';
 import { drawLightMarkers, LightsPanel } from './lights.js';
 import { attachOrbit, defaultCamera, fitDistance, orbit, zoom } from './orbit.js';
 import { FrameStats, StatsOverlay } from './overlay.js';
-import { describeError, isAuthError, normalizeStats, normalizeVolume, normalizeVolumeList, resizeMsg, sceneMsg, stillMsg } from './protocol.js';
+import { describeError, drawSize, isAuthError, layersLowered, normalizeStats, normalizeVolume, normalizeVolumeList, refinementIndicator, resizeMsg, sceneMsg, stillMsg } from './protocol.js';
 import {
   ALGORITHMS,
   applyScene,
@@ -24,9 +26,10 @@ import {
   stateFromHash,
   tfsForModalities,
 } from './scene.js';
+import { isLabelList, LabelEditor } from './label-editor.js';
 import { TFEditor } from './tf-editor.js';
 import { hexToLinear, linearToHex } from './tf.js';
-import { el, icon, rangeRow, selectRow, toast } from './ui.js';
+import { dismissToast, el, fitCanvas, icon, rangeRow, selectRow, toast } from './ui.js';
 
 const $ = (id) => document.getElementById(id);
 
@@ -40,6 +43,9 @@ const MAX_BUFFERED_BYTES = 256 * 1024;
 const MAX_FRAME_EDGE = 4096;
 const STILL_TIMEOUT_MS = 60_000;
 const TOKEN_KEY = 'mmvi.token';
+const FRAME_LOG = 600;
+/** Error codes with which the server refuses a scene or resize message (docs/protocol.md). */
+const REFUSAL_CODES = new Set(['invalid', 'frame_too_large', 'message_too_large']);
 
 const ALGORITHM_NOTES = {
   deferred: 'Light-space deferred shading (the paper’s method): shadows from every light at interactive rates.',
@@ -58,7 +64,9 @@ const app = {
   caps: { pan: true, qualityKeys: null },
   conn: null,
   stats: new FrameStats(),
+  history: new History(),
   editors: new Map(),
+  solo: null, // {name, before: {modality: visible}} while one modality is soloed
   lights: null,
   showLights: false,
   // `?scale=0.25` starts with a lower resolution (slow servers, CPU renderers).
@@ -73,14 +81,27 @@ const app = {
   // Header of the frame the last screenshot saved (set before the download starts, so a test
   // that waits on the download event reads the frame it got, not the last one drawn).
   savedHeader: null,
+  // The last screenshot saved: {via: 'render' | 'still', width, height, algorithm, renderMs}.
+  savedShot: null,
+  shotSize: 'view',
   lastFrameAt: 0,
+  // The frames drawn, newest last (at most FRAME_LOG): {t, frame, still, refining, scene_seq,
+  // level, width, height, hash}, for the tests and for poking around from the console.
+  frameLog: [],
   hasFrame: false,
+  // State of each scene version sent and not yet shown (scene_seq -> state), and the newest
+  // state a frame has shown (what the server accepted; the URL holds it).
+  sentStates: new Map(),
+  accepted: null,
   pendingHash: decodeHash(location.hash),
   firstReady: true,
   still: null,
   writtenHash: null,
 };
 window.mmvi = app; // for the browser tests and for poking around from the console
+/** Sends app.state as if a control had changed it (tests, console). */
+app.debugChanged = () => changed({ camera: true, lights: true });
+app.defaultTfs = () => defaultTfs();
 
 // ---- tokens ------------------------------------------------------------------------------
 function initialToken() {
@@ -144,21 +165,55 @@ async function showFrame(frame) {
     return; // a newer frame is already on screen
   }
   drawnSeq = seq;
-  if (canvas.width !== bitmap.width || canvas.height !== bitmap.height) {
-    canvas.width = bitmap.width;
-    canvas.height = bitmap.height;
+  // A frame rendered below the window size (while interacting, the server picks a smaller
+  // one to keep within its frame-time budget) is drawn smoothly scaled to the size asked for;
+  // the canvas keeps that size, so the view does not jump between frames.
+  const size = drawSize({ ...frame.header, width: bitmap.width, height: bitmap.height }, { w: canvas.width, h: canvas.height });
+  if (canvas.width !== size.w || canvas.height !== size.h) {
+    canvas.width = size.w;
+    canvas.height = size.h;
   }
+  ctx2d.imageSmoothingEnabled = true;
   ctx2d.imageSmoothingQuality = 'high';
-  ctx2d.drawImage(bitmap, 0, 0);
+  ctx2d.drawImage(bitmap, 0, 0, canvas.width, canvas.height);
   bitmap.close();
   app.frameCount += 1;
   app.lastHeader = frame.header;
   app.lastFrameAt = performance.now();
+  app.frameLog.push({
+    t: app.lastFrameAt,
+    frame: frame.header.frame ?? null,
+    still: frame.header.still === true,
+    refining: frame.header.refining === true,
+    scene_seq: frame.header.scene_seq ?? null,
+    algorithm: frame.header.algorithm ?? null,
+    level: frame.header.quality?.level ?? null,
+    width: bitmap.width,
+    height: bitmap.height,
+    hash: frame.hash,
+  });
+  if (app.frameLog.length > FRAME_LOG) app.frameLog.shift();
+  showRefinement(frame.header);
   if (!app.hasFrame) {
     app.hasFrame = true;
     setCenter(null);
   }
   canvas.classList.remove('stale');
+}
+
+/** The small "refining 2/4" badge over the view: on while finer frames follow, off on the still. */
+function showRefinement(header) {
+  const r = refinementIndicator(header);
+  const box = $('refining');
+  box.hidden = !r.visible;
+  if (r.visible) $('refining-text').textContent = r.text;
+}
+
+/** FNV-1a over the image bytes: tells distinct frames apart (tests, console). */
+function imageHash(bytes) {
+  let h = 0x811c9dc5;
+  for (let i = 0; i < bytes.length; i++) h = Math.imul(h ^ bytes[i], 0x01000193);
+  return (h >>> 0).toString(16);
 }
 
 function setCenter(text, { error = false } = {}) {
@@ -189,12 +244,14 @@ function sendResize(force = false) {
   if (app.conn.send(resizeMsg(w, h))) {
     sentSize = { w, h };
     app.stats.sent(performance.now(), ++app.sentSeq);
+    noteSent(app.sentSeq, null);
   }
 }
 
 let resizeTimer = null;
 new ResizeObserver(() => {
   drawMarkers();
+  if (rows.shot) syncShotSize();
   clearTimeout(resizeTimer);
   resizeTimer = setTimeout(() => sendResize(), 120);
 }).observe(viewport);
@@ -230,15 +287,128 @@ function flushScene() {
     dirty = false;
     lastSend = performance.now();
     app.stats.sent(lastSend, ++app.sentSeq);
+    noteSent(app.sentSeq, app.state);
   }
 }
 
-/** Everything that changes the scene ends here. */
-function changed({ camera = false, lights = false } = {}) {
+// ---- what the server accepted ---------------------------------------------------------------
+// The server numbers the scene and resize messages it accepts (frame header `scene_seq`) and
+// refuses an invalid scene, keeping the one before. The page remembers the state of every
+// version it sent; a frame showing version q means the state sent as q is the server's
+// scene: only such a state goes into the URL, and a refusal brings it back.
+const SENT_KEEP = 64;
+
+/** Version `seq` went out showing `state` (null: a resize, the scene of the version before). */
+function noteSent(seq, state) {
+  const prev = [...app.sentStates.values()].at(-1) ?? app.accepted;
+  const snap = state ? structuredClone(state) : prev;
+  if (!snap) return;
+  app.sentStates.set(seq, snap);
+  if (app.sentStates.size > SENT_KEEP) app.sentStates.delete(app.sentStates.keys().next().value);
+}
+
+/** A frame arrived: the versions it shows are accepted. */
+function acceptFrame(header) {
+  const q = header?.scene_seq;
+  let best = null;
+  for (const [k, st] of app.sentStates) {
+    if (Number.isFinite(q) && k > q) break;
+    best = st;
+    app.sentStates.delete(k);
+  }
+  if (best && best !== app.accepted) {
+    app.accepted = best;
+    scheduleHash();
+  }
+}
+
+/**
+ * The server refused a scene or resize message (it got no version and the server's scene
+ * stayed as it was): back to the last accepted state, so that the next full scene is not
+ * refused the same way, and nothing refused reaches the link.
+ */
+function onRefused(text) {
+  app.sentSeq = Math.max(1, app.sentSeq - 1);
+  app.sentStates.clear();
+  // Nothing accepted yet in this session (a link the server refuses from the start): the
+  // volume's default scene.
+  app.state = app.accepted ? structuredClone(app.accepted) : defaultSceneState();
+  syncPanels();
+  dirty = true;
+  changed({ camera: true, lights: true, record: false });
+  toast(`The server refused the change (${text}); the last scene it accepted is back.`, { kind: 'error', title: 'Change refused', key: 'refused', timeoutMs: 9000 });
+}
+
+/**
+ * Everything that changes the scene ends here. `record: false` for changes that are no step
+ * of their own (an undo, a refused scene put back); `step: true` starts a new undo step even
+ * right after another change.
+ */
+function changed({ camera = false, lights = false, record = true, step = false } = {}) {
+  if (record) app.history.record(app.state, performance.now(), { step });
+  else app.history.replace(app.state);
+  syncUndo();
   scheduleSend();
   scheduleHash();
   if (camera || lights) drawMarkers();
+  else drawViewAnnotations(); // the legend follows the transfer functions
   if (camera) app.lights?.drawGizmos();
+}
+
+// ---- undo / redo and resets -------------------------------------------------------------------
+function syncUndo() {
+  $('btn-undo').disabled = !app.history.canUndo;
+  $('btn-redo').disabled = !app.history.canRedo;
+}
+
+function restore(state) {
+  if (!state) return false;
+  app.state = state;
+  syncPanels();
+  changed({ camera: true, lights: true, record: false });
+  return true;
+}
+
+function undo() {
+  if (!restore(app.history.undo())) toast('Nothing to undo.', { key: 'undo', timeoutMs: 1500 });
+}
+
+function redo() {
+  if (!restore(app.history.redo())) toast('Nothing to redo.', { key: 'undo', timeoutMs: 1500 });
+}
+
+/** The volume's default transfer functions (the server's suggestion, else presets). */
+function defaultTfs() {
+  return tfsForModalities(app.volume?.modalities || [], {}, app.volume?.defaultScene?.transfer_functions || {});
+}
+
+function resetTfs() {
+  app.state = { ...app.state, tfs: defaultTfs() };
+  syncPanels();
+  changed({ step: true });
+}
+
+/** The volume's default scene as a state (the algorithm stays the current one). */
+function defaultSceneState() {
+  let s = { ...defaultState(), algorithm: app.state.algorithm };
+  if (app.volume?.defaultScene) {
+    try {
+      s = applyScene(s, app.volume.defaultScene);
+    } catch {
+      // a server default that is not a scene: ours
+    }
+  }
+  s.camera.distance = fitDistance(s.camera.distance, viewAspect());
+  s.tfs = defaultTfs();
+  if (!app.caps.pan) s.camera.target = [0, 0, 0];
+  return s;
+}
+
+/** Everything of the scene back to the volume's default (the algorithm stays). */
+function resetScene() {
+  app.state = defaultSceneState();
+  syncPanels();
+  changed({ camera: true, lights: true, step: true });
 }
 
 // ---- URL hash ------------------------------------------------------------------------------
@@ -248,9 +418,10 @@ function scheduleHash() {
   hashTimer = setTimeout(writeHash, 300);
 }
 
+/** The link holds the newest state the server accepted, never one it refused. */
 function writeHash() {
-  if (!app.volumeId) return;
-  const h = encodeHash(app.volumeId, app.state);
+  if (!app.volumeId || !app.accepted) return;
+  const h = encodeHash(app.volumeId, app.accepted);
   app.writtenHash = h;
   history.replaceState(null, '', `${location.pathname}${location.search}#${h}`);
 }
@@ -325,9 +496,9 @@ function mergeVolume(a, b) {
   const byName = new Map(b.modalities.map((m) => [m.name, m]));
   const modalities = (a.modalities.length ? a.modalities : b.modalities).map((m) => {
     const o = byName.get(m.name) || {};
-    return { ...m, range: m.range || o.range || null, unit: m.unit || o.unit || '', histogram: m.histogram || o.histogram || null, labels: m.labels || o.labels || false };
+    return { ...m, range: m.range || o.range || null, unit: m.unit || o.unit || '', histogram: m.histogram || o.histogram || null, labels: m.labels || o.labels || false, labelNames: m.labelNames || o.labelNames || null };
   });
-  return { ...b, ...a, modalities, algorithms: a.algorithms || b.algorithms, defaultScene: a.defaultScene || b.defaultScene };
+  return { ...b, ...a, modalities, algorithms: a.algorithms || b.algorithms, defaultScene: a.defaultScene || b.defaultScene, dims: a.dims || b.dims, spacing: a.spacing || b.spacing, bounds: a.bounds || b.bounds };
 }
 
 /** What the server's scene takes, from the full scene it sends in `ready`. */
@@ -350,11 +521,14 @@ function setPanCap(on) {
 async function onReady(msg) {
   const id = app.volumeId;
   app.sentSeq = 1;
+  app.sentStates.clear();
   app.stats.reset();
   let meta = normalizeVolume(msg);
   if (!meta.id) meta.id = id;
   learnCaps(meta.defaultScene);
   if (meta.renderer) app.stats.server.renderer = meta.renderer;
+  // The server's frame-time budget for interactive frames (absent on older servers).
+  app.stats.server.interactive_budget_ms = Number.isFinite(msg?.interactive_budget_ms) ? msg.interactive_budget_ms : null;
   const sameVolume = app.volume && app.volume.id === meta.id;
   const needDetails = !meta.modalities.length || meta.modalities.some((m) => !m.histogram);
 
@@ -392,6 +566,10 @@ function adoptVolume(meta) {
   app.pendingHash = null;
   s.algorithm = pickAlgorithm(s.algorithm, meta, { first, requested: fromHash ? h.algorithm : null });
   app.state = s;
+  app.accepted = null; // states of another volume say nothing about this one
+  app.sentStates.clear();
+  app.history.reset(s);
+  syncUndo();
   buildEditors();
   syncPanels();
   drawMarkers();
@@ -411,14 +589,16 @@ function buildEditors() {
   }
   for (const m of mods) {
     const tf = app.state.tfs[m.name];
-    const ed = new TFEditor(
+    const Editor = isLabelList(m) ? LabelEditor : TFEditor;
+    const ed = new Editor(
       m,
       tf,
       (next) => {
         app.state.tfs[m.name] = next;
+        syncSolo();
         changed();
       },
-      { logScale: () => $('tf-log').checked },
+      { logScale: () => $('tf-log').checked, onSolo: solo },
     );
     app.editors.set(m.name, ed);
     list.append(ed.root);
@@ -427,6 +607,32 @@ function buildEditors() {
 }
 
 $('tf-log').addEventListener('change', () => app.editors.forEach((e) => e.draw()));
+
+/**
+ * Solo: only `name` visible; the same button again brings back the visibility from before
+ * (as does solo on another modality, which then soloes that one).
+ */
+function solo(name) {
+  const tfs = app.state.tfs;
+  if (app.solo?.name === name) {
+    for (const [n, tf] of Object.entries(tfs)) tf.visible = app.solo.before[n] ?? tf.visible;
+    app.solo = null;
+  } else {
+    const before = app.solo?.before ?? Object.fromEntries(Object.entries(tfs).map(([n, tf]) => [n, tf.visible !== false]));
+    for (const [n, tf] of Object.entries(tfs)) tf.visible = n === name;
+    app.solo = { name, before };
+  }
+  app.state = { ...app.state, tfs: structuredClone(tfs) };
+  syncPanels();
+  changed({ step: true });
+}
+
+/** The solo buttons' state: a solo holds while exactly its modality is visible. */
+function syncSolo() {
+  const visible = Object.entries(app.state.tfs).filter(([, tf]) => tf.visible !== false).map(([n]) => n);
+  if (app.solo && !(visible.length === 1 && visible[0] === app.solo.name)) app.solo = null;
+  for (const [n, ed] of app.editors) ed.setSolo(app.solo?.name === n);
+}
 
 // ---- lights ----------------------------------------------------------------------------------
 app.lights = new LightsPanel(
@@ -448,7 +654,21 @@ $('show-lights').addEventListener('change', (e) => {
 });
 
 function drawMarkers() {
-  drawLightMarkers($('markers'), app.state, app.showLights);
+  app.lightMarks = drawLightMarkers($('markers'), app.state, app.showLights);
+  drawViewAnnotations();
+}
+
+// ---- orientation marker, scale bar, legend ------------------------------------------------------
+/** Which annotations are drawn over the view and into screenshots (the checkbox: all or none). */
+app.annotations = true;
+
+function drawViewAnnotations() {
+  const c = $('annotations');
+  const dpr = fitCanvas(c);
+  const ctx = c.getContext('2d');
+  ctx.setTransform(1, 0, 0, 1, 0, 0);
+  ctx.clearRect(0, 0, c.width, c.height);
+  app.drawnAnnotations = app.annotations && app.volume ? drawAnnotations(ctx, c.width, c.height, app.state, app.volume, dpr) : null;
 }
 
 // ---- rendering and scene panels ----------------------------------------------------------------
@@ -495,7 +715,22 @@ function buildPanels() {
       if (!o.interactive) sendResize();
     },
   });
-  q.append(rows.layers, rows.step, rows.oversampling, rows.entry, rows.scale);
+  rows.shot = selectRow({
+    id: 'shot-size',
+    label: 'Screenshot',
+    options: SHOT_SIZES,
+    value: app.shotSize,
+    onchange: (v) => {
+      app.shotSize = v;
+      syncShotSize();
+    },
+  });
+  q.append(rows.layers, el('p', { id: 'layers-note', class: 'note warn-note', role: 'status', hidden: true }), rows.step, rows.oversampling, rows.entry, rows.scale, rows.shot);
+  addTip(rows.shot, TIPS.shot);
+  addTip(rows.layers, TIPS.layers);
+  addTip(rows.step, TIPS.step);
+  addTip(rows.oversampling, TIPS.oversampling);
+  addTip(rows.entry, TIPS.entry);
 
   const s = $('scene-rows');
   rows.fov = rangeRow({
@@ -554,10 +789,48 @@ function buildPanels() {
   rows.background = el('label', { class: 'row' }, el('span', { class: 'label' }, 'Background'), bg);
   rows.background.set = (c) => (bg.value = linearToHex(c));
   s.append(rows.fov, rows.ambient, rows.phase, rows.gradient, rows.background);
+  addTip(rows.phase, TIPS.phase);
+  addTip(rows.gradient, TIPS.gradient);
+  addTip(rows.ambient, TIPS.ambient);
 
   for (const input of document.querySelectorAll('input[name="algorithm"]')) {
     input.addEventListener('change', () => setAlgorithm(input.value));
   }
+}
+
+/** "The server used 15 layers, not 31" under the layers row, while it does. */
+function showLayersLowered(low) {
+  app.layersLowered = low;
+  const note = $('layers-note');
+  note.hidden = !low;
+  if (low) note.textContent = `The server rendered with ${low.from} → ${low.to} layers: ${low.from} do not fit a frame of this size on its adapter.`;
+}
+
+/** Tooltips: what the renderer's jargon means. */
+const TIPS = {
+  layers: 'Visibility layers: how many depth nodes per pixel the deferred renderer keeps of what the camera sees. More resolve more overlapping structures; fewer need less GPU memory. The server lowers them where a frame would not fit its adapter.',
+  step: 'Distance between samples along a ray, in voxels: smaller is finer and slower.',
+  oversampling: 'Light samples: the resolution of each light’s image relative to the view. Higher gives sharper shadows and costs time.',
+  entry: 'Light entry: where light rays start. exact: where they enter the volume, so every occluder casts its shadow (no light leaks). paper: at the nearest visible depth, as in the paper (fastest, light can leak past occluders in front).',
+  phase: 'Phase g (Henyey–Greenstein): how light scatters. 0 evenly in all directions; towards +1 forward (bright when looking into a light); towards −1 back towards the light.',
+  gradient: 'Gradient shading: how much the surface-like shading from the data’s gradient adds to the scattered light.',
+  ambient: 'Ambient: light that reaches every sample, shadowed or not.',
+  shot: 'Screenshot size: the server renders the current scene as a full-quality still at this size (the view’s size is its pixels, whatever the resolution setting above).',
+};
+
+function addTip(row, text) {
+  const label = row.querySelector('.label');
+  label.title = text;
+  label.classList.add('has-tip');
+  row.dataset.tip = text;
+}
+
+/** The screenshot button says the size it will save. */
+function syncShotSize() {
+  const { w, h } = shotSize();
+  $('btn-screenshot').title = `Screenshot: a full-quality PNG of ${w}×${h} (S)`;
+  const opt = rows.shot?.input.querySelector('option[value="view"]');
+  if (opt) opt.textContent = `the view’s size (${w} × ${h})`;
 }
 
 function setQuality(patch) {
@@ -583,6 +856,13 @@ function syncAlgorithm() {
     input.disabled = Boolean(app.volume?.algorithms && !app.volume.algorithms.includes(input.value));
   }
   $('algorithm-note').textContent = ALGORITHM_NOTES[a] || '';
+  // `standard` has no lights: say so where the lights are, with a way to a renderer that has.
+  const offered = (x) => !app.volume?.algorithms || app.volume.algorithms.includes(x);
+  const lit = offered('deferred') ? 'deferred' : offered('reference') ? 'reference' : null;
+  $('lights-note').hidden = a !== 'standard';
+  $('btn-lights-renderer').hidden = !lit;
+  if (lit) $('btn-lights-renderer').textContent = `Use ${lit}`;
+  $('btn-lights-renderer').dataset.algorithm = lit || '';
   const deferred = a === 'deferred';
   const known = app.caps.qualityKeys;
   for (const [r, key] of [[rows.layers, 'layers'], [rows.oversampling, 'light_oversampling'], [rows.entry, 'entry_points'], [rows.step, 'step_voxels']]) {
@@ -590,7 +870,9 @@ function syncAlgorithm() {
     const used = offered && (key === 'step_voxels' || deferred);
     r.classList.toggle('disabled', !used);
     r.input.disabled = !used;
-    r.title = !offered ? 'This server’s renderer has no such setting' : used ? '' : 'Only the deferred renderer uses this';
+    const why = !offered ? 'This server’s renderer has no such setting' : used ? '' : 'Only the deferred renderer uses this';
+    r.title = why;
+    r.querySelector('.label').title = [r.dataset.tip, why].filter(Boolean).join('\n\n');
   }
 }
 
@@ -608,8 +890,10 @@ function syncPanels() {
   rows.background.set(s.background);
   syncAlgorithm();
   for (const [name, ed] of app.editors) if (s.tfs[name]) ed.setTF(s.tfs[name]);
+  syncSolo();
   app.lights.render();
   $('btn-add-light').disabled = s.lights.length >= 8;
+  syncShotSize();
 }
 
 // ---- camera ----------------------------------------------------------------------------------
@@ -620,7 +904,11 @@ function setCamera(cam) {
 
 attachOrbit(viewport, () => app.state.camera, setCamera, {
   canPan: () => app.caps.pan,
-  onStart: () => viewport.classList.add('dragging'),
+  onStart: () => {
+    viewport.classList.add('dragging');
+    // The view takes the focus from a panel control, so the arrow keys orbit afterwards.
+    if (document.activeElement !== viewport) viewport.focus({ preventScroll: true });
+  },
   onEnd: () => viewport.classList.remove('dragging'),
 });
 
@@ -636,29 +924,108 @@ function resetView() {
   }
   cam.distance = fitDistance(cam.distance, viewAspect());
   rows.fov.set(cam.fov_y_deg);
-  setCamera(cam);
+  app.state.camera = cam;
+  changed({ camera: true, step: true });
 }
 
 // ---- screenshot ---------------------------------------------------------------------------------
-function screenshot() {
+/** Screenshot sizes offered: the view's pixels (whatever the resolution setting), scaled, or fixed. */
+const SHOT_SIZES = [
+  ['view', 'the view’s size'],
+  ['x0.5', 'half the view'],
+  ['x2', 'twice the view'],
+  ['1920x1080', '1920 × 1080'],
+  ['3840x2160', '3840 × 2160'],
+];
+
+app.shotPixels = () => shotSize();
+
+/** The screenshot's pixels for a SHOT_SIZES value, within the server's frame-edge limit. */
+function shotSize(choice = app.shotSize) {
+  const dpr = Math.min(window.devicePixelRatio || 1, 2);
+  let w = viewport.clientWidth * dpr;
+  let h = viewport.clientHeight * dpr;
+  const fixed = /^(\d+)x(\d+)$/.exec(choice);
+  if (fixed) [w, h] = [+fixed[1], +fixed[2]];
+  else if (/^x[\d.]+$/.test(choice)) {
+    const k = +choice.slice(1);
+    w *= k;
+    h *= k;
+  }
+  const edge = +app.volume?.limits?.max_frame_edge || MAX_FRAME_EDGE;
+  const k = Math.min(1, edge / Math.max(w, h, 1));
+  return { w: Math.max(16, Math.round(w * k)), h: Math.max(16, Math.round(h * k)) };
+}
+
+/**
+ * A screenshot: the current scene rendered as a still through the server (`POST
+ * /api/render`) at the size picked (the view's pixels by default, not the lowered
+ * resolution of the live frames), with the annotations drawn in. A server that will not
+ * render it (no such endpoint, a size it refuses) gets the still of the live session.
+ */
+async function screenshot() {
   if (app.conn.state !== 'ready') {
     toast('Not connected: the screenshot needs the server.', { kind: 'error', key: 'still' });
     return;
   }
   if (app.still) return; // one at a time
+  const { w, h } = shotSize();
+  const state = structuredClone(app.state);
+  const abort = new AbortController();
+  startStill({ via: 'render', state, abort });
+  try {
+    const headers = { 'Content-Type': 'application/json', ...(token ? { Authorization: `Bearer ${token}` } : {}) };
+    const body = { volume: app.volumeId, scene: buildScene(state, { pan: app.caps.pan, qualityKeys: app.caps.qualityKeys }), algorithm: state.algorithm, width: w, height: h, format: 'png' };
+    const r = await fetch(new URL('api/render', location.href), { method: 'POST', headers, body: JSON.stringify(body), signal: abort.signal });
+    if (!r.ok) {
+      let why = `${r.status} ${r.statusText}`;
+      try {
+        const j = await r.json();
+        why = j.error?.message || j.message || (typeof j.error === 'string' ? j.error : why);
+      } catch {
+        // not JSON
+      }
+      throw new Error(why);
+    }
+    const image = await r.blob();
+    if (app.still?.abort !== abort) return; // given up meanwhile
+    finishStill();
+    const name = shotName();
+    app.savedShot = { via: 'render', width: w, height: h, algorithm: r.headers.get('x-mmvi-algorithm') || state.algorithm, renderMs: +r.headers.get('x-mmvi-render-ms') || null };
+    downloadBlob(name, await annotatedPng(new Blob([image], { type: image.type || 'image/png' }), state));
+    toast(`${name} · ${w}×${h}`, { kind: 'ok', title: 'Screenshot saved', key: 'still', timeoutMs: 3500 });
+  } catch (e) {
+    if (app.still?.abort !== abort) return;
+    finishStill();
+    if (e.name === 'AbortError') return;
+    toast(`The server did not render the ${w}×${h} screenshot (${e.message}); saving the live view’s still instead.`, { kind: 'warn', key: 'shot-fallback', timeoutMs: 9000 });
+    liveStill();
+  }
+}
+
+/** The live session's next still, saved as the screenshot (at the live frames' size). */
+function liveStill() {
+  if (app.still || app.conn.state !== 'ready') return;
   flushScene();
   if (!app.conn.send(stillMsg())) return;
   app.stats.sent(performance.now(), null);
-  const btn = $('btn-screenshot');
-  btn.classList.add('busy-btn');
+  startStill({ via: 'ws', state: structuredClone(app.state) });
+}
+
+function startStill(still) {
+  $('btn-screenshot').classList.add('busy-btn');
   $('busy').hidden = false;
   app.still = {
+    ...still,
     timer: setTimeout(() => {
+      still.abort?.abort();
       finishStill();
       toast('The server sent no full-quality frame in time.', { kind: 'error', key: 'still' });
     }, STILL_TIMEOUT_MS),
   };
 }
+
+const shotName = () => `mmvi-${app.volumeId || 'view'}-${new Date().toISOString().replace(/[:]/g, '-').replace(/\..*/, '')}.png`;
 
 function finishStill() {
   if (!app.still) return;
@@ -669,24 +1036,34 @@ function finishStill() {
 }
 
 async function saveStill(frame) {
+  const shown = app.still?.state || app.state;
   finishStill();
   app.savedHeader = frame.header;
-  const stamp = new Date().toISOString().replace(/[:]/g, '-').replace(/\..*/, '');
-  const name = `mmvi-${app.volumeId || 'view'}-${stamp}.png`;
-  let blob;
-  if (frame.header.format === 'png') {
-    blob = new Blob([frame.image], { type: 'image/png' });
-  } else {
-    // A JPEG still: re-encode as PNG so that the download is what it says it is.
-    const bmp = await createImageBitmap(new Blob([frame.image], { type: frame.mime }));
-    const c = document.createElement('canvas');
-    c.width = bmp.width;
-    c.height = bmp.height;
-    c.getContext('2d').drawImage(bmp, 0, 0);
-    blob = await new Promise((res) => c.toBlob(res, 'image/png'));
-  }
+  app.savedShot = { via: 'still', width: frame.header.width, height: frame.header.height, algorithm: frame.header.algorithm ?? null, renderMs: frame.header.render_ms ?? null };
+  const name = shotName();
+  const blob = await annotatedPng(new Blob([frame.image], { type: frame.mime }), shown);
   downloadBlob(name, blob);
   toast(`${name} · ${frame.header.width}×${frame.header.height}`, { kind: 'ok', title: 'Screenshot saved', key: 'still', timeoutMs: 3500 });
+}
+
+/**
+ * The image as a PNG with the orientation marker, scale bar and legend drawn in (when they
+ * are on), sized as on screen relative to the image's height; a PNG without them is passed
+ * through as it is.
+ */
+async function annotatedPng(image, state) {
+  if (!app.annotations && image.type === 'image/png') return image;
+  const bmp = await createImageBitmap(image);
+  const c = document.createElement('canvas');
+  c.width = bmp.width;
+  c.height = bmp.height;
+  const ctx = c.getContext('2d');
+  ctx.drawImage(bmp, 0, 0);
+  bmp.close();
+  // Sized as on screen relative to the image (a smaller image than the view: smaller, down to half).
+  const ui = Math.max(0.5, c.height / Math.max(1, viewport.clientHeight));
+  app.savedAnnotations = app.annotations && app.volume ? drawAnnotations(ctx, c.width, c.height, state, app.volume, ui) : null;
+  return new Promise((res) => c.toBlob(res, 'image/png'));
 }
 
 // ---- connection -------------------------------------------------------------------------------
@@ -738,7 +1115,7 @@ function showConnState(d) {
 }
 
 function toastGone(key) {
-  document.querySelector(`#toasts [data-key="${key}"]`)?.remove();
+  dismissToast(key);
 }
 
 $('btn-retry').addEventListener('click', () => {
@@ -774,12 +1151,19 @@ function onServerError(m) {
   // A server whose scene has no pan target: stop panning rather than failing every frame.
   if (app.caps.pan && /target/.test(text) && app.state.camera.target?.some((x) => x !== 0)) {
     setPanCap(false);
+    app.sentSeq = Math.max(1, app.sentSeq - 1); // the refused scene got no version
+    app.sentStates.clear();
     app.state.camera = { ...app.state.camera, target: [0, 0, 0] };
     toast('This server does not support panning; the view is centred again.', { key: 'pan' });
     changed({ camera: true });
     return;
   }
   if (app.still && /still/i.test(code + text)) finishStill();
+  else if (app.conn.state === 'ready' && REFUSAL_CODES.has(code)) {
+    app.errors.at(-1).refused = true;
+    onRefused(text);
+    return;
+  }
   // A refused token before the session is ready: the token dialog says it.
   if (isAuthError(m) && app.conn.state !== 'ready') return;
   if (app.conn.state === 'waiting') {
@@ -802,6 +1186,9 @@ function connect() {
       sentSize = { w, h };
       return { width: w, height: h };
     },
+    // The first frame comes from the algorithm the link names (#a=standard); later hellos
+    // (reconnects, another volume) keep the one in use.
+    helloAlgorithm: () => (app.volume ? app.state.algorithm : app.pendingHash?.algorithm ?? (app.firstReady ? null : app.state.algorithm)),
   });
   app.conn = conn;
   conn.addEventListener('state', (e) => showConnState(e.detail));
@@ -809,10 +1196,16 @@ function connect() {
   conn.addEventListener('frame', (e) => {
     const f = e.detail;
     app.stats.frame(performance.now(), f.header, f.bytes);
-    if (app.still && f.header.still) saveStill(f);
+    acceptFrame(f.header);
+    if (app.still?.via === 'ws' && f.header.still) saveStill(f);
+    f.hash = imageHash(f.image);
     showFrame(f);
   });
-  conn.addEventListener('stats', (e) => app.stats.serverStats(normalizeStats(e.detail)));
+  conn.addEventListener('stats', (e) => {
+    const st = normalizeStats(e.detail);
+    app.stats.serverStats(st);
+    if (st.still !== false) showLayersLowered(layersLowered(st));
+  });
   conn.addEventListener('error', (e) => onServerError(e.detail));
 }
 
@@ -833,6 +1226,10 @@ function toggleCheck(id) {
 function initButtons() {
   for (const b of document.querySelectorAll('[data-icon]')) b.prepend(icon(b.dataset.icon, b.classList.contains('btn') ? 14 : 18));
   $('btn-reset').addEventListener('click', resetView);
+  $('btn-reset-tf').addEventListener('click', resetTfs);
+  $('btn-reset-scene').addEventListener('click', resetScene);
+  $('btn-undo').addEventListener('click', undo);
+  $('btn-redo').addEventListener('click', redo);
   $('btn-screenshot').addEventListener('click', screenshot);
   $('btn-help').addEventListener('click', () => $('help-dialog').showModal());
   $('btn-panel').addEventListener('click', () => togglePanel());
@@ -852,24 +1249,46 @@ function initButtons() {
     e.target.value = '';
     if (!file) return;
     try {
-      app.state = importDocument(app.state, await readJsonFile(file));
+      const skipped = [];
+      app.state = importDocument(app.state, await readJsonFile(file), skipped);
       syncPanels();
       changed({ camera: true, lights: true });
-      toast(`${file.name} loaded.`, { kind: 'ok', key: 'import', timeoutMs: 3000 });
+      if (skipped.length) {
+        const have = Object.keys(app.state.tfs).join(', ') || 'none';
+        const list = skipped.map((n) => `“${n}”`).join(', ');
+        toast(`${file.name} loaded without the transfer function${skipped.length > 1 ? 's' : ''} of ${list}: ${app.volumeId} has no such modality (it has ${have}).`, { kind: 'warn', title: 'Imported in part', key: 'import', timeoutMs: 9000 });
+      } else toast(`${file.name} loaded.`, { kind: 'ok', key: 'import', timeoutMs: 3000 });
     } catch (err) {
       toast(err.message, { kind: 'error', title: 'Import failed', key: 'import' });
     }
   });
   $('show-stats').addEventListener('change', (e) => ($('stats').hidden = !e.target.checked));
-  // Phones start with the view alone, the controls and statistics one tap away.
+  $('show-annotations').addEventListener('change', (e) => {
+    app.annotations = e.target.checked;
+    drawViewAnnotations();
+  });
+  $('btn-lights-renderer').addEventListener('click', (e) => setAlgorithm(e.currentTarget.dataset.algorithm));
+  // The view alone at first (statistics with I or the checkbox); phones also start with the
+  // controls one tap away.
   const phone = matchMedia('(max-width: 760px)').matches;
   togglePanel(!phone);
-  if (phone) toggleCheck('show-stats');
 }
 
+/** Whether a key press belongs to a text field (which has its own undo). */
+const typing = (t) => t.closest?.('dialog') || (t.tagName === 'INPUT' && !['range', 'checkbox', 'radio', 'color', 'button'].includes(t.type)) || t.tagName === 'TEXTAREA';
+
 document.addEventListener('keydown', (e) => {
-  if (e.ctrlKey || e.metaKey || e.altKey) return;
   const t = e.target;
+  if ((e.ctrlKey || e.metaKey) && !e.altKey && !typing(t)) {
+    const k = e.key.toLowerCase();
+    if (k === 'z' || k === 'y') {
+      if (k === 'y' || e.shiftKey) redo();
+      else undo();
+      e.preventDefault();
+    }
+    return;
+  }
+  if (e.ctrlKey || e.metaKey || e.altKey) return;
   if (t.closest?.('dialog') || ['INPUT', 'SELECT', 'TEXTAREA'].includes(t.tagName) || t.classList?.contains('tf-canvas')) return;
   const step = e.shiftKey ? 15 : 5;
   const cam = app.state.camera;
@@ -887,6 +1306,7 @@ document.addEventListener('keydown', (e) => {
     a: addLight,
     l: () => toggleCheck('show-lights'),
     i: () => toggleCheck('show-stats'),
+    o: () => toggleCheck('show-annotations'),
     p: () => togglePanel(),
     h: () => $('help-dialog').showModal(),
     '?': () => $('help-dialog').showModal(),

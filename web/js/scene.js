@@ -1,13 +1,16 @@
 // The viewer's state and the scene JSON it sends (docs/scene.md), the URL-hash encoding
 // that makes a view shareable, and JSON export/import.
 //
-// State = {camera, lights, tfs: {MODALITY: {points, visible}}, ambient, background,
+// State = {camera, lights, tfs: {MODALITY: {points, visible, opacity?}}, ambient, background,
 //          shading, quality, algorithm}. Colours in the state are linear, as in the scene.
+// `opacity` (default 1) multiplies the curve's opacities in the scene sent (the per-modality
+// opacity slider), so the curve itself stays as drawn.
 //
 // DOM-free apart from `downloadJson` / `readJsonFile`, which only touch the DOM when called.
 
+import { defaultLabelPoints } from './labels.js';
 import { defaultCamera, isPanned, LIMITS, wrapDeg } from './orbit.js';
-import { hiddenPoints, labelPoints, normalizePoints, presetPoints, roundPoints, withEndPoints } from './tf.js';
+import { hiddenPoints, labelPoints, normalizePoints, presetPoints, roundPoints, scaleOpacity, withEndPoints } from './tf.js';
 
 export const ALGORITHMS = ['deferred', 'standard', 'reference'];
 
@@ -64,6 +67,14 @@ export function defaultState() {
 }
 
 /** Number of labels above 0 in a label modality (from its window), or 0 when unknown or huge. */
+/** A label modality's default curve: its label list's step function, else one step per integer. */
+function labelDefault(m) {
+  if (!m?.labels) return null;
+  const list = defaultLabelPoints(m);
+  if (list) return list;
+  return labelCount(m) > 0 ? labelPoints(labelCount(m)) : null;
+}
+
 function labelCount(m) {
   const r = m.range;
   if (!Array.isArray(r)) return 0;
@@ -76,15 +87,18 @@ export function tfsForModalities(modalities, prev = {}, suggested = {}) {
   const out = {};
   modalities.forEach((m, i) => {
     const name = typeof m === 'string' ? m : m.name;
-    if (prev[name]) out[name] = { points: withEndPoints(prev[name].points), visible: prev[name].visible !== false };
+    if (prev[name]) {
+      out[name] = { points: withEndPoints(prev[name].points), visible: prev[name].visible !== false };
+      if (Number.isFinite(prev[name].opacity) && prev[name].opacity !== 1) out[name].opacity = prev[name].opacity;
+    }
     else if (suggested[name]?.points) {
       const pts = withEndPoints(suggested[name].points);
       // The server names invisible modalities (label volumes) with zero opacity: start them
       // hidden, with a curve that shows something when they are turned on.
-      if (pts.every((p) => p[4] === 0)) out[name] = { points: labelCount(m) && m.labels ? labelPoints(labelCount(m)) : presetPoints(DEFAULT_PRESETS[i % DEFAULT_PRESETS.length]), visible: false };
+      if (pts.every((p) => p[4] === 0)) out[name] = { points: labelDefault(m) || presetPoints(DEFAULT_PRESETS[i % DEFAULT_PRESETS.length]), visible: false };
       else out[name] = { points: pts, visible: true };
     }
-    else if (m.labels && labelCount(m) > 0) out[name] = { points: labelPoints(labelCount(m)), visible: true };
+    else if (labelDefault(m)) out[name] = { points: labelDefault(m), visible: true };
     else out[name] = { points: presetPoints(DEFAULT_PRESETS[i % DEFAULT_PRESETS.length]), visible: true };
   });
   return out;
@@ -133,7 +147,8 @@ export function buildScene(state, opts = {}) {
   });
   const transfer_functions = {};
   for (const [name, tf] of Object.entries(state.tfs)) {
-    transfer_functions[name] = { points: tf.visible === false ? hiddenPoints() : roundPoints(tf.points) };
+    const k = Number.isFinite(tf.opacity) ? tf.opacity : 1;
+    transfer_functions[name] = { points: tf.visible === false ? hiddenPoints() : roundPoints(k === 1 ? tf.points : scaleOpacity(tf.points, k)) };
   }
   // `opts.qualityKeys`: the quality fields the server's scene has (a server refuses unknown
   // fields); without it, all of them.
@@ -208,7 +223,8 @@ export function applyScene(state, scene) {
 }
 
 // ---- URL hash --------------------------------------------------------------------------
-// "#v=<volume>&a=<algorithm>&s=<base64url(JSON scene, with hidden TFs' real points)>&h=<hidden>"
+// "#v=<volume>&a=<algorithm>&s=<base64url(JSON scene, with hidden TFs' real points)>&h=<hidden>
+//  &o=<modality:opacity,...>" (o: the opacity sliders not at 1; the scene has the unscaled curves)
 
 function toBase64Url(text) {
   const bytes = new TextEncoder().encode(text);
@@ -226,7 +242,10 @@ function fromBase64Url(s) {
 
 /** The URL hash (without '#') for a volume id and a state. */
 export function encodeHash(volume, state) {
-  const shown = { ...state, tfs: Object.fromEntries(Object.entries(state.tfs).map(([k, v]) => [k, { ...v, visible: true }])) };
+  const shown = { ...state, tfs: Object.fromEntries(Object.entries(state.tfs).map(([k, v]) => [k, { ...v, visible: true, opacity: 1 }])) };
+  const opacity = Object.entries(state.tfs)
+    .filter(([, v]) => Number.isFinite(v.opacity) && v.opacity !== 1)
+    .map(([k, v]) => `${k}:${r4(v.opacity)}`);
   const scene = buildScene(shown, { pan: true });
   const hidden = Object.entries(state.tfs)
     .filter(([, v]) => v.visible === false)
@@ -236,6 +255,7 @@ export function encodeHash(volume, state) {
   p.set('a', state.algorithm);
   p.set('s', toBase64Url(JSON.stringify(scene)));
   if (hidden.length) p.set('h', hidden.join(','));
+  if (opacity.length) p.set('o', opacity.join(','));
   return p.toString();
 }
 
@@ -244,11 +264,16 @@ export function encodeHash(volume, state) {
  * unreadable. Never throws.
  */
 export function decodeHash(hash) {
-  const out = { volume: null, algorithm: null, scene: null, hidden: [] };
+  const out = { volume: null, algorithm: null, scene: null, hidden: [], opacity: {} };
   const p = new URLSearchParams(String(hash || '').replace(/^#/, ''));
   if (p.get('v')) out.volume = p.get('v');
   if (ALGORITHMS.includes(p.get('a'))) out.algorithm = p.get('a');
   if (p.get('h')) out.hidden = p.get('h').split(',').filter(Boolean);
+  for (const item of (p.get('o') || '').split(',')) {
+    const i = item.lastIndexOf(':');
+    const k = i > 0 ? +item.slice(i + 1) : NaN;
+    if (Number.isFinite(k) && k >= 0 && k <= 1) out.opacity[item.slice(0, i)] = k;
+  }
   const s = p.get('s');
   if (s) {
     try {
@@ -261,12 +286,36 @@ export function decodeHash(hash) {
   return out;
 }
 
-/** A state restored from a decoded hash on top of `base`. */
+/**
+ * Splits a scene's transfer functions into those of modalities the volume has and the rest:
+ * {scene (a copy without the unknown ones), unknown: [names]}. A server refuses a scene that
+ * names a modality the volume lacks, and every later full scene with it, so such names are
+ * dropped before anything is sent; when none is left the scene loses `transfer_functions`.
+ * `names` null or empty: nothing is known yet, all kept.
+ */
+export function splitModalities(scene, names) {
+  const tfs = scene?.transfer_functions;
+  if (!names || !names.length || !tfs || typeof tfs !== 'object' || Array.isArray(tfs)) return { scene, unknown: [] };
+  const known = new Set(names);
+  const unknown = Object.keys(tfs).filter((n) => !known.has(n));
+  if (!unknown.length) return { scene, unknown };
+  const kept = Object.fromEntries(Object.entries(tfs).filter(([n]) => known.has(n)));
+  // None left: the scene says nothing about this volume's modalities (rather than "all of
+  // them invisible", which is what an empty map would mean).
+  const { transfer_functions: _dropped, ...rest } = scene;
+  return { scene: Object.keys(kept).length ? { ...rest, transfer_functions: kept } : rest, unknown };
+}
+
+/**
+ * A state restored from a decoded hash on top of `base`. Transfer functions of modalities
+ * `base` does not have (a link made for another volume, or an old damaged one) are ignored.
+ */
 export function stateFromHash(base, decoded) {
   let s = structuredClone(base);
-  if (decoded.scene) s = applyScene(s, decoded.scene);
+  if (decoded.scene) s = applyScene(s, splitModalities(decoded.scene, Object.keys(base.tfs)).scene);
   if (decoded.algorithm) s.algorithm = decoded.algorithm;
   for (const name of decoded.hidden) if (s.tfs[name]) s.tfs[name].visible = false;
+  for (const [name, k] of Object.entries(decoded.opacity || {})) if (s.tfs[name]) s.tfs[name].opacity = k;
   return s;
 }
 
@@ -283,11 +332,18 @@ export function exportDocument(state) {
   return scene;
 }
 
-/** Reads an imported scene into a state. Throws a readable Error when it is not a scene. */
-export function importDocument(state, doc) {
+/**
+ * Reads an imported scene into a state. Throws a readable Error when it is not a scene.
+ * Transfer functions of modalities the state has no editor for (`state.tfs`, the volume's
+ * modalities) are skipped: `skipped` (an array, optional) receives their names.
+ */
+export function importDocument(state, doc, skipped = []) {
   if (!doc || typeof doc !== 'object' || Array.isArray(doc)) throw new Error('the file is not a scene (expected a JSON object)');
   const known = ['camera', 'lights', 'transfer_functions', 'ambient', 'background', 'shading', 'quality'];
   if (!known.some((k) => k in doc)) throw new Error('the file has none of the scene fields (camera, lights, transfer_functions, …)');
+  const split = splitModalities(doc, Object.keys(state.tfs));
+  skipped.push(...split.unknown);
+  doc = split.scene;
   const s = applyScene(state, doc);
   if (doc.transfer_functions && typeof doc.transfer_functions === 'object') {
     // As on the server: a modality the scene does not name is invisible.

@@ -5,11 +5,13 @@
 //! - [`config`]: settings and their sources (file < environment < flags);
 //! - [`auth`]: tokens, roles, per-volume access;
 //! - [`volumes`]: the registry (data directory, lazy loading, host-memory LRU);
-//! - [`render_thread`]: the one owner of the renderer, its round-robin scheduler and GPU LRU;
+//! - [`render_thread`]: the one owner of the renderer, its round-robin scheduler, preemption
+//!   and GPU LRU; [`budget`]: the interactive frame-time budget and its learned cost model;
 //! - [`backend`]: the trait the render thread drives, and a CPU test backend;
 //! - [`gpu_backend`]: the GPU renderer behind that trait (the default);
 //! - [`ws`]: WebSocket sessions; [`rest`]: REST handlers; [`jobs`]: upload jobs;
 //! - [`origin`]: `Host` and `Origin` checks (DNS rebinding, cross-site use);
+//! - [`warm`]: the warm-up `mmvi serve` runs at start (pipelines, residency, first costs);
 //! - [`encode`], [`metrics`], [`error`], [`web`] (the embedded viewer), [`openapi`].
 //!
 //! [`app`] builds the router from an [`AppState`]; [`Server`] binds it, and shuts everything
@@ -17,6 +19,7 @@
 
 pub mod auth;
 pub mod backend;
+pub mod budget;
 pub mod config;
 pub mod encode;
 pub mod error;
@@ -31,6 +34,7 @@ pub mod render_thread;
 pub mod rest;
 pub mod scene_model;
 pub mod volumes;
+pub mod warm;
 pub mod web;
 pub mod ws;
 
@@ -83,6 +87,8 @@ pub struct Inner {
     pub registry: Arc<Registry>,
     pub jobs: Arc<Jobs>,
     pub render: RenderHandle,
+    /// What frames cost on this adapter, learned by sessions (`budget.rs`).
+    pub costs: Arc<budget::CostModel>,
     pub metrics: Arc<Metrics>,
     /// Open WebSocket sessions.
     pub sessions: AtomicUsize,
@@ -162,6 +168,7 @@ impl AppState {
             registry,
             jobs,
             render,
+            costs: Arc::new(budget::CostModel::default()),
             metrics,
             sessions: AtomicUsize::new(0),
             started: Instant::now(),
@@ -180,6 +187,8 @@ impl AppState {
 
     fn begin_shutdown(&self) {
         self.shutdown_tx.send_replace(true);
+        // Renders in flight stop at their next slice; nothing new is rendered.
+        self.render.begin_shutdown();
     }
 }
 

@@ -14,7 +14,7 @@ use tokio::io::AsyncWriteExt;
 
 use super::AppState;
 use super::auth::{Principal, Role};
-use super::backend::SceneModel;
+use super::backend::{BackendError, SceneModel};
 use super::encode::{self, Format};
 use super::error::{ApiError, ApiResult};
 use super::jobs::{UploadInput, check_manifest_paths, safe_file_name};
@@ -110,7 +110,12 @@ pub fn algorithm(state: &AppState, v: Option<&Value>) -> ApiResult<String> {
 
 pub async fn health(State(state): State<AppState>) -> Response {
     let info = state.render.info();
-    let status = if state.is_shutting_down() { "shutting_down" } else { "ok" };
+    let alive = state.render.is_alive();
+    let status = match (state.is_shutting_down(), alive) {
+        (true, _) => "shutting_down",
+        (false, false) => "render_thread_stopped",
+        (false, true) => "ok",
+    };
     let body = json!({
         "status": status,
         "version": env!("CARGO_PKG_VERSION"),
@@ -124,8 +129,9 @@ pub async fn health(State(state): State<AppState>) -> Response {
         "uploads": state.config.data_dir.is_some(),
         "uptime_secs": state.started.elapsed().as_secs(),
         "protocol": super::ws::PROTOCOL_VERSION,
+        "interactive_budget_ms": state.config.interactive_budget_ms,
     });
-    let code = if state.is_shutting_down() { StatusCode::SERVICE_UNAVAILABLE } else { StatusCode::OK };
+    let code = if status == "ok" { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
     (code, Json(body)).into_response()
 }
 
@@ -257,11 +263,27 @@ pub async fn render(
     let volume = state.registry.get(id).await?;
     let scene = prepare_scene(&**state.render.scene_model(), &volume.meta, None, req.get("scene"))?;
     check_frame_cost(&state, &scene, &volume.meta, width, height, &algorithm)?;
+    // The render is cut at the request timeout (the timeout layer answers `timeout` then).
+    let secs = state.config.request_timeout_secs;
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(secs);
     let done = state
         .render
-        .render_once(volume, Arc::new(scene), algorithm.clone(), width, height, state.config.max_render_queue)
+        .render_once(
+            volume,
+            Arc::new(scene),
+            algorithm.clone(),
+            (width, height),
+            state.config.max_render_queue,
+            Some(deadline),
+        )
         .await?;
-    let out = done.result.map_err(|e| ApiError::Render(e.to_string()))?;
+    let out = done.result.map_err(|e| match e {
+        BackendError::Cancelled(_) if state.is_shutting_down() => {
+            ApiError::Unavailable("the server is shutting down".into())
+        }
+        BackendError::Cancelled(_) => ApiError::Timeout { secs },
+        e => ApiError::Render(e.to_string()),
+    })?;
     // The renderer's counters (the deferred renderer's per-pass figures included), compact.
     let stats = serde_json::to_string(&out.stats).unwrap_or_default();
     let (bytes, encode_time) =
