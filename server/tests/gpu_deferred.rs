@@ -290,6 +290,14 @@ fn gpu_deferred_paper_entry_points_leak_exact_do_not() {
         "shading": {"phase_g": 0.2, "gradient_shading": 0.5},
         "quality": {"step_voxels": 0.5, "layers": 31}
     });
+    // Zoomed in this far, pre-classified light samples (the fused RGBA volume, filtered after
+    // classification) differ from the reference's post-classified ones by more than the leak
+    // does (measured, not asserted: `light_pre_nae`), so the leak is measured with
+    // post-classified light samples on both sides.
+    let exact_pre_light = scene(base.clone());
+    let paper_pre_light =
+        scene(mmvi::render::scene::merge(base.clone(), json!({"quality": {"entry_points": "paper"}})));
+    let base = mmvi::render::scene::merge(base, json!({"quality": {"light_classification": "post"}}));
     let exact = scene(base.clone());
     let paper = scene(mmvi::render::scene::merge(base, json!({"quality": {"entry_points": "paper"}})));
     let reference = r.render(&h, &exact, Algorithm::Reference, 64, 64).unwrap();
@@ -301,6 +309,10 @@ fn gpu_deferred_paper_entry_points_leak_exact_do_not() {
     r.set_deferred_options(opts(|o| o.vis_classification = VisClassification::Post)).unwrap();
     let de = r.render(&h, &exact, Algorithm::Deferred, 64, 64).unwrap();
     let dp = r.render(&h, &paper, Algorithm::Deferred, 64, 64).unwrap();
+    let de_pre_light = r.render(&h, &exact_pre_light, Algorithm::Deferred, 64, 64).unwrap();
+    let light_pre_nae = nae_rgba8(&reference.rgba8, &de_pre_light.rgba8).unwrap();
+    let dp_pre_light = r.render(&h, &paper_pre_light, Algorithm::Deferred, 64, 64).unwrap();
+    let paper_pre_nae = nae_rgba8(&reference.rgba8, &dp_pre_light.rgba8).unwrap();
     save_compare("leak-exact", &reference, &de);
     save_compare("leak-paper", &reference, &dp);
     let e = nae_rgba8(&reference.rgba8, &de.rgba8).unwrap();
@@ -314,6 +326,11 @@ fn gpu_deferred_paper_entry_points_leak_exact_do_not() {
         mean(&reference),
         mean(&de),
         mean(&dp)
+    );
+    eprintln!(
+        "leak: with pre-classified light samples exact {light_pre_nae:.4} paper {paper_pre_nae:.4}; mean {:.4} {:.4}",
+        mean(&de_pre_light),
+        mean(&dp_pre_light)
     );
     assert_eq!(sp.attenuation_samples, 0, "paper rays start at the band");
     assert!(se.attenuation_samples > 0, "exact rays attenuate before the band");
