@@ -76,6 +76,16 @@ fn entry_band(t: vec2<u32>, side: u32, r: u32) -> Band {
     return Band(f32_from_ordered(~near_inv), f32_from_ordered(far), true);
 }
 
+// Adds the light held for four pixels to the accumulation buffer (zeros are not added).
+fn flush_quad(pix: vec4<u32>, held: array<vec3<f32>, 4>) {
+    for (var q = 0u; q < 4u; q++) {
+        let e = held[q];
+        accum_add(pix[q], 0u, e.r);
+        accum_add(pix[q], 1u, e.g);
+        accum_add(pix[q], 2u, e.b);
+    }
+}
+
 // What one light ray did (summed into the counters by `main`).
 struct RayCounts {
     casts: u32,
@@ -85,13 +95,15 @@ struct RayCounts {
     band: u32,
     splats: u32,
     negligible: u32,
+    // Quads of pixels the ray's splats were added to (each up to 12 atomic additions).
+    flushes: u32,
 }
 
 // Marches the light ray of texel t. Every early return comes before the first atomic
 // operation (lavapipe crashed on a divergent return between atomics), so the counters are
 // added by the caller.
 fn trace(t: vec2<u32>, side: u32) -> RayCounts {
-    var rc = RayCounts(0u, 0u, 0u, 0u, 0u, 0u, 0u);
+    var rc = RayCounts(0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u);
     let band = entry_band(t, side, deferred.extra.x);
     if !band.touched {
         rc.skipped = 1u;
@@ -127,18 +139,32 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
     let gate = deferred.camera.w;
     let tl_eps = deferred.params.w;
     let point_light = lc.origin.w > 0.5;
+    // Before the nearest depth, samples only attenuate: there they are taken `stride` steps
+    // at a time (one sample at the span's centre, its opacity corrected for the longer
+    // step), at indices that are multiples of the stride, while the whole span lies before
+    // the nearest depth. The CPU twin takes the same samples.
+    let stride = max(u32(deferred.march.y), 1u);
     var tl = 1.0;
     var k = 0u;
+    // The splats held for one quad of pixels (top-left corner `held_quad`).
+    var held_quad = vec2<f32>(-3.0, -3.0);
+    var held_pix = vec4<u32>(0u);
+    var held = array<vec3<f32>, 4>();
     loop {
         if k >= n {
             break;
         }
-        let s = (f32(k) + 0.5) * ds;
+        let coarse = stride > 1u && k % stride == 0u && k + stride <= n
+            && t_begin + f32(k + stride) * ds <= band.near;
+        let span = select(1u, stride, coarse);
+        let s = (f32(k) + 0.5 * f32(span)) * ds;
         let td = t_begin + s;
         let pv = pv0 + dv * s;
         let b = brick_of(pv);
         if !brick_occupied(b) {
-            k = next_sample_after(k, n, 0.0, ds, s + brick_exit(pv, dv, inv_dv, b));
+            let after = next_sample_after(k, n, 0.0, ds, s + brick_exit(pv, dv, inv_dv, b));
+            // A coarse skip lands on a multiple of the stride, as the twin's samples do.
+            k = select(after, max(k + stride, after / stride * stride), coarse);
             continue;
         }
         if td < band.near {
@@ -146,13 +172,13 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
             rc.atten += 1u;
             let a = light_classify(pv, mask).a;
             if a > 0.0 {
-                tl *= 1.0 - correct_alpha(a, exponent);
+                tl *= 1.0 - correct_alpha(a, exponent * f32(span));
                 if tl < tl_eps {
                     rc.terminated = 1u;
                     break;
                 }
             }
-            k += 1u;
+            k += span;
             continue;
         }
         rc.band += 1u;
@@ -199,12 +225,19 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
                     let sigma_ds = -log(max(1.0 - c.a, 1e-6)) * exponent;
                     let tl_mid = tl * sqrt(1.0 - a);
                     let value = ls.radiance * (tl_mid * phi * sigma_ds * (a_light / cam.area)) * c.rgb;
+                    // Consecutive splats into the same four pixels are summed here and
+                    // added to the accumulation buffer once, when the ray moves on.
+                    let quad = vec2<f32>(x0, y0);
+                    if any(quad != held_quad) {
+                        flush_quad(held_pix, held);
+                        held = array<vec3<f32>, 4>();
+                        held_quad = quad;
+                        held_pix = pix;
+                        rc.flushes += 1u;
+                    }
                     for (var q = 0u; q < 4u; q++) {
                         if vw[q] > 0.0 {
-                            let e = value * vw[q];
-                            accum_add(pix[q], 0u, e.r);
-                            accum_add(pix[q], 1u, e.g);
-                            accum_add(pix[q], 2u, e.b);
+                            held[q] += value * vw[q];
                         }
                     }
                     rc.splats += 1u;
@@ -220,6 +253,7 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
         }
         k += 1u;
     }
+    flush_quad(held_pix, held);
     return rc;
 }
 
@@ -241,4 +275,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     atomicAdd(&counters[C_BAND_SAMPLES * rows + row], rc.band);
     atomicAdd(&counters[C_SPLATS * rows + row], rc.splats);
     atomicAdd(&counters[C_NEGLIGIBLE * rows + row], rc.negligible);
+    atomicAdd(&counters[C_SPLAT_FLUSHES * rows + row], rc.flushes);
 }

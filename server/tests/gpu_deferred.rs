@@ -587,10 +587,12 @@ fn gpu_deferred_skips_untouched_light_texels() {
         "quality": {"light_oversampling": 2.0}}));
     let f = r.render(&h, &s, Algorithm::Deferred, 32, 32).unwrap();
     let st = f.stats.deferred.unwrap();
-    assert_eq!(st.light_image_side, 64);
-    assert_eq!(st.light_rays_cast + st.light_rays_skipped, 64 * 64);
+    // Oversampling 2 of a 32² frame in which the volume's sphere is about as wide as the view.
+    let side = st.light_image_side as u64;
+    assert!((32..=128).contains(&side), "{side}");
+    assert_eq!(st.light_rays_cast + st.light_rays_skipped, side * side);
     assert!(st.light_rays_skipped > 0 && st.light_rays_cast > 0, "{st:?}");
-    assert!((st.skipped_share - st.light_rays_skipped as f64 / 4096.0).abs() < 1e-12);
+    assert!((st.skipped_share - st.light_rays_skipped as f64 / (side * side) as f64).abs() < 1e-12);
     assert!(st.splats > 0 && st.splats <= st.band_samples);
     assert_eq!(st.passes.iter().filter(|p| p.pass.starts_with("light[")).count(), 1);
 }
@@ -700,4 +702,49 @@ fn gpu_deferred_upload_with_clusters_keeps_the_originals_for_the_ray_casters() {
     renamed.channels[0].name = "other".into();
     let e = r.upload_with_clusters("bad", &renamed, &cv).unwrap_err().to_string();
     assert!(e.contains("modalities"), "{e}");
+}
+
+/// The error of the light-sampling choices (measured, printed for docs/deferred.md): the
+/// attenuation stride before the nearest depth (1, 2, 4) and the light oversampling (1, 1.5,
+/// 2) on the demo phantom, two placements, 31 layers, exact entry points, against the
+/// reference. The default stride costs at most 0.001 of NAE over taking every step.
+#[test]
+fn gpu_deferred_light_sampling_choices_error() {
+    let ctx = context();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let h = r.upload_clustered("demo", demo()).unwrap();
+    for (name, camera, lights) in placements().into_iter().take(2) {
+        let base = json!({
+            "camera": camera, "lights": lights, "transfer_functions": demo_tfs(),
+            "ambient": 0.15, "background": [0.0, 0.0, 0.0],
+            "shading": {"phase_g": 0.2, "gradient_shading": 0.5},
+            "quality": {"step_voxels": 0.5, "layers": 31, "entry_points": "exact", "light_oversampling": 2.0}
+        });
+        r.set_deferred_options(DeferredOptions::default()).unwrap();
+        let reference = r.render(&h, &scene(base.clone()), Algorithm::Reference, 64, 64).unwrap();
+        let mut by_stride = Vec::new();
+        for (stride, os) in [(1, 2.0), (2, 2.0), (4, 2.0), (2, 1.5), (2, 1.0)] {
+            r.set_deferred_options(opts(|o| o.attenuation_stride = stride)).unwrap();
+            let s = scene(mmvi::render::scene::merge(
+                base.clone(),
+                json!({"quality": {"light_oversampling": os}}),
+            ));
+            let f = r.render(&h, &s, Algorithm::Deferred, 64, 64).unwrap();
+            let e = nae_rgba8(&reference.rgba8, &f.rgba8).unwrap();
+            let st = f.stats.deferred.as_ref().unwrap();
+            eprintln!(
+                "choices {name}: stride {stride} oversampling {os}: NAE {e:.4}; side {} rays {} atten {} band {} splats {}",
+                st.light_image_side, st.light_rays_cast, st.attenuation_samples, st.band_samples, st.splats
+            );
+            if os == 2.0 {
+                by_stride.push((stride, e, st.attenuation_samples));
+            }
+        }
+        let (e1, a1) = (by_stride[0].1, by_stride[0].2);
+        let (e2, a2) = (by_stride[1].1, by_stride[1].2);
+        assert!(e2 <= e1 + 0.001, "{name}: stride 2 NAE {e2} vs every step {e1}");
+        assert!(a2 < a1, "{name}: stride 2 takes fewer attenuation samples ({a2} vs {a1})");
+    }
+    r.set_deferred_options(DeferredOptions::default()).unwrap();
+    r.release(&h);
 }

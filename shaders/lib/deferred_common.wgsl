@@ -24,7 +24,8 @@ const C_BAND_SAMPLES: u32 = 7u;
 const C_SPLATS: u32 = 8u;
 const C_NEGLIGIBLE: u32 = 9u;
 const C_RAYS_TERMINATED: u32 = 10u;
-const COUNTER_SLOTS: u32 = 11u;
+const C_SPLAT_FLUSHES: u32 = 11u;
+const COUNTER_SLOTS: u32 = 12u;
 
 // Rust: LightCamera. The light's "camera": orthographic for a directional light, perspective
 // for a point light, framing the volume's bounding sphere.
@@ -55,7 +56,7 @@ struct DeferredInfo {
     // view-segment pad (world), splat gate tolerance (world).
     camera: vec4<f32>,
     // light-ray step (world; at most the reference step, at most a camera pixel at the
-    // volume centre), unused x 3.
+    // volume centre), attenuation stride (samples before the nearest depth, as f32), unused x 2.
     march: vec4<f32>,
     // entry-point dilation radius (texels), index of the current light, unused x 2.
     extra: vec4<u32>,

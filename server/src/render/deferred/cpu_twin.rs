@@ -703,16 +703,23 @@ fn light_ray_contributions(
     let (width, height) = (frame.size[0], frame.size[1]);
     let pixel_area = deferred.camera[0];
     let (v_eps, tl_eps) = (deferred.params[2], deferred.params[3]);
+    // Before the nearest depth, `stride` samples at a time (as the light pass takes them).
+    let stride = (deferred.march[1] as u32).max(1);
     let mut tl = 1.0f32;
-    for k in 0..n {
-        let s = (k as f32 + 0.5) * ds;
+    let mut k = 0u32;
+    while k < n {
+        let coarse =
+            stride > 1 && k % stride == 0 && k + stride <= n && t_begin + (k + stride) as f32 * ds <= band.0;
+        let span = if coarse { stride } else { 1 };
+        let s = (k as f32 + 0.5 * span as f32) * ds;
         let td = t_begin + s;
         let pv = pv0 + dv * s;
+        k += span;
         if td < band.0 {
             out.atten += 1;
             let a = field.classify_light(pv)[3];
             if a > 0.0 {
-                tl *= 1.0 - correct_alpha(a, exponent);
+                tl *= 1.0 - correct_alpha(a, exponent * span as f32);
                 if tl < tl_eps {
                     break;
                 }

@@ -101,12 +101,18 @@ pub struct DeferredOptions {
     pub negligible_visibility: f32,
     /// A light ray stops when its transmittance falls below this.
     pub light_termination: f32,
+    /// Before the nearest depth (where samples only attenuate the light), a light ray takes
+    /// one sample per this many steps (1 = every step; at most 8).
+    pub attenuation_stride: u32,
     /// Time each pass (timestamp queries, or one submission per pass with a CPU clock).
     pub pass_timing: bool,
     /// Read the visibility nodes, the last entry image and the accumulation buffer back
     /// ([`Renderer::deferred_debug`]; tests).
     pub debug_readback: bool,
 }
+
+/// The attenuation stride of [`DeferredOptions`] by default (its error is in docs/deferred.md).
+pub const DEFAULT_ATTENUATION_STRIDE: u32 = 2;
 
 impl Default for DeferredOptions {
     fn default() -> Self {
@@ -117,6 +123,7 @@ impl Default for DeferredOptions {
             error_aware_strength: 0.0,
             negligible_visibility: 1e-3,
             light_termination: 0.01,
+            attenuation_stride: DEFAULT_ATTENUATION_STRIDE,
             pass_timing: true,
             debug_readback: false,
         }
@@ -139,7 +146,14 @@ impl DeferredOptions {
         check("node_threshold", self.node_threshold, 0.0, 1.0)?;
         check("error_aware_strength", self.error_aware_strength, 0.0, 100.0)?;
         check("negligible_visibility", self.negligible_visibility, 0.0, 1.0)?;
-        check("light_termination", self.light_termination, 0.0, 1.0)
+        check("light_termination", self.light_termination, 0.0, 1.0)?;
+        if !(1..=8).contains(&self.attenuation_stride) {
+            return Err(option_err(
+                "attenuation_stride",
+                format!("{} is out of range [1, 8]", self.attenuation_stride),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -197,6 +211,10 @@ pub struct DeferredStats {
     pub band_samples: u64,
     /// Band samples splatted into the camera image.
     pub splats: u64,
+    /// Additions of held splats to the accumulation buffer (consecutive splats of a ray into
+    /// the same four pixels are summed first and added once: up to 12 atomics each).
+    #[serde(default)]
+    pub splat_flushes: u64,
     /// Band samples skipped for negligible visibility.
     pub negligible_samples: u64,
     /// light_rays_skipped / (cast + skipped).
@@ -491,7 +509,7 @@ pub fn deferred_uniform(
             options.light_termination,
         ],
         camera: [pixel_area(frame), geometry.depth_pad, geometry.view_pad, geometry.gate],
-        march: [geometry.light_step, 0.0, 0.0, 0.0],
+        march: [geometry.light_step, options.attenuation_stride as f32, 0.0, 0.0],
         extra: [geometry.dilation, 0, 0, 0],
         cam: cams.first().copied().unwrap_or_else(LightCamera::zeroed),
         light: frame.lights[0],
@@ -971,6 +989,7 @@ impl Renderer {
             attenuation_samples: c[counter::ATTEN_SAMPLES],
             band_samples: c[counter::BAND_SAMPLES],
             splats: c[counter::SPLATS],
+            splat_flushes: c[counter::SPLAT_FLUSHES],
             negligible_samples: c[counter::NEGLIGIBLE],
             skipped_share: if cast + skipped > 0 { skipped as f64 / (cast + skipped) as f64 } else { 0.0 },
             frame_gpu_bytes: frame.gpu_bytes(),

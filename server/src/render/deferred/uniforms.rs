@@ -33,7 +33,8 @@ pub mod counter {
     pub const SPLATS: usize = 8;
     pub const NEGLIGIBLE: usize = 9;
     pub const RAYS_TERMINATED: usize = 10;
-    pub const SLOTS: usize = 11;
+    pub const SPLAT_FLUSHES: usize = 11;
+    pub const SLOTS: usize = 12;
 }
 
 /// Largest light-image side (texels).
@@ -72,7 +73,7 @@ pub struct DeferredUniform {
     /// camera pixel footprint on the unit plane (pw · ph), light-depth pad, view-segment
     /// pad, splat gate tolerance (world units).
     pub camera: [f32; 4],
-    /// light-ray step (world units), unused × 3.
+    /// light-ray step (world units), attenuation stride (samples, as f32), unused × 2.
     pub march: [f32; 4],
     /// entry-point dilation radius (texels), index of the current light, unused × 2.
     pub extra: [u32; 4],
@@ -177,14 +178,16 @@ pub fn view_half_extents(frame: &FrameUniform, centre: Vec3) -> (f32, f32) {
     (frame.right[3] * d, frame.up[3] * d)
 }
 
-/// Side of the light images: `oversampling × max(width, height)`, times the camera's zoom
-/// when its view at the volume centre is smaller than the bounding sphere (so that a camera
-/// pixel there keeps about `oversampling²` light rays), in [8, `MAX_LIGHT_SIDE`].
+/// Side of the light images, matched to the camera's footprint: a light image spans the
+/// bounding sphere (diameter `2 radius`), and its texels are `oversampling` times finer than
+/// a camera pixel at the volume centre, so a camera pixel there keeps about `oversampling²`
+/// light rays whether the volume fills the view or a small part of it; at most
+/// `oversampling × max(width, height) × MAX_ZOOM`, in [8, `MAX_LIGHT_SIDE`].
 pub fn light_side(frame: &FrameUniform, centre: Vec3, radius: f32, oversampling: f32) -> u32 {
     let (w, h) = (frame.size[0].max(1) as f32, frame.size[1].max(1) as f32);
-    let (hw, hh) = view_half_extents(frame, centre);
-    let zoom = (radius / hw.min(hh).max(1e-12 * radius)).clamp(1.0, MAX_ZOOM);
-    let s = (oversampling.max(0.0) * w.max(h) * zoom).ceil();
+    let os = oversampling.max(0.0);
+    let pixel = pixel_at_centre(frame, centre).max(1e-12 * radius);
+    let s = (os * 2.0 * radius / pixel).min(os * w.max(h) * MAX_ZOOM).ceil();
     (s as u32).clamp(8, MAX_LIGHT_SIDE)
 }
 
