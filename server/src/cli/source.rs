@@ -53,7 +53,17 @@ impl SourceArgs {
 
     /// Loads and resamples onto the reference grid.
     pub fn load_resampled(&self) -> anyhow::Result<ResampledVolume> {
+        Ok(self.load_resampled_with_label_names()?.0)
+    }
+
+    /// [`Self::load_resampled`], plus the label names of the modalities that have them
+    /// (resampled channels carry none).
+    pub fn load_resampled_with_label_names(
+        &self,
+    ) -> anyhow::Result<(ResampledVolume, Vec<(String, volume::label_names::LabelNames)>)> {
         let v = self.load()?;
-        resample::to_reference(&v, self.max_voxels).context("resampling onto the reference grid")
+        let names = v.label_names();
+        let r = resample::to_reference(&v, self.max_voxels).context("resampling onto the reference grid")?;
+        Ok((r, names))
     }
 }

@@ -216,7 +216,7 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
 
     let t = Instant::now();
     bars.start("load", 0);
-    let volume = match &args.synthetic {
+    let (volume, label_names) = match &args.synthetic {
         Some(d) => {
             let dims = synthetic::parse_dims(d)
                 .with_context(|| format!("--synthetic {d}: expected WxHxD, e.g. 500x500x100"))?;
@@ -250,9 +250,9 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
                 c.data.par_iter_mut().for_each(|x| *x = x.clamp(0.0, 1.0));
                 c.value_range = [0.0, 1.0];
             }
-            v
+            (v, Vec::new())
         }
-        None => args.source.load_resampled()?,
+        None => args.source.load_resampled_with_label_names()?,
     };
     bars.finish();
     let load_s = t.elapsed().as_secs_f64();
@@ -260,7 +260,8 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
     let Some(output) = args.output.as_ref() else {
         bail!("-o OUT.mmvi is required");
     };
-    let (clustered, report) = transform::transform(&volume, &options, &bars).context("transform")?;
+    let (mut clustered, report) = transform::transform(&volume, &options, &bars).context("transform")?;
+    clustered.set_label_names(&label_names);
 
     let t = Instant::now();
     bars.start("write", 0);

@@ -709,6 +709,7 @@ impl Pipeline for TransformPipeline {
         limits::check_grid_budget(&load, &file_voxels, volume.modalities.len(), grid.voxel_count() as u64)
             .map_err(|e| bad(&e))?;
         let resampled = resample::resample(&volume, &grid).map_err(|e| bad(&e))?;
+        let label_names = volume.label_names();
         drop(volume);
         ctx.progress("clustering", 0.3)?;
         let mut options = TransformOptions::default();
@@ -716,10 +717,11 @@ impl Pipeline for TransformPipeline {
             options.target = ClusterTarget::Clusters(k);
         }
         let progress = JobProgress { ctx, state: Mutex::new((0, 0, 0)) };
-        let (clustered, report) = transform(&resampled, &options, &progress).map_err(|e| match e {
+        let (mut clustered, report) = transform(&resampled, &options, &progress).map_err(|e| match e {
             crate::transform::TransformError::Cancelled => JobError::Cancelled,
             e => bad(&e),
         })?;
+        clustered.set_label_names(&label_names);
         drop(resampled);
         tracing::info!(
             volume = input.id,

@@ -26,6 +26,7 @@ use serde::Serialize;
 use super::backend::fnv1a;
 use super::error::ApiError;
 use crate::transform::ClusteredVolume;
+use crate::volume::label_names::LabelNames;
 use crate::volume::{ResampledVolume, phantom, resample};
 
 /// Identity of one loaded copy of a volume (GPU residency is keyed by it).
@@ -64,6 +65,11 @@ pub struct ModalityMeta {
     pub value_range: [f64; 2],
     pub source_type: String,
     pub histogram: Histogram,
+    /// A label modality's names, label value (as a string key) → name, when the data set
+    /// has them (manifest `label_names`, a lookup table beside the file, a `.mmvi` header);
+    /// left out otherwise.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub label_names: Option<LabelNames>,
 }
 
 /// What clients learn about a volume (`GET /api/volumes/{id}`, the WebSocket `ready`).
@@ -123,6 +129,7 @@ impl VolumeData {
                 value_range: c.value_range,
                 source_type: c.source_type.name().to_string(),
                 histogram: histogram(&c.data),
+                label_names: None,
             })
             .collect();
         let meta = VolumeMeta {
@@ -168,9 +175,28 @@ impl VolumeData {
         self
     }
 
-    /// A `.mmvi` volume: its clustered intensities decoded onto the grid, plus the clusters.
+    /// Names the labels of the label modalities: `names` holds, per modality of the data set
+    /// (by name), its label names. Intensity modalities never get any.
+    pub fn with_label_names<'a>(
+        mut self,
+        names: impl IntoIterator<Item = (&'a str, Option<&'a LabelNames>)>,
+    ) -> VolumeData {
+        let mut meta = (*self.meta).clone();
+        for (name, n) in names {
+            if let Some(m) = meta.modalities.iter_mut().find(|m| m.name == name && m.labels) {
+                m.label_names = n.cloned();
+            }
+        }
+        self.meta = Arc::new(meta);
+        self
+    }
+
+    /// A `.mmvi` volume: its clustered intensities decoded onto the grid, plus the clusters
+    /// (and the label names its header carries).
     pub fn from_clustered(key: VolumeKey, id: &str, c: ClusteredVolume) -> VolumeData {
-        let mut d = VolumeData::from_resampled(key, id, SourceKind::Mmvi, c.decode_intensities());
+        let d = VolumeData::from_resampled(key, id, SourceKind::Mmvi, c.decode_intensities())
+            .with_label_names(c.modalities.iter().map(|m| (m.name.as_str(), m.label_names.as_ref())));
+        let mut d = d;
         let mut meta = (*d.meta).clone();
         meta.clusters = Some(c.clusters() as u64);
         d.meta = Arc::new(meta);
@@ -550,6 +576,8 @@ fn scan_dir(dir: &Path) -> BTreeMap<String, Source> {
 
 /// Loads a volume from its source (blocking).
 fn load(key: VolumeKey, id: &str, source: &Source, max_voxels: u64) -> Result<VolumeData, LoadError> {
+    // Label names of the modalities read from files (by modality name).
+    let mut label_names: Vec<(String, LabelNames)> = Vec::new();
     let resampled = match source {
         Source::Demo { size } => resample::to_reference(&phantom::phantom(*size), max_voxels)?,
         Source::Memory(v) => (**v).clone(),
@@ -560,6 +588,7 @@ fn load(key: VolumeKey, id: &str, source: &Source, max_voxels: u64) -> Result<Vo
                 ..crate::volume::LoadLimits::per_file(max_voxels)
             };
             let mv = crate::volume::manifest::load_manifest_with(p, &limits)?;
+            label_names = mv.label_names();
             resample::to_reference(&mv, max_voxels)?
         }
         Source::Mmvi(p) => return Ok(VolumeData::from_clustered(key, id, ClusteredVolume::load(p)?)),
@@ -571,7 +600,8 @@ fn load(key: VolumeKey, id: &str, source: &Source, max_voxels: u64) -> Result<Vo
         Source::Demo { .. } | Source::Manifest(_) => cluster_on_load(id, &resampled),
         _ => None,
     };
-    let data = VolumeData::from_resampled(key, id, source.kind(), resampled);
+    let data = VolumeData::from_resampled(key, id, source.kind(), resampled)
+        .with_label_names(label_names.iter().map(|(n, l)| (n.as_str(), Some(l))));
     Ok(match clustered {
         Some((c, nae)) => data.with_clusters(c, nae),
         None => data,

@@ -5,6 +5,7 @@
 use glam::DMat4;
 use serde::{Deserialize, Serialize};
 
+use crate::volume::label_names::LabelNames;
 use crate::volume::{Channel, ReferenceGrid, ResampledVolume, VoxelType};
 
 use super::TransformError;
@@ -29,9 +30,15 @@ pub struct ModalityInfo {
     pub labels: bool,
     /// Voxel type of the source file.
     pub source_type: VoxelType,
+    /// A label volume's names (label value → name), when its data set had them (a
+    /// manifest's `label_names`); left out of the header otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label_names: Option<LabelNames>,
 }
 
 impl ModalityInfo {
+    /// The metadata of a resampled channel (without label names: channels carry none; see
+    /// [`ClusteredVolume::set_label_names`]).
     pub fn of_channel(c: &Channel) -> ModalityInfo {
         ModalityInfo {
             name: c.name.clone(),
@@ -40,6 +47,7 @@ impl ModalityInfo {
             unit: c.unit.clone(),
             labels: c.labels,
             source_type: c.source_type,
+            label_names: None,
         }
     }
 }
@@ -220,6 +228,15 @@ pub struct ClusteredVolume {
 impl ClusteredVolume {
     pub fn clusters(&self) -> usize {
         self.table.clusters()
+    }
+
+    /// Keeps the label names of the data set's label modalities (modality name → names, as
+    /// [`crate::volume::MultiVolume::label_names`] lists them) in the modalities' metadata,
+    /// so that a `.mmvi` file carries them.
+    pub fn set_label_names(&mut self, names: &[(String, LabelNames)]) {
+        for info in self.modalities.iter_mut().filter(|m| m.labels) {
+            info.label_names = names.iter().find(|(n, _)| *n == info.name).map(|(_, l)| l.clone());
+        }
     }
 
     pub fn world_from_voxel(&self) -> DMat4 {

@@ -164,6 +164,19 @@ impl Header {
                     format!("`{}`: window and value_range must be finite", m.name),
                 );
             }
+            if let Some(names) = &m.label_names {
+                use crate::volume::label_names::{MAX_LABELS, MAX_NAME_CHARS};
+                let bad_name = |n: &String| n.trim().is_empty() || n.chars().count() > MAX_NAME_CHARS;
+                if !m.labels || names.len() > MAX_LABELS || names.values().any(bad_name) {
+                    return bad(
+                        "modalities.label_names",
+                        format!(
+                            "`{}`: label names belong to a label modality, at most {MAX_LABELS}, each 1 to {MAX_NAME_CHARS} characters",
+                            m.name
+                        ),
+                    );
+                }
+            }
         }
         if self.clusters == 0 || self.clusters > voxels as u64 {
             return bad("clusters", format!("{}: must be 1 to the voxel count {voxels}", self.clusters));
@@ -640,6 +653,8 @@ mod tests {
                     unit: Some("HU".into()),
                     labels: i == 1,
                     source_type: VoxelType::I16,
+                    label_names: (i == 1)
+                        .then(|| [(1, "lesion".to_string()), (-2, "oedema".to_string())].into()),
                 })
                 .collect(),
             ids: if wide {
@@ -665,6 +680,27 @@ mod tests {
         let mut nerr = v.clone();
         nerr.error = None;
         assert_eq!(ClusteredVolume::from_bytes(&nerr.to_bytes().unwrap()).unwrap(), nerr);
+    }
+
+    /// Label names travel in the header's modality metadata (value → name, the value as a
+    /// string key); a header without them (older files) reads as none; names on an intensity
+    /// modality are refused.
+    #[test]
+    fn label_names_round_trip_in_the_header() {
+        let v = sample(7, false);
+        let h = Header::of(&v);
+        let json = serde_json::to_value(&h).unwrap();
+        assert_eq!(json["modalities"][1]["label_names"], serde_json::json!({"-2": "oedema", "1": "lesion"}));
+        assert!(json["modalities"][0].get("label_names").is_none());
+        let back = ClusteredVolume::from_bytes(&v.to_bytes().unwrap()).unwrap();
+        assert_eq!(back.modalities[1].label_names.as_ref().unwrap()[&1], "lesion");
+        let mut old = json.clone();
+        old["modalities"][1].as_object_mut().unwrap().remove("label_names");
+        let old: Header = serde_json::from_value(old).unwrap();
+        assert_eq!(old.modalities[1].label_names, None);
+        let mut wrong = h.clone();
+        wrong.modalities[0].label_names = Some([(1, "x".to_string())].into());
+        assert!(wrong.validate().unwrap_err().to_string().contains("label_names"));
     }
 
     #[test]

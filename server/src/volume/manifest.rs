@@ -258,7 +258,8 @@ pub fn load_manifest_with(path: &Path, limits: &LoadLimits) -> Result<MultiVolum
             .map_err(wrap)?,
             None => m.resolved_path.clone(),
         };
-        let modality = super::read_file(&file, &opts).map_err(wrap)?;
+        let mut modality = super::read_file(&file, &opts).map_err(wrap)?;
+        modality.label_names = m.label_names(path).map_err(wrap)?;
         used_bytes = used_bytes.saturating_add(
             (modality.voxels.len() as u64).saturating_mul(super::limits::HOST_BYTES_PER_FILE_VOXEL),
         );

@@ -220,6 +220,9 @@ pub struct Modality {
     pub unit: Option<String>,
     /// A label volume (atlas, mask): resampled with nearest neighbour, never interpolated.
     pub labels: bool,
+    /// Names of a label volume's labels (label value → name), from the manifest's
+    /// `label_names` or a lookup table beside the file; `None` when there are none.
+    pub label_names: Option<super::label_names::LabelNames>,
     /// Explicit intensity window in real units; `None` = percentiles at normalization.
     pub window: Option<[f64; 2]>,
     /// The file it came from, for messages.
@@ -250,6 +253,7 @@ impl Modality {
             value_range: [0.0, 0.0],
             unit: None,
             labels: false,
+            label_names: None,
             window: None,
             source: None,
             notes: Vec::new(),
@@ -323,6 +327,13 @@ impl Modality {
 pub struct MultiVolume {
     pub name: String,
     pub modalities: Vec<Modality>,
+}
+
+impl MultiVolume {
+    /// The label names of the modalities that have them: (modality name, names).
+    pub fn label_names(&self) -> Vec<(String, super::label_names::LabelNames)> {
+        self.modalities.iter().filter_map(|m| Some((m.name.clone(), m.label_names.clone()?))).collect()
+    }
 }
 
 /// Row-major 4×4 (4 rows of 4), the layout of `mmvi info --json`.
