@@ -63,6 +63,7 @@ pub mod output;
 pub mod reference;
 pub mod scene;
 pub mod shader_lib;
+pub mod slice;
 pub mod standard;
 pub mod test_scenes;
 pub mod uniforms;

@@ -10,6 +10,7 @@
 //! - [`backend`]: the trait the render thread drives, and a CPU test backend;
 //! - [`gpu_backend`]: the GPU renderer behind that trait (the default);
 //! - [`ws`]: WebSocket sessions; [`rest`]: REST handlers; [`jobs`]: upload jobs;
+//! - [`slice`]: slice views and probes (REST and WebSocket), cut on the CPU;
 //! - [`origin`]: `Host` and `Origin` checks (DNS rebinding, cross-site use);
 //! - [`warm`]: the warm-up `mmvi serve` runs at start (pipelines, residency, first costs);
 //! - [`encode`], [`metrics`], [`error`], [`web`] (the embedded viewer), [`openapi`].
@@ -33,6 +34,7 @@ pub mod origin;
 pub mod render_thread;
 pub mod rest;
 pub mod scene_model;
+pub mod slice;
 pub mod volumes;
 pub mod warm;
 pub mod web;
@@ -216,6 +218,8 @@ pub fn app(state: AppState) -> Router {
         .route("/api/volumes/{id}", get(rest::get_volume).delete(rest::delete_volume))
         .route("/api/jobs/{id}", get(rest::get_job).delete(rest::cancel_job))
         .route("/api/render", post(rest::render))
+        .route("/api/slice", post(slice::rest_slice))
+        .route("/api/volumes/{id}/probe", get(slice::rest_probe))
         .route("/api/openapi.json", get(openapi::handler))
         .route("/metrics", get(rest::metrics))
         .layer(DefaultBodyLimit::max(cfg.max_body_bytes));

@@ -24,6 +24,8 @@ mod tests {
             ("/api/volumes/{id}", &["get", "delete"]),
             ("/api/jobs/{id}", &["get", "delete"]),
             ("/api/render", &["post"]),
+            ("/api/slice", &["post"]),
+            ("/api/volumes/{id}/probe", &["get"]),
             ("/api/openapi.json", &["get"]),
             ("/metrics", &["get"]),
             ("/ws", &["get"]),

@@ -254,6 +254,8 @@ struct Session {
     frames_dropped: u64,
     /// The session slot, once authenticated.
     counted: Option<SessionGuard>,
+    /// Slice views asked for (`slice.rs`), one pending per axis.
+    slices: super::slice::SliceQueue,
 }
 
 async fn run(
@@ -327,6 +329,7 @@ async fn run(
         frames_sent: 0,
         frames_dropped: 0,
         counted,
+        slices: Default::default(),
         state: state.clone(),
     };
     let mut encodes: JoinSet<Encoded> = JoinSet::new();
@@ -471,7 +474,7 @@ impl Session {
         };
         match kind {
             "hello" => return self.on_hello(&v).await,
-            "scene" | "resize" | "still" if self.volume.is_none() => {
+            "scene" | "resize" | "still" | "slice" | "probe" if self.volume.is_none() => {
                 self.error("hello_required", "send hello first");
             }
             "scene" => self.on_scene(&v),
@@ -480,15 +483,31 @@ impl Session {
                 self.want = Some(Kind::Still);
                 self.still_deadline = None;
             }
+            "slice" | "probe" => self.on_slice_or_probe(kind == "slice", &v),
             other => {
                 let other: String = other.chars().take(64).collect();
                 self.error(
                     "unknown_type",
-                    &format!("unknown message type `{other}` (hello, scene, resize, still)"),
+                    &format!("unknown message type `{other}` (hello, scene, resize, still, slice, probe)"),
                 );
             }
         }
         Flow::Continue
+    }
+
+    /// A slice view (rendered on the CPU, sent as a frame with `kind: "slice"`) or a probe
+    /// (answered at once), both of the current volume and scene (`slice.rs`).
+    fn on_slice_or_probe(&mut self, slice: bool, v: &Value) {
+        let Some(volume) = self.volume.clone() else { return };
+        let r = if slice {
+            let edge = self.state.config.max_frame_edge;
+            self.slices.on_message(v, edge, volume, self.scene.clone(), self.scene_seq, &self.text_tx)
+        } else {
+            super::slice::on_probe_message(v, &volume).map(|answer| self.send_json(answer))
+        };
+        if let Err(e) = r {
+            self.api_error(&e);
+        }
     }
 
     async fn on_hello(&mut self, v: &Value) -> Flow {
@@ -838,6 +857,7 @@ impl Session {
         self.last_out_frame = e.meta.frame;
         let ms = |d: Duration| (d.as_secs_f64() * 1e6).round() / 1e3;
         let header = json!({
+            "kind": "view",
             "frame": e.meta.frame,
             "format": e.meta.format.name(),
             "width": e.meta.width,
