@@ -705,6 +705,78 @@ for (const vp of VIEWPORTS) {
       assert.equal(await page.locator(box).isChecked(), true);
     });
 
+    test('a slice view shows the value under the cursor', STEP_TIMEOUT, async (t) => {
+      if (SERVER === 'mock') {
+        t.skip('the mock server cuts no slices (the page closes the slice views on its unknown_type)');
+        return;
+      }
+      await closePanelOnPhone();
+      const open = await page.evaluate(() => !document.getElementById('slices').hidden);
+      assert.equal(open, vp.name !== 'phone', 'the slice views start open on a desktop, closed on a phone');
+      if (!open) await tap(page, cdp, '#btn-slices');
+      // Every pane gets its slice from the server.
+      await page.waitForFunction(() => [...document.querySelectorAll('#slices .slice-pane')].every((p) => p.dataset.ready === 'true'), null, { timeout: WAIT_MS, polling: 100 });
+      await shot('4f-slices');
+      const pane = page.locator('#slices .slice-pane[data-axis="axial"] canvas');
+      const r = await pane.boundingBox();
+      assert.ok(r && r.width > 10 && r.height > 10, `the axial pane has an image: ${JSON.stringify(r)}`);
+      const [u, v] = [0.3, 0.6];
+      const at = { x: r.x + u * r.width, y: r.y + v * r.height };
+      // A click (a tap on the phone) moves the crosshair there: the other two panes follow.
+      const before = await page.evaluate(() => window.mmvi.slices.crosshair);
+      if (cdp) await page.touchscreen.tap(at.x, at.y);
+      else await page.mouse.click(at.x, at.y);
+      const cross = await page.evaluate(() => window.mmvi.slices.crosshair);
+      assert.ok(Math.abs(cross[0] - (1 - u)) < 0.02 && Math.abs(cross[1] - (1 - v)) < 0.02, `axial: x = 1 − u, y = 1 − v: ${JSON.stringify(cross)}`);
+      assert.equal(cross[2], before[2], 'the axial slice itself stays');
+      await page.waitForFunction(
+        (c) => {
+          const pos = (a) => +document.querySelector(`#slices .slice-pane[data-axis="${a}"]`).dataset.position;
+          return Math.abs(pos('coronal') - c[1]) < 1e-9 && Math.abs(pos('sagittal') - c[0]) < 1e-9;
+        },
+        cross,
+        { timeout: WAIT_MS, polling: 100 },
+      );
+      // The value under the cursor (on the phone, where it was tapped: the crosshair).
+      const hover = { x: r.x + 0.55 * r.width, y: r.y + 0.4 * r.height };
+      if (!cdp) await page.mouse.move(hover.x, hover.y);
+      const want = cdp ? cross : await page.evaluate(([a, b]) => {
+        const c = window.mmvi.slices.crosshair;
+        return [1 - a, 1 - b, c[2]];
+      }, [0.55, 0.4]);
+      const readout = await (
+        await page.waitForFunction(
+          (w) => {
+            const ro = window.mmvi.slices.readout;
+            return ro && ro.point.every((x, i) => Math.abs(x - w[i]) < 0.02) && ro;
+          },
+          want,
+          { timeout: WAIT_MS, polling: 100 },
+        )
+      ).jsonValue();
+      assert.equal(readout.source, cdp ? 'crosshair' : 'cursor');
+      await shot('4g-slice-readout');
+      // The readout says what the probe endpoint says at that point, modality by modality.
+      const id = await page.evaluate(() => window.mmvi.volumeId);
+      const q = readout.point.map((x, i) => `${'xyz'[i]}=${x}`).join('&');
+      const res = await fetch(new URL(`api/volumes/${id}/probe?${q}`, server.url));
+      assert.equal(res.status, 200, await res.clone().text());
+      const probe = await res.json();
+      assert.deepEqual(readout.values.map((x) => x.name), probe.values.map((x) => x.name));
+      assert.ok(probe.values.length >= 1);
+      const shown = await page.evaluate(() => Object.fromEntries([...document.querySelectorAll('#slice-readout dd')].map((d) => [d.dataset.modality, d.textContent])));
+      for (const [i, p] of probe.values.entries()) {
+        const got = readout.values[i];
+        assert.ok(Math.abs(got.value - p.value) < 1e-9, `${p.name}: ${got.value} vs the probe's ${p.value}`);
+        assert.equal(got.label_name, p.label_name, p.name);
+        const text = shown[p.name];
+        if (p.labels) assert.ok(text.startsWith(String(p.label)) || text === `label ${p.label}`, `${p.name}: "${text}" names label ${p.label}`);
+        else assert.ok(Math.abs(parseFloat(text) - p.value) <= Math.max(1e-6, Math.abs(p.value) * 1e-3), `${p.name}: "${text}" shows ${p.value}`);
+        if (p.unit) assert.ok(text.endsWith(` ${p.unit}`), `${p.name}: "${text}" has its unit ${p.unit}`);
+      }
+      if (vp.name === 'phone') await tap(page, cdp, '#btn-slices'); // the view back to its size
+    });
+
     test('the screenshot button downloads a full-quality PNG at the view\'s resolution', STEP_TIMEOUT, async () => {
       await closePanelOnPhone();
       // The view's pixels (device pixels, at most 2 per CSS pixel), not the live frames'

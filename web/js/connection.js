@@ -4,7 +4,8 @@
 //   'state'   detail: {state, attempt, retryInMs, reason}
 //             state is one of connecting | waiting | ready | reconnecting | auth | offline
 //   'ready'   detail: the server's ready message
-//   'frame'   detail: {header, image, mime, bytes}
+//   'frame'   detail: {header, image, mime, bytes}: a frame of the 3D view
+//   'slice'   detail: {header, image, mime, bytes}: a slice frame (header.kind "slice")
 //   'stats'   detail: the stats message
 //   'error'   detail: an error message from the server {code, message}
 //   'message' detail: any other text message
@@ -151,7 +152,7 @@ export class Connection extends EventTarget {
         return;
       }
       frame.bytes = ev.data.byteLength;
-      this._emit('frame', frame);
+      this._emit(frame.header.kind === 'slice' ? 'slice' : 'frame', frame);
       return;
     }
     const m = parseMessage(ev.data);

@@ -27,6 +27,7 @@ import {
   tfsForModalities,
 } from './scene.js';
 import { isLabelList, LabelEditor } from './label-editor.js';
+import { SlicePanes } from './slice-panes.js';
 import { TFEditor } from './tf-editor.js';
 import { hexToLinear, linearToHex } from './tf.js';
 import { dismissToast, el, fitCanvas, icon, rangeRow, selectRow, toast } from './ui.js';
@@ -288,6 +289,9 @@ function flushScene() {
     lastSend = performance.now();
     app.stats.sent(lastSend, ++app.sentSeq);
     noteSent(app.sentSeq, app.state);
+    // The slice views follow the transfer functions (the server colours them with the
+    // session's scene, which this message has just set).
+    app.slices?.sceneSent(msg.scene);
   }
 }
 
@@ -542,6 +546,7 @@ async function onReady(msg) {
   sendResize();
   dirty = true;
   flushScene();
+  app.slices?.setVolume(app.volume, { keepCrosshair: sameVolume });
   if (!app.hasFrame) setCenter('Waiting for the first frame…');
 }
 
@@ -1145,6 +1150,17 @@ $('token-dialog').addEventListener('close', () => {
 });
 
 function onServerError(m) {
+  // A slice or probe that failed (it carries its request's id): the pane keeps its image.
+  if (m?.id !== undefined && m.id !== null && app.slices) {
+    app.slices.errors.push({ code: m.code, message: m.message, id: m.id });
+    return;
+  }
+  // A server without slice views (an older one): close them, quietly.
+  if (m?.code === 'unknown_type' && /slice|probe/.test(String(m.message)) && app.slices) {
+    app.slices.unsupported = true;
+    toggleSlices(false);
+    return;
+  }
   const { code, text } = describeError(m);
   app.errors.push({ code, message: text, at: performance.now() });
   if (app.errors.length > 50) app.errors.shift();
@@ -1206,6 +1222,10 @@ function connect() {
     app.stats.serverStats(st);
     if (st.still !== false) showLayersLowered(layersLowered(st));
   });
+  conn.addEventListener('slice', (e) => app.slices?.onFrame(e.detail));
+  conn.addEventListener('message', (e) => {
+    if (e.detail?.type === 'probe') app.slices?.onProbe(e.detail);
+  });
   conn.addEventListener('error', (e) => onServerError(e.detail));
 }
 
@@ -1215,6 +1235,16 @@ function togglePanel(open) {
   document.body.classList.toggle('panel-closed', closed);
   $('btn-panel').setAttribute('aria-expanded', String(!closed));
   $('btn-panel').setAttribute('aria-pressed', String(!closed));
+}
+
+/** Shows or hides the slice views (V, the Slices button); `open` undefined toggles. */
+function toggleSlices(open) {
+  const box = $('slices');
+  const show = open === undefined ? box.hidden : open;
+  box.hidden = !show;
+  $('btn-slices').setAttribute('aria-expanded', String(show));
+  $('btn-slices').setAttribute('aria-pressed', String(show));
+  app.slices?.setOpen(show);
 }
 
 function toggleCheck(id) {
@@ -1233,6 +1263,7 @@ function initButtons() {
   $('btn-screenshot').addEventListener('click', screenshot);
   $('btn-help').addEventListener('click', () => $('help-dialog').showModal());
   $('btn-panel').addEventListener('click', () => togglePanel());
+  $('btn-slices').addEventListener('click', () => toggleSlices());
   $('btn-share').addEventListener('click', async () => {
     writeHash();
     try {
@@ -1272,6 +1303,10 @@ function initButtons() {
   // controls one tap away.
   const phone = matchMedia('(max-width: 760px)').matches;
   togglePanel(!phone);
+  // The slice views beside the 3D view: on by default on desktops, off on phones.
+  app.slices = new SlicePanes($('slices'), { send: (m) => app.conn?.send(m) ?? false });
+  app.toggleSlices = toggleSlices;
+  toggleSlices(!phone);
 }
 
 /** Whether a key press belongs to a text field (which has its own undo). */
@@ -1308,6 +1343,7 @@ document.addEventListener('keydown', (e) => {
     i: () => toggleCheck('show-stats'),
     o: () => toggleCheck('show-annotations'),
     p: () => togglePanel(),
+    v: () => toggleSlices(),
     h: () => $('help-dialog').showModal(),
     '?': () => $('help-dialog').showModal(),
     1: () => setAlgorithm('deferred'),
