@@ -5,6 +5,20 @@
 // 1280×800 and on a 390×844 phone (touch). Screenshots of every step go to
 // tests/artifacts/browser/ (git-ignored).
 //
+// "interactive at the default resolution (1280×800)" checks the interactive service's
+// behaviour at the page's default resolution, deterministically: every wait is on the page's
+// `mmvi-frame` event (each frame as it lands on the canvas; web/README.md, "Test hooks"), never
+// on time. After connecting, a preview below full quality (`quality.scale` < 1) is drawn scaled
+// up to the view, then a finer frame with the badge on; a drag of 16 pointer moves, each made
+// only once the frame of the one before is shown, gets at least 10 distinct interactive
+// frames, each with a `quality` object and each of a newer scene (`scene_seq`) than the one
+// before, no still, and an fps reading above 0; after the release come refinement frames
+// (`refining: true`, the badge on, levels rising) and then the full still (`refining: false`,
+// the top level, scale 1, drawn at its own size), and the badge goes. Then, at 20 % resolution with deferred, the still equals `POST /api/render`
+// of the same scene pixel for pixel. Against the mock, that last step is skipped (no REST).
+// "interactive timing ..." (only with MMVI_BROWSER_INTERACTIVE=1) is a measurement, not a
+// check: it prints the figures of a 5 s drag (see the suite).
+//
 // Environment:
 //   MMVI_BIN              the mmvi binary (default target/debug/mmvi)
 //   MMVI_BROWSER_SERVER   "mmvi" (default), "mock" (tests/browser/mock-server.mjs), or a URL
@@ -24,10 +38,19 @@
 //                         it was built in; this tests a web/ edit against a binary built
 //                         elsewhere). The WebSocket and /api/ still go to the server.
 //
-//   MMVI_BROWSER_INTERACTIVE=1  also run the "interactive" suite (a frame-rate check; skipped,
-//                         and reported skipped, otherwise)
+//   MMVI_BROWSER_DRAG_ALGORITHM  the algorithm of the interactive check's drag (default
+//                         standard: two full-size deferred stills of a debug build on lavapipe
+//                         take many minutes; the still == REST step uses deferred at 20 %)
+//   MMVI_BROWSER_INTERACTIVE=1  also run "interactive timing" (a 5 s drag at about 30 moves a
+//                         second with the server's default algorithm; prints the time from the
+//                         WebSocket opening to the first frame, frames, distinct frames and fps
+//                         during the drag, and the time from the release to the still, and
+//                         writes them to tests/artifacts/browser/interactive-timing.json; fails
+//                         only if no still comes). Skipped, and reported skipped, otherwise.
 //
-// One suite alone: `MMVI_BROWSER_INTERACTIVE=1 tests/browser/run --test-name-pattern='interactive'`.
+// The interactive suites alone (the timing too with MMVI_BROWSER_INTERACTIVE=1):
+// `tests/browser/run --test-name-pattern='interactive'`; a release build (MMVI_BIN) makes the
+// full-size stills take seconds instead of minutes.
 
 import assert from 'node:assert/strict';
 import { spawn } from 'node:child_process';
@@ -939,17 +962,114 @@ for (const vp of VIEWPORTS) {
   });
 }
 
-// The page as a user meets it: its default resolution (no ?scale=), the server's default
-// algorithm, 1280×800. With a frame-time budget on the server (docs/protocol.md, `quality`),
-// a drag keeps frames coming at reduced size and the refinement ends on the full still. The
-// still after the release is a full-size deferred frame: with a debug build on lavapipe it
-// can take longer than MMVI_BROWSER_TIMEOUT_MS; use a release build (MMVI_BIN) or raise it.
-// It asserts a frame rate (10 distinct frames in a 5 s drag) and waits for a full-size
-// deferred still, so it runs only when asked for (MMVI_BROWSER_INTERACTIVE=1) on a machine
-// with nothing else running, as a check of the interactive service, not in the default suite:
-// under load (a parallel build) lavapipe halves its speed and the count falls short.
-const INTERACTIVE = process.env.MMVI_BROWSER_INTERACTIVE === '1';
-describe('interactive at the default resolution (1280×800)', { skip: !INTERACTIVE && 'set MMVI_BROWSER_INTERACTIVE=1 to run it (asserts a frame rate; needs an idle machine)' }, () => {
+// ---- interaction at the page's default resolution -------------------------------------------------
+// The page as a user meets it: no ?scale=, 1280×800. With a frame-time budget on the server
+// (docs/protocol.md, "Quality levels" and "When frames come") frames come small while the user
+// drags and are refined to the full still after the release. Every wait here is on the page's
+// `mmvi-frame` event (web/README.md, "Test hooks"): a listener installed before the page's
+// scripts records each frame as it lands on the canvas, and the test waits on that record,
+// never on time. The timeouts are only a safety net.
+
+/** Installed before the page's scripts: records every frame drawn (window.__shown). */
+function frameRecorder() {
+  window.__shown = [];
+  window.__lastStill = null;
+  // When the WebSocket opened (the page sends hello then): the time to the first frame.
+  const Native = window.WebSocket;
+  window.WebSocket = class extends Native {
+    constructor(...args) {
+      super(...args);
+      this.addEventListener('open', () => (window.__wsOpenAt ??= performance.now()));
+    }
+  };
+  window.addEventListener('mmvi-frame', (e) => {
+    const { header, image, mime, entry } = e.detail;
+    const cv = document.getElementById('frame');
+    const rec = {
+      i: window.__shown.length,
+      t: entry.t,
+      still: header.still === true,
+      refining: header.refining === true,
+      scene_seq: header.scene_seq ?? null,
+      sentSeq: window.mmvi.sentSeq,
+      algorithm: header.algorithm ?? null,
+      quality: header.quality ?? null,
+      format: header.format,
+      image: [entry.width, entry.height],
+      canvas: [cv.width, cv.height],
+      badge: !document.getElementById('refining').hidden,
+      // The overlay's fps (as text, and the rate it is computed from, counting this frame).
+      fps: document.querySelector('#stats dd')?.textContent ?? null,
+      rate: window.mmvi.stats.rate(performance.now()).fps,
+      hash: entry.hash,
+    };
+    if (rec.i === 0) {
+      // What the canvas shows right after the first frame landed (96×64 RGB).
+      const c = document.createElement('canvas');
+      c.width = 96;
+      c.height = 64;
+      const g = c.getContext('2d');
+      g.drawImage(cv, 0, 0, 96, 64);
+      const d = g.getImageData(0, 0, 96, 64).data;
+      rec.sig = [];
+      for (let k = 0; k < d.length; k += 4) rec.sig.push(d[k], d[k + 1], d[k + 2]);
+    }
+    window.__shown.push(rec);
+    if (rec.still) window.__lastStill = { header, mime, image: image.slice() };
+  });
+}
+
+/** Frames recorded from index `from` on. */
+const shownSince = (page, from = 0) => page.evaluate((k) => window.__shown.slice(k), from);
+const shownCount = (page) => page.evaluate(() => window.__shown.length);
+
+/**
+ * Waits until the page has sent everything and shown a frame of its newest scene version that
+ * came after record `from`: returns the first such frame's record. `kind`: 'any', 'still' (only
+ * a still counts) or 'refining' (only a refinement frame).
+ */
+async function shownCurrent(page, from, what, { kind = 'any', timeout = WAIT_MS } = {}) {
+  try {
+    const h = await page.waitForFunction(
+      ([k, want, e0]) => {
+        const m = window.mmvi;
+        if (m.errors.length > e0) return { error: m.errors.at(-1) };
+        if (m.sendPending() || m.conn.state !== 'ready') return false;
+        const ok = (r) => want === 'any' || (want === 'still' ? r.still : r.refining);
+        const f = window.__shown.slice(k).find((r) => (Number.isFinite(r.scene_seq) ? r.scene_seq >= m.sentSeq : true) && ok(r));
+        return f ?? false;
+      },
+      [from, kind, await page.evaluate(() => window.mmvi.errors.length)],
+      { timeout, polling: 'raf' },
+    );
+    const v = await h.jsonValue();
+    if (v.error) throw new Error(`the server answered ${what} with an error: ${v.error.code}: ${v.error.message}`);
+    return v;
+  } catch (e) {
+    if (!/Timeout/.test(e.message)) throw e;
+    const info = await page.evaluate(() => ({ sentSeq: window.mmvi.sentSeq, pending: window.mmvi.sendPending(), state: window.mmvi.conn?.state, last: window.__shown.slice(-3).map(({ sig, ...r }) => r) }));
+    throw new Error(`no frame of the newest scene ${what} within ${timeout / 1000} s (the safety net): ${JSON.stringify(info)}`);
+  }
+}
+
+// The page keeps the canvas size when a frame's is within 2 px of it (web/js/protocol.js drawSize).
+const drawnAtOwnSize = (r) => Math.abs(r.image[0] - r.canvas[0]) <= 2 && Math.abs(r.image[1] - r.canvas[1]) <= 2;
+const qualityOk = (q) => q !== null && typeof q === 'object' && Number.isInteger(q.level) && Number.isInteger(q.levels) && q.level >= 0 && q.level < q.levels && q.scale > 0;
+const brief = (r) => JSON.stringify({ i: r.i, still: r.still, refining: r.refining, seq: r.scene_seq, level: r.quality?.level, levels: r.quality?.levels, scale: r.quality?.scale, image: r.image, canvas: r.canvas, badge: r.badge });
+const isFullStill = (r) => r.still && !r.refining && qualityOk(r.quality) && r.quality.level === r.quality.levels - 1 && r.quality.scale === 1;
+
+// The drag check renders `standard` (MMVI_BROWSER_DRAG_ALGORITHM picks another): the behaviour
+// checked is the same for every algorithm, and its full-size still is the one slow step (with
+// a debug build on a busy 2-core machine, lavapipe: about 5 minutes for standard at 925×748; a
+// deferred one took longer). The still == REST step uses deferred at a small size.
+const DRAG_ALGORITHM = process.env.MMVI_BROWSER_DRAG_ALGORITHM || 'standard';
+// Only a safety net for the full-size still (see above), not a measure of anything.
+const STILL_WAIT_MS = Math.max(WAIT_MS, 1_200_000);
+const DRAG_TIMEOUT = { timeout: STILL_WAIT_MS * 3 };
+// Pointer moves in the drag, each 12 px to the right, each after the frame of the one before.
+const DRAG_MOVES = 16;
+
+describe('interactive at the default resolution (1280×800)', () => {
   let context;
   let page;
   const errors = [];
@@ -957,6 +1077,7 @@ describe('interactive at the default resolution (1280×800)', { skip: !INTERACTI
 
   before(async () => {
     context = await newContext({ viewport: { width: 1280, height: 800 }, deviceScaleFactor: 1 });
+    await context.addInitScript(frameRecorder);
     page = await context.newPage();
     page.on('pageerror', (e) => errors.push(`pageerror: ${e.message}`));
     page.on('console', (m) => m.type() === 'error' && errors.push(`console: ${m.text()}`));
@@ -964,59 +1085,213 @@ describe('interactive at the default resolution (1280×800)', { skip: !INTERACTI
 
   after(async () => {
     fs.writeFileSync(path.join(ART, 'interactive-console.log'), errors.join('\n') + '\n');
+    const frames = page ? await page.evaluate(() => window.__shown.map(({ sig, ...r }) => r)).catch(() => null) : null;
+    fs.writeFileSync(path.join(ART, 'interactive-frames.json'), JSON.stringify(frames, null, 1) + '\n');
     await context?.close();
   });
 
-  test('a 5 s drag yields at least 10 distinct frames, and a full still follows the release', STEP_TIMEOUT, async () => {
-    await page.goto(server.url);
-    // The first frame (the server's quick preview) is enough: the drag cancels the refinement.
-    await page.waitForFunction(() => window.mmvi.frameCount >= 1 && window.mmvi.conn.state === 'ready' && !window.mmvi.sendPending(), null, { timeout: WAIT_MS, polling: 100 });
+  test('after connecting, a preview below full quality comes first, drawn scaled up to the view, then finer frames', DRAG_TIMEOUT, async () => {
+    await page.goto(`${server.url}#a=${DRAG_ALGORITHM}`);
+    await page.waitForFunction(() => window.__shown.length >= 1, null, { timeout: WAIT_MS, polling: 'raf' });
     assert.equal(await page.locator('#res-scale').inputValue(), '1', 'the default resolution');
-    await shot('1-first-frame');
+    await shot('1-preview');
+    const [first] = await shownSince(page);
+    const view = await page.evaluate(() => ({ w: document.getElementById('viewport').clientWidth, h: document.getElementById('viewport').clientHeight }));
+    assert.ok(qualityOk(first.quality), `the first frame has a quality object: ${brief(first)}`);
+    assert.equal(first.still, false, 'the first frame is a preview, not the still');
+    assert.equal(first.algorithm, DRAG_ALGORITHM, 'the first frame comes from the link\'s algorithm');
+    assert.ok(first.quality.level < first.quality.levels - 1 && first.quality.scale < 1, `the preview is below full quality, scaled: ${brief(first)}`);
+    assert.ok(first.image[0] > 0 && first.image[0] < first.canvas[0] && first.image[1] < first.canvas[1], `the preview is drawn scaled up to the view: ${brief(first)}`);
+    const slack = 2 + 1 / first.quality.scale;
+    assert.ok(Math.abs(first.canvas[0] - view.w) <= slack && Math.abs(first.canvas[1] - view.h) <= slack, `the canvas has the view's size ${view.w}×${view.h}: ${brief(first)}`);
+    const { coverage, std } = notBlank(first.sig);
+    assert.ok(coverage > 0.01 && std > 2, `the canvas showed a blank preview (coverage ${coverage.toFixed(3)}, std ${std.toFixed(2)})`);
+    // The refinement of the session's scene has begun (the drag below cuts it short; the
+    // release is where the full still is waited for).
+    const finer = await shownCurrent(page, 1, 'after the preview', { kind: 'refining' });
+    assert.ok(qualityOk(finer.quality) && finer.quality.level > first.quality.level && finer.badge, `a finer frame with the badge on: ${brief(finer)}`);
+  });
+
+  test('a drag whose every move waits for its frame: interactive frames of ever newer scenes, no still; after the release refinement frames, then the full still, and the badge goes', DRAG_TIMEOUT, async () => {
     const box = await page.locator('#viewport').boundingBox();
     const c = { x: box.x + box.width / 2, y: box.y + box.height / 2 };
-    const t0 = await page.evaluate(() => performance.now());
-    const fpsSeen = [];
+    const start = await shownCount(page);
+    const answered = [];
+    await page.mouse.move(c.x - 100, c.y);
+    await page.mouse.down();
+    for (let i = 1; i <= DRAG_MOVES; i++) {
+      const from = await shownCount(page);
+      const seq0 = await page.evaluate(() => window.mmvi.sentSeq);
+      await page.mouse.move(c.x - 100 + 12 * i, c.y + (i % 2 ? 4 : -4));
+      // The move changed the camera: the page sends a scene (now or at its next send slot).
+      await page.waitForFunction((s) => window.mmvi.sentSeq > s || window.mmvi.sendPending(), seq0, { timeout: WAIT_MS, polling: 'raf' });
+      answered.push(await shownCurrent(page, from, `after move ${i} of the drag`));
+    }
+    const release = await shownCount(page);
+    await shot('2-during-drag');
+    await page.mouse.up();
+
+    const since = (await shownSince(page, start)).slice(0, release - start);
+    // Frames of the scene before the drag (its refinement) may still land before the first
+    // frame of the drag; none after it.
+    const firstSeq = answered[0].scene_seq;
+    const drag = since.slice(since.findIndex((r) => r.scene_seq >= firstSeq));
+    for (let k = 1; k < since.length; k++) assert.ok(since[k].scene_seq >= since[k - 1].scene_seq, `no frame of an older scene after a newer one: ${since.map(brief).join(' ')}`);
+    assert.deepEqual(drag.filter((r) => r.still).map(brief), [], 'no still while dragging');
+    const interactive = drag.filter((r) => !r.refining);
+    for (const r of interactive) assert.ok(qualityOk(r.quality), `every interactive frame has a quality object: ${brief(r)}`);
+    for (let k = 1; k < interactive.length; k++) {
+      assert.ok(interactive[k].scene_seq > interactive[k - 1].scene_seq, `each interactive frame shows a newer scene than the one before: ${brief(interactive[k - 1])} then ${brief(interactive[k])}`);
+    }
+    const distinct = new Set(interactive.map((r) => r.hash)).size;
+    assert.ok(distinct >= 10, `${distinct} distinct interactive frames in a drag of ${DRAG_MOVES} moves (${interactive.length} interactive of ${drag.length} frames)`);
+    // "fps 0" never shows while frames arrive: from the drag's second frame on, the overlay's
+    // rate (counting the frame just shown) reads at least "0.1".
+    const rates = drag.slice(1).map((r) => r.rate);
+    assert.ok(rates.every((f) => f >= 0.05), `the overlay's fps during the drag: ${rates.map((f) => f?.toFixed(2)).join(', ')}`);
+
+    // The release sends nothing: the frames after it refine the last scene of the drag.
+    const last = answered.at(-1);
+    const still = await shownCurrent(page, release, 'after releasing the drag', { kind: 'still', timeout: STILL_WAIT_MS });
+    await shot('3-still-after-release');
+    const after = (await shownSince(page, release)).filter((r) => r.i <= still.i);
+    const refinement = after.slice(0, -1);
+    assert.ok(refinement.length >= 1, `refinement frames before the still: ${after.map(brief).join(' ')}`);
+    for (const r of refinement) {
+      assert.ok(r.refining && !r.still && qualityOk(r.quality), `a refinement frame: ${brief(r)}`);
+      assert.equal(r.scene_seq, last.scene_seq, `the refinement is of the drag's last scene: ${brief(r)}`);
+      assert.ok(r.badge, `the badge shows while refining: ${brief(r)}`);
+    }
+    for (let k = 1; k < refinement.length; k++) assert.ok(refinement[k].quality.level > refinement[k - 1].quality.level, `finer and finer: ${refinement.map(brief).join(' ')}`);
+    assert.equal(still.scene_seq, last.scene_seq, 'the still shows the last scene of the drag');
+    assert.ok(isFullStill(still), `the still ends the refinement at full quality: ${brief(still)}`);
+    assert.ok(drawnAtOwnSize(still), `the still is drawn at its own (the view's) size: ${brief(still)}`);
+    assert.equal(still.badge, false, 'the badge goes with the still');
+    assert.equal(await page.locator('#refining').isHidden(), true, 'no badge after the still');
+    assert.deepEqual(errors, [], 'no script errors');
+  });
+
+  test('a still equals POST /api/render of the same scene (deferred, at a small size)', DRAG_TIMEOUT, async (t) => {
+    if (SERVER === 'mock') return t.skip('the mock server has no POST /api/render');
+    const offered = await page.evaluate(() => window.mmvi.volume.algorithms || []);
+    const pick = offered.includes('deferred') ? 'deferred' : DRAG_ALGORITHM;
+    // 20 % of the view: a still that is cheap to render twice.
+    const from = await shownCount(page);
+    await page.evaluate(() => {
+      const input = document.getElementById('res-scale');
+      input.value = '0.2';
+      input.dispatchEvent(new Event('input'));
+      input.dispatchEvent(new Event('change'));
+    });
+    if (pick !== (await page.evaluate(() => window.mmvi.state.algorithm))) await page.click(`#algorithm label:has(input[value=${pick}])`);
+    const still = await shownCurrent(page, from, `at 20 % with ${pick}`, { kind: 'still', timeout: STILL_WAIT_MS });
+    assert.equal(still.algorithm, pick);
+    assert.equal(still.format, 'png', 'the still is lossless');
+    const cmp = await page.evaluate(async () => {
+      const m = window.mmvi;
+      const { buildScene } = await import(new URL('js/scene.js', location.href).href);
+      const live = window.__lastStill;
+      const body = { volume: m.volumeId, scene: buildScene(m.accepted, { pan: m.caps.pan, qualityKeys: m.caps.qualityKeys }), algorithm: live.header.algorithm, width: live.header.width, height: live.header.height, format: 'png' };
+      const r = await fetch(new URL('api/render', location.href), { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify(body) });
+      if (!r.ok) return { error: `${r.status} ${await r.text()}` };
+      const rest = new Uint8Array(await r.arrayBuffer());
+      const pixels = async (bytes) => {
+        const bm = await createImageBitmap(new Blob([bytes], { type: 'image/png' }), { premultiplyAlpha: 'none', colorSpaceConversion: 'none' });
+        const c = new OffscreenCanvas(bm.width, bm.height);
+        const g = c.getContext('2d');
+        g.drawImage(bm, 0, 0);
+        return { w: bm.width, h: bm.height, data: g.getImageData(0, 0, bm.width, bm.height).data };
+      };
+      const a = await pixels(live.image);
+      const b = await pixels(rest);
+      let differ = 0;
+      let max = 0;
+      if (a.w === b.w && a.h === b.h) {
+        for (let k = 0; k < a.data.length; k++) {
+          const d = Math.abs(a.data[k] - b.data[k]);
+          if (d > 0) differ++;
+          if (d > max) max = d;
+        }
+      }
+      return { live: [a.w, a.h], rest: [b.w, b.h], differ, max, seq: live.header.scene_seq };
+    });
+    assert.equal(cmp.error, undefined, `POST /api/render: ${cmp.error}`);
+    assert.equal(cmp.seq, still.scene_seq, 'compared the still waited for');
+    assert.deepEqual(cmp.rest, cmp.live, 'same size');
+    assert.equal(cmp.differ, 0, `the still and the REST render differ in ${cmp.differ} channel values, by up to ${cmp.max}`);
+    await shot('5-small-still');
+  });
+});
+
+// The timed variant: a measurement, not a check (speeds go in BENCHMARKS.md). A fresh page
+// at 1280×800 with the server's default algorithm drags back and forth for 5 s at about 30
+// moves a second (without waiting for frames), releases and waits for the still, then prints
+// (and writes to tests/artifacts/browser/interactive-timing.json) the time from the WebSocket
+// opening to the first frame, the frames and distinct frames during the drag, their rate, and
+// the time from the release to the still. It fails only when no still comes at all.
+const INTERACTIVE = process.env.MMVI_BROWSER_INTERACTIVE === '1';
+describe('interactive timing at the default resolution (1280×800)', { skip: !INTERACTIVE && 'a measurement: set MMVI_BROWSER_INTERACTIVE=1 to run it (prints frames and fps of a 5 s drag)' }, () => {
+  let context;
+  let page;
+
+  before(async () => {
+    context = await newContext({ viewport: { width: 1280, height: 800 }, deviceScaleFactor: 1 });
+    await context.addInitScript(frameRecorder);
+    page = await context.newPage();
+  });
+
+  after(async () => {
+    await context?.close();
+  });
+
+  test('measure: a 5 s drag, frames and fps, time to the first frame, release to still', DRAG_TIMEOUT, async (t) => {
+    await page.goto(server.url);
+    await page.waitForFunction(() => window.__shown.length >= 1 && window.mmvi.conn.state === 'ready' && !window.mmvi.sendPending(), null, { timeout: WAIT_MS, polling: 'raf' });
+    const firstFrame = await page.evaluate(() => ({ ms: window.__shown[0].t - window.__wsOpenAt, size: window.__shown[0].image, algorithm: window.__shown[0].algorithm }));
+    const box = await page.locator('#viewport').boundingBox();
+    const c = { x: box.x + box.width / 2, y: box.y + box.height / 2 };
     await page.mouse.move(c.x - 150, c.y);
     await page.mouse.down();
-    const start = Date.now();
-    for (let i = 0; Date.now() - start < 5000; i++) {
+    const start = await shownCount(page);
+    const t0 = await page.evaluate(() => performance.now());
+    const wall = Date.now();
+    let moves = 0;
+    for (let i = 0; Date.now() - wall < 5000; i++, moves++) {
       // Back and forth, 300 px wide, about 30 moves a second.
       const k = ((i % 60) / 30) * Math.PI;
       await page.mouse.move(c.x - 150 * Math.cos(k), c.y + 40 * Math.sin(k));
-      if (i % 8 === 7) fpsSeen.push(await page.evaluate(() => document.querySelector('#stats dd')?.textContent ?? null));
       await page.waitForTimeout(33);
     }
     const t1 = await page.evaluate(() => performance.now());
+    const release = await shownCount(page);
     await page.mouse.up();
-    const during = await page.evaluate(([a, b]) => window.mmvi.frameLog.filter((f) => f.t >= a && f.t <= b), [t0, t1]);
-    const distinct = new Set(during.map((f) => f.hash)).size;
-    await shot('2-during-drag');
-    assert.ok(distinct >= 10, `a 5 s drag gave ${distinct} distinct frames (${during.length} frames: ${JSON.stringify(during.slice(-3))})`);
-    // "fps 0" never shows while frames arrive (the first sample may come before the second frame).
-    assert.ok(!fpsSeen.slice(1).includes('0'), `fps readings during the drag: ${fpsSeen.join(', ')}`);
-
-    const n = { frames: await page.evaluate(() => window.mmvi.frameCount), errors: await page.evaluate(() => window.mmvi.errors.length) };
-    const h = await settled(page, n, 'after releasing the drag');
-    assert.equal(h.still, true, 'a full still after the release');
-    assert.notEqual(h.refining, true, 'the still ends the refinement');
-    await shot('3-still-after-release');
-    const view = await page.evaluate(() => {
-      const r = document.getElementById('refining');
-      const cv = document.getElementById('frame');
-      return { refiningHidden: r.hidden, canvas: [cv.width, cv.height], log: window.mmvi.frameLog.slice(-12) };
-    });
-    assert.ok(view.refiningHidden, 'no "refining" indicator on the still');
-    // At 1280×800 a deferred frame may not fit 31 layers into the adapter's buffers: the page
-    // says when the server lowered them.
-    await page.waitForTimeout(1200); // the stats of the still
-    const layers = await page.evaluate(() => ({ s: window.mmvi.stats.server, low: window.mmvi.layersLowered, note: !document.getElementById('layers-note').hidden }));
-    const lowered = Number.isFinite(layers.s.layers_used) && layers.s.layers_used < layers.s.layers_requested;
-    assert.equal(layers.note, lowered, `the layers note follows the stats: ${JSON.stringify(layers)}`);
-    if (during.some((f) => f.level !== null)) {
-      // A server with the frame-time budget: frames below the window size are drawn scaled up.
-      assert.deepEqual(view.canvas, [h.width, h.height], 'the canvas has the still\'s size');
-    }
-    assert.deepEqual(errors, [], 'no script errors');
+    const drag = (await shownSince(page, start)).slice(0, release - start);
+    const sec = (t1 - t0) / 1000;
+    const figures = {
+      adapter: process.env.MMVI_ADAPTER || 'llvmpipe',
+      bin: SERVER === 'mmvi' ? BIN : SERVER,
+      algorithm: firstFrame.algorithm,
+      first_frame_ms: Math.round(firstFrame.ms),
+      first_frame_size: firstFrame.size,
+      drag_s: +sec.toFixed(2),
+      moves,
+      frames: drag.length,
+      distinct_frames: new Set(drag.map((r) => r.hash)).size,
+      fps: +(drag.length / sec).toFixed(2),
+      levels_seen: [...new Set(drag.map((r) => r.quality?.level ?? null))].sort(),
+      release_to_still_ms: null,
+      still_size: null,
+    };
+    const report = (line) => {
+      fs.writeFileSync(path.join(ART, 'interactive-timing.json'), JSON.stringify(figures, null, 1) + '\n');
+      t.diagnostic(line);
+      console.log(line);
+    };
+    // The drag's figures first: a full-size still of a debug build can take minutes.
+    report(`interactive timing: first frame ${figures.first_frame_ms} ms after the WebSocket opened (${figures.first_frame_size.join('×')}, ${figures.algorithm}); ${figures.frames} frames (${figures.distinct_frames} distinct) in a ${figures.drag_s} s drag of ${moves} moves = ${figures.fps} fps; levels ${figures.levels_seen.join(',')}`);
+    const still = await shownCurrent(page, release, 'after the timed drag', { kind: 'still', timeout: STILL_WAIT_MS });
+    figures.release_to_still_ms = Math.round(still.t - t1);
+    figures.still_size = still.image;
+    report(`interactive timing: release to still ${figures.release_to_still_ms} ms (${figures.still_size.join('×')}, ${still.algorithm})`);
   });
 });

@@ -168,7 +168,8 @@ async function showFrame(frame) {
   // A frame rendered below the window size (while interacting, the server picks a smaller
   // one to keep within its frame-time budget) is drawn smoothly scaled to the size asked for;
   // the canvas keeps that size, so the view does not jump between frames.
-  const size = drawSize({ ...frame.header, width: bitmap.width, height: bitmap.height }, { w: canvas.width, h: canvas.height });
+  const image = { width: bitmap.width, height: bitmap.height }; // a closed bitmap is 0×0
+  const size = drawSize({ ...frame.header, ...image }, { w: canvas.width, h: canvas.height });
   if (canvas.width !== size.w || canvas.height !== size.h) {
     canvas.width = size.w;
     canvas.height = size.h;
@@ -180,7 +181,7 @@ async function showFrame(frame) {
   app.frameCount += 1;
   app.lastHeader = frame.header;
   app.lastFrameAt = performance.now();
-  app.frameLog.push({
+  const entry = {
     t: app.lastFrameAt,
     frame: frame.header.frame ?? null,
     still: frame.header.still === true,
@@ -188,10 +189,11 @@ async function showFrame(frame) {
     scene_seq: frame.header.scene_seq ?? null,
     algorithm: frame.header.algorithm ?? null,
     level: frame.header.quality?.level ?? null,
-    width: bitmap.width,
-    height: bitmap.height,
+    width: image.width,
+    height: image.height,
     hash: frame.hash,
-  });
+  };
+  app.frameLog.push(entry);
   if (app.frameLog.length > FRAME_LOG) app.frameLog.shift();
   showRefinement(frame.header);
   if (!app.hasFrame) {
@@ -199,6 +201,9 @@ async function showFrame(frame) {
     setCenter(null);
   }
   canvas.classList.remove('stale');
+  // For the tests and the console: the frame is on the canvas now (its header, its encoded
+  // image and its frameLog entry). Nothing listens in normal use.
+  window.dispatchEvent(new CustomEvent('mmvi-frame', { detail: { header: frame.header, image: frame.image, mime: frame.mime, entry } }));
 }
 
 /** The small "refining 2/4" badge over the view: on while finer frames follow, off on the still. */
