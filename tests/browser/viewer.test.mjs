@@ -14,8 +14,9 @@
 // frames, each with a `quality` object and each of a newer scene (`scene_seq`) than the one
 // before, no still, and an fps reading above 0; after the release come refinement frames
 // (`refining: true`, the badge on, levels rising) and then the full still (`refining: false`,
-// the top level, scale 1, drawn at its own size), and the badge goes. Then, at 20 % resolution with deferred, the still equals `POST /api/render`
-// of the same scene pixel for pixel. Against the mock, that last step is skipped (no REST).
+// the top level, scale 1, drawn at its own size), and the badge goes. Then, at 20 %
+// resolution with deferred, a still equals `POST /api/render` of the same scene pixel for
+// pixel (against the mock, which has no REST render, that step is skipped).
 // "interactive timing ..." (only with MMVI_BROWSER_INTERACTIVE=1) is a measurement, not a
 // check: it prints the figures of a 5 s drag (see the suite).
 //
@@ -39,8 +40,9 @@
 //                         elsewhere). The WebSocket and /api/ still go to the server.
 //
 //   MMVI_BROWSER_DRAG_ALGORITHM  the algorithm of the interactive check's drag (default
-//                         standard: two full-size deferred stills of a debug build on lavapipe
-//                         take many minutes; the still == REST step uses deferred at 20 %)
+//                         standard; its full-size still after the release is the slow step:
+//                         minutes with a debug build on lavapipe; the still == REST step uses
+//                         deferred at 20 %)
 //   MMVI_BROWSER_INTERACTIVE=1  also run "interactive timing" (a 5 s drag at about 30 moves a
 //                         second with the server's default algorithm; prints the time from the
 //                         WebSocket opening to the first frame, frames, distinct frames and fps
@@ -1186,6 +1188,7 @@ describe('interactive at the default resolution (1280×800)', () => {
     if (pick !== (await page.evaluate(() => window.mmvi.state.algorithm))) await page.click(`#algorithm label:has(input[value=${pick}])`);
     const still = await shownCurrent(page, from, `at 20 % with ${pick}`, { kind: 'still', timeout: STILL_WAIT_MS });
     assert.equal(still.algorithm, pick);
+    assert.ok(isFullStill(still), `a full-quality still: ${brief(still)}`);
     assert.equal(still.format, 'png', 'the still is lossless');
     const cmp = await page.evaluate(async () => {
       const m = window.mmvi;
