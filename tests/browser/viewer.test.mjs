@@ -1018,7 +1018,35 @@ function frameRecorder() {
     }
     window.__shown.push(rec);
     if (rec.still) window.__lastStill = { header, mime, image: image.slice() };
+    // A drag in progress (window.__drag): this frame shows the last move's scene, with nothing
+    // left to send, so make the next move now (no round trip to the test in between).
+    const d = window.__drag;
+    const m = window.mmvi;
+    if (d && !d.finished && m.sentSeq > d.seqBefore && !m.sendPending() && rec.scene_seq >= m.sentSeq) {
+      d.answered.push(rec);
+      if (d.answered.length < d.moves) d.move();
+      else d.finished = true;
+    }
   });
+  // The pointer the test pressed on the view: the drag's moves continue it.
+  window.addEventListener('pointerdown', (e) => (window.__pointerId = e.pointerId), true);
+  /**
+   * `moves` pointer moves of `step` px to the right from (x, y) (CSS px), the pointer the test
+   * holds down, each made once the frame of the one before is shown; window.__drag.finished
+   * says when the last one has its frame, .answered holds those frames.
+   */
+  window.__startDrag = ({ x, y, step, moves }) => {
+    const view = document.getElementById('viewport');
+    const d = { moves, answered: [], finished: false, seqBefore: 0, k: 0 };
+    d.move = () => {
+      d.k += 1;
+      d.seqBefore = window.mmvi.sentSeq;
+      const opts = { pointerId: window.__pointerId ?? 1, pointerType: 'mouse', isPrimary: true, buttons: 1, bubbles: true, cancelable: true, clientX: x + step * d.k, clientY: y + (d.k % 2 ? 4 : -4) };
+      view.dispatchEvent(new PointerEvent('pointermove', opts));
+    };
+    window.__drag = d;
+    d.move();
+  };
 }
 
 /** Frames recorded from index `from` on. */
@@ -1118,17 +1146,18 @@ describe('interactive at the default resolution (1280×800)', () => {
     const box = await page.locator('#viewport').boundingBox();
     const c = { x: box.x + box.width / 2, y: box.y + box.height / 2 };
     const start = await shownCount(page);
-    const answered = [];
     await page.mouse.move(c.x - 100, c.y);
     await page.mouse.down();
-    for (let i = 1; i <= DRAG_MOVES; i++) {
-      const from = await shownCount(page);
-      const seq0 = await page.evaluate(() => window.mmvi.sentSeq);
-      await page.mouse.move(c.x - 100 + 12 * i, c.y + (i % 2 ? 4 : -4));
-      // The move changed the camera: the page sends a scene (now or at its next send slot).
-      await page.waitForFunction((s) => window.mmvi.sentSeq > s || window.mmvi.sendPending(), seq0, { timeout: WAIT_MS, polling: 'raf' });
-      answered.push(await shownCurrent(page, from, `after move ${i} of the drag`));
+    // Each move waits for the frame of the one before (in the page: web/README.md, "Test hooks").
+    await page.evaluate(([x, y, moves]) => window.__startDrag({ x, y, step: 12, moves }), [c.x - 100, c.y, DRAG_MOVES]);
+    try {
+      await page.waitForFunction(() => window.__drag.finished, null, { timeout: WAIT_MS * DRAG_MOVES, polling: 'raf' });
+    } catch (e) {
+      const info = await page.evaluate(() => ({ moves: window.__drag.k, answered: window.__drag.answered.length, sentSeq: window.mmvi.sentSeq, pending: window.mmvi.sendPending(), last: window.__shown.slice(-3).map(({ sig, ...r }) => r) }));
+      throw new Error(`the drag stalled (the safety net): ${JSON.stringify(info)} (${e.message.split('\n')[0]})`);
     }
+    const answered = await page.evaluate(() => window.__drag.answered);
+    assert.equal(answered.length, DRAG_MOVES, 'a frame for every move');
     const release = await shownCount(page);
     await shot('2-during-drag');
     await page.mouse.up();
