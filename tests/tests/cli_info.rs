@@ -324,3 +324,64 @@ fn demo_export_reads_back_through_the_manifest() {
     assert_eq!(back["reference_grid"], demo["reference_grid"]);
     assert_eq!(back["name"], "phantom");
 }
+
+/// `mmvi transform` of a small demo into `dir`; the file's bytes.
+fn small_mmvi(dir: &std::path::Path) -> (std::path::PathBuf, Vec<u8>) {
+    let p = dir.join("demo.mmvi");
+    let out =
+        mmvi(&["transform", "--demo", "--demo-size", "16", "-k", "16", "-o", p.to_str().expect("utf-8")]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let bytes = std::fs::read(&p).expect("read the .mmvi");
+    (p, bytes)
+}
+
+/// `mmvi info --json FILE.mmvi`: exit status and the one JSON object it prints (pretty).
+fn mmvi_info_json(p: &std::path::Path) -> (Option<i32>, Value, String) {
+    let out = mmvi(&["info", "--json", p.to_str().expect("utf-8")]);
+    let v = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&out.stdout)));
+    (out.status.code(), v, String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+#[test]
+fn info_verifies_a_mmvi_checksum_and_reports_corruption() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (good, bytes) = small_mmvi(dir.path());
+    let (code, v, err) = mmvi_info_json(&good);
+    assert_eq!(code, Some(0), "{err}");
+    assert_eq!(v["verified"], true, "{v}");
+    let crc = u32::from_le_bytes(bytes[bytes.len() - 8..bytes.len() - 4].try_into().unwrap());
+    assert_eq!(v["crc32"], format!("{crc:08x}"), "{v}");
+    let text = mmvi(&["info", good.to_str().unwrap()]);
+    assert!(text.status.success());
+    assert!(String::from_utf8_lossy(&text.stdout).contains(&format!("checksum CRC-32 {crc:08x} matches")));
+
+    // One flipped byte in the IDs (the header still reads): exit 2, the checksum named, and
+    // the JSON still describes the header and says `verified: false`.
+    let hlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let ids_at = (16 + hlen).div_ceil(8) * 8 + 16;
+    let mut flipped = bytes.clone();
+    flipped[ids_at + 5] ^= 0x01;
+    let bad = dir.path().join("flipped.mmvi");
+    std::fs::write(&bad, &flipped).unwrap();
+    fails_with(&["info", bad.to_str().unwrap()], &["flipped.mmvi", "checksum mismatch"]);
+    let (code, v, err) = mmvi_info_json(&bad);
+    assert_eq!(code, Some(2), "{err}");
+    assert_eq!(v["verified"], false, "{v}");
+    assert!(v["error"].as_str().unwrap().contains("checksum mismatch"), "{v}");
+    assert_eq!(v["clusters"], 16, "the header is still described: {v}");
+    assert!(v.get("crc32").is_none(), "{v}");
+
+    // Truncated files, cut in the payload, in the trailer and in the preamble.
+    for (name, len) in
+        [("cut-payload", bytes.len() - 100), ("cut-trailer", bytes.len() - 3), ("cut-head", 12)]
+    {
+        let p = dir.path().join(format!("{name}.mmvi"));
+        std::fs::write(&p, &bytes[..len]).unwrap();
+        fails_with(&["info", p.to_str().unwrap()], &[name, "truncated"]);
+        let (code, v, err) = mmvi_info_json(&p);
+        assert_eq!(code, Some(2), "{name}: {err}");
+        assert_eq!(v["verified"], false, "{name}: {v}");
+        assert!(v["error"].as_str().unwrap().contains("truncated"), "{name}: {v}");
+    }
+}

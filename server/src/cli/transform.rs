@@ -403,12 +403,32 @@ fn human(bytes: u64) -> String {
     }
 }
 
-/// `mmvi info FILE.mmvi [--json]`: the header of a transformed file (for the info command).
+/// `mmvi info FILE.mmvi [--json]`: the header of a transformed file (for the info command),
+/// then the whole file verified as loading verifies it (checksum, section lengths, IDs), read
+/// as a stream. A file that fails is an error (exit status 2); `--json` still prints one
+/// object, with `"verified": false` and the `"error"`.
 pub fn print_mmvi_info(path: &Path, as_json: bool) -> anyhow::Result<()> {
-    let info = transform::describe(path).with_context(|| format!("reading {}", path.display()))?;
+    let context = || format!("reading {}", path.display());
+    let info = match transform::describe(path) {
+        Ok(i) => i,
+        Err(e) => {
+            if as_json {
+                let out = serde_json::json!({ "path": path, "verified": false, "error": e.to_string() });
+                println!("{}", serde_json::to_string_pretty(&out)?);
+            }
+            return Err(e).with_context(context);
+        }
+    };
+    let verified = transform::file::verify(path);
     if as_json {
-        println!("{}", serde_json::to_string_pretty(&info)?);
-        return Ok(());
+        let mut out = serde_json::to_value(&info)?;
+        out["verified"] = verified.is_ok().into();
+        match &verified {
+            Ok(crc) => out["crc32"] = format!("{crc:08x}").into(),
+            Err(e) => out["error"] = e.to_string().into(),
+        }
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return verified.map(|_| ()).with_context(context);
     }
     let h = &info.header;
     let [x, y, z] = h.grid.dims;
@@ -443,5 +463,14 @@ pub fn print_mmvi_info(path: &Path, as_json: bool) -> anyhow::Result<()> {
     if !h.provenance.is_null() {
         println!("  provenance: {}", h.provenance);
     }
-    Ok(())
+    match verified {
+        Ok(crc) => {
+            println!("  verified: checksum CRC-32 {crc:08x} matches, every section and ID checked");
+            Ok(())
+        }
+        Err(e) => {
+            println!("  verified: NO, {e}");
+            Err(e).with_context(context)
+        }
+    }
 }

@@ -12,10 +12,14 @@
 //! is flushed, fsynced and renamed over the final name, so a failure never leaves a partial
 //! file there. Loading checks magic, version, every length against the bytes present and the
 //! header, the checksum, the header's fields and that every ID is below K; it allocates
-//! nothing whose size was not checked against the file first.
+//! nothing whose size was not checked against the file first. Loading reads the file as a
+//! stream (`file/read.rs`), never whole, and checks the header against [`MmviLimits`] before
+//! any section is read.
+
+mod read;
 
 use std::fs::File;
-use std::io::{self, BufWriter, Read, Seek, SeekFrom, Write};
+use std::io::{self, BufReader, BufWriter, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
@@ -37,7 +41,7 @@ pub const END_MAGIC: [u8; 4] = *b"IVMM";
 pub const FORMAT_VERSION: u32 = 1;
 /// Largest header accepted.
 pub const MAX_HEADER_BYTES: u32 = 16 << 20;
-/// Largest file `load` reads into memory.
+/// Largest file `load` reads.
 pub const MAX_FILE_BYTES: u64 = 64 << 30;
 
 pub const TAG_IDS: [u8; 4] = *b"IDS ";
@@ -82,6 +86,55 @@ pub enum FileError {
     IdOutOfRange { voxel: usize, id: u32, clusters: u64 },
     #[error("cannot save: {0}")]
     Invalid(String),
+    #[error("the header declares {voxels} voxels; at most {limit} are allowed (max_voxels)")]
+    TooManyVoxels { voxels: u64, limit: u64 },
+    #[error(
+        "loading needs an estimated {need} bytes of host memory ({voxels} voxels, {modalities} modalities), over the budget of {limit} bytes (max_load_mib)"
+    )]
+    OverMemoryBudget { need: u64, limit: u64, voxels: u64, modalities: usize },
+}
+
+/// What loading one `.mmvi` may take, checked against its header before any section is read.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MmviLimits {
+    /// Most voxels of the grid (the service's `max_voxels`).
+    pub max_voxels: u64,
+    /// Host-memory budget of the load ([`MmviLimits::host_bytes`]; the service's
+    /// `max_load_mib`).
+    pub max_host_bytes: u64,
+}
+
+impl MmviLimits {
+    /// No limit beyond the file's own consistency (the command line).
+    pub const NONE: MmviLimits = MmviLimits { max_voxels: u64::MAX, max_host_bytes: u64::MAX };
+
+    /// The host bytes a loaded volume holds: the IDs, the table and the error volume as
+    /// stored, plus the intensities decoded to f32 per modality and voxel (what the service
+    /// keeps; [`crate::volume::limits::HOST_BYTES_PER_GRID_VOXEL`]).
+    pub fn host_bytes(header: &Header, voxels: u64) -> u64 {
+        let m = header.modalities.len() as u64;
+        let per_voxel = header.id_bytes as u64
+            + header.error_scale.map_or(0, |_| 1)
+            + m * crate::volume::limits::HOST_BYTES_PER_GRID_VOXEL;
+        voxels.saturating_mul(per_voxel).saturating_add(header.clusters.saturating_mul(m).saturating_mul(2))
+    }
+
+    /// Refuses a header over the limits.
+    pub fn check(&self, header: &Header, voxels: u64) -> Result<(), FileError> {
+        if voxels > self.max_voxels {
+            return Err(FileError::TooManyVoxels { voxels, limit: self.max_voxels });
+        }
+        let need = MmviLimits::host_bytes(header, voxels);
+        if need > self.max_host_bytes {
+            return Err(FileError::OverMemoryBudget {
+                need,
+                limit: self.max_host_bytes,
+                voxels,
+                modalities: header.modalities.len(),
+            });
+        }
+        Ok(())
+    }
 }
 
 fn io_err(path: &Path) -> impl FnOnce(io::Error) -> FileError + '_ {
@@ -307,139 +360,49 @@ impl ClusteredVolume {
         write_atomic(path, |w| self.encode(&header, w))
     }
 
-    /// Reads and validates `path`.
+    /// Reads and validates `path`, streamed (see `file/read.rs`), with no limits but the
+    /// file's own consistency.
     pub fn load(path: &Path) -> Result<ClusteredVolume, FileError> {
-        let mut f = File::open(path).map_err(io_err(path))?;
-        let len = f.metadata().map_err(io_err(path))?.len();
-        if len > MAX_FILE_BYTES {
-            return Err(FileError::FileTooLarge { len, limit: MAX_FILE_BYTES });
-        }
-        let mut bytes = Vec::with_capacity(len as usize);
-        f.read_to_end(&mut bytes).map_err(io_err(path))?;
-        ClusteredVolume::from_bytes(&bytes)
+        ClusteredVolume::load_with(path, &MmviLimits::NONE)
+    }
+
+    /// Reads and validates `path`, streamed, refusing a header over `limits` before any
+    /// section is read.
+    pub fn load_with(path: &Path, limits: &MmviLimits) -> Result<ClusteredVolume, FileError> {
+        let (f, len) = open(path)?;
+        let r = read::read(BufReader::with_capacity(1 << 20, f), len, path, limits, true)?;
+        Ok(r.volume.expect("kept"))
     }
 
     /// Parses and validates a whole file held in memory.
     pub fn from_bytes(bytes: &[u8]) -> Result<ClusteredVolume, FileError> {
-        let (header, body_start) = parse_preamble(bytes, bytes.len() as u64)?;
-        let len = bytes.len() as u64;
-        if bytes.len() < body_start + TRAILER {
-            return Err(FileError::Truncated {
-                what: "the trailer",
-                offset: body_start as u64,
-                need: TRAILER as u64,
-                len,
-            });
-        }
-        let body = bytes.len() - TRAILER;
-        if bytes[body + 4..] != END_MAGIC {
-            return Err(FileError::BadTrailer);
-        }
-        let stored = u32::from_le_bytes(bytes[body..body + 4].try_into().expect("4 bytes"));
-        let computed = crc32fast::hash(&bytes[..body]);
-        if stored != computed {
-            return Err(FileError::Checksum { stored, computed });
-        }
-        let header: Header = serde_json::from_slice(&bytes[header])?;
-        let voxels = header.validate()?;
-        let n = header.modalities.len();
-        let k = header.clusters;
-        let ids_len = voxels as u64 * header.id_bytes as u64;
-        let table_len = k * n as u64 * 2;
-
-        let (mut ids, mut table, mut error) = (None, None, None);
-        let mut at = body_start;
-        while at < body {
-            if body - at < SECTION_HEAD {
-                return Err(FileError::Truncated {
-                    what: "a section header",
-                    offset: at as u64,
-                    need: SECTION_HEAD as u64,
-                    len: (body - at) as u64,
-                });
-            }
-            let tag: [u8; 4] = bytes[at..at + 4].try_into().expect("4 bytes");
-            let tag_s = String::from_utf8_lossy(&tag).into_owned();
-            let sec_err =
-                |reason: String| FileError::Section { tag: tag_s.clone(), offset: at as u64, reason };
-            let reserved = u32::from_le_bytes(bytes[at + 4..at + 8].try_into().expect("4 bytes"));
-            let slen = u64::from_le_bytes(bytes[at + 8..at + 16].try_into().expect("8 bytes"));
-            if reserved != 0 {
-                return Err(sec_err(format!("reserved field is {reserved}, expected 0")));
-            }
-            let start = at + SECTION_HEAD;
-            let padded = slen.checked_add(7).map(|l| l / 8 * 8);
-            match padded {
-                Some(p) if p <= (body - start) as u64 => {}
-                _ => return Err(sec_err(format!("declares {slen} bytes but only {} remain", body - start))),
-            }
-            let payload = &bytes[start..start + slen as usize];
-            let expect = |want: u64, what: &str| {
-                if slen != want {
-                    Err(sec_err(format!("{slen} bytes, expected {want} ({what})")))
-                } else {
-                    Ok(())
-                }
-            };
-            let dup = |seen: bool| if seen { Err(sec_err("appears twice".into())) } else { Ok(()) };
-            match tag {
-                TAG_IDS => {
-                    dup(ids.is_some())?;
-                    expect(ids_len, &format!("{voxels} voxels × {} bytes", header.id_bytes))?;
-                    ids = Some(if header.id_bytes == 2 {
-                        ClusterIds::U16(
-                            payload.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect(),
-                        )
-                    } else {
-                        ClusterIds::U32(
-                            payload
-                                .chunks_exact(4)
-                                .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                                .collect(),
-                        )
-                    });
-                }
-                TAG_TABLE => {
-                    dup(table.is_some())?;
-                    expect(table_len, &format!("{k} clusters × {n} modalities × 2 bytes"))?;
-                    table = Some(ClusterTable {
-                        modalities: n,
-                        rows: payload.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect(),
-                    });
-                }
-                TAG_ERROR => {
-                    dup(error.is_some())?;
-                    let Some(scale) = header.error_scale else {
-                        return Err(sec_err("present but the header has no error_scale".into()));
-                    };
-                    expect(voxels as u64, &format!("{voxels} voxels × 1 byte"))?;
-                    error = Some(ErrorVolume { scale, data: payload.to_vec() });
-                }
-                // Sections of later minor revisions: skipped.
-                _ => {}
-            }
-            if bytes[start + slen as usize..start + padded.expect("checked") as usize].iter().any(|&b| b != 0)
-            {
-                return Err(sec_err("nonzero padding".into()));
-            }
-            at = start + padded.expect("checked") as usize;
-        }
-        let ids = ids.ok_or(FileError::MissingSection { tag: "IDS " })?;
-        let table = table.ok_or(FileError::MissingSection { tag: "TABL" })?;
-        if header.error_scale.is_some() && error.is_none() {
-            return Err(FileError::MissingSection { tag: "ERRV" });
-        }
-        check_ids(&ids, k)?;
-        Ok(ClusteredVolume {
-            name: header.name,
-            grid: header.grid,
-            modalities: header.modalities,
-            ids,
-            table,
-            error,
-            provenance: header.provenance,
-        })
+        let r = read::read(bytes, bytes.len() as u64, Path::new("<memory>"), &MmviLimits::NONE, true)?;
+        Ok(r.volume.expect("kept"))
     }
+}
+
+/// Checks everything [`ClusteredVolume::load`] checks (lengths, padding, IDs below K, the
+/// checksum) while reading `path` as a stream, holding none of it; returns the CRC-32.
+pub fn verify(path: &Path) -> Result<u32, FileError> {
+    let (f, len) = open(path)?;
+    Ok(read::read(BufReader::with_capacity(1 << 20, f), len, path, &MmviLimits::NONE, false)?.crc)
+}
+
+/// Opens a regular file for reading, with its length (at most [`MAX_FILE_BYTES`]).
+fn open(path: &Path) -> Result<(File, u64), FileError> {
+    let f = File::open(path).map_err(io_err(path))?;
+    let meta = f.metadata().map_err(io_err(path))?;
+    if !meta.is_file() {
+        return Err(FileError::Io {
+            path: path.to_path_buf(),
+            source: io::Error::other("not a regular file"),
+        });
+    }
+    let len = meta.len();
+    if len > MAX_FILE_BYTES {
+        return Err(FileError::FileTooLarge { len, limit: MAX_FILE_BYTES });
+    }
+    Ok((f, len))
 }
 
 fn check_ids(ids: &ClusterIds, k: u64) -> Result<(), FileError> {
@@ -512,7 +475,7 @@ pub struct SectionInfo {
 }
 
 /// What `mmvi info FILE.mmvi` shows: the header and the section table, read without loading
-/// the sections (the checksum is not verified; [`ClusteredVolume::load`] does that).
+/// the sections (the checksum is not verified; [`verify`] and [`ClusteredVolume::load`] do that).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct MmviInfo {
     pub path: PathBuf,
@@ -561,7 +524,7 @@ pub fn describe(path: &Path) -> Result<MmviInfo, FileError> {
                 return Err(FileError::Section {
                     tag,
                     offset: at,
-                    reason: format!("declares {slen} bytes, past the end of the file"),
+                    reason: format!("declares {slen} bytes, past the end of the file (truncated or corrupt)"),
                 });
             }
         }

@@ -30,7 +30,7 @@ pub mod synthetic;
 pub mod weights;
 
 pub use clustered::{ClusterIds, ClusterTable, ClusteredVolume, ErrorVolume, ModalityInfo, TableTexture};
-pub use file::{FileError, MmviInfo, describe};
+pub use file::{FileError, MmviInfo, MmviLimits, describe};
 pub use kmeans::{ClusterTarget, KMeansOptions};
 pub use weights::{WeightOptions, WeightScheme, Weights};
 
