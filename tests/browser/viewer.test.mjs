@@ -106,7 +106,14 @@ async function startServer() {
   const child = spawn(cmd, args, {
     cwd: ROOT,
     stdio: ['ignore', log, log],
-    env: { ...process.env, MMVI_ADAPTER: process.env.MMVI_ADAPTER || 'llvmpipe' },
+    env: {
+      ...process.env,
+      MMVI_ADAPTER: process.env.MMVI_ADAPTER || 'llvmpipe',
+      // The server cuts a REST render at its request timeout (60 s by default) and the page
+      // then saves the live session's still instead: on a loaded machine the screenshot's
+      // still can take longer, so the server's bound is the test's own.
+      MMVI_REQUEST_TIMEOUT_SECS: process.env.MMVI_REQUEST_TIMEOUT_SECS || String(Math.ceil(WAIT_MS / 1000)),
+    },
   });
   const url = `http://127.0.0.1:${port}/`;
   // The page itself is the readiness check: it is what the test needs.
@@ -234,6 +241,16 @@ const WEB_MIME = { '.html': 'text/html; charset=utf-8', '.js': 'text/javascript;
 /** A browser context; with MMVI_BROWSER_WEB its page files come from that folder. */
 async function newContext(options) {
   const context = await browser.newContext(options);
+  // The page gives a screenshot's still STILL_TIMEOUT_MS (60 s, web/js/main.js) before it
+  // gives up on it; on a loaded machine a still can take longer. The test waits on the still
+  // itself (the /api/render response, the download), bounded by WAIT_MS, so the page's timer
+  // of that length is stretched to WAIT_MS.
+  await context.addInitScript((waitMs) => {
+    const setTimeoutOrig = window.setTimeout;
+    window.setTimeout = function (f, ms, ...rest) {
+      return setTimeoutOrig.call(this, f, ms === 60_000 ? Math.max(ms, waitMs) : ms, ...rest);
+    };
+  }, WAIT_MS);
   if (WEB_DIR) {
     await context.route(
       (url) => url.href.startsWith(server.url) && !url.pathname.startsWith('/api/') && url.pathname !== '/ws',
@@ -720,7 +737,15 @@ for (const vp of VIEWPORTS) {
       // size times the test's resolution scale (any factor is a size the page takes).
       await page.evaluate((k) => (window.mmvi.shotSize = `x${k}`), SCALE);
       const want = { width: Math.round(view.w * SCALE), height: Math.round(view.h * SCALE) };
+      // Wait on the events themselves: the server's answer to the still's POST /api/render,
+      // then the download (the page falls back to the live still only when that answer is
+      // not 200, which the assertion below then names).
+      const rendered = SERVER === 'mock' ? null : page.waitForResponse((r) => r.request().method() === 'POST' && new URL(r.url()).pathname.endsWith('/api/render'), { timeout: WAIT_MS });
       const [download] = await Promise.all([page.waitForEvent('download', { timeout: WAIT_MS }), tap(page, cdp, '#btn-screenshot')]);
+      if (rendered) {
+        const r = await rendered;
+        if (r.status() !== 200) assert.fail(`POST /api/render answered ${r.status()}: ${await r.text().catch(() => '')}`);
+      }
       const file = path.join(ART, `${vp.name}-5-screenshot-download.png`);
       await download.saveAs(file);
       assert.match(download.suggestedFilename(), /^mmvi-.*\.png$/);
