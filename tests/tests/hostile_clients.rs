@@ -227,3 +227,83 @@ async fn hostile_frames_over_the_cost_budget_are_refused() {
     assert!(e["message"].as_str().unwrap().contains("max_frame_cost") || e["code"] == "invalid", "{e}");
     srv.shutdown().await;
 }
+
+/// The test backend, except that reading its GPU bytes after its first frame panics: the
+/// render thread calls that outside the renderer's own panic guard, so the thread dies.
+struct DiesAfterOneFrame {
+    inner: Box<dyn mmvi::service::backend::RenderBackend>,
+    rendered: bool,
+}
+
+impl mmvi::service::backend::RenderBackend for DiesAfterOneFrame {
+    fn info(&self) -> mmvi::service::backend::BackendInfo {
+        self.inner.info()
+    }
+    fn scene_model(&self) -> std::sync::Arc<dyn mmvi::service::backend::SceneModel> {
+        self.inner.scene_model()
+    }
+    fn estimate_upload_bytes(&self, v: &mmvi::service::volumes::VolumeData) -> u64 {
+        self.inner.estimate_upload_bytes(v)
+    }
+    fn upload(
+        &mut self,
+        v: &mmvi::service::volumes::VolumeData,
+    ) -> Result<u64, mmvi::service::backend::BackendError> {
+        self.inner.upload(v)
+    }
+    fn evict(&mut self, key: mmvi::service::volumes::VolumeKey) {
+        self.inner.evict(key)
+    }
+    fn render(
+        &mut self,
+        key: mmvi::service::volumes::VolumeKey,
+        scene: &serde_json::Value,
+        algorithm: &str,
+        width: u32,
+        height: u32,
+        cancel: &mmvi::render::CancelToken,
+    ) -> Result<mmvi::service::backend::RenderOutput, mmvi::service::backend::BackendError> {
+        self.rendered = true;
+        self.inner.render(key, scene, algorithm, width, height, cancel)
+    }
+    fn gpu_bytes(&self) -> u64 {
+        assert!(!self.rendered, "simulated: the render thread dies");
+        self.inner.gpu_bytes()
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_health_reports_a_dead_render_thread() {
+    let mut cfg = test_config();
+    cfg.request_timeout_secs = 5;
+    let inner = mmvi::service::backend::TestBackend::factory(Duration::from_millis(1));
+    let backend: mmvi::service::backend::BackendFactory = Box::new(move || {
+        Ok(Box::new(DiesAfterOneFrame { inner: inner()?, rendered: false })
+            as Box<dyn mmvi::service::backend::RenderBackend>)
+    });
+    let srv =
+        TestServer::start_with(cfg, mmvi::service::Options { backend: Some(backend), ..Default::default() })
+            .await;
+    let h = get(srv.addr, "/api/health", None).await;
+    assert_eq!((h.status, h.json()["status"].clone()), (200, json!("ok")), "{}", h.text());
+    // The frame that kills the thread: answered with an error, not a hang.
+    let body = json!({"volume": "demo", "width": 8, "height": 8});
+    let r = post_json(srv.addr, "/api/render", None, &body).await;
+    assert_ne!(r.status, 200, "{}", r.text());
+    // The answer can come while the thread is still unwinding: wait for it to have ended.
+    let deadline = std::time::Instant::now() + WAIT;
+    let h = loop {
+        let h = get(srv.addr, "/api/health", None).await;
+        if h.status != 200 || std::time::Instant::now() > deadline {
+            break h;
+        }
+        tokio::task::yield_now().await;
+    };
+    assert_eq!(h.status, 503, "{}", h.text());
+    assert_eq!(h.json()["status"], "render_thread_stopped", "{}", h.text());
+    // Later renders are refused too (nothing serves them), and the server still answers.
+    let r = post_json(srv.addr, "/api/render", None, &body).await;
+    assert!(r.status >= 500, "{}", r.text());
+    assert_eq!(get(srv.addr, "/api/volumes", None).await.status, 200);
+    srv.shutdown().await;
+}

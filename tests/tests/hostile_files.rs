@@ -221,3 +221,70 @@ async fn hostile_fifo_as_voxel_data_is_refused_not_read_forever() {
     assert!(Path::new(&fifo).exists());
     srv.shutdown().await;
 }
+
+/// A small transformed volume (9×8×7 voxels, 3 modalities, 20 clusters) as `.mmvi` bytes.
+fn small_mmvi_bytes() -> Vec<u8> {
+    use mmvi::transform::{self, ClusterTarget, NoProgress, TransformOptions, synthetic};
+    let v = synthetic::blobs([9, 8, 7], 3, 11);
+    let o = TransformOptions { target: ClusterTarget::Clusters(20), ..TransformOptions::default() };
+    transform::transform(&v, &o, &NoProgress).expect("transform").0.to_bytes().expect("encode")
+}
+
+/// `bytes` with the header's grid dims replaced by `dims` (resealed: the checksum is good).
+fn with_declared_dims(bytes: &[u8], dims: [u64; 3]) -> Vec<u8> {
+    let hlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let header = std::str::from_utf8(&bytes[16..16 + hlen]).unwrap();
+    assert!(header.contains("\"dims\":[9,8,7]"), "{header}");
+    let h2 = header.replace("\"dims\":[9,8,7]", &format!("\"dims\":[{},{},{}]", dims[0], dims[1], dims[2]));
+    let mut out = bytes[..12].to_vec();
+    out.extend_from_slice(&(h2.len() as u32).to_le_bytes());
+    out.extend_from_slice(h2.as_bytes());
+    out.resize(out.len().div_ceil(8) * 8, 0);
+    out.extend_from_slice(&bytes[(16 + hlen).div_ceil(8) * 8..]);
+    mmvi::transform::file::reseal(&mut out);
+    out
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_mmvi_declaring_more_voxels_than_allowed_is_refused_before_reading() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = data_dir_in(&tmp);
+    let good = small_mmvi_bytes();
+    std::fs::write(data.join("good.mmvi"), &good).unwrap();
+    // A 2 KB file whose header declares 4096 × 4096 × 255 voxels (8.5 GB of IDs alone).
+    std::fs::write(data.join("huge.mmvi"), with_declared_dims(&good, [4096, 4096, 255])).unwrap();
+    // 504 voxels on a server allowing 500.
+    std::fs::write(data.join("over.mmvi"), &good).unwrap();
+    let before = listing(&data);
+
+    let srv = server(&tmp, |c| c.max_voxels = 500).await;
+    for (id, needle) in [("huge", "4278190080 voxels"), ("over", "504 voxels")] {
+        let r = get(srv.addr, &format!("/api/volumes/{id}"), None).await;
+        assert_eq!(r.status, 503, "{id}: {}", r.text());
+        let t = r.text();
+        assert!(t.contains(needle) && t.contains("at most 500") && t.contains("max_voxels"), "{id}: {t}");
+    }
+    srv.shutdown().await;
+
+    // With room for it, the same file loads; a budget of 1 MiB refuses a volume that would
+    // hold more (the huge header: its decoded intensities alone are 51 GB).
+    let srv = server(&tmp, |c| {
+        c.max_load_mib = 1;
+        c.max_voxels = 1 << 33;
+    })
+    .await;
+    let r = get(srv.addr, "/api/volumes/good", None).await;
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(r.json()["dims"], serde_json::json!([9, 8, 7]), "{}", r.text());
+    let r = get(srv.addr, "/api/volumes/huge", None).await;
+    assert_eq!(r.status, 503, "{}", r.text());
+    assert!(
+        r.text().contains("max_load_mib") && r.text().contains("over the budget of 1048576"),
+        "{}",
+        r.text()
+    );
+    let r = get(srv.addr, "/api/health", None).await;
+    assert_eq!(r.status, 200, "{}", r.text());
+    srv.shutdown().await;
+    assert_eq!(listing(&data), before, "nothing in the data directory changed");
+}

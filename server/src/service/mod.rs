@@ -137,13 +137,16 @@ impl AppState {
             })?;
         }
         let metrics = Arc::new(Metrics::default());
-        let registry = Arc::new(Registry::new(
-            config.data_dir.clone(),
-            config.serves_demo().then_some(config.demo_size),
-            options.memory_volumes,
-            config.max_voxels,
-            config.cpu_cache_bytes(),
-        ));
+        let registry = Arc::new(
+            Registry::new(
+                config.data_dir.clone(),
+                config.serves_demo().then_some(config.demo_size),
+                options.memory_volumes,
+                config.max_voxels,
+                config.cpu_cache_bytes(),
+            )
+            .with_max_load_bytes(config.max_load_bytes()),
+        );
         let pipeline = options.pipeline.unwrap_or_else(|| {
             Arc::new(jobs::TransformPipeline {
                 max_voxels: config.max_voxels,

@@ -25,7 +25,7 @@ use serde::Serialize;
 
 use super::backend::fnv1a;
 use super::error::ApiError;
-use crate::transform::ClusteredVolume;
+use crate::transform::{ClusteredVolume, MmviLimits};
 use crate::volume::{ResampledVolume, phantom, resample};
 
 /// Identity of one loaded copy of a volume (GPU residency is keyed by it).
@@ -282,6 +282,7 @@ struct Inner {
 pub struct Registry {
     data_dir: Option<PathBuf>,
     max_voxels: u64,
+    max_load_bytes: u64,
     cpu_budget_bytes: u64,
     fixed: BTreeMap<String, Source>,
     inner: Mutex<Inner>,
@@ -308,6 +309,7 @@ impl Registry {
         let r = Registry {
             data_dir,
             max_voxels,
+            max_load_bytes: crate::volume::limits::DEFAULT_MAX_LOAD_BYTES,
             cpu_budget_bytes,
             fixed,
             inner: Mutex::new(Inner::default()),
@@ -316,6 +318,13 @@ impl Registry {
         };
         r.rescan();
         r
+    }
+
+    /// The host-memory budget of one load (`max_load_mib`); `.mmvi` headers are checked
+    /// against it, and against `max_voxels`, before their sections are read.
+    pub fn with_max_load_bytes(mut self, bytes: u64) -> Registry {
+        self.max_load_bytes = bytes;
+        self
     }
 
     pub fn data_dir(&self) -> Option<&Path> {
@@ -404,12 +413,12 @@ impl Registry {
         }
         let stamp = source.stamp();
         let key = VolumeKey(self.next_key.fetch_add(1, Ordering::Relaxed));
-        let max_voxels = self.max_voxels;
+        let limits = MmviLimits { max_voxels: self.max_voxels, max_host_bytes: self.max_load_bytes };
         let id_owned = id.to_string();
         let src = source.clone();
         tracing::info!(volume = id, source = ?source.kind(), "loading volume");
         let t0 = std::time::Instant::now();
-        let data = tokio::task::spawn_blocking(move || load(key, &id_owned, &src, max_voxels))
+        let data = tokio::task::spawn_blocking(move || load(key, &id_owned, &src, &limits))
             .await
             .map_err(|e| ApiError::Internal(format!("loading volume `{id}` panicked: {}", panic_message(e))))?
             .map_err(|e| ApiError::Unavailable(format!("volume `{id}` could not be loaded: {e}")))?;
@@ -549,7 +558,8 @@ fn scan_dir(dir: &Path) -> BTreeMap<String, Source> {
 }
 
 /// Loads a volume from its source (blocking).
-fn load(key: VolumeKey, id: &str, source: &Source, max_voxels: u64) -> Result<VolumeData, LoadError> {
+fn load(key: VolumeKey, id: &str, source: &Source, limits: &MmviLimits) -> Result<VolumeData, LoadError> {
+    let max_voxels = limits.max_voxels;
     let resampled = match source {
         Source::Demo { size } => resample::to_reference(&phantom::phantom(*size), max_voxels)?,
         Source::Memory(v) => (**v).clone(),
@@ -557,12 +567,15 @@ fn load(key: VolumeKey, id: &str, source: &Source, max_voxels: u64) -> Result<Vo
             // Every path the manifest names stays in its volume's folder (the manifest's).
             let limits = crate::volume::LoadLimits {
                 confine: p.parent().map(Path::to_path_buf),
+                max_load_bytes: limits.max_host_bytes,
                 ..crate::volume::LoadLimits::per_file(max_voxels)
             };
             let mv = crate::volume::manifest::load_manifest_with(p, &limits)?;
             resample::to_reference(&mv, max_voxels)?
         }
-        Source::Mmvi(p) => return Ok(VolumeData::from_clustered(key, id, ClusteredVolume::load(p)?)),
+        Source::Mmvi(p) => {
+            return Ok(VolumeData::from_clustered(key, id, ClusteredVolume::load_with(p, limits)?));
+        }
     };
     // The demo and manifest volumes have no clusters of their own: transform them here, so
     // that the deferred renderer draws the clustered representation (the paper's method)

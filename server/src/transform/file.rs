@@ -673,6 +673,94 @@ mod tests {
         }
     }
 
+    /// `bytes` with its header's `from` replaced by `to`, resealed.
+    fn patched(bytes: &[u8], from: &str, to: &str) -> Vec<u8> {
+        let hlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+        let header = std::str::from_utf8(&bytes[16..16 + hlen]).unwrap();
+        assert!(header.contains(from), "{from} in {header}");
+        let h2 = header.replace(from, to);
+        let mut out = bytes[..12].to_vec();
+        out.extend_from_slice(&(h2.len() as u32).to_le_bytes());
+        out.extend_from_slice(h2.as_bytes());
+        out.resize(out.len().div_ceil(8) * 8, 0);
+        out.extend_from_slice(&bytes[(16 + hlen).div_ceil(8) * 8..]);
+        reseal(&mut out);
+        out
+    }
+
+    /// A reader that counts the bytes taken from it.
+    struct Counting<'a>(&'a [u8], std::rc::Rc<std::cell::Cell<usize>>);
+
+    impl Read for Counting<'_> {
+        fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+            let n = self.0.read(buf)?;
+            self.1.set(self.1.get() + n);
+            Ok(n)
+        }
+    }
+
+    fn read_counting(bytes: &[u8], limits: &MmviLimits) -> (Result<ClusteredVolume, FileError>, usize) {
+        let taken = std::rc::Rc::new(std::cell::Cell::new(0));
+        let r = read::read(Counting(bytes, taken.clone()), bytes.len() as u64, Path::new("t"), limits, true);
+        (r.map(|r| r.volume.unwrap()), taken.get())
+    }
+
+    #[test]
+    fn a_header_over_the_limits_is_refused_before_any_section_is_read() {
+        let bytes = sample(7, false).to_bytes().unwrap();
+        let hlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+        let body_start = (16 + hlen).div_ceil(8) * 8;
+        // 60 voxels against a limit of 59: refused having read the preamble and header only.
+        let (r, taken) = read_counting(&bytes, &MmviLimits { max_voxels: 59, ..MmviLimits::NONE });
+        let e = r.unwrap_err();
+        assert!(matches!(e, FileError::TooManyVoxels { voxels: 60, limit: 59 }), "{e}");
+        assert!(e.to_string().contains("max_voxels"), "{e}");
+        assert_eq!(taken, body_start, "nothing past the header was read");
+        // 60 voxels × (2 ID + 1 error + 2 × 4 f32) + 7 × 2 × 2 table = 688 bytes.
+        let need = MmviLimits::host_bytes(&serde_json::from_slice(&bytes[16..16 + hlen]).unwrap(), 60);
+        assert_eq!(need, 688);
+        let (r, taken) = read_counting(&bytes, &MmviLimits { max_host_bytes: 687, ..MmviLimits::NONE });
+        let e = r.unwrap_err();
+        assert!(matches!(e, FileError::OverMemoryBudget { need: 688, limit: 687, .. }), "{e}");
+        assert_eq!(taken, body_start);
+        let (r, taken) = read_counting(&bytes, &MmviLimits { max_voxels: 60, max_host_bytes: 688 });
+        assert_eq!(r.unwrap(), sample(7, false));
+        assert_eq!(taken, bytes.len());
+    }
+
+    #[test]
+    fn a_small_file_declaring_a_huge_grid_is_refused_before_allocating() {
+        // 4096 × 4096 × 255 voxels: 8.5 GB of IDs declared by a file of a few hundred bytes.
+        let bytes = sample(7, false).to_bytes().unwrap();
+        let huge = patched(&bytes, "\"dims\":[5,4,3]", "\"dims\":[4096,4096,255]");
+        let hlen = u32::from_le_bytes(huge[12..16].try_into().unwrap()) as usize;
+        let (r, taken) = read_counting(&huge, &MmviLimits::NONE);
+        let e = r.unwrap_err();
+        assert!(e.to_string().contains("sections the header declares"), "{e}");
+        assert!(taken >= 16 + hlen && taken <= huge.len(), "read {taken} of {} bytes", huge.len());
+        // With the service's default limit it is the voxel count that is refused.
+        let limits = MmviLimits { max_voxels: 1 << 26, max_host_bytes: 8 << 30 };
+        let e = read_counting(&huge, &limits).0.unwrap_err();
+        assert!(matches!(e, FileError::TooManyVoxels { voxels: 4_278_190_080, .. }), "{e}");
+    }
+
+    #[test]
+    fn loading_streamed_is_byte_identical() {
+        let dir = tempfile::tempdir().unwrap();
+        for v in [sample(7, false), ClusteredVolume { error: None, ..sample(3, false) }] {
+            let path = dir.path().join("v.mmvi");
+            v.save(&path).unwrap();
+            let on_disk = std::fs::read(&path).unwrap();
+            let back = ClusteredVolume::load(&path).unwrap();
+            assert_eq!(back, v);
+            assert_eq!(back.to_bytes().unwrap(), on_disk, "written again, byte for byte the same");
+            assert_eq!(
+                verify(&path).unwrap(),
+                u32::from_le_bytes(on_disk[on_disk.len() - 8..][..4].try_into().unwrap())
+            );
+        }
+    }
+
     #[test]
     fn u32_ids_round_trip() {
         // Wide IDs need more than 65 536 clusters; fake the header's consistency with a big grid.

@@ -177,11 +177,14 @@ pub(super) fn read<R: Read>(
     s.fill(&mut hbytes, "the header")?;
     let mut pad = [0u8; 8];
     s.fill(&mut pad[..(body_start - header_end) as usize], "the header's padding")?;
-    let header = match parse_header(&hbytes, len, body_start) {
+    let header = match parse_header(&hbytes) {
         Ok(h) => h,
         Err(e) => return Err(s.settle(e)),
     };
     limits.check(&header.0, header.1 as u64)?;
+    if let Err(e) = fits(&header.0, header.1, len, body_start) {
+        return Err(s.settle(e));
+    }
     match sections(&mut s, header, keep) {
         Ok(r) => Ok(r),
         Err(Structural(e)) => Err(s.settle(e)),
@@ -189,23 +192,32 @@ pub(super) fn read<R: Read>(
     }
 }
 
-/// The header, its voxel count, and a check that the file is long enough for the sections it
-/// implies (before any of them is allocated).
-fn parse_header(bytes: &[u8], len: u64, body_start: u64) -> Result<(Header, usize), FileError> {
+/// The header and its voxel count.
+fn parse_header(bytes: &[u8]) -> Result<(Header, usize), FileError> {
     let header: Header = serde_json::from_slice(bytes)?;
     let voxels = header.validate()?;
-    let (ids, table, error) = section_lengths(&header, voxels);
+    Ok((header, voxels))
+}
+
+/// Checks that the file is long enough for the sections its header implies, before any of
+/// them is allocated.
+fn fits(header: &Header, voxels: usize, len: u64, body_start: u64) -> Result<(), FileError> {
+    let (ids, table, error) = section_lengths(header, voxels);
     let padded = |l: u64| SECTION_HEAD as u64 + l.div_ceil(8) * 8;
     let need = padded(ids) + padded(table) + error.map_or(0, padded) + TRAILER as u64;
     if len - body_start < need {
         return Err(FileError::Truncated {
-            what: "the sections the header declares",
+            what: if error.is_some() {
+                "the IDS , TABL and ERRV sections the header declares"
+            } else {
+                "the IDS  and TABL sections the header declares"
+            },
             offset: body_start,
             need,
-            len,
+            len: len - body_start,
         });
     }
-    Ok((header, voxels))
+    Ok(())
 }
 
 /// The payload lengths of `IDS `, `TABL` and `ERRV` that a valid header implies.
