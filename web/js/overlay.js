@@ -110,9 +110,17 @@ export class FrameStats {
   }
 }
 
-/** The fps cell: a rate while frames arrive, "idle" when they stopped, "–" before any. */
+/**
+ * The fps cell: a rate while frames arrive, "idle" when they stopped, "–" before any. Slow
+ * rates keep two significant digits (0.012, not "0.0": a refinement step on a slow adapter
+ * can take a minute).
+ */
 export function fpsText(s) {
-  if (Number.isFinite(s.fps) && s.fps > 0) return s.fps.toFixed(s.fps < 10 ? 1 : 0);
+  if (Number.isFinite(s.fps) && s.fps > 0) {
+    if (s.fps >= 10) return s.fps.toFixed(0);
+    if (s.fps >= 0.1) return s.fps.toFixed(1);
+    return s.fps.toPrecision(2);
+  }
   return s.idle && s.total > 0 ? 'idle' : '–';
 }
 

@@ -218,6 +218,11 @@ test('fps comes from the frames received: slow frames show a slow rate, never 0'
   }
   // Idle only after several of those gaps.
   assert.equal(s.summary(last + 3 * 2500 + 1).idle, true);
+  // One frame a minute (a slow refinement step): a rate with two digits, never "0.0".
+  const slow = new FrameStats(2000);
+  for (let i = 0; i < 3; i++) slow.frame(i * 60000, {}, 10);
+  const slowText = fpsText(slow.summary(120000));
+  assert.equal(slowText, '0.017', slowText);
   // Fast frames: the window's rate; a burst pause shorter than IDLE_MS is not idle.
   const f = new FrameStats(2000);
   for (let i = 0; i <= 20; i++) f.frame(i * 100, {}, 10);
