@@ -266,15 +266,12 @@ const WEB_MIME = { '.html': 'text/html; charset=utf-8', '.js': 'text/javascript;
 /** A browser context; with MMVI_BROWSER_WEB its page files come from that folder. */
 async function newContext(options) {
   const context = await browser.newContext(options);
-  // The page gives a screenshot's still STILL_TIMEOUT_MS (60 s, web/js/main.js) before it
-  // gives up on it; on a loaded machine a still can take longer. The test waits on the still
-  // itself (the /api/render response, the download), bounded by WAIT_MS, so the page's timer
-  // of that length is stretched to WAIT_MS.
+  // The page gives a screenshot's still 60 s by default before it gives up on it; on a loaded
+  // machine a still can take longer. The test waits on the still itself (the /api/render
+  // response, the download), bounded by WAIT_MS, and gives the page as long
+  // (`window.MMVI_STILL_TIMEOUT_MS`, web/README.md).
   await context.addInitScript((waitMs) => {
-    const setTimeoutOrig = window.setTimeout;
-    window.setTimeout = function (f, ms, ...rest) {
-      return setTimeoutOrig.call(this, f, ms === 60_000 ? Math.max(ms, waitMs) : ms, ...rest);
-    };
+    window.MMVI_STILL_TIMEOUT_MS = waitMs;
   }, WAIT_MS);
   if (WEB_DIR) {
     await context.route(

@@ -42,7 +42,11 @@ const RATE_SHARE = 0.5;
 const MAX_BUFFERED_BYTES = 256 * 1024;
 /** The largest frame edge the viewer asks for unless the server names its own limit. */
 const MAX_FRAME_EDGE = 4096;
-const STILL_TIMEOUT_MS = 60_000;
+/** How long a screenshot waits for its still; a page may set `window.MMVI_STILL_TIMEOUT_MS`
+ * before the viewer loads (the browser test does, on loaded machines; web/README.md). */
+const STILL_TIMEOUT_MS = Number.isFinite(window.MMVI_STILL_TIMEOUT_MS) && window.MMVI_STILL_TIMEOUT_MS > 0
+  ? window.MMVI_STILL_TIMEOUT_MS
+  : 60_000;
 const TOKEN_KEY = 'mmvi.token';
 const FRAME_LOG = 600;
 /** Error codes with which the server refuses a scene or resize message (docs/protocol.md). */
