@@ -270,21 +270,9 @@ impl<'a> ClusteredField<'a> {
     /// per-voxel field at voxel coordinates pv.
     fn filtered<const N: usize>(&self, data: &[[f32; N]], pv: Vec3) -> [f32; N] {
         let d = self.dims();
-        let top = [d[0] - 1, d[1] - 1, d[2] - 1];
-        let p = pv.clamp(Vec3::ZERO, Vec3::new(top[0] as f32, top[1] as f32, top[2] as f32));
-        let i0 = [
-            (p.x.floor() as u32).min(top[0]),
-            (p.y.floor() as u32).min(top[1]),
-            (p.z.floor() as u32).min(top[2]),
-        ];
-        let i1 = [(i0[0] + 1).min(top[0]), (i0[1] + 1).min(top[1]), (i0[2] + 1).min(top[2])];
-        let f = p - Vec3::new(i0[0] as f32, i0[1] as f32, i0[2] as f32);
+        let (corner, f) = trilinear_cell(d, pv);
         let at = |c: usize| {
-            let i = [
-                if c & 1 != 0 { i1[0] } else { i0[0] },
-                if c & 2 != 0 { i1[1] } else { i0[1] },
-                if c & 4 != 0 { i1[2] } else { i0[2] },
-            ];
+            let i = corner(c);
             data[(i[0] + d[0] * (i[1] + d[1] * i[2])) as usize]
         };
         let v: [[f32; N]; 8] = std::array::from_fn(at);
@@ -358,24 +346,7 @@ impl<'a> ClusteredField<'a> {
 
     /// Mirrors `post_intensities` (shaders/lib/clustered.wgsl).
     pub fn post_intensities(&self, pv: Vec3) -> [f32; 8] {
-        let d = self.dims();
-        let top = [d[0] - 1, d[1] - 1, d[2] - 1];
-        let topf = Vec3::new(top[0] as f32, top[1] as f32, top[2] as f32);
-        let p = pv.clamp(Vec3::ZERO, topf);
-        let i0 = [
-            (p.x.floor() as u32).min(top[0]),
-            (p.y.floor() as u32).min(top[1]),
-            (p.z.floor() as u32).min(top[2]),
-        ];
-        let i1 = [(i0[0] + 1).min(top[0]), (i0[1] + 1).min(top[1]), (i0[2] + 1).min(top[2])];
-        let f = p - Vec3::new(i0[0] as f32, i0[1] as f32, i0[2] as f32);
-        let corner = |c: usize| {
-            [
-                if c & 1 != 0 { i1[0] } else { i0[0] },
-                if c & 2 != 0 { i1[1] } else { i0[1] },
-                if c & 4 != 0 { i1[2] } else { i0[2] },
-            ]
-        };
+        let (corner, f) = trilinear_cell(self.dims(), pv);
         let rows: [[f32; 8]; 8] = std::array::from_fn(|c| self.row(corner(c)));
         let error_aware = self.error_strength > 0.0 && self.volume.error.is_some();
         let mut x = [0.0f32; 8];
@@ -656,6 +627,29 @@ pub fn entry_band(img: &[[u32; 2]], side: u32, tx: u32, ty: u32, r: u32) -> Opti
     (far != 0).then(|| (f32_from_ordered(!near_inv), f32_from_ordered(far)))
 }
 
+/// The trilinear cell of voxel coordinates `pv` in a grid of `dims`, clamped to the edge
+/// (what the hardware filter does): corner `c` (bit 0 x, bit 1 y, bit 2 z set = the upper
+/// neighbour) and the fractional position in the cell.
+fn trilinear_cell(dims: [u32; 3], pv: Vec3) -> (impl Fn(usize) -> [u32; 3], Vec3) {
+    let top = [dims[0] - 1, dims[1] - 1, dims[2] - 1];
+    let p = pv.clamp(Vec3::ZERO, Vec3::new(top[0] as f32, top[1] as f32, top[2] as f32));
+    let i0 = [
+        (p.x.floor() as u32).min(top[0]),
+        (p.y.floor() as u32).min(top[1]),
+        (p.z.floor() as u32).min(top[2]),
+    ];
+    let i1 = [(i0[0] + 1).min(top[0]), (i0[1] + 1).min(top[1]), (i0[2] + 1).min(top[2])];
+    let f = p - Vec3::new(i0[0] as f32, i0[1] as f32, i0[2] as f32);
+    let corner = move |c: usize| {
+        [
+            if c & 1 != 0 { i1[0] } else { i0[0] },
+            if c & 2 != 0 { i1[1] } else { i0[1] },
+            if c & 4 != 0 { i1[2] } else { i0[2] },
+        ]
+    };
+    (corner, f)
+}
+
 /// What one light ray adds: (pixel, linear RGB) splats, and its sample counts.
 #[derive(Default)]
 struct RayOutput {
@@ -708,8 +702,10 @@ fn light_ray_contributions(
     let mut tl = 1.0f32;
     let mut k = 0u32;
     while k < n {
-        let coarse =
-            stride > 1 && k % stride == 0 && k + stride <= n && t_begin + (k + stride) as f32 * ds <= band.0;
+        let coarse = stride > 1
+            && k.is_multiple_of(stride)
+            && k + stride <= n
+            && t_begin + (k + stride) as f32 * ds <= band.0;
         let span = if coarse { stride } else { 1 };
         let s = (k as f32 + 0.5 * span as f32) * ds;
         let td = t_begin + s;
