@@ -425,6 +425,20 @@ pub fn raw_volume_layout(device: &wgpu::Device, sampling: Sampling) -> wgpu::Bin
     })
 }
 
+/// A trilinear sampler that clamps to the edge (the volumes' hardware filter).
+pub fn linear_clamp_sampler(device: &wgpu::Device, label: &str) -> wgpu::Sampler {
+    device.create_sampler(&wgpu::SamplerDescriptor {
+        label: Some(label),
+        address_mode_u: wgpu::AddressMode::ClampToEdge,
+        address_mode_v: wgpu::AddressMode::ClampToEdge,
+        address_mode_w: wgpu::AddressMode::ClampToEdge,
+        mag_filter: wgpu::FilterMode::Linear,
+        min_filter: wgpu::FilterMode::Linear,
+        mipmap_filter: wgpu::MipmapFilterMode::Nearest,
+        ..Default::default()
+    })
+}
+
 fn texture_3d(
     device: &wgpu::Device,
     label: &str,
@@ -510,16 +524,7 @@ impl GpuVolume {
                 .collect();
             let dummy =
                 texture_3d(device, "GpuVolume::unused_modality", [1, 1, 1], sampling.texture_format());
-            let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
-                label: Some("GpuVolume::linear_clamp"),
-                address_mode_u: wgpu::AddressMode::ClampToEdge,
-                address_mode_v: wgpu::AddressMode::ClampToEdge,
-                address_mode_w: wgpu::AddressMode::ClampToEdge,
-                mag_filter: wgpu::FilterMode::Linear,
-                min_filter: wgpu::FilterMode::Linear,
-                mipmap_filter: wgpu::MipmapFilterMode::Nearest,
-                ..Default::default()
-            });
+            let sampler = linear_clamp_sampler(device, "GpuVolume::linear_clamp");
             let tf_texture = device.create_texture(&wgpu::TextureDescriptor {
                 label: Some("GpuVolume::transfer_functions"),
                 size: wgpu::Extent3d {

@@ -38,6 +38,24 @@ pub fn parse_json(body: Result<Bytes, BytesRejection>, limit: usize) -> ApiResul
 }
 
 /// A frame size from two JSON values: integers in 1..=max_edge.
+/// A JSON request body as an object with only the `allowed` fields, and its `volume` id.
+pub fn request_object<'a>(
+    req: &'a Value,
+    allowed: &[&str],
+) -> ApiResult<(&'a serde_json::Map<String, Value>, &'a str)> {
+    let req = req.as_object().ok_or_else(|| ApiError::BadRequest("the body must be a JSON object".into()))?;
+    for k in req.keys() {
+        if !allowed.contains(&k.as_str()) {
+            return Err(ApiError::invalid(k, "unknown field"));
+        }
+    }
+    let id = req
+        .get("volume")
+        .and_then(Value::as_str)
+        .ok_or_else(|| ApiError::invalid("volume", "missing (a volume id string)"))?;
+    Ok((req, id))
+}
+
 pub fn frame_size(w: &Value, h: &Value, max_edge: u32) -> ApiResult<(u32, u32)> {
     let dim = |v: &Value, field: &str| -> ApiResult<u64> {
         match v {
@@ -228,16 +246,8 @@ pub async fn render(
 ) -> ApiResult<Response> {
     let who = principal(&state, &headers, &uri)?;
     let req = parse_json(body, state.config.max_body_bytes)?;
-    let req = req.as_object().ok_or_else(|| ApiError::BadRequest("the body must be a JSON object".into()))?;
-    for k in req.keys() {
-        if !["volume", "scene", "algorithm", "width", "height", "format", "quality"].contains(&k.as_str()) {
-            return Err(ApiError::invalid(k, "unknown field"));
-        }
-    }
-    let id = req
-        .get("volume")
-        .and_then(Value::as_str)
-        .ok_or_else(|| ApiError::invalid("volume", "missing (a volume id string)"))?;
+    let (req, id) =
+        request_object(&req, &["volume", "scene", "algorithm", "width", "height", "format", "quality"])?;
     who.require_volume(id)?;
     let (width, height) = frame_size(
         req.get("width").unwrap_or(&Value::Null),

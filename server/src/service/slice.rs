@@ -24,7 +24,7 @@ use tokio::sync::{Semaphore, mpsc};
 use super::AppState;
 use super::encode::{self, Format};
 use super::error::{ApiError, ApiResult};
-use super::rest::{frame_size, parse_json, prepare_scene};
+use super::rest::{frame_size, parse_json, prepare_scene, request_object};
 use super::volumes::VolumeData;
 use crate::render::Scene;
 use crate::render::slice::{self, Axis};
@@ -200,16 +200,7 @@ pub async fn rest_slice(
 ) -> ApiResult<Response> {
     let who = state.auth.authenticate_request(&headers, uri.query())?;
     let req = parse_json(body, state.config.max_body_bytes)?;
-    let req = req.as_object().ok_or_else(|| ApiError::BadRequest("the body must be a JSON object".into()))?;
-    for k in req.keys() {
-        if !["volume", "axis", "position", "width", "height", "scene"].contains(&k.as_str()) {
-            return Err(ApiError::invalid(k, "unknown field"));
-        }
-    }
-    let id = req
-        .get("volume")
-        .and_then(Value::as_str)
-        .ok_or_else(|| ApiError::invalid("volume", "missing (a volume id string)"))?;
+    let (req, id) = request_object(&req, &["volume", "axis", "position", "width", "height", "scene"])?;
     who.require_volume(id)?;
     let slice_req = parse_slice(req, state.config.max_frame_edge)?;
     let volume = state.registry.get(id).await?;

@@ -269,16 +269,8 @@ impl ClusteredGpu {
                 usage: wgpu::TextureUsages::TEXTURE_BINDING,
                 view_formats: &[],
             });
-            let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
-                label: Some("ClusteredGpu::light_sampler"),
-                address_mode_u: wgpu::AddressMode::ClampToEdge,
-                address_mode_v: wgpu::AddressMode::ClampToEdge,
-                address_mode_w: wgpu::AddressMode::ClampToEdge,
-                mag_filter: wgpu::FilterMode::Linear,
-                min_filter: wgpu::FilterMode::Linear,
-                mipmap_filter: wgpu::MipmapFilterMode::Nearest,
-                ..Default::default()
-            });
+            let sampler =
+                crate::render::volume_gpu::linear_clamp_sampler(device, "ClusteredGpu::light_sampler");
             let views = [
                 view(&volume.tf_texture),
                 view(&volume.occupancy_texture),
