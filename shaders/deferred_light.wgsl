@@ -113,7 +113,7 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
     let lc = deferred.cam;
     let light = deferred.light;
     let ray = light_ray(lc, t, side);
-    let hit = intersect_box(ray.origin, safe_inverse(ray.dir), volume.box_min.xyz, volume.box_max.xyz);
+    let hit = clip_segment(ray.origin, ray.dir, frame.clip);
     let t_in = max(hit.x, 0.0);
     let t_out = hit.y;
     var t_begin = t_in;

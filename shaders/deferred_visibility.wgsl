@@ -41,7 +41,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     var last_hit = 0.0;
     var samples = 0u;
     avf_reset();
-    let hit = intersect_box(ray.origin, safe_inverse(ray.dir), volume.box_min.xyz, volume.box_max.xyz);
+    let hit = clip_segment(ray.origin, ray.dir, frame.clip);
     let t0 = max(hit.x, 0.0);
     if hit.y > t0 {
         let ds_ref = volume.spacing.w;

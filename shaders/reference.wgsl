@@ -33,7 +33,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     var trans = 1.0;
     var samples = 0u;
     var shadow_samples = 0u;
-    let hit = intersect_box(ray.origin, safe_inverse(ray.dir), volume.box_min.xyz, volume.box_max.xyz);
+    let hit = clip_segment(ray.origin, ray.dir, frame.clip);
     let t0 = max(hit.x, 0.0);
     if hit.y > t0 {
         let ds_ref = volume.spacing.w;
@@ -88,7 +88,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                     }
                     for (var l = 0u; l < n_lights; l++) {
                         let ls = light_sample(frame.lights[l], p, ds_ref);
-                        let sh = shadow_transmittance(p, ls.to_light, ls.t_max, mask, frame.params.x);
+                        let sh = shadow_transmittance(p, ls.to_light, ls.t_max, mask, frame.params.x, frame.clip);
                         shadow_samples += u32(sh.y);
                         light += ls.radiance * (sh.x * light_shading(normal, w, ls.to_light, ray.dir, frame.params.y));
                     }

@@ -32,6 +32,17 @@ struct LightInfo {
     radiance: vec4<f32>,
 }
 
+const MAX_CLIP_PLANES: u32 = 4u;
+
+// Rust: ClipUniform (render::clip). The clip region in world units: the crop box ∩ the planes.
+struct ClipInfo {
+    // Crop box low corner (xyz); w = number of planes in use.
+    lo: vec4<f32>,
+    hi: vec4<f32>,
+    // Keep the points p with xyz · p <= w.
+    planes: array<vec4<f32>, MAX_CLIP_PLANES>,
+}
+
 // Rust: FrameUniform.
 struct FrameInfo {
     // Camera position; w = 1 perspective, 0 orthographic.
@@ -49,5 +60,6 @@ struct FrameInfo {
     params: vec4<f32>,
     // first row, rows, visible modality mask, unused.
     misc: vec4<u32>,
+    clip: ClipInfo,
     lights: array<LightInfo, MAX_LIGHTS>,
 }

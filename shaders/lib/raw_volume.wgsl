@@ -108,10 +108,11 @@ fn next_sample_after(k: u32, n: u32, t_start: f32, ds: f32, t_exit: f32) -> u32 
 }
 
 // Transmittance from `p` towards the light along `dir` for `t_max`, marched with the view's
-// step rule and empty-space skipping. Returns (transmittance, samples taken).
-fn shadow_transmittance(p: vec3<f32>, dir: vec3<f32>, t_max: f32, mask: u32, step_voxels: f32) -> vec2<f32> {
+// step rule and empty-space skipping, inside the clip region. Returns (transmittance, samples
+// taken).
+fn shadow_transmittance(p: vec3<f32>, dir: vec3<f32>, t_max: f32, mask: u32, step_voxels: f32, clip: ClipInfo) -> vec2<f32> {
     let ds_ref = volume.spacing.w;
-    let hit = intersect_box(p, safe_inverse(dir), volume.box_min.xyz, volume.box_max.xyz);
+    let hit = clip_segment(p, dir, clip);
     let t_end = min(hit.y, t_max);
     if t_end <= 0.0 {
         return vec2<f32>(1.0, 0.0);

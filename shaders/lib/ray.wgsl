@@ -37,6 +37,34 @@ fn intersect_box(origin: vec3<f32>, inv_dir: vec3<f32>, lo: vec3<f32>, hi: vec3<
     return vec2<f32>(max(max(tmin.x, tmin.y), tmin.z), min(min(tmax.x, tmax.y), tmax.z));
 }
 
+// Normal . direction this small counts as parallel (Rust: clip::PLANE_EPS).
+const PLANE_EPS: f32 = 1e-12;
+
+// (t_near, t_far) of the ray against the clip region (the crop box, then each plane); a miss
+// has t_near > t_far. Every ray of every pass (view, shadow, light) is marched inside it.
+// Mirrored by render::clip::clip_segment.
+fn clip_segment(origin: vec3<f32>, dir: vec3<f32>, clip: ClipInfo) -> vec2<f32> {
+    var hit = intersect_box(origin, safe_inverse(dir), clip.lo.xyz, clip.hi.xyz);
+    let n_planes = min(u32(clip.lo.w), MAX_CLIP_PLANES);
+    // A local copy, so that the planes are indexed through memory (dynamic index).
+    var planes = clip.planes;
+    for (var i = 0u; i < n_planes; i++) {
+        let q = planes[i];
+        let denom = dot(q.xyz, dir);
+        let num = q.w - dot(q.xyz, origin);
+        if abs(denom) < PLANE_EPS {
+            if num < 0.0 {
+                hit.y = -1.0e30;
+            }
+        } else if denom > 0.0 {
+            hit.y = min(hit.y, num / denom);
+        } else {
+            hit.x = max(hit.x, num / denom);
+        }
+    }
+    return hit;
+}
+
 // Samples of a segment of length `len` at nominal step `dt`: n = ceil(len / dt) samples of
 // equal length len / n, sample k at the middle of its piece. Returns (n, piece length).
 fn segment_steps(len: f32, dt: f32) -> vec2<f32> {

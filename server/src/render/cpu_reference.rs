@@ -8,6 +8,7 @@ use std::time::Instant;
 use glam::Vec3;
 use rayon::prelude::*;
 
+use super::clip::{ClipUniform, clip_segment};
 use super::output::srgb8;
 use super::scene::{MAX_LIGHTS, Scene};
 use super::uniforms::{
@@ -223,9 +224,16 @@ impl Field<'_> {
     }
 
     /// Mirrors `shadow_transmittance` (shaders/lib/raw_volume.wgsl), without skipping.
-    fn shadow_transmittance(&self, p: Vec3, dir: Vec3, t_max: f32, step_voxels: f32) -> (f32, u64) {
+    fn shadow_transmittance(
+        &self,
+        p: Vec3,
+        dir: Vec3,
+        t_max: f32,
+        step_voxels: f32,
+        clip: &ClipUniform,
+    ) -> (f32, u64) {
         let ds_ref = self.vol.spacing[3];
-        let (_, far) = intersect_box(p, safe_inverse(dir), v3(self.vol.box_min), v3(self.vol.box_max));
+        let (_, far) = clip_segment(p, dir, clip);
         let t_end = far.min(t_max);
         if t_end <= 0.0 {
             return (1.0, 0);
@@ -261,7 +269,7 @@ fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y: u3
     let (origin, dir) = frame.camera_ray(x, y);
     let vol = field.vol;
     let mut px = Pixel { rgb: Vec3::ZERO, trans: 1.0, samples: 0, shadow_samples: 0 };
-    let (near, far) = intersect_box(origin, safe_inverse(dir), v3(vol.box_min), v3(vol.box_max));
+    let (near, far) = clip_segment(origin, dir, &frame.clip);
     let t0 = near.max(0.0);
     if far <= t0 {
         return px;
@@ -302,7 +310,8 @@ fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y: u3
                     }
                     for l in &frame.lights[..n_lights] {
                         let (to_light, t_max, radiance) = light_sample(l, p, ds_ref);
-                        let (tl, s) = field.shadow_transmittance(p, to_light, t_max, step_voxels);
+                        let (tl, s) =
+                            field.shadow_transmittance(p, to_light, t_max, step_voxels, &frame.clip);
                         px.shadow_samples += s;
                         light += radiance * (tl * light_shading(normal, w, to_light, dir, frame.params[1]));
                     }

@@ -54,6 +54,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 pub mod chunks;
+pub mod clip;
 pub mod cpu_reference;
 pub mod deferred;
 pub mod error;

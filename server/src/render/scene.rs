@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::RenderError;
+pub use super::clip::{Clip, ClipPlane, MAX_CLIP_PLANES};
 
 /// The most lights a scene may hold (the size of the lights array in the frame uniform).
 pub const MAX_LIGHTS: usize = 16;
@@ -42,6 +43,10 @@ pub struct Scene {
     pub background: [f32; 3],
     pub shading: Shading,
     pub quality: Quality,
+    /// The crop box and clip planes (`render::clip`); left out of the JSON when it clips
+    /// nothing.
+    #[serde(skip_serializing_if = "Clip::is_none")]
+    pub clip: Clip,
 }
 
 impl Default for Scene {
@@ -54,6 +59,7 @@ impl Default for Scene {
             background: [0.0, 0.0, 0.0],
             shading: Shading::default(),
             quality: Quality::default(),
+            clip: Clip::default(),
         }
     }
 }
@@ -375,7 +381,7 @@ impl Scene {
             ));
         }
         check_range("quality.light_oversampling", q.light_oversampling, 0.25, 4.0)?;
-        Ok(())
+        self.clip.validate()
     }
 
     /// Checks that every transfer function names a modality of the volume.

@@ -5,6 +5,7 @@
 use bytemuck::{Pod, Zeroable};
 use glam::Vec3;
 
+use super::clip::ClipUniform;
 use super::scene::{LightKind, MAX_LIGHTS, Scene};
 use crate::volume::ReferenceGrid;
 
@@ -77,9 +78,13 @@ pub struct FrameUniform {
     /// First row of this dispatch, rows in it, mask of visible modalities (bit i = modality
     /// i has a transfer function with some opacity), unused.
     pub misc: [u32; 4],
+    /// The clip region in world units (the scene's crop box and planes, `render::clip`).
+    pub clip: ClipUniform,
     pub lights: [LightUniform; MAX_LIGHTS],
 }
-const _: () = assert!(std::mem::size_of::<FrameUniform>() == 128 + 32 * MAX_LIGHTS);
+const _: () = assert!(
+    std::mem::size_of::<FrameUniform>() == 128 + std::mem::size_of::<ClipUniform>() + 32 * MAX_LIGHTS
+);
 
 /// Unit vector of (azimuth, elevation): azimuth from +x towards +y, elevation towards +z.
 pub fn direction(azimuth_deg: f32, elevation_deg: f32) -> Vec3 {
@@ -125,7 +130,7 @@ impl VolumeUniform {
 impl FrameUniform {
     /// Camera, lights and parameters of `scene` for an image of `width` × `height` over `grid`.
     pub fn new(scene: &Scene, grid: &ReferenceGrid, width: u32, height: u32) -> FrameUniform {
-        let (_, _, centre, radius) = bounds(grid);
+        let (box_lo, box_hi, centre, radius) = bounds(grid);
         let cam = &scene.camera;
         let az = cam.azimuth_deg.to_radians();
         let dir = direction(cam.azimuth_deg, cam.elevation_deg);
@@ -167,6 +172,7 @@ impl FrameUniform {
             size: [width, height, scene.lights.len().min(MAX_LIGHTS) as u32, 0],
             params: [scene.quality.step_voxels, scene.shading.phase_g, scene.shading.gradient_shading, 0.0],
             misc: [0, height, u32::MAX, 0],
+            clip: ClipUniform::new(&scene.clip, box_lo, box_hi),
             lights,
         }
     }

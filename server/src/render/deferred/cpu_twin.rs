@@ -8,9 +8,10 @@
 use glam::Vec3;
 use rayon::prelude::*;
 
+use super::super::clip::clip_segment;
 use super::super::cpu_reference::{
-    correct_alpha, gradient_weight, intersect_box, light_sample, light_shading, normal_from_gradient,
-    safe_inverse, segment_steps, tf_lookup, tf_lookup_slope,
+    correct_alpha, gradient_weight, light_sample, light_shading, normal_from_gradient, segment_steps,
+    tf_lookup, tf_lookup_slope,
 };
 use super::super::output::srgb8;
 use super::super::scene::{LightClassification, MAX_LIGHTS, Scene};
@@ -537,7 +538,7 @@ pub fn visibility(
     let vol = &field.vol;
     let mut avf = Avf::new(layers);
     let (mut rgb, mut trans, mut last_t, mut last_hit) = (Vec3::ZERO, 1.0f32, 1.0f32, 0.0f32);
-    let (near, far) = intersect_box(origin, safe_inverse(dir), v3(vol.box_min), v3(vol.box_max));
+    let (near, far) = clip_segment(origin, dir, &frame.clip);
     let t0 = near.max(0.0);
     if far > t0 {
         let ds_ref = vol.spacing[3];
@@ -678,7 +679,7 @@ fn light_ray_contributions(
     let side = deferred.config[1];
     let (origin, dir, footprint) = light_ray(lc, tx, ty, side);
     let vol = &field.vol;
-    let (near, far) = intersect_box(origin, safe_inverse(dir), v3(vol.box_min), v3(vol.box_max));
+    let (near, far) = clip_segment(origin, dir, &frame.clip);
     let t_in = near.max(0.0);
     if far <= t_in {
         return out;
