@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 import mmvi_client as mc
@@ -39,6 +40,18 @@ BAD_SCENES = [
     ({"transfer_functions": {"CT": {"points": [[0.5, 0, 0, 0, 2]]}}}, "transfer_functions.CT.points[0][4]"),
     ({"transfer_functions": {"PET": {"points": [[0, 1, 1, 1, 0.1]]}}}, "transfer_functions.PET"),
     ({"frobnicate": 1}, "frobnicate"),
+    ({"shading": {"phase": 1}}, "shading.phase"),
+    ({"clip": {"box": [[0, 0, 0], [1, 1.5, 1]]}}, "clip.box[1][1]"),
+    ({"clip": {"box": [[0.6, 0, 0], [0.5, 1, 1]]}}, "clip.box[0][0]"),
+    ({"clip": {"box": [[0, 0, 0]]}}, "clip.box"),
+    ({"clip": {"box": [[0, 0], [1, 1, 1]]}}, "clip.box[0]"),
+    ({"clip": {"boxes": []}}, "clip.boxes"),
+    ({"clip": {"planes": [{"normal": [0, 0, 0], "offset": 0}]}}, "clip.planes[0].normal"),
+    ({"clip": {"planes": [{"normal": [1, 0, 0], "offset": 1e9}]}}, "clip.planes[0].offset"),
+    ({"clip": {"planes": [{"normal": [1, 0, 0]}]}}, "clip.planes[0]"),
+    ({"clip": {"planes": [{"normal": [1, 0, 0], "offset": 0, "flip": True}]}}, "clip.planes[0].flip"),
+    ({"clip": {"planes": [{"normal": [1, 0, 0], "offset": 0}] * 5}}, "clip.planes"),
+    ({"clip": {"planes": {"normal": [1, 0, 0]}}}, "clip.planes"),
     # Two errors: the server reads its (sorted) keys in order, so it names `ambient` first.
     ({"shading": {"phase_g": "x"}, "ambient": "y"}, "ambient"),
     ({"lights": [{"type": "point", "intensity": "x", "color": "red"}]}, "lights[0].color"),
@@ -77,6 +90,20 @@ def test_valid_scenes_pass(client: Client) -> None:
     assert client.render("demo", s, size=(8, 8)).array().shape == (8, 8, 4)
     Scene({}).validate()
     assert Scene({}).normalized()["quality"]["layers"] == 31
+    assert "clip" not in Scene({}).normalized()
+
+
+def test_a_clip_cuts_the_frame_and_round_trips(client: Client) -> None:
+    base = Scene.build(camera=camera(azimuth_deg=60, elevation_deg=10))
+    cut = base.merged({"clip": mc.clip(box=((0, 0, 0), (0.5, 1, 1)), planes=[mc.clip_plane([0, 0, 1], 0.2)])})
+    cut.validate(DEMO_MODALITIES)
+    assert cut.normalized()["clip"] == {"box": [[0.0, 0.0, 0.0], [0.5, 1.0, 1.0]], "planes": [{"normal": [0.0, 0.0, 1.0], "offset": float(np.float32(0.2))}]}
+    whole = client.render("demo", base, size=(32, 32)).array().astype(float)
+    clipped = client.render("demo", cut, size=(32, 32)).array().astype(float)
+    assert abs(whole - clipped).mean() > 1.0, "the clip did not change the frame"
+    # `clip: None` in a patch removes it again (RFC 7386).
+    back = cut.merged({"clip": None})
+    assert "clip" not in back.normalized()
 
 
 def test_docs_scenes_load(client: Client) -> None:

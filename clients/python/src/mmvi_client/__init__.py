@@ -12,7 +12,7 @@ from .client import Client, Job
 from .errors import *  # noqa: F403
 from .errors import __all__ as _errors_all
 from .frame import Frame
-from .scene import Scene, SceneError, camera, directional_light, merge, point_light, transfer_function
+from .scene import Scene, SceneError, camera, clip, clip_plane, directional_light, merge, point_light, transfer_function
 from .session import PROTOCOL_VERSION, Session
 
 __version__ = "0.1.0"
@@ -28,6 +28,8 @@ __all__ = [
     "camera",
     "directional_light",
     "point_light",
+    "clip",
+    "clip_plane",
     "transfer_function",
     "merge",
     *_errors_all,

@@ -38,7 +38,10 @@ __all__ = [
     "merge",
     "MAX_LIGHTS",
     "MAX_TF_POINTS",
+    "MAX_CLIP_PLANES",
     "ALLOWED_LAYERS",
+    "clip",
+    "clip_plane",
 ]
 
 #: The most lights a scene may hold.
@@ -48,12 +51,18 @@ MAX_TF_POINTS = 256
 #: Visibility layers the deferred renderer accepts.
 ALLOWED_LAYERS = (7, 15, 31, 63)
 
-_SCENE_FIELDS = ("camera", "lights", "transfer_functions", "ambient", "background", "shading", "quality")
+_SCENE_FIELDS = ("camera", "lights", "transfer_functions", "ambient", "background", "shading", "quality", "clip")
 _CAMERA_FIELDS = ("azimuth_deg", "elevation_deg", "distance", "fov_y_deg", "target")
 # The most a pan target may be from the volume centre, in bounding-sphere radii.
 MAX_TARGET_RADII = 10.0
 _LIGHT_FIELDS = ("type", "azimuth_deg", "elevation_deg", "distance", "color", "intensity")
 _SHADING_FIELDS = ("phase_g", "gradient_shading")
+_CLIP_FIELDS = ("box", "planes")
+_PLANE_FIELDS = ("normal", "offset")
+#: The most clip planes a scene may hold.
+MAX_CLIP_PLANES = 4
+#: ``clip`` that clips nothing (the whole box, no plane): the server leaves it out of a scene.
+NO_CLIP: dict[str, Any] = {"box": [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], "planes": []}
 _QUALITY_FIELDS = ("step_voxels", "layers", "entry_points", "light_oversampling", "light_classification")
 
 #: The defaults of every field (what ``{}`` means), as ``Scene::default()`` in the server.
@@ -144,8 +153,13 @@ def _object(path: str, v: Any, fields: Sequence[str], what: str) -> list[tuple[s
     out = []
     for k, x in items:
         if k not in fields:
-            expected = ", ".join(f"`{f}`" for f in fields)
-            raise SceneError(_join(path, k), f"unknown field `{k}`, expected one of {expected}")
+            if len(fields) == 1:
+                expected = f"`{fields[0]}`"
+            elif len(fields) == 2:
+                expected = f"`{fields[0]}` or `{fields[1]}`"
+            else:
+                expected = "one of " + ", ".join(f"`{f}`" for f in fields)
+            raise SceneError(_join(path, k), f"unknown field `{k}`, expected {expected}")
         out.append((k, x))
     return out
 
@@ -268,6 +282,37 @@ def _parse(scene: Any) -> dict[str, Any]:
                     out["quality"][k] = x
                 else:
                     out["quality"][k] = _number(f"quality.{k}", x)
+        elif key == "clip":
+            out["clip"] = _parse_clip(value)
+    return out
+
+
+def _parse_clip(value: Any) -> dict[str, Any]:
+    out = copy.deepcopy(NO_CLIP)
+    for k, x in _object("clip", value, _CLIP_FIELDS, "Clip"):
+        if k == "box":
+            if not isinstance(x, (list, tuple)):
+                raise SceneError("clip.box", f"invalid type: {_type_name(x)}, expected an array of length 2")
+            rows = [_array(f"clip.box[{i}]", r, 3) for i, r in enumerate(x)]
+            if len(rows) != 2:
+                raise SceneError("clip.box", f"invalid length {len(rows)}, expected an array of length 2")
+            out["box"] = rows
+        else:
+            if not isinstance(x, (list, tuple)):
+                raise SceneError("clip.planes", f"invalid type: {_type_name(x)}, expected a sequence")
+            planes = []
+            for i, plane in enumerate(x):
+                p = f"clip.planes[{i}]"
+                got = dict(_object(p, plane, _PLANE_FIELDS, "ClipPlane"))
+                d: dict[str, Any] = {}
+                for f in _PLANE_FIELDS:
+                    if f in got:
+                        d[f] = _array(f"{p}.normal", got[f], 3) if f == "normal" else _number(f"{p}.offset", got[f])
+                for f in _PLANE_FIELDS:
+                    if f not in d:
+                        raise SceneError(p, f"missing field `{f}`")
+                planes.append(d)
+            out["planes"] = planes
     return out
 
 
@@ -320,6 +365,35 @@ def _check(s: dict[str, Any]) -> None:
     if q["layers"] not in ALLOWED_LAYERS:
         raise SceneError("quality.layers", f"{q['layers']} is not one of [{', '.join(map(str, ALLOWED_LAYERS))}]")
     _range("quality.light_oversampling", q["light_oversampling"], 0.25, 4.0)
+    _check_clip(s.get("clip", NO_CLIP))
+
+
+def _check_clip(c: dict[str, Any]) -> None:
+    """``Clip::validate`` (server/src/render/clip.rs), in its order."""
+    for ci, corner in enumerate(c["box"]):
+        for i, v in enumerate(corner):
+            field = f"clip.box[{ci}][{i}]"
+            if not math.isfinite(v):
+                raise SceneError(field, f"must be a finite number, got {_fmt(v)}")
+            if v < 0 or v > 1:
+                raise SceneError(field, f"{_fmt(v)} is out of range [0, 1] (a fraction of the volume box)")
+    for i, axis in enumerate("xyz"):
+        lo, hi = c["box"][0][i], c["box"][1][i]
+        if lo >= hi:
+            raise SceneError(f"clip.box[0][{i}]", f"the box is empty along {axis}: {_fmt(lo)} is not less than {_fmt(hi)}")
+    if len(c["planes"]) > MAX_CLIP_PLANES:
+        raise SceneError("clip.planes", f"{len(c['planes'])} planes, at most {MAX_CLIP_PLANES}")
+    for p, plane in enumerate(c["planes"]):
+        for i, v in enumerate(plane["normal"]):
+            if not math.isfinite(v):
+                raise SceneError(f"clip.planes[{p}].normal[{i}]", f"must be a finite number, got {_fmt(v)}")
+        n = [float(v) for v in plane["normal"]]
+        length = float(np.float32(math.sqrt(sum(float(np.float32(v * v)) for v in n))))
+        if not (length >= 1e-6 and math.isfinite(length)):
+            raise SceneError(f"clip.planes[{p}].normal", "must not be the zero vector")
+        d = plane["offset"]
+        if not math.isfinite(d) or abs(d) > 1000:
+            raise SceneError(f"clip.planes[{p}].offset", f"{_fmt(d)} must be a finite number in [-1000, 1000]")
 
 
 def merge(base: Any, patch: Any) -> Any:
@@ -356,6 +430,7 @@ class Scene(dict):  # type: ignore[type-arg]
         background: Sequence[float] | None = None,
         shading: Mapping[str, Any] | None = None,
         quality: Mapping[str, Any] | None = None,
+        clip: Mapping[str, Any] | None = None,
         validate: bool = True,
     ) -> Scene:
         """A scene of the given parts (the others left out: the server's defaults, or the
@@ -379,6 +454,8 @@ class Scene(dict):  # type: ignore[type-arg]
             s["shading"] = dict(shading)
         if quality is not None:
             s["quality"] = dict(quality)
+        if clip is not None:
+            s["clip"] = copy.deepcopy(dict(clip))
         if validate:
             s.validate()
         return s
@@ -391,7 +468,10 @@ class Scene(dict):  # type: ignore[type-arg]
 
     def normalized(self) -> Scene:
         """The full scene the server renders: every default filled in, numbers as ``float``."""
-        return Scene(_plain(_parse(self)))
+        out = _plain(_parse(self))
+        if out.get("clip") == NO_CLIP:
+            del out["clip"]  # as the server writes a scene that clips nothing
+        return Scene(out)
 
     def merged(self, patch: Mapping[str, Any]) -> Scene:
         """This scene with a partial scene merged in (RFC 7386; see :func:`merge`)."""
@@ -493,6 +573,23 @@ def point_light(
         "color": list(color),
         "intensity": intensity,
     }
+
+
+def clip(
+    box: Sequence[Sequence[float]] = ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)),
+    planes: Iterable[Mapping[str, Any]] = (),
+) -> dict[str, Any]:
+    """The scene's ``clip``: a crop box ``[[x0, y0, z0], [x1, y1, z1]]`` and clip planes (see
+    :func:`clip_plane`), in fractions of the volume's world box (0 = its low corner, 1 = its
+    high corner). Every renderer clips view and light rays alike, so what is cut away casts no
+    shadow (docs/scene.md, "Clipping")."""
+    return {"box": [list(box[0]), list(box[1])], "planes": [dict(p) for p in planes]}
+
+
+def clip_plane(normal: Sequence[float], offset: float = 0.0) -> dict[str, Any]:
+    """A clip plane keeping the points p (in box fractions) with ``normal · (p − 0.5) ≤ offset``:
+    ``clip_plane([0, 0, 1])`` keeps the lower half, ``clip_plane([0, 0, -1])`` the upper."""
+    return {"normal": list(normal), "offset": offset}
 
 
 def transfer_function(points: Iterable[Sequence[float]]) -> dict[str, list[list[float]]]:
