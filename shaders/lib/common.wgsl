@@ -1,12 +1,8 @@
-// Structs and constants shared by every pass. Mirrored in Rust by
-// server/src/render/uniforms.rs (VolumeUniform, LightUniform, FrameUniform).
+// Structs shared by every pass. Mirrored in Rust by server/src/render/uniforms.rs
+// (VolumeUniform, LightUniform, FrameUniform); sizes and offsets checked by the test in
+// render::wgsl_layout. The constants are generated from Rust (lib/constants.wgsl).
 
-const MAX_LIGHTS: u32 = 16u;
-const MAX_MODALITIES: u32 = 8u;
-const TF_SIZE: u32 = 1024u;
-const VIEW_TERMINATION: f32 = 1e-3;
-const SHADOW_TERMINATION: f32 = 1e-3;
-const FLAG_KEEP_LINEAR: u32 = 1u;
+#include "lib/constants.wgsl"
 
 // Rust: VolumeUniform.
 struct VolumeInfo {
@@ -31,8 +27,6 @@ struct LightInfo {
     // RGB x intensity; w = squared distance light -> volume centre (point lights).
     radiance: vec4<f32>,
 }
-
-const MAX_CLIP_PLANES: u32 = 4u;
 
 // Rust: ClipUniform (render::clip). The clip region in world units: the crop box ∩ the planes.
 struct ClipInfo {

@@ -2,30 +2,8 @@
 // Mirrored in Rust by server/src/render/deferred/uniforms.rs (DeferredUniform, LightCamera,
 // render::deferred::cpu_twin (projections).
 
-// Most visibility nodes per pixel (quality.layers is 7, 15, 31 or 63).
-const MAX_LAYERS: u32 = 63u;
-// Depth of the first node of a pixel whose ray hits nothing.
-const NO_HIT: f32 = 1e30;
-
-// DeferredInfo.config.z flags.
-const DFLAG_PAPER_ENTRY: u32 = 1u;
-const DFLAG_FLOAT_ACCUM: u32 = 2u;
-const DFLAG_KEEP_LINEAR: u32 = 4u;
-
-// Counter slots (DeferredInfo.config.w rows each; row = camera row or light-image row).
-const C_VIS_SAMPLES: u32 = 0u;
-const C_VIS_HIT_PIXELS: u32 = 1u;
-const C_VIS_MERGES: u32 = 2u;
-const C_ENTRY_WRITES: u32 = 3u;
-const C_RAYS_CAST: u32 = 4u;
-const C_RAYS_SKIPPED: u32 = 5u;
-const C_ATTEN_SAMPLES: u32 = 6u;
-const C_BAND_SAMPLES: u32 = 7u;
-const C_SPLATS: u32 = 8u;
-const C_NEGLIGIBLE: u32 = 9u;
-const C_RAYS_TERMINATED: u32 = 10u;
-const C_SPLAT_FLUSHES: u32 = 11u;
-const COUNTER_SLOTS: u32 = 12u;
+// The constants (MAX_LAYERS, NO_HIT, DFLAG_*, the counter slots C_*) are generated from Rust
+// into lib/constants.wgsl, which lib/common.wgsl includes.
 
 // Rust: LightCamera. The light's "camera": orthographic for a directional light, perspective
 // for a point light, framing the volume's bounding sphere.
@@ -56,7 +34,7 @@ struct DeferredInfo {
     // view-segment pad (world), splat gate tolerance (world).
     camera: vec4<f32>,
     // light-ray step (world; at most the reference step, at most a camera pixel at the
-    // volume centre), attenuation stride (samples before the nearest depth, as f32), unused x 2.
+    // volume centre), unused x 3.
     march: vec4<f32>,
     // entry-point dilation radius (texels), index of the current light, unused x 2.
     extra: vec4<u32>,

@@ -37,9 +37,6 @@ fn intersect_box(origin: vec3<f32>, inv_dir: vec3<f32>, lo: vec3<f32>, hi: vec3<
     return vec2<f32>(max(max(tmin.x, tmin.y), tmin.z), min(min(tmax.x, tmax.y), tmax.z));
 }
 
-// Normal . direction this small counts as parallel (Rust: clip::PLANE_EPS).
-const PLANE_EPS: f32 = 1e-12;
-
 // (t_near, t_far) of the ray against the clip region (the crop box, then each plane); a miss
 // has t_near > t_far. Every ray of every pass (view, shadow, light) is marched inside it.
 // Mirrored by render::clip::clip_segment.

@@ -69,6 +69,9 @@ pub mod standard;
 pub mod test_scenes;
 pub mod uniforms;
 pub mod volume_gpu;
+pub mod wgsl_constants;
+#[cfg(test)]
+mod wgsl_layout;
 
 pub use chunks::{CancelToken, ChunkPacer};
 pub use cpu_reference::render_cpu;

@@ -11,6 +11,7 @@ use std::collections::HashSet;
 
 /// Every WGSL file under `shaders/`, by path relative to that folder.
 pub const SOURCES: &[(&str, &str)] = &[
+    ("lib/constants.wgsl", include_str!("../../../shaders/lib/constants.wgsl")),
     ("lib/common.wgsl", include_str!("../../../shaders/lib/common.wgsl")),
     ("lib/ray.wgsl", include_str!("../../../shaders/lib/ray.wgsl")),
     ("lib/tf.wgsl", include_str!("../../../shaders/lib/tf.wgsl")),
