@@ -30,7 +30,7 @@ pub enum VolumeError {
     SingularAffine { path: PathBuf, field: String },
     #[error("{}: gzip data is corrupt: {message}", path.display())]
     Gzip { path: PathBuf, message: String },
-    #[error("{}: unsupported file type (expected .nii, .nii.gz, .nrrd, .nhdr, .tif, .tiff, .mha, .mhd, .raw + .json, .json, .mmvi)", path.display())]
+    #[error("{}: unsupported file type (expected .nii, .nii.gz, .nrrd, .nhdr, .tif, .tiff, .mha, .mhd, .dcm or a DICOM folder, .raw + .json, .json, .mmvi)", path.display())]
     UnsupportedFile { path: PathBuf },
     #[error("{}: manifest: {message}", path.display())]
     Manifest { path: PathBuf, message: String },

@@ -64,6 +64,8 @@ pub struct ManifestModality {
     pub resolved_path: PathBuf,
     /// Raw description given inline (`dims`, `type`, `endian`, `origin` and `spacing`).
     pub raw: Option<RawSpec>,
+    /// `series`: which series of a DICOM folder (UID or description).
+    pub series: Option<String>,
 }
 
 #[derive(Debug, Deserialize, Serialize)]
@@ -95,6 +97,9 @@ struct EntryToml {
     endian: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     origin: Option<[f64; 3]>,
+    /// A DICOM folder's series: Series Instance UID or Series Description.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    series: Option<String>,
 }
 
 fn is_false(b: &bool) -> bool {
@@ -170,6 +175,7 @@ pub fn parse_manifest(path: &Path, text: &str) -> Result<Manifest> {
             },
             resolved_path,
             raw,
+            series: e.series,
         });
     }
     Ok(Manifest { name, modalities })
@@ -189,6 +195,7 @@ pub fn load_manifest(path: &Path, max_voxels_per_file: u64) -> Result<MultiVolum
             labels: m.entry.labels,
             raw: m.raw.clone(),
             max_voxels: Some(max_voxels_per_file),
+            series: m.series.clone(),
         };
         let wrap = |source: VolumeError| VolumeError::InManifest {
             path: path.to_path_buf(),
@@ -237,6 +244,7 @@ pub fn write_manifest(path: &Path, name: &str, entries: &[ManifestEntry]) -> Res
                 voxel_type: None,
                 endian: None,
                 origin: None,
+                series: None,
             })
             .collect(),
     };

@@ -1,6 +1,7 @@
 //! Volumes: the model, one reader/writer per file format, the manifest, the reference grid,
 //! resampling and normalization, and the procedural demo phantom.
 
+pub mod dicom;
 pub mod error;
 pub mod manifest;
 pub mod metaimage;

@@ -29,6 +29,8 @@ pub struct ReadOptions {
     pub raw: Option<super::raw::RawSpec>,
     /// Largest voxel count accepted from one file (protects against absurd headers).
     pub max_voxels: Option<u64>,
+    /// A DICOM folder's series, by Series Instance UID or Series Description.
+    pub series: Option<String>,
 }
 
 impl ReadOptions {
@@ -51,6 +53,8 @@ pub enum FileFormat {
     Raw,
     /// MetaImage: `.mha` (attached) and `.mhd` (detached).
     MetaImage,
+    /// DICOM: a folder holding a series, or one `.dcm`/`.dicom` file.
+    Dicom,
 }
 
 impl FileFormat {
@@ -64,6 +68,8 @@ impl FileFormat {
             Some(FileFormat::Nrrd)
         } else if ends(".tif") || ends(".tiff") {
             Some(FileFormat::Tiff)
+        } else if ends(".dcm") || ends(".dicom") {
+            Some(FileFormat::Dicom)
         } else if ends(".mha") || ends(".mhd") {
             Some(FileFormat::MetaImage)
         } else if ends(".raw") || ends(".json") {
@@ -74,7 +80,8 @@ impl FileFormat {
     }
 }
 
-/// Reads one modality from `path` (NIfTI, NRRD, TIFF, MetaImage, raw + JSON sidecar), chosen by the file
+/// Reads one modality from `path` (NIfTI, NRRD, TIFF, MetaImage, a DICOM folder or file, raw +
+/// JSON sidecar), chosen by the file
 /// name; with an inline raw description in `opts.raw` any name is read as raw voxels. Applies
 /// the options (name, labels, window, spacing where the file has none, the voxel budget, which
 /// is checked before anything is allocated) and sets `source`.
@@ -85,13 +92,20 @@ pub fn read_file(path: &Path, opts: &ReadOptions) -> Result<Modality> {
     if let Some(s) = opts.spacing {
         check_spacing(path, "spacing", s)?;
     }
-    let format = if opts.raw.is_some() { Some(FileFormat::Raw) } else { FileFormat::from_path(path) };
+    let format = if opts.raw.is_some() {
+        Some(FileFormat::Raw)
+    } else if path.is_dir() {
+        Some(FileFormat::Dicom)
+    } else {
+        FileFormat::from_path(path)
+    };
     let mut m = match format {
         Some(FileFormat::Nifti) => super::nifti::read_nifti(path, opts)?,
         Some(FileFormat::Nrrd) => super::nrrd::read_nrrd(path, opts)?,
         Some(FileFormat::Tiff) => super::tiff::read_tiff(path, opts)?,
         Some(FileFormat::Raw) => super::raw::read_raw(path, opts)?,
         Some(FileFormat::MetaImage) => super::metaimage::read_metaimage(path, opts)?,
+        Some(FileFormat::Dicom) => super::dicom::read_dicom(path, opts)?,
         None => {
             if !path.exists() {
                 return Err(VolumeError::NotFound { path: path.to_path_buf() });
@@ -111,9 +125,21 @@ pub fn read_file(path: &Path, opts: &ReadOptions) -> Result<Modality> {
 pub(crate) fn file_stem(path: &Path) -> String {
     let name = path.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     let lower = name.to_ascii_lowercase();
-    for ext in
-        [".nii.gz", ".nii", ".nrrd", ".nhdr", ".tiff", ".tif", ".mha", ".mhd", ".raw.json", ".raw", ".json"]
-    {
+    for ext in [
+        ".nii.gz",
+        ".nii",
+        ".nrrd",
+        ".nhdr",
+        ".tiff",
+        ".tif",
+        ".mha",
+        ".mhd",
+        ".dcm",
+        ".dicom",
+        ".raw.json",
+        ".raw",
+        ".json",
+    ] {
         if lower.ends_with(ext) {
             return name[..name.len() - ext.len()].to_string();
         }
