@@ -73,6 +73,8 @@ pub struct ManifestModality {
     pub resolved_path: PathBuf,
     /// Raw description given inline (`dims`, `type`, `endian`, `origin` and `spacing`).
     pub raw: Option<RawSpec>,
+    /// `series`: which series of a DICOM folder (UID or description).
+    pub series: Option<String>,
 }
 
 #[derive(Debug, Deserialize, Serialize)]
@@ -106,6 +108,9 @@ struct EntryToml {
     endian: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     origin: Option<[f64; 3]>,
+    /// A DICOM folder's series: Series Instance UID or Series Description.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    series: Option<String>,
 }
 
 /// `label_names`: a lookup table's path, or the names inline (label value → name).
@@ -206,6 +211,7 @@ pub fn parse_manifest(path: &Path, text: &str) -> Result<Manifest> {
             },
             resolved_path,
             raw,
+            series: e.series,
         });
     }
     Ok(Manifest { name, modalities })
@@ -237,6 +243,7 @@ pub fn load_manifest_with(path: &Path, limits: &LoadLimits) -> Result<MultiVolum
             raw: m.raw.clone(),
             max_voxels: Some(limits.next_file_voxels(used_bytes)),
             confine: limits.confine.clone(),
+            series: m.series.clone(),
         };
         let wrap = |source: VolumeError| VolumeError::InManifest {
             path: path.to_path_buf(),
@@ -330,6 +337,7 @@ pub fn write_manifest(path: &Path, name: &str, entries: &[ManifestEntry]) -> Res
                 voxel_type: None,
                 endian: None,
                 origin: None,
+                series: None,
             })
             .collect(),
     };

@@ -2,6 +2,7 @@
 //! resampling and normalization, and the procedural demo phantom.
 
 pub mod confine;
+pub mod dicom;
 pub mod error;
 #[cfg(test)]
 mod header_fuzz;
