@@ -60,7 +60,8 @@ pub struct JobStatus {
 
 pub struct Job {
     status: Mutex<JobStatus>,
-    cancel: AtomicBool,
+    /// Shared with the readers and resampling of the pipeline ([`JobCtx::cancel_flag`]).
+    cancel: Arc<AtomicBool>,
     cancel_notify: tokio::sync::Notify,
 }
 
@@ -101,6 +102,12 @@ impl JobCtx {
 
     pub fn is_cancelled(&self) -> bool {
         self.job.is_cancelled()
+    }
+
+    /// The job's cancel flag for the loops inside a stage (readers, resampling): set by a
+    /// cancel and by the job's time limit.
+    pub fn cancel_flag(&self) -> crate::volume::Cancel {
+        crate::volume::Cancel::new(self.job.cancel.clone())
     }
 }
 
@@ -317,7 +324,7 @@ impl Jobs {
         };
         let job = Arc::new(Job {
             status: Mutex::new(status.clone()),
-            cancel: AtomicBool::new(false),
+            cancel: Arc::new(AtomicBool::new(false)),
             cancel_notify: tokio::sync::Notify::new(),
         });
         {
@@ -613,7 +620,9 @@ pub fn check_manifest_paths(text: &str, uploaded: &[String]) -> Result<(), Strin
 /// The upload pipeline: reads the uploaded files (through the manifest, or each file as one
 /// modality with its format's defaults), resamples them onto the reference grid, runs the
 /// illumination-aware transform (stage 1) and writes `ID.mmvi` into the job's work folder.
-/// Cancelling takes effect between stages and, in the transform, between its iterations.
+/// A cancel (or the job's time limit) takes effect between stages and inside them: the readers
+/// check it per 4 MiB read or skipped, resampling per reference z-slice, the transform between
+/// its iterations.
 pub struct TransformPipeline {
     pub max_voxels: u64,
     /// Host-memory budget of one upload's load ([`crate::volume::LoadLimits::max_load_bytes`]).
@@ -674,6 +683,11 @@ impl Pipeline for TransformPipeline {
         use crate::transform::{ClusterTarget, TransformOptions, transform};
         use crate::volume::{LoadLimits, MultiVolume, ReadOptions, limits, manifest, read_file, resample};
         let bad = |e: &dyn std::fmt::Display| JobError::Input(e.to_string());
+        // A cancel inside a reader or resampling ends the job cancelled, not failed.
+        let vol = |e: crate::volume::VolumeError| {
+            if e.is_cancelled() { JobError::Cancelled } else { JobError::Input(e.to_string()) }
+        };
+        let cancel = ctx.cancel_flag();
         ctx.progress("reading", 0.02)?;
         // Every path named inside an uploaded file stays in the upload's input folder.
         let input_dir = work_dir.join("input");
@@ -682,9 +696,10 @@ impl Pipeline for TransformPipeline {
             max_modalities: limits::MAX_MODALITIES,
             max_load_bytes: self.max_load_bytes,
             confine: Some(input_dir.clone()),
+            cancel: cancel.clone(),
         };
         let volume = match &input.manifest {
-            Some(m) => manifest::load_manifest_with(m, &load).map_err(|e| bad(&e))?,
+            Some(m) => manifest::load_manifest_with(m, &load).map_err(vol)?,
             None => {
                 load.check_modalities("upload", input.files.len()).map_err(|e| bad(&e))?;
                 let mut modalities = Vec::new();
@@ -694,9 +709,10 @@ impl Pipeline for TransformPipeline {
                     let opts = ReadOptions {
                         max_voxels: Some(load.next_file_voxels(used)),
                         confine: Some(input_dir.clone()),
+                        cancel: cancel.clone(),
                         ..Default::default()
                     };
-                    let m = read_file(f, &opts).map_err(|e| bad(&e))?;
+                    let m = read_file(f, &opts).map_err(vol)?;
                     used = used.saturating_add(m.voxels.len() as u64 * limits::HOST_BYTES_PER_FILE_VOXEL);
                     modalities.push(m);
                 }
@@ -708,7 +724,7 @@ impl Pipeline for TransformPipeline {
         let file_voxels: Vec<u64> = volume.modalities.iter().map(|m| m.voxels.len() as u64).collect();
         limits::check_grid_budget(&load, &file_voxels, volume.modalities.len(), grid.voxel_count() as u64)
             .map_err(|e| bad(&e))?;
-        let resampled = resample::resample(&volume, &grid).map_err(|e| bad(&e))?;
+        let resampled = resample::resample_cancellable(&volume, &grid, &cancel).map_err(vol)?;
         let label_names = volume.label_names();
         drop(volume);
         ctx.progress("clustering", 0.3)?;

@@ -43,6 +43,9 @@ pub enum VolumeError {
     /// A reference-grid voxel budget outside `1..=limit`.
     #[error("voxel budget of {max_voxels} voxels is out of range: it must be between 1 and {limit}")]
     Budget { max_voxels: u64, limit: u64 },
+    /// The load was cancelled (an upload job's cancel or time limit, [`super::Cancel`]).
+    #[error("cancelled")]
+    Cancelled,
     /// An error of one modality of a manifest: names the manifest, the entry and its file.
     #[error("{}: modality[{index}] `{modality}`: {source}", path.display())]
     InManifest {
@@ -66,6 +69,15 @@ impl VolumeError {
     /// An error about one modality, naming it and the file it came from.
     pub fn modality(m: &super::Modality, message: impl Into<String>) -> Self {
         VolumeError::Modality { name: m.name.clone(), path: m.source.clone(), message: message.into() }
+    }
+
+    /// Whether this is [`VolumeError::Cancelled`], also inside a manifest's error.
+    pub fn is_cancelled(&self) -> bool {
+        match self {
+            VolumeError::Cancelled => true,
+            VolumeError::InManifest { source, .. } => source.is_cancelled(),
+            _ => false,
+        }
     }
 
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {

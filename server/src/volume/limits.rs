@@ -34,6 +34,8 @@ pub struct LoadLimits {
     pub max_load_bytes: u64,
     /// The folder every named path must stay in ([`super::confine`]); `None`: as written.
     pub confine: Option<PathBuf>,
+    /// Checked while the files are read ([`super::Cancel`]).
+    pub cancel: super::Cancel,
 }
 
 impl LoadLimits {
@@ -45,6 +47,7 @@ impl LoadLimits {
             max_modalities: MAX_MODALITIES,
             max_load_bytes: DEFAULT_MAX_LOAD_BYTES,
             confine: None,
+            cancel: super::Cancel::never(),
         }
     }
 

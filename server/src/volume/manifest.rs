@@ -229,6 +229,7 @@ pub fn load_manifest_with(path: &Path, limits: &LoadLimits) -> Result<MultiVolum
     let mut modalities = Vec::with_capacity(manifest.modalities.len());
     let mut used_bytes = 0u64;
     for (index, m) in manifest.modalities.iter().enumerate() {
+        limits.cancel.check()?;
         let opts = ReadOptions {
             name: Some(m.entry.name.clone()),
             spacing: m.entry.spacing,
@@ -237,6 +238,7 @@ pub fn load_manifest_with(path: &Path, limits: &LoadLimits) -> Result<MultiVolum
             raw: m.raw.clone(),
             max_voxels: Some(limits.next_file_voxels(used_bytes)),
             confine: limits.confine.clone(),
+            cancel: limits.cancel.clone(),
         };
         let wrap = |source: VolumeError| VolumeError::InManifest {
             path: path.to_path_buf(),

@@ -32,7 +32,7 @@ use glam::{DMat3, DMat4, DVec3};
 use super::read::{
     check_affine, check_dims, decode_voxels, read_data, resolve_inside, spacing_or_default, write_atomic,
 };
-use super::{Modality, ReadOptions, Result, VolumeError, VoxelType};
+use super::{Cancel, Modality, ReadOptions, Result, VolumeError, VoxelType};
 
 /// Longest header we accept (a `LIST` of a few thousand slice names fits easily).
 const MAX_HEADER_BYTES: usize = 1 << 20;
@@ -499,13 +499,13 @@ pub fn read_metaimage(path: &Path, opts: &ReadOptions) -> Result<Modality> {
     let (dims, _count, nbytes) = check_dims(path, "DimSize", h.dims, h.voxel_type, opts.voxel_budget())?;
 
     let bytes = match &h.data_file {
-        DataFile::Local => read_part(path, header_len, &h, nbytes)?,
+        DataFile::Local => read_part(path, header_len, &h, nbytes, &opts.cancel)?,
         DataFile::Files(files) => {
             let share = nbytes / files.len() as u64;
             let mut all = Vec::new();
             for f in files {
                 let p = resolve_inside(path, "ElementDataFile", f)?;
-                let part = read_part(&p, 0, &h, share)?;
+                let part = read_part(&p, 0, &h, share, &opts.cancel)?;
                 if all.is_empty() {
                     all = part;
                 } else {
@@ -547,7 +547,7 @@ fn ras_from_lps() -> DMat4 {
 
 /// Reads `nbytes` of voxel data from `data_path`, starting at `start` (+ `HeaderSize`),
 /// decompressing when the header says so.
-fn read_part(data_path: &Path, start: u64, h: &MetaHeader, nbytes: u64) -> Result<Vec<u8>> {
+fn read_part(data_path: &Path, start: u64, h: &MetaHeader, nbytes: u64, cancel: &Cancel) -> Result<Vec<u8>> {
     let file = File::open(data_path).map_err(|e| VolumeError::io(data_path, e))?;
     let len = file.metadata().map_err(|e| VolumeError::io(data_path, e))?.len();
     let mut r = BufReader::new(file);
@@ -556,7 +556,7 @@ fn read_part(data_path: &Path, start: u64, h: &MetaHeader, nbytes: u64) -> Resul
         r.seek(SeekFrom::Start(begin)).map_err(|e| VolumeError::io(data_path, e))?;
         let limit = h.compressed_size.unwrap_or(u64::MAX);
         let mut z = ZlibDecoder::new(r.take(limit));
-        return read_data(&mut z, nbytes, data_path, true).map_err(|e| match e {
+        return read_data(&mut z, nbytes, data_path, true, cancel).map_err(|e| match e {
             VolumeError::Gzip { path, message } => {
                 VolumeError::field(path, "CompressedData", format!("zlib data is corrupt: {message}"))
             }
@@ -580,7 +580,7 @@ fn read_part(data_path: &Path, start: u64, h: &MetaHeader, nbytes: u64) -> Resul
         return Err(VolumeError::Truncated { path: data_path.to_path_buf(), expected: nbytes, found });
     }
     r.seek(SeekFrom::Start(data_start)).map_err(|e| VolumeError::io(data_path, e))?;
-    read_data(&mut r, nbytes, data_path, false)
+    read_data(&mut r, nbytes, data_path, false, cancel)
 }
 
 fn fmt_numbers(v: &[f64]) -> String {

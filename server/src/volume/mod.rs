@@ -1,6 +1,7 @@
 //! Volumes: the model, one reader/writer per file format, the manifest, the reference grid,
 //! resampling and normalization, and the procedural demo phantom.
 
+pub mod cancel;
 pub mod confine;
 pub mod error;
 #[cfg(test)]
@@ -20,6 +21,7 @@ pub mod reference;
 pub mod resample;
 pub mod tiff;
 
+pub use cancel::Cancel;
 pub use error::{Result, VolumeError};
 pub use limits::{LoadLimits, MAX_MODALITIES};
 pub use model::{Modality, MultiVolume, VoxelType, Voxels};

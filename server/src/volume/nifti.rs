@@ -360,8 +360,8 @@ pub fn read_nifti(path: &Path, opts: &ReadOptions) -> Result<Modality> {
                     });
                 }
             }
-            skip_bytes(&mut r, h.vox_offset - HEADER_SIZE as u64, &hdr_path, gz, "vox_offset")?;
-            read_data(&mut r, nbytes, &hdr_path, gz)?
+            skip_bytes(&mut r, h.vox_offset - HEADER_SIZE as u64, &hdr_path, gz, "vox_offset", &opts.cancel)?;
+            read_data(&mut r, nbytes, &hdr_path, gz, &opts.cancel)?
         }
         Some(img) => {
             drop(r);
@@ -375,8 +375,8 @@ pub fn read_nifti(path: &Path, opts: &ReadOptions) -> Result<Modality> {
                     });
                 }
             }
-            skip_bytes(&mut ir, h.vox_offset, &img, igz, "vox_offset")?;
-            read_data(&mut ir, nbytes, &img, igz)?
+            skip_bytes(&mut ir, h.vox_offset, &img, igz, "vox_offset", &opts.cancel)?;
+            read_data(&mut ir, nbytes, &img, igz, &opts.cancel)?
         }
     };
     debug_assert_eq!(bytes.len(), count * h.voxel_type.size_bytes());

@@ -21,7 +21,7 @@ use glam::{DMat4, DVec3, DVec4};
 use super::read::{
     check_affine, check_dims, decode_voxels, read_data, skip_bytes, spacing_or_default, write_atomic,
 };
-use super::{Modality, ReadOptions, Result, VolumeError, VoxelType};
+use super::{Cancel, Modality, ReadOptions, Result, VolumeError, VoxelType};
 
 /// Longest header we accept (a guard against reading a huge file as text).
 const MAX_HEADER_BYTES: usize = 1 << 20;
@@ -488,7 +488,7 @@ pub fn read_nrrd(path: &Path, opts: &ReadOptions) -> Result<Modality> {
         }
         None => (path.to_path_buf(), header_len),
     };
-    let bytes = read_nrrd_data(&data_path, start, &h, nbytes)?;
+    let bytes = read_nrrd_data(&data_path, start, &h, nbytes, &opts.cancel)?;
     let voxels = decode_voxels(h.voxel_type, &bytes, h.little_endian);
     drop(bytes);
 
@@ -515,7 +515,13 @@ pub fn read_nrrd(path: &Path, opts: &ReadOptions) -> Result<Modality> {
     Ok(m)
 }
 
-fn read_nrrd_data(data_path: &Path, start: u64, h: &NrrdHeader, nbytes: u64) -> Result<Vec<u8>> {
+fn read_nrrd_data(
+    data_path: &Path,
+    start: u64,
+    h: &NrrdHeader,
+    nbytes: u64,
+    cancel: &Cancel,
+) -> Result<Vec<u8>> {
     super::confine::check_regular(data_path)?;
     let file = File::open(data_path).map_err(|e| VolumeError::io(data_path, e))?;
     let len = file.metadata().map_err(|e| VolumeError::io(data_path, e))?.len();
@@ -523,6 +529,7 @@ fn read_nrrd_data(data_path: &Path, start: u64, h: &NrrdHeader, nbytes: u64) -> 
     r.seek(SeekFrom::Start(start)).map_err(|e| VolumeError::io(data_path, e))?;
     let mut pos = start;
     for _ in 0..h.line_skip {
+        cancel.check()?;
         let mut sink = Vec::new();
         let n = r
             .by_ref()
@@ -560,12 +567,12 @@ fn read_nrrd_data(data_path: &Path, start: u64, h: &NrrdHeader, nbytes: u64) -> 
                 });
             }
             r.seek(SeekFrom::Start(data_start)).map_err(|e| VolumeError::io(data_path, e))?;
-            read_data(&mut r, nbytes, data_path, false)
+            read_data(&mut r, nbytes, data_path, false, cancel)
         }
         Encoding::Gzip => {
             let mut gz = MultiGzDecoder::new(r);
-            skip_bytes(&mut gz, h.byte_skip as u64, data_path, true, "byte skip")?;
-            read_data(&mut gz, nbytes, data_path, true)
+            skip_bytes(&mut gz, h.byte_skip as u64, data_path, true, "byte skip", cancel)?;
+            read_data(&mut gz, nbytes, data_path, true, cancel)
         }
     }
 }

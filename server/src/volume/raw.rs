@@ -299,7 +299,7 @@ pub fn read_raw(path: &Path, opts: &ReadOptions) -> Result<Modality> {
     }
     let mut reader = BufReader::new(file);
     reader.seek(SeekFrom::Start(spec.offset)).map_err(|e| VolumeError::io(&data_path, e))?;
-    let bytes = read_data(&mut reader, nbytes, &data_path, false)?;
+    let bytes = read_data(&mut reader, nbytes, &data_path, false, &opts.cancel)?;
     let voxels = decode_voxels(r.voxel_type, &bytes, r.little_endian);
     drop(bytes);
 

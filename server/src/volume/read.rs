@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use glam::DMat4;
 use rayon::prelude::*;
 
-use super::{Modality, Result, VolumeError, VoxelType, Voxels};
+use super::{Cancel, Modality, Result, VolumeError, VoxelType, Voxels};
 
 /// Largest voxel count accepted from one file when the caller gives no budget (1 Gi voxels):
 /// a guard against absurd headers, not a limit anyone should reach with real data.
@@ -32,6 +32,9 @@ pub struct ReadOptions {
     /// The folder every path named inside the file (NRRD `data file`, a raw sidecar's `file`)
     /// must resolve into ([`super::confine`]); `None` takes such paths as written.
     pub confine: Option<PathBuf>,
+    /// Checked while the voxels are read or skipped (per 4 MiB) and decoded; a cancelled read
+    /// ends with [`VolumeError::Cancelled`].
+    pub cancel: super::Cancel,
 }
 
 impl ReadOptions {
@@ -91,6 +94,7 @@ pub fn read_file(path: &Path, opts: &ReadOptions) -> Result<Modality> {
     if path.exists() {
         super::confine::check_regular(path)?;
     }
+    opts.cancel.check()?;
     let format = if opts.raw.is_some() { Some(FileFormat::Raw) } else { FileFormat::from_path(path) };
     let mut m = match format {
         Some(FileFormat::Nifti) => super::nifti::read_nifti(path, opts)?,
@@ -105,6 +109,7 @@ pub fn read_file(path: &Path, opts: &ReadOptions) -> Result<Modality> {
             return Err(VolumeError::UnsupportedFile { path: path.to_path_buf() });
         }
     };
+    opts.cancel.check()?;
     m.name = opts.name.clone().unwrap_or_else(|| file_stem(path));
     m.labels |= opts.labels;
     if opts.window.is_some() {
@@ -240,14 +245,25 @@ fn is_gzip_error(e: &io::Error) -> bool {
     matches!(e.kind(), io::ErrorKind::InvalidData | io::ErrorKind::InvalidInput)
 }
 
+/// Bytes read or skipped between two checks of the cancel flag (4 MiB: milliseconds of
+/// inflating, so a cancel acts at once).
+const STEP: usize = 1 << 22;
+
 /// Reads exactly `n` bytes of voxel data from `r`. The buffer grows with the data that actually
 /// arrives (never sized by the header alone); a short read is [`VolumeError::Truncated`], a
-/// corrupt gzip stream (when `gzip`) is [`VolumeError::Gzip`].
-pub(crate) fn read_data(r: &mut impl Read, n: u64, path: &Path, gzip: bool) -> Result<Vec<u8>> {
-    const STEP: usize = 1 << 22;
+/// corrupt gzip stream (when `gzip`) is [`VolumeError::Gzip`], a cancel (checked per 4 MiB)
+/// [`VolumeError::Cancelled`].
+pub(crate) fn read_data(
+    r: &mut impl Read,
+    n: u64,
+    path: &Path,
+    gzip: bool,
+    cancel: &Cancel,
+) -> Result<Vec<u8>> {
     let mut out: Vec<u8> = Vec::new();
     let mut got: u64 = 0;
     while got < n {
+        cancel.check()?;
         let want = usize::try_from((n - got).min(STEP as u64)).unwrap_or(STEP);
         let start = out.len();
         out.resize(start + want, 0);
@@ -299,15 +315,32 @@ pub(crate) fn read_prefix(r: &mut impl Read, n: usize, path: &Path, gzip: bool) 
     Ok(out)
 }
 
-/// Skips `n` bytes of `r` (without allocating them); `what` names the field for messages.
-pub(crate) fn skip_bytes(r: &mut impl Read, n: u64, path: &Path, gzip: bool, what: &str) -> Result<()> {
-    let copied = match io::copy(&mut r.take(n), &mut io::sink()) {
-        Ok(k) => k,
-        Err(e) if gzip && (is_gzip_error(&e) || e.kind() == io::ErrorKind::UnexpectedEof) => {
-            return Err(VolumeError::Gzip { path: path.to_path_buf(), message: e.to_string() });
+/// Skips `n` bytes of `r` (without allocating them), checking `cancel` per 4 MiB; `what` names
+/// the field for messages.
+pub(crate) fn skip_bytes(
+    r: &mut impl Read,
+    n: u64,
+    path: &Path,
+    gzip: bool,
+    what: &str,
+    cancel: &Cancel,
+) -> Result<()> {
+    let mut copied = 0u64;
+    while copied < n {
+        cancel.check()?;
+        let want = (n - copied).min(STEP as u64);
+        let k = match io::copy(&mut r.by_ref().take(want), &mut io::sink()) {
+            Ok(k) => k,
+            Err(e) if gzip && (is_gzip_error(&e) || e.kind() == io::ErrorKind::UnexpectedEof) => {
+                return Err(VolumeError::Gzip { path: path.to_path_buf(), message: e.to_string() });
+            }
+            Err(e) => return Err(VolumeError::io(path, e)),
+        };
+        copied += k;
+        if k < want {
+            break;
         }
-        Err(e) => return Err(VolumeError::io(path, e)),
-    };
+    }
     if copied < n {
         return Err(VolumeError::format(
             path,
@@ -446,5 +479,45 @@ mod tests {
         assert!(e.to_string().contains("boom"));
         assert_eq!(std::fs::read(&p).unwrap(), b"hello", "a failed write keeps the old file");
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "no temporary file left");
+    }
+
+    /// An endless stream of zeros that sets `flag` once `after` bytes were read from it.
+    struct Endless {
+        read: u64,
+        after: u64,
+        flag: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    }
+
+    impl Read for Endless {
+        fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+            buf.fill(0);
+            self.read += buf.len() as u64;
+            if self.read >= self.after {
+                self.flag.store(true, std::sync::atomic::Ordering::SeqCst);
+            }
+            Ok(buf.len())
+        }
+    }
+
+    #[test]
+    fn reader_cancel_stops_reads_and_skips_within_a_chunk() {
+        let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let cancel = Cancel::new(flag.clone());
+        let p = Path::new("x.nrrd");
+        // 1 TiB declared: the read stops at the first 4 MiB step after the flag is set.
+        let mut r = Endless { read: 0, after: 10 << 20, flag: flag.clone() };
+        let e = read_data(&mut r, 1 << 40, p, true, &cancel).unwrap_err();
+        assert!(matches!(e, VolumeError::Cancelled), "{e}");
+        assert!(r.read <= (10 << 20) + STEP as u64, "read {} bytes", r.read);
+        flag.store(false, std::sync::atomic::Ordering::SeqCst);
+        let mut r = Endless { read: 0, after: 10 << 20, flag: flag.clone() };
+        let e = skip_bytes(&mut r, 1 << 40, p, true, "byte skip", &cancel).unwrap_err();
+        assert!(matches!(e, VolumeError::Cancelled), "{e}");
+        assert!(r.read <= (10 << 20) + 2 * STEP as u64, "skipped {} bytes", r.read);
+        // Never cancelled: the exact count, and a short stream is still a truncation.
+        let mut r = Endless { read: 0, after: u64::MAX, flag };
+        assert_eq!(read_data(&mut r, 9 << 20, p, false, &Cancel::never()).unwrap().len(), 9 << 20);
+        let e = skip_bytes(&mut &[0u8; 10][..], 11, p, false, "byte skip", &Cancel::never()).unwrap_err();
+        assert!(e.to_string().contains("skips 11 bytes but the data holds only 10"), "{e}");
     }
 }

@@ -24,7 +24,9 @@ use glam::{DMat4, DVec3};
 use rayon::prelude::*;
 
 use super::normalize::{self, Sample};
-use super::{Channel, Modality, MultiVolume, ReferenceGrid, ResampledVolume, Result, VolumeError, Voxels};
+use super::{
+    Cancel, Channel, Modality, MultiVolume, ReferenceGrid, ResampledVolume, Result, VolumeError, Voxels,
+};
 
 /// Default voxel budget of the reference grid (64 Mi voxels).
 pub const DEFAULT_MAX_VOXELS: u64 = 64 * 1024 * 1024;
@@ -158,10 +160,23 @@ fn layout(lo: [f64; 3], hi: [f64; 3], s: f64, phase: [Option<f64>; 3]) -> ([f64;
 
 /// Resamples every modality into `grid` (trilinear, nearest for labels) and normalizes it.
 pub fn resample(volume: &MultiVolume, grid: &ReferenceGrid) -> Result<ResampledVolume> {
+    resample_cancellable(volume, grid, &Cancel::never())
+}
+
+/// [`resample`], checking `cancel` before each modality's window, after it, and per
+/// reference z-slice: a cancel ends it within one slice of work with
+/// [`VolumeError::Cancelled`].
+pub fn resample_cancellable(
+    volume: &MultiVolume,
+    grid: &ReferenceGrid,
+    cancel: &Cancel,
+) -> Result<ResampledVolume> {
     let mut channels = Vec::with_capacity(volume.modalities.len());
     for m in &volume.modalities {
+        cancel.check()?;
         let w = normalize::window(m)?;
-        channels.push(resample_modality(m, grid, w)?);
+        cancel.check()?;
+        channels.push(resample_modality_cancellable(m, grid, w, cancel)?);
     }
     Ok(ResampledVolume { name: volume.name.clone(), grid: grid.clone(), channels })
 }
@@ -175,6 +190,16 @@ pub fn to_reference(volume: &MultiVolume, max_voxels: u64) -> Result<ResampledVo
 /// Resamples one modality into `grid` and maps its real values through `window` (real units,
 /// `window[0] < window[1]`; from [`normalize::window`] unless the caller has its own).
 pub fn resample_modality(m: &Modality, grid: &ReferenceGrid, window: [f64; 2]) -> Result<Channel> {
+    resample_modality_cancellable(m, grid, window, &Cancel::never())
+}
+
+/// [`resample_modality`], checking `cancel` per reference z-slice.
+pub fn resample_modality_cancellable(
+    m: &Modality,
+    grid: &ReferenceGrid,
+    window: [f64; 2],
+    cancel: &Cancel,
+) -> Result<Channel> {
     check_modality(m)?;
     check_grid(grid)?;
     if !(window[0].is_finite() && window[1].is_finite() && window[0] < window[1]) {
@@ -193,9 +218,9 @@ pub fn resample_modality(m: &Modality, grid: &ReferenceGrid, window: [f64; 2]) -
     macro_rules! run {
         ($d:expr) => {
             if m.labels {
-                fill(&mut data, grid, &map, |q| nearest($d, m.dims, q), norm)
+                fill(&mut data, grid, &map, |q| nearest($d, m.dims, q), norm, cancel)
             } else {
-                fill(&mut data, grid, &map, |q| trilinear($d, m.dims, q), norm)
+                fill(&mut data, grid, &map, |q| trilinear($d, m.dims, q), norm, cancel)
             }
         };
     }
@@ -209,6 +234,7 @@ pub fn resample_modality(m: &Modality, grid: &ReferenceGrid, window: [f64; 2]) -
         Voxels::F32(d) => run!(d),
         Voxels::F64(d) => run!(d),
     }
+    cancel.check()?;
     Ok(Channel {
         name: m.name.clone(),
         data,
@@ -269,12 +295,17 @@ impl Map {
     }
 }
 
-fn fill<F>(data: &mut [f32], grid: &ReferenceGrid, map: &Map, sample: F, norm: Norm)
+/// Fills the grid slice by slice; once `cancel` is set the remaining slices are left as they
+/// are (the caller checks it after and drops the data).
+fn fill<F>(data: &mut [f32], grid: &ReferenceGrid, map: &Map, sample: F, norm: Norm, cancel: &Cancel)
 where
     F: Fn(DVec3) -> Option<f64> + Sync,
 {
     let [nx, ny, _] = grid.dims;
     data.par_chunks_mut(nx * ny).enumerate().for_each(|(k, slice)| {
+        if cancel.is_cancelled() {
+            return;
+        }
         for j in 0..ny {
             let row = map.q0 + map.dy * j as f64 + map.dz * k as f64;
             let out = &mut slice[j * nx..(j + 1) * nx];
@@ -630,5 +661,34 @@ mod tests {
         assert_eq!(c.data[0], 0.0);
         assert_eq!(c.data[999], 1.0);
         assert!((c.data[500] as f64 - 990.0 / 1978.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_cancel_stops_resampling_within_a_slice_per_thread() {
+        use std::sync::Arc;
+        use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+        let m = grid_modality("a", [4, 4, 1024], |i, _, _| i as f32, DMat4::IDENTITY);
+        let v = one(m.clone());
+        let g = reference_grid(&v, DEFAULT_MAX_VOXELS).unwrap();
+        // Set before: nothing is resampled.
+        let flag = Arc::new(AtomicBool::new(true));
+        let e = resample_cancellable(&v, &g, &Cancel::new(flag.clone())).unwrap_err();
+        assert!(matches!(e, VolumeError::Cancelled), "{e}");
+        // Set by the first sample: each thread finishes at most the slice it is in, so far
+        // fewer than the 1024 slices are sampled, and the result is the cancel, not a grid.
+        flag.store(false, Ordering::SeqCst);
+        let cancel = Cancel::new(flag.clone());
+        let map = Map::new(&m.world_from_voxel.inverse(), &g);
+        let samples = AtomicUsize::new(0);
+        let mut data = vec![0f32; g.voxel_count()];
+        let sample = |_q: DVec3| {
+            flag.store(true, Ordering::SeqCst);
+            samples.fetch_add(1, Ordering::Relaxed);
+            Some(1.0)
+        };
+        fill(&mut data, &g, &map, sample, Norm { slope: 1.0, inter: 0.0 }, &cancel);
+        let slices = samples.load(Ordering::Relaxed).div_ceil(16);
+        assert!(slices < 512, "{slices} of 1024 slices sampled after the cancel");
+        assert!(matches!(cancel.check(), Err(VolumeError::Cancelled)));
     }
 }

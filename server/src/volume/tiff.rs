@@ -96,6 +96,7 @@ pub fn read_tiff(path: &Path, opts: &ReadOptions) -> Result<Modality> {
     let mut voxels: Option<Voxels> = None;
     let mut ty_dims = None;
     for page in 0..pages as usize {
+        opts.cancel.check()?;
         if page > 0 {
             dec.next_image().map_err(|e| tiff_err(path, page, e))?;
         }
