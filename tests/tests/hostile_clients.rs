@@ -1,6 +1,7 @@
 //! Hostile clients against a real server (CPU test backend): cross-site pages and DNS
 //! rebinding (#15 item 2), connections that hold session slots without a token or vanish
-//! (item 4), slow and half-open connections (item 5). Every wait is on an event (a close, an
+//! (item 4), slow and half-open connections (item 5), one token taking the render thread with
+//! many frames (item 6, per-token frame quotas). Every wait is on an event (a close, an
 //! answer, a counter reaching a value) with a generous bound, never a sleep.
 
 use std::net::SocketAddr;
@@ -305,5 +306,88 @@ async fn hostile_health_reports_a_dead_render_thread() {
     let r = post_json(srv.addr, "/api/render", None, &body).await;
     assert!(r.status >= 500, "{}", r.text());
     assert_eq!(get(srv.addr, "/api/volumes", None).await.status, 200);
+    srv.shutdown().await;
+}
+
+/// The estimated cost of a `width` × `height` REST render of the demo with its default scene.
+async fn demo_frame_cost(srv: &TestServer, width: u32, height: u32) -> f64 {
+    use mmvi::service::frame_cost::{frame_cost, input_from_scene};
+    let st = srv.state();
+    let v = st.registry.get("demo").await.expect("demo");
+    let scene = st.render.scene_model().default_scene(&v.meta);
+    let algorithm = st.render.info().default_algorithm.clone();
+    frame_cost(&input_from_scene(&scene, v.meta.dims, width, height, &algorithm))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_a_token_over_its_frame_quota_is_refused_while_others_are_served() {
+    const TINY: &str = "tiny-quota-token-0123456789";
+    const FREE: &str = "no-quota-token-0123456789";
+    let cost = {
+        let probe = server(|_| {}).await;
+        let c = demo_frame_cost(&probe, 64, 64).await;
+        probe.shutdown().await;
+        c
+    };
+    // The server's default quota fits three 64² renders a minute; `free` has no quota (0).
+    let tmp = tempfile::tempdir().unwrap();
+    let tokens = tmp.path().join("tokens.toml");
+    std::fs::write(
+        &tokens,
+        format!(
+            "[[tokens]]\nname = \"tiny\"\ntoken = \"{TINY}\"\nrole = \"viewer\"\n\n\
+             [[tokens]]\nname = \"free\"\ntoken = \"{FREE}\"\nrole = \"viewer\"\nframe_quota_per_minute = 0\n"
+        ),
+    )
+    .unwrap();
+    let srv = server(|c| {
+        c.tokens_file = Some(tokens);
+        c.frame_quota_per_minute = 3.5 * cost;
+    })
+    .await;
+    let frame = json!({"volume": "demo", "width": 64, "height": 64});
+    for i in 0..3 {
+        let r = post_json(srv.addr, "/api/render", Some(TINY), &frame).await;
+        assert_eq!(r.status, 200, "render {i}: {}", r.text());
+    }
+    let r = post_json(srv.addr, "/api/render", Some(TINY), &frame).await;
+    assert_eq!((r.status, r.error_code().as_str()), (429, "quota"), "{}", r.text());
+    assert!(r.json()["error"]["message"].as_str().unwrap().contains("frame quota"), "{}", r.text());
+    let retry: u64 = r.header("retry-after").expect("Retry-After").parse().unwrap();
+    assert!((1..=60).contains(&retry), "Retry-After {retry}");
+    // Another token is served meanwhile, as often as it likes.
+    for _ in 0..5 {
+        assert_eq!(post_json(srv.addr, "/api/render", Some(FREE), &frame).await.status, 200);
+    }
+    let m = get(srv.addr, "/metrics", Some(FREE)).await.text();
+    assert!(m.contains("mmvi_frame_quota_refusals_total{token=\"tiny\"} 1"), "{m}");
+    assert!(!m.contains("token=\"free\""), "{m}");
+
+    // Over the WebSocket the same token's frames count too: half a frame is left, so the
+    // session may get a coarse preview or two, then a `quota` error and no still.
+    let mut tiny = WsClient::connect(&srv.ws_url()).await;
+    tiny.hello(json!({"type": "hello", "token": TINY, "volume": "demo", "width": 64, "height": 64})).await;
+    let e = loop {
+        match tiny.next().await {
+            Event::Text(v) if v["type"] == "error" => break v,
+            Event::Frame(f) => assert!(!f.still(), "a still over the quota was sent"),
+            Event::Closed(c) => panic!("closed ({c:?}) while waiting for the quota error"),
+            Event::Text(_) => {}
+        }
+    };
+    assert_eq!(e["code"], "quota", "{e}");
+    // A session of the other token gets its frames up to the still.
+    let mut free = WsClient::connect(&srv.ws_url()).await;
+    free.hello(json!({"type": "hello", "token": FREE, "volume": "demo", "width": 64, "height": 64})).await;
+    let frames = free.frames_until_still(1).await;
+    assert!(frames.last().unwrap().still());
+    // The WebSocket refusal is counted with the REST one.
+    let m = get(srv.addr, "/metrics", Some(FREE)).await.text();
+    let refused: u64 = m
+        .lines()
+        .find_map(|l| l.strip_prefix("mmvi_frame_quota_refusals_total{token=\"tiny\"} "))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
+    assert!(refused >= 2, "{m}");
     srv.shutdown().await;
 }

@@ -105,16 +105,20 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 
 TOKENS = {"viewer": "viewer-token-0123456789", "editor": "editor-token-0123456789", "admin": "admin-token-0123456789"}
+#: A viewer whose frame quota (1 per minute, in frame-cost units) no frame fits.
+QUOTA_TOKEN = "quota-token-0123456789"
 
 
 @pytest.fixture(scope="session")
 def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    """A second server with a tokens file (viewer, editor, admin) and a 4 KiB upload limit."""
+    """A second server with a tokens file (viewer, editor, admin, and a viewer with a frame quota
+    no frame fits) and a 4 KiB upload limit."""
     root = tmp_path_factory.mktemp("secured")
     (root / "data").mkdir()
     tokens = root / "tokens.toml"
     tokens.write_text(
         "".join(f'[[tokens]]\nname = "{r}"\ntoken = "{t}"\nrole = "{r}"\n\n' for r, t in TOKENS.items())
+        + f'[[tokens]]\nname = "quota"\ntoken = "{QUOTA_TOKEN}"\nrole = "viewer"\nframe_quota_per_minute = 1\n'
     )
     os.chmod(tokens, 0o600)
     s = Server(

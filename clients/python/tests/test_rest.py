@@ -147,6 +147,19 @@ def test_tokens_roles_and_limits(secured) -> None:
         assert [p.name for p in secured.data_dir.iterdir() if not p.name.startswith(".")] == []
 
 
+def test_frame_quota_is_a_quota_error_with_retry_after(secured) -> None:
+    from conftest import QUOTA_TOKEN
+
+    with Client(secured.url, token=QUOTA_TOKEN) as limited:
+        with pytest.raises(mc.QuotaError) as e:
+            limited.render("demo", size=(16, 16))
+        assert e.value.status == 429 and e.value.code == "quota"
+        assert e.value.retry_after == 60, "a frame over the whole quota: the full minute"
+        assert isinstance(e.value, mc.RateLimited)
+    with Client(secured.url, token=mc_tokens()["viewer"]) as viewer:
+        assert viewer.render("demo", size=(16, 16)).array().shape == (16, 16, 4), "others are served"
+
+
 def mc_tokens() -> dict[str, str]:
     from conftest import TOKENS
 

@@ -58,6 +58,11 @@ pub struct ServeArgs {
     /// loopback addresses (comma-separated, `*` for any).
     #[arg(long, value_delimiter = ',', value_name = "HOSTS")]
     pub allowed_hosts: Option<Vec<String>>,
+    /// Each token's frame quota: the estimated cost of the frames it is served per sliding
+    /// minute, in the units of max_frame_cost (default 0 = no quota; a token's own
+    /// `frame_quota_per_minute` in the tokens file overrides it).
+    #[arg(long, value_name = "COST")]
+    pub frame_quota_per_minute: Option<f64>,
     /// Print the resolved configuration as JSON and exit.
     #[arg(long)]
     pub print_config: bool,
@@ -78,6 +83,7 @@ impl ServeArgs {
             gpu_budget_mib: self.gpu_budget_mib,
             allowed_origins: self.allowed_origins.clone(),
             allowed_hosts: self.allowed_hosts.clone(),
+            frame_quota_per_minute: self.frame_quota_per_minute,
             ..Default::default()
         }
     }

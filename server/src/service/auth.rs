@@ -8,6 +8,7 @@
 //! token = "a-long-random-string"
 //! role = "editor"             # viewer | editor | admin
 //! volumes = ["demo", "ch2"]   # optional: the volumes this token may see (default: all)
+//! frame_quota_per_minute = 1e13  # optional: this token's frame quota (`quota.rs`); 0: none
 //! ```
 //!
 //! `viewer` may list, view and render; `editor` may also upload; `admin` may also delete
@@ -46,17 +47,20 @@ impl Role {
 }
 
 /// Who is asking.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Principal {
     pub name: String,
     pub role: Role,
     /// None: every volume.
     pub volumes: Option<BTreeSet<String>>,
+    /// The token's own frame quota per minute ([`super::quota`]); None: the server's default.
+    #[serde(skip)]
+    pub frame_quota_per_minute: Option<f64>,
 }
 
 impl Principal {
     pub fn anonymous_admin() -> Principal {
-        Principal { name: "anonymous".into(), role: Role::Admin, volumes: None }
+        Principal { name: "anonymous".into(), role: Role::Admin, volumes: None, frame_quota_per_minute: None }
     }
 
     pub fn require(&self, role: Role) -> Result<(), ApiError> {
@@ -97,6 +101,8 @@ struct TokenEntry {
     role: Role,
     #[serde(default)]
     volumes: Option<Vec<String>>,
+    #[serde(default)]
+    frame_quota_per_minute: Option<f64>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -154,8 +160,17 @@ impl Auth {
             if out.iter().any(|(tok, _)| *tok == t.token) {
                 return Err(perr(format!("tokens[{i}] ({}): the same token appears twice", t.name)));
             }
+            if let Some(q) = t.frame_quota_per_minute
+                && !(q.is_finite() && q >= 0.0)
+            {
+                return Err(perr(format!(
+                    "tokens[{i}] ({}): frame_quota_per_minute {q} must be a number ≥ 0 (0: no quota)",
+                    t.name
+                )));
+            }
             let volumes = t.volumes.map(|v| v.into_iter().collect());
-            out.push((t.token, Principal { name: t.name, role: t.role, volumes }));
+            let frame_quota_per_minute = t.frame_quota_per_minute;
+            out.push((t.token, Principal { name: t.name, role: t.role, volumes, frame_quota_per_minute }));
         }
         if out.is_empty() {
             return Err(perr("no [[tokens]] entries: nobody could use the server".into()));
@@ -292,6 +307,18 @@ role = "editor"
         let twice = "[[tokens]]\nname='a'\ntoken='long-enough-token-1'\nrole='viewer'\n\
                      [[tokens]]\nname='a'\ntoken='long-enough-token-2'\nrole='editor'\n";
         assert!(Auth::from_toml(twice, Path::new("t")).unwrap_err().to_string().contains("appears twice"));
+        let quota =
+            "[[tokens]]\nname='a'\ntoken='long-enough-token'\nrole='viewer'\nframe_quota_per_minute=-1\n";
+        assert!(
+            Auth::from_toml(quota, Path::new("t"))
+                .unwrap_err()
+                .to_string()
+                .contains("frame_quota_per_minute")
+        );
+        let ok =
+            "[[tokens]]\nname='a'\ntoken='long-enough-token'\nrole='viewer'\nframe_quota_per_minute=1e9\n";
+        let p = Auth::from_toml(ok, Path::new("t")).unwrap().authenticate(Some("long-enough-token")).unwrap();
+        assert_eq!(p.frame_quota_per_minute, Some(1e9));
     }
 
     #[test]

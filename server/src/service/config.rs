@@ -119,6 +119,10 @@ pub struct ServiceConfig {
     pub max_field_bytes: usize,
     /// Largest estimated cost of one frame (`service::frame_cost`); costlier frames are refused.
     pub max_frame_cost: f64,
+    /// Each token's frame quota (`service::quota`): the estimated cost of the frames it is
+    /// served in a sliding minute, in the units of `max_frame_cost`; a token's own
+    /// `frame_quota_per_minute` in the tokens file overrides it. 0 (the default): no quota.
+    pub frame_quota_per_minute: f64,
 }
 
 impl Default for ServiceConfig {
@@ -164,6 +168,7 @@ impl Default for ServiceConfig {
             max_upload_files: 32,
             max_field_bytes: 65536,
             max_frame_cost: super::frame_cost::DEFAULT_MAX_FRAME_COST,
+            frame_quota_per_minute: 0.0,
         }
     }
 }
@@ -213,6 +218,7 @@ pub struct ConfigLayer {
     pub max_upload_files: Option<usize>,
     pub max_field_bytes: Option<usize>,
     pub max_frame_cost: Option<f64>,
+    pub frame_quota_per_minute: Option<f64>,
 }
 
 /// The environment variables read by [`ConfigLayer::from_env`], with the field each sets.
@@ -258,6 +264,7 @@ pub const ENV_VARS: &[(&str, &str)] = &[
     ("MMVI_MAX_UPLOAD_FILES", "max_upload_files"),
     ("MMVI_MAX_FIELD_BYTES", "max_field_bytes"),
     ("MMVI_MAX_FRAME_COST", "max_frame_cost"),
+    ("MMVI_FRAME_QUOTA_PER_MINUTE", "frame_quota_per_minute"),
 ];
 
 #[derive(Debug, thiserror::Error)]
@@ -361,6 +368,7 @@ impl ConfigLayer {
                 "max_upload_files" => l.max_upload_files = Some(parse_num(v).map_err(err)?),
                 "max_field_bytes" => l.max_field_bytes = Some(parse_num(v).map_err(err)?),
                 "max_frame_cost" => l.max_frame_cost = Some(parse_num(v).map_err(err)?),
+                "frame_quota_per_minute" => l.frame_quota_per_minute = Some(parse_num(v).map_err(err)?),
                 other => unreachable!("ENV_VARS names an unknown field {other}"),
             }
         }
@@ -410,7 +418,8 @@ impl ConfigLayer {
             job_timeout_secs,
             max_upload_files,
             max_field_bytes,
-            max_frame_cost
+            max_frame_cost,
+            frame_quota_per_minute
         );
         if let Some(v) = self.data_dir {
             cfg.data_dir = Some(v);
@@ -507,6 +516,9 @@ impl ServiceConfig {
         }
         if !(self.max_frame_cost.is_finite() && self.max_frame_cost > 0.0) {
             return bad("max_frame_cost", "must be a positive number");
+        }
+        if !(self.frame_quota_per_minute.is_finite() && self.frame_quota_per_minute >= 0.0) {
+            return bad("frame_quota_per_minute", "must be a number ≥ 0 (0: no quota)");
         }
         if self.max_field_bytes < 64 {
             return bad("max_field_bytes", "must be at least 64");
@@ -626,6 +638,7 @@ mod tests {
             ("MMVI_MAX_UPLOAD_FILES", "77"),
             ("MMVI_MAX_FIELD_BYTES", "77"),
             ("MMVI_MAX_FRAME_COST", "77"),
+            ("MMVI_FRAME_QUOTA_PER_MINUTE", "1e12"),
         ];
         assert_eq!(pairs.len(), ENV_VARS.len(), "the test names every variable");
         let l = ConfigLayer::from_env(env(&pairs)).unwrap();
@@ -664,6 +677,7 @@ mod tests {
             (77, 77, 77, 77, 77)
         );
         assert_eq!(cfg.max_frame_cost, 77.0);
+        assert_eq!(cfg.frame_quota_per_minute, 1e12);
     }
 
     #[test]
@@ -677,6 +691,9 @@ mod tests {
         let bad = ConfigLayer { interactive_scale: Some(0.0), ..Default::default() };
         let e = ServiceConfig::resolve(None, ConfigLayer::default(), bad).unwrap_err();
         assert!(e.to_string().contains("interactive_scale"), "{e}");
+        let bad = ConfigLayer { frame_quota_per_minute: Some(-1.0), ..Default::default() };
+        let e = ServiceConfig::resolve(None, ConfigLayer::default(), bad).unwrap_err();
+        assert!(e.to_string().contains("frame_quota_per_minute"), "{e}");
         let bad = ConfigLayer { cors_origins: Some(vec!["not an origin".into()]), ..Default::default() };
         let e = ServiceConfig::resolve(None, ConfigLayer::default(), bad).unwrap_err();
         assert!(e.to_string().contains("cors_origins"), "{e}");

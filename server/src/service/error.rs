@@ -31,6 +31,10 @@ pub enum ApiError {
     /// Too many sessions, a full render queue: retry later.
     #[error("{0}")]
     Overloaded(String),
+    /// The token's frame quota has no room for this frame (`service::quota`): 429 with
+    /// `Retry-After`.
+    #[error("{message}")]
+    Quota { message: String, retry_after_secs: u64 },
     #[error("request timed out after {secs} s")]
     Timeout { secs: u64 },
     /// The server cannot do this at all in its configuration (no data directory, shutting down).
@@ -66,6 +70,7 @@ impl ApiError {
             ApiError::NotFound { .. } => "not_found",
             ApiError::Conflict(_) => "conflict",
             ApiError::Overloaded(_) => "overloaded",
+            ApiError::Quota { .. } => "quota",
             ApiError::Timeout { .. } => "timeout",
             ApiError::Unavailable(_) => "unavailable",
             ApiError::Render(_) => "render_failed",
@@ -83,6 +88,7 @@ impl ApiError {
             ApiError::Forbidden(_) => StatusCode::FORBIDDEN,
             ApiError::NotFound { .. } => StatusCode::NOT_FOUND,
             ApiError::Conflict(_) => StatusCode::CONFLICT,
+            ApiError::Quota { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::Overloaded(_) | ApiError::Timeout { .. } | ApiError::Unavailable(_) => {
                 StatusCode::SERVICE_UNAVAILABLE
             }
@@ -112,6 +118,9 @@ impl IntoResponse for ApiError {
             }
             ApiError::Overloaded(_) | ApiError::Timeout { .. } => {
                 resp.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
+            }
+            ApiError::Quota { retry_after_secs, .. } => {
+                resp.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(retry_after_secs));
             }
             _ => {}
         }

@@ -90,6 +90,8 @@ pub struct Metrics {
     pub requests_refused_origin_total: AtomicU64,
     /// WebSocket peers dropped for not answering pings.
     pub ws_dead_peers_total: AtomicU64,
+    /// Frames refused by the per-token frame quota (`service::quota`), by token name.
+    pub frame_quota_refusals: std::sync::Mutex<std::collections::BTreeMap<String, u64>>,
 }
 
 /// The process's resident memory (RSS) in bytes, from `VmRSS` in `/proc/self/status` (Linux;
@@ -112,6 +114,11 @@ pub fn add(c: &AtomicU64, n: u64) {
 
 pub fn set(g: &AtomicU64, v: u64) {
     g.store(v, Ordering::Relaxed);
+}
+
+/// A label value in the text format: `\`, `"` and newlines escaped.
+fn label_value(s: &str) -> String {
+    s.replace('\\', "\\\\").replace('"', "\\\"").replace('\n', "\\n")
 }
 
 impl Metrics {
@@ -316,7 +323,32 @@ impl Metrics {
             "WebSocket peers dropped for not answering pings.",
             &[("", g(&self.ws_dead_peers_total))],
         );
+        let refusals: Vec<(String, u64)> = self
+            .frame_quota_refusals
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .iter()
+            .map(|(name, n)| (format!("token=\"{}\"", label_value(name)), *n))
+            .collect();
+        let lines: Vec<(&str, u64)> = refusals.iter().map(|(l, n)| (l.as_str(), *n)).collect();
+        one(
+            &mut o,
+            "mmvi_frame_quota_refusals_total",
+            "counter",
+            "Frames refused by the per-token frame quota, by token name.",
+            &lines,
+        );
         o
+    }
+
+    /// Counts a frame refused by `token`'s frame quota.
+    pub fn count_quota_refusal(&self, token: &str) {
+        *self
+            .frame_quota_refusals
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .entry(token.to_string())
+            .or_default() += 1;
     }
 }
 

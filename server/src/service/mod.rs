@@ -31,6 +31,7 @@ pub mod listener;
 pub mod metrics;
 pub mod openapi;
 pub mod origin;
+pub mod quota;
 pub mod render_thread;
 pub mod rest;
 pub mod scene_model;
@@ -91,6 +92,8 @@ pub struct Inner {
     pub render: RenderHandle,
     /// What frames cost on this adapter, learned by sessions (`budget.rs`).
     pub costs: Arc<budget::CostModel>,
+    /// The frames each token was served in the last minute, against its quota.
+    pub quotas: quota::FrameQuotas,
     pub metrics: Arc<Metrics>,
     /// Open WebSocket sessions.
     pub sessions: AtomicUsize,
@@ -167,6 +170,7 @@ impl AppState {
         let factory = options.backend.unwrap_or_else(backend::default_factory);
         let render = RenderHandle::start(factory, metrics.clone(), config.gpu_budget_bytes())?;
         let (shutdown_tx, _) = watch::channel(false);
+        let quotas = quota::FrameQuotas::new(config.frame_quota_per_minute);
         Ok(AppState(Arc::new(Inner {
             config,
             auth,
@@ -174,6 +178,7 @@ impl AppState {
             jobs,
             render,
             costs: Arc::new(budget::CostModel::default()),
+            quotas,
             metrics,
             sessions: AtomicUsize::new(0),
             started: Instant::now(),

@@ -273,6 +273,8 @@ pub async fn render(
     let volume = state.registry.get(id).await?;
     let scene = prepare_scene(&**state.render.scene_model(), &volume.meta, None, req.get("scene"))?;
     check_frame_cost(&state, &scene, &volume.meta, width, height, &algorithm)?;
+    super::quota::charge_frame(&state, &who, &scene, &volume.meta, (width, height), &algorithm)
+        .map_err(|e| e.to_api_error())?;
     // The render is cut at the request timeout (the timeout layer answers `timeout` then).
     let secs = state.config.request_timeout_secs;
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(secs);

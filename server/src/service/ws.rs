@@ -244,6 +244,8 @@ struct Session {
     still_deadline: Option<tokio::time::Instant>,
     /// Scene version of the last still asked for.
     still_seq: Option<u64>,
+    /// Frames pause until then: the token's frame quota had no room (`quota.rs`).
+    quota_wait: Option<tokio::time::Instant>,
     text_tx: mpsc::Sender<Message>,
     outbox: Arc<Outbox>,
     render_tx: mpsc::UnboundedSender<(FrameMeta, RenderDone)>,
@@ -315,6 +317,7 @@ async fn run(
         refined: None,
         still_deadline: None,
         still_seq: None,
+        quota_wait: None,
         text_tx,
         outbox,
         render_tx,
@@ -348,6 +351,7 @@ async fn run(
     let close: Option<(u16, &'static str)> = loop {
         s.try_submit(encodes.len());
         let still_at = s.still_deadline;
+        let quota_at = s.quota_wait;
         let flow = tokio::select! {
             msg = stream.next() => match msg {
                 Some(Ok(msg)) => {
@@ -378,6 +382,10 @@ async fn run(
                 Flow::Continue
             }
             _ = s.outbox.drained.notified() => Flow::Continue,
+            _ = tokio::time::sleep_until(quota_at.unwrap_or_else(tokio::time::Instant::now)), if quota_at.is_some() => {
+                s.quota_wait = None;
+                Flow::Continue
+            }
             _ = tokio::time::sleep_until(hello_deadline), if s.volume.is_none() => {
                 s.error("hello_timeout", &format!("no hello within {hello_secs} s"));
                 Flow::Close(close_code::POLICY, "no hello")
@@ -666,6 +674,7 @@ impl Session {
                 }
                 self.width = w;
                 self.height = h;
+                self.quota_wait = None; // a smaller frame may fit the quota now
                 self.updated();
             }
             Err(e) => self.api_error(&e),
@@ -735,7 +744,7 @@ impl Session {
     fn try_submit(&mut self, encoding: usize) {
         let Some(want) = self.want else { return };
         let Some(volume) = self.volume.clone() else { return };
-        if self.in_flight.is_some() || encoding >= 2 || !self.outbox.is_empty() {
+        if self.in_flight.is_some() || encoding >= 2 || !self.outbox.is_empty() || self.quota_wait.is_some() {
             return;
         }
         if want == Kind::Interactive {
@@ -747,6 +756,27 @@ impl Session {
         let (pick, kind, budget_ms) = self.choose(want, &volume);
         let cfg = &self.state.config;
         let (width, height) = pick.level.size(self.width, self.height);
+        let scene = if pick.level.is_full() {
+            self.scene.clone()
+        } else {
+            Arc::new(budget::apply(&self.scene, &pick.level))
+        };
+        // Over the token's frame quota: no frame until the window has room (the wanted frame
+        // stays wanted; the newest scene is rendered then).
+        if let Some(who) = &self.principal
+            && let Err(e) = super::quota::charge_frame(
+                &self.state,
+                who,
+                &scene,
+                &volume.meta,
+                (width, height),
+                &self.algorithm,
+            )
+        {
+            self.quota_wait = Some(tokio::time::Instant::now() + e.retry_after);
+            self.api_error(&e.to_api_error());
+            return;
+        }
         let (format, quality) = match kind {
             Kind::Still => (Format::from(cfg.still_format), cfg.still_quality),
             _ => (Format::Jpeg, cfg.interactive_quality),
@@ -774,11 +804,6 @@ impl Session {
             self.still_seq = Some(self.scene_seq);
         }
         let tx = self.render_tx.clone();
-        let scene = if pick.level.is_full() {
-            self.scene.clone()
-        } else {
-            Arc::new(budget::apply(&self.scene, &pick.level))
-        };
         self.in_flight = Some((meta.frame, kind));
         let job = RenderJob {
             volume,

@@ -33,6 +33,7 @@ __all__ = [
     "HelloRequired",
     "MessageTooLarge",
     "RateLimited",
+    "QuotaError",
     "UnsupportedProtocol",
     "HelloTimeout",
     "UnexpectedBinary",
@@ -195,6 +196,17 @@ class RateLimited(MmviError):
     code = "rate_limited"
 
 
+class QuotaError(RateLimited):
+    """``quota``: the token's frame quota per minute has no room for this frame.
+
+    REST renders get it with status 429 and ``retry_after`` (seconds until the server's sliding
+    minute has room); in a session, frames pause until then. A :class:`RateLimited`, so code
+    that backs off on rate limits handles both.
+    """
+
+    code = "quota"
+
+
 class UnsupportedProtocol(MmviError):
     """``unsupported_protocol`` (WebSocket): the server does not speak this protocol version."""
 
@@ -267,6 +279,7 @@ ERROR_CLASSES: dict[str, type[MmviError]] = {
         HelloRequired,
         MessageTooLarge,
         RateLimited,
+        QuotaError,
         UnsupportedProtocol,
         HelloTimeout,
         UnexpectedBinary,
