@@ -326,6 +326,7 @@ pub fn read_dicom(path: &Path, opts: &ReadOptions) -> Result<Modality> {
     let mut series: BTreeMap<String, Vec<Slice>> = BTreeMap::new();
     let mut skipped = 0usize;
     for f in &files {
+        opts.cancel.check()?;
         if path.is_dir() && !looks_like_dicom(f) {
             skipped += 1;
             continue;

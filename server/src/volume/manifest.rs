@@ -235,6 +235,7 @@ pub fn load_manifest_with(path: &Path, limits: &LoadLimits) -> Result<MultiVolum
     let mut modalities = Vec::with_capacity(manifest.modalities.len());
     let mut used_bytes = 0u64;
     for (index, m) in manifest.modalities.iter().enumerate() {
+        limits.cancel.check()?;
         let opts = ReadOptions {
             name: Some(m.entry.name.clone()),
             spacing: m.entry.spacing,
@@ -244,6 +245,7 @@ pub fn load_manifest_with(path: &Path, limits: &LoadLimits) -> Result<MultiVolum
             max_voxels: Some(limits.next_file_voxels(used_bytes)),
             confine: limits.confine.clone(),
             series: m.series.clone(),
+            cancel: limits.cancel.clone(),
         };
         let wrap = |source: VolumeError| VolumeError::InManifest {
             path: path.to_path_buf(),
