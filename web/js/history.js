@@ -23,8 +23,12 @@ export class History {
     this.lastAt = -Infinity;
   }
 
-  /** The state changed to `state` at time `t` (ms). */
-  record(state, t, { step = false } = {}) {
+  /**
+   * The state changed to `state` at time `t` (ms). `step: true` starts a new step; `merge:
+   * true` joins the step in progress however long ago it began (the moves of one drag, which
+   * `step` began), so that one drag is one step.
+   */
+  record(state, t, { step = false, merge = false } = {}) {
     const next = structuredClone(state);
     if (this.current === null) {
       this.current = next;
@@ -32,7 +36,8 @@ export class History {
       return;
     }
     if (sameState(this.current, next)) return;
-    if (step || t - this.lastAt > this.gapMs || !this.past.length || this.future.length) {
+    const join = merge && !step && this.past.length && !this.future.length;
+    if (!join && (step || t - this.lastAt > this.gapMs || !this.past.length || this.future.length)) {
       this.past.push(this.current);
       if (this.past.length > this.limit) this.past.shift();
     }

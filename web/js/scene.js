@@ -2,12 +2,15 @@
 // that makes a view shareable, and JSON export/import.
 //
 // State = {camera, lights, tfs: {MODALITY: {points, visible, opacity?}}, ambient, background,
-//          shading, quality, algorithm}. Colours in the state are linear, as in the scene.
+//          shading, quality, clip, algorithm}. Colours in the state are linear, as in the scene.
+// `clip` (clip.js) is the crop box and clip planes; the scene sent carries it whole, or
+// `"clip": null` when it clips nothing (so a merge patch on the server removes an old one).
 // `opacity` (default 1) multiplies the curve's opacities in the scene sent (the per-modality
 // opacity slider), so the curve itself stays as drawn.
 //
 // DOM-free apart from `downloadJson` / `readJsonFile`, which only touch the DOM when called.
 
+import { clipPatch, defaultClip, readClip } from './clip.js';
 import { defaultLabelPoints } from './labels.js';
 import { defaultCamera, isPanned, LIMITS, wrapDeg } from './orbit.js';
 import { hiddenPoints, labelPoints, normalizePoints, presetPoints, roundPoints, scaleOpacity, withEndPoints } from './tf.js';
@@ -62,6 +65,7 @@ export function defaultState() {
     background: [0, 0, 0],
     shading: { phase_g: 0.3, gradient_shading: 0.6 },
     quality: defaultQuality(),
+    clip: defaultClip(),
     algorithm: 'deferred',
   };
 }
@@ -165,6 +169,8 @@ export function buildScene(state, opts = {}) {
     background: r4v(state.background),
     shading: { phase_g: r4(state.shading.phase_g), gradient_shading: r4(state.shading.gradient_shading) },
     quality,
+    // Whole (a merge patch replaces arrays, so planes go as one), or null: no clipping.
+    clip: clipPatch(state.clip),
   };
   // No modalities known yet (metadata still loading): leave the transfer functions to the
   // server's defaults, since an empty map would make every modality invisible.
@@ -175,9 +181,11 @@ export function buildScene(state, opts = {}) {
 /**
  * Applies a scene JSON (from a file, the URL or the server's defaults) to a state: every
  * field is checked and clamped, missing fields keep the state's values. Returns a new state.
- * Throws an Error with a readable message when `scene` is not a scene at all.
+ * Throws an Error with a readable message when `scene` is not a scene at all. A `clip` the
+ * server would refuse (clip.js `validateClip`) is skipped, the state's clip kept, and
+ * `warnings` (an array, optional) receives `{field, message}` saying why.
  */
-export function applyScene(state, scene) {
+export function applyScene(state, scene, warnings = []) {
   if (!scene || typeof scene !== 'object' || Array.isArray(scene)) throw new Error('a scene must be a JSON object');
   const s = structuredClone(state);
   if (scene.camera && typeof scene.camera === 'object') {
@@ -219,6 +227,12 @@ export function applyScene(state, scene) {
       light_oversampling: OVERSAMPLING_CHOICES.includes(+q.light_oversampling) ? +q.light_oversampling : s.quality.light_oversampling,
     };
   }
+  if (!s.clip) s.clip = defaultClip();
+  if (scene.clip !== undefined) {
+    const r = readClip(scene.clip);
+    if (r.error) warnings.push(r.error);
+    else s.clip = r.clip;
+  }
   return s;
 }
 
@@ -247,6 +261,7 @@ export function encodeHash(volume, state) {
     .filter(([, v]) => Number.isFinite(v.opacity) && v.opacity !== 1)
     .map(([k, v]) => `${k}:${r4(v.opacity)}`);
   const scene = buildScene(shown, { pan: true });
+  if (scene.clip === null) delete scene.clip;
   const hidden = Object.entries(state.tfs)
     .filter(([, v]) => v.visible === false)
     .map(([k]) => k);
@@ -308,11 +323,16 @@ export function splitModalities(scene, names) {
 
 /**
  * A state restored from a decoded hash on top of `base`. Transfer functions of modalities
- * `base` does not have (a link made for another volume, or an old damaged one) are ignored.
+ * `base` does not have (a link made for another volume, or an old damaged one) are ignored;
+ * a clip the server would refuse is skipped (`warnings` receives why).
  */
-export function stateFromHash(base, decoded) {
+export function stateFromHash(base, decoded, warnings = []) {
   let s = structuredClone(base);
-  if (decoded.scene) s = applyScene(s, splitModalities(decoded.scene, Object.keys(base.tfs)).scene);
+  if (decoded.scene) {
+    // A link's scene without a clip clips nothing (encodeHash leaves an empty clip out).
+    if (!('clip' in decoded.scene)) s.clip = defaultClip();
+    s = applyScene(s, splitModalities(decoded.scene, Object.keys(base.tfs)).scene, warnings);
+  }
   if (decoded.algorithm) s.algorithm = decoded.algorithm;
   for (const name of decoded.hidden) if (s.tfs[name]) s.tfs[name].visible = false;
   for (const [name, k] of Object.entries(decoded.opacity || {})) if (s.tfs[name]) s.tfs[name].opacity = k;
@@ -329,22 +349,28 @@ export function stateFromHash(base, decoded) {
 export function exportDocument(state) {
   const scene = buildScene(state, { pan: true });
   for (const [name, tf] of Object.entries(state.tfs)) if (tf.visible === false) delete scene.transfer_functions[name];
+  // No clipping: no clip field (the scene's own way of saying it; docs/scene.md).
+  if (scene.clip === null) delete scene.clip;
   return scene;
 }
 
 /**
  * Reads an imported scene into a state. Throws a readable Error when it is not a scene.
  * Transfer functions of modalities the state has no editor for (`state.tfs`, the volume's
- * modalities) are skipped: `skipped` (an array, optional) receives their names.
+ * modalities) are skipped: `skipped` (an array, optional) receives their names. A `clip` the
+ * server would refuse is skipped too (the state's clip stays): `warnings` receives
+ * `{field, message}`. Nothing skipped is ever sent or written into the link.
  */
-export function importDocument(state, doc, skipped = []) {
+export function importDocument(state, doc, skipped = [], warnings = []) {
   if (!doc || typeof doc !== 'object' || Array.isArray(doc)) throw new Error('the file is not a scene (expected a JSON object)');
-  const known = ['camera', 'lights', 'transfer_functions', 'ambient', 'background', 'shading', 'quality'];
+  const known = ['camera', 'lights', 'transfer_functions', 'ambient', 'background', 'shading', 'quality', 'clip'];
   if (!known.some((k) => k in doc)) throw new Error('the file has none of the scene fields (camera, lights, transfer_functions, …)');
   const split = splitModalities(doc, Object.keys(state.tfs));
   skipped.push(...split.unknown);
   doc = split.scene;
-  const s = applyScene(state, doc);
+  const s = applyScene(state, doc, warnings);
+  // As on the server: a scene without a clip clips nothing.
+  if (!('clip' in doc)) s.clip = defaultClip();
   if (doc.transfer_functions && typeof doc.transfer_functions === 'object') {
     // As on the server: a modality the scene does not name is invisible.
     for (const name of Object.keys(s.tfs)) if (!(name in doc.transfer_functions)) s.tfs[name].visible = false;

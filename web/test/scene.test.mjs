@@ -15,7 +15,8 @@ function sample() {
 
 test('buildScene has the scene JSON shape of docs/scene.md', () => {
   const scene = sc.buildScene(sample());
-  assert.deepEqual(Object.keys(scene).sort(), ['ambient', 'background', 'camera', 'lights', 'quality', 'shading', 'transfer_functions']);
+  assert.deepEqual(Object.keys(scene).sort(), ['ambient', 'background', 'camera', 'clip', 'lights', 'quality', 'shading', 'transfer_functions']);
+  assert.equal(scene.clip, null, 'no clipping is sent as null (a merge patch removes an old clip)');
   assert.deepEqual(Object.keys(scene.camera).sort(), ['azimuth_deg', 'distance', 'elevation_deg', 'fov_y_deg', 'target']);
   assert.equal(scene.lights.length, 2);
   assert.equal(scene.lights[0].type, 'directional');
