@@ -2,7 +2,8 @@
 // serves web/, so that the page can be developed and its browser test run without a GPU
 // build. Frames come from a tiny analytic "renderer" (three spheres with per-modality values,
 // classified by the scene's transfer functions, lit by its lights, with hard shadows): any
-// change to the camera, the lights or a transfer function changes the image.
+// change to the camera, the lights, a transfer function or the clip changes the image (a
+// sphere whose centre the clip cuts away is not drawn: a coarse stand-in for clipping).
 //
 //   node tests/browser/mock-server.mjs [--listen 127.0.0.1:8099] [--token SECRET]
 //
@@ -15,6 +16,7 @@ import path from 'node:path';
 import { fileURLToPath } from 'node:url';
 import zlib from 'node:zlib';
 import { WebSocketServer } from 'ws';
+import { validateClip } from '../../web/js/clip.js';
 import { cameraBasis, dirFromAngles } from '../../web/js/orbit.js';
 import { encodeFrame } from '../../web/js/protocol.js';
 import { evaluate, linearToSrgb } from '../../web/js/tf.js';
@@ -137,6 +139,20 @@ function classify(volume, scene, sphere) {
   return asum > 0 ? { alpha, color: [cr / asum, cg / asum, cb / asum] } : { alpha: 0, color: [0, 0, 0] };
 }
 
+/**
+ * Whether the clip keeps point `c` (radii, centre at 0): its fraction of the box is
+ * c · R / e + 0.5 (e the box's extent, R half its diagonal; the mock's voxels are cubes).
+ */
+function keptByClip(volume, clip, c) {
+  if (!clip) return true;
+  const e = volume.dims;
+  const r = Math.hypot(...e) / 2;
+  const f = c.map((x, i) => (x * r) / e[i] + 0.5);
+  const box = clip.box || [[0, 0, 0], [1, 1, 1]];
+  if (f.some((x, i) => x < box[0][i] || x > box[1][i])) return false;
+  return (clip.planes || []).every((q) => q.normal.reduce((sum, n, i) => sum + n * (f[i] - 0.5), 0) <= q.offset);
+}
+
 function render(volume, scene, w, h) {
   const cam = { ...scene.camera, target: scene.camera.target || [0, 0, 0] };
   const { eye, forward: F, right: R, up: U } = cameraBasis(cam);
@@ -150,7 +166,7 @@ function render(volume, scene, w, h) {
     const dist = l.distance || 3;
     return { point: l.type === 'point', dir, pos: dir.map((x) => x * dist), k: l.intensity ?? 1, color: l.color || [1, 1, 1] };
   });
-  const spheres = volume.spheres.map((s) => ({ ...s, ...classify(volume, scene, s) })).filter((s) => s.alpha > 0);
+  const spheres = volume.spheres.map((s) => ({ ...s, ...classify(volume, scene, s) })).filter((s) => s.alpha > 0 && keptByClip(volume, scene.clip, s.c));
   // Shadows only depend on the hit point and light: test the other spheres with this helper.
   const occluded = (px, py, pz, lx, ly, lz, self) => {
     let t = 1;
@@ -294,6 +310,11 @@ function checkScene(scene, volume) {
   if (bad.length) return `not a finite number: ${bad[0]}`;
   const d = scene.camera?.distance;
   if (d !== undefined && !(d > 0)) return 'scene.camera.distance must be > 0';
+  // clip as docs/scene.md states it (the viewer's copy of the server's rules); null removes it.
+  if (scene.clip !== undefined && scene.clip !== null) {
+    const problem = validateClip(scene.clip);
+    if (problem) return `scene.${problem.field}: ${problem.message}`;
+  }
   // camera.target as docs/scene.md states it: [x, y, z] in radii, at most 10 from the centre.
   const t = scene.camera?.target;
   if (t !== undefined && !(Array.isArray(t) && t.length === 3 && Math.hypot(...t) <= 10)) {

@@ -816,6 +816,162 @@ for (const vp of VIEWPORTS) {
       if (vp.name === 'phone') await tap(page, cdp, '#btn-slices'); // the view back to its size
     });
 
+    // ---- clipping (docs: web/README.md, "Clipping") -------------------------------------------
+    const openClipCard = async () => {
+      await openPanel();
+      await page.evaluate(() => {
+        const c = document.getElementById('card-clip');
+        c.open = true;
+        c.scrollIntoView({ block: 'start' });
+      });
+    };
+    const clipOfLink = () =>
+      page.evaluate(async () => {
+        const { decodeHash } = await import(new URL('js/scene.js', document.baseURI).href);
+        return decodeHash(location.hash).scene?.clip ?? null;
+      });
+
+    test('crop box: x max to 50 % in the Clipping panel changes the frame, and the link carries the clip', STEP_TIMEOUT, async () => {
+      await openClipCard();
+      // Opening the card changes no scene: wait for the still of what was sent so far.
+      await page.waitForFunction(() => {
+        const m = window.mmvi;
+        return m.lastHeader?.still && !m.sendPending() && !(m.lastHeader.scene_seq < m.sentSeq);
+      }, null, { timeout: WAIT_MS, polling: 100 });
+      await page.waitForTimeout(150);
+      const before = await signature(page);
+      const n = await mark(page);
+      const input = page.locator('input[data-clip="xmax"]');
+      await input.fill('50');
+      await input.press('Enter');
+      await page.evaluate(() => document.activeElement?.blur());
+      await settled(page, n, 'after moving the crop box’s x max to 50 %');
+      const clip = await page.evaluate(() => window.mmvi.state.clip);
+      assert.deepEqual(clip.box, [[0, 0, 0], [0.5, 1, 1]], 'x max is 50 %');
+      const sent = await page.evaluate(() => window.mmvi.scene().clip);
+      assert.deepEqual(sent, { box: [[0, 0, 0], [0.5, 1, 1]], planes: [] }, 'the scene sent carries the whole clip');
+      const diff = meanDiff(before, await signature(page));
+      console.log(`# ${vp.name}: the crop box at x max 50 % changes the frame by ${diff.toFixed(2)} (mean per channel, 0..255)`);
+      await shot('9a-crop-box');
+      // The mock only drops the spheres whose centre is cut away: a smaller change.
+      assert.ok(diff > (SERVER === 'mock' ? 0.1 : 1), `the frame hardly changed (${diff.toFixed(2)})`);
+      assert.equal(await page.locator('#clip-summary').textContent(), 'x 0–50 %');
+      await page.waitForTimeout(500); // the hash is written 300 ms after the last change
+      assert.deepEqual(await clipOfLink(), { box: [[0, 0, 0], [0.5, 1, 1]], planes: [] }, 'the link carries the clip');
+      if (vp.name === 'phone') return; // the desktop run covers the reload
+      await page.reload();
+      await settled(page, FRESH, 'after reloading with a clip in the link');
+      assert.deepEqual(await page.evaluate(() => window.mmvi.state.clip.box), [[0, 0, 0], [0.5, 1, 1]], 'a reload restores the clip');
+      assert.equal(await page.locator('input[data-clip="xmax"]').inputValue(), '50', 'and the panel shows it');
+    });
+
+    test('a crop box cuts the volume and its shadow in deferred and reference alike (POST /api/render, 64×64)', STEP_TIMEOUT, async (t) => {
+      if (vp.name === 'phone') return t.skip('the desktop run covers the renderers');
+      if (SERVER === 'mock') return t.skip('the mock server has no POST /api/render');
+      const offered = await page.evaluate(() => window.mmvi.volume.algorithms || []);
+      for (const a of ['deferred', 'reference']) assert.ok(offered.includes(a), `the server offers ${a}: ${offered}`);
+      // The page's clipped scene (mmvi.scene(): what the page sends), with and without its clip.
+      const r = await page.evaluate(async () => {
+        const m = window.mmvi;
+        const scene = m.scene();
+        if (!scene.clip) return { error: 'the page’s scene has no clip' };
+        const pixels = async (bytes) => {
+          const bm = await createImageBitmap(new Blob([bytes], { type: 'image/png' }), { premultiplyAlpha: 'none', colorSpaceConversion: 'none' });
+          const c = new OffscreenCanvas(bm.width, bm.height);
+          const g = c.getContext('2d');
+          g.drawImage(bm, 0, 0);
+          return g.getImageData(0, 0, bm.width, bm.height).data;
+        };
+        // NAE as the server's tests define it (render::output::nae_rgba8): mean |a − b| over RGB, in [0, 1].
+        const nae = (a, b) => {
+          let s = 0;
+          for (let k = 0; k < a.length; k += 4) s += Math.abs(a[k] - b[k]) + Math.abs(a[k + 1] - b[k + 1]) + Math.abs(a[k + 2] - b[k + 2]);
+          return s / 255 / ((a.length / 4) * 3);
+        };
+        const render = async (algorithm, clip) => {
+          const body = { volume: m.volumeId, scene: { ...scene, clip }, algorithm, width: 64, height: 64, format: 'png' };
+          const res = await fetch(new URL('api/render', location.href), { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify(body) });
+          if (!res.ok) throw new Error(`${algorithm}: ${res.status} ${await res.text()}`);
+          return pixels(new Uint8Array(await res.arrayBuffer()));
+        };
+        try {
+          const img = {};
+          for (const a of ['deferred', 'reference']) {
+            img[`${a}-clipped`] = await render(a, scene.clip);
+            img[`${a}-whole`] = await render(a, null);
+          }
+          return {
+            clip: scene.clip,
+            lights: scene.lights.length,
+            clipped: nae(img['deferred-clipped'], img['reference-clipped']),
+            whole: nae(img['deferred-whole'], img['reference-whole']),
+            cutDeferred: nae(img['deferred-clipped'], img['deferred-whole']),
+            cutReference: nae(img['reference-clipped'], img['reference-whole']),
+          };
+        } catch (e) {
+          return { error: e.message };
+        }
+      });
+      assert.equal(r.error, undefined, r.error);
+      console.log(`# deferred vs reference at 64×64 with the page's scene (${r.lights} light(s)), clip ${JSON.stringify(r.clip)}: NAE ${r.clipped.toFixed(5)} clipped, ${r.whole.toFixed(5)} whole; the clip changes deferred by NAE ${r.cutDeferred.toFixed(4)}, reference by ${r.cutReference.toFixed(4)}`);
+      assert.ok(r.lights >= 1, 'a light, so that there is a shadow to cut');
+      assert.ok(r.cutDeferred > 0.01 && r.cutReference > 0.01, `the clip changes each renderer a lot (deferred ${r.cutDeferred}, reference ${r.cutReference})`);
+      assert.ok(r.clipped <= 0.03, `deferred and reference disagree on the clipped scene: NAE ${r.clipped}`);
+      assert.ok(r.clipped <= 2 * r.whole + 0.005, `clipping made deferred worse: NAE ${r.clipped} clipped vs ${r.whole} whole`);
+      assert.ok(r.clipped < 0.5 * Math.min(r.cutDeferred, r.cutReference), 'the renderers agree far better than the clip changes them');
+    });
+
+    test('a handle drag in the view moves that face of the crop box; a drag elsewhere still orbits (clip)', STEP_TIMEOUT, async () => {
+      await openClipCard();
+      // On the phone the sheet covers the view: "show box" keeps the box shown with the sheet closed.
+      if (vp.name === 'phone') {
+        await page.locator('#show-clip-box').check();
+        await closePanelOnPhone();
+      }
+      await page.waitForFunction(() => window.mmvi.clipHandles.handles().length >= 2, null, { timeout: 5000 });
+      const view = await page.locator('#viewport').boundingBox();
+      const info = await page.evaluate(() => ({ handles: window.mmvi.clipHandles.handles(), box: window.mmvi.state.clip.box, az: window.mmvi.state.camera.azimuth_deg }));
+      // The handle whose axis spans the most screen: the x max face where it can be grabbed.
+      const len = (h) => Math.hypot(h.dir[0], h.dir[1]);
+      const hd = info.handles.find((h) => h.axis === 0 && h.side === 1) || info.handles.sort((p, q) => len(q) - len(p))[0];
+      // Inwards by a quarter of the box (the drag projected on the axis on screen).
+      const k = hd.side === 1 ? -0.25 : 0.25;
+      const from = { x: view.x + hd.x, y: view.y + hd.y };
+      const to = { x: from.x + k * hd.dir[0], y: from.y + k * hd.dir[1] };
+      const n = await mark(page);
+      await drag(page, cdp, from, to, 10);
+      await settled(page, n, 'after dragging a crop box handle');
+      const after = await page.evaluate(() => ({ box: window.mmvi.state.clip.box, az: window.mmvi.state.camera.azimuth_deg }));
+      await shot('9c-handle-drag');
+      const moved = after.box[hd.side][hd.axis] - info.box[hd.side][hd.axis];
+      assert.ok(Math.abs(moved - k) < 0.05, `face ${'xyz'[hd.axis]} ${hd.side ? 'max' : 'min'} moved by ${moved.toFixed(3)}, expected about ${k}`);
+      for (let s = 0; s < 2; s++) for (let a = 0; a < 3; a++) if (s !== hd.side || a !== hd.axis) assert.equal(after.box[s][a], info.box[s][a], 'only that face moved');
+      assert.equal(after.az, info.az, 'the handle drag did not orbit');
+      // One undo step per drag (the desktop run; the phone has the button too).
+      if (!cdp) {
+        await page.locator('#viewport').focus();
+        await page.keyboard.press('Control+z');
+        assert.deepEqual(await page.evaluate(() => window.mmvi.state.clip.box), info.box, 'one undo takes back the whole drag');
+        await page.keyboard.press('Control+Shift+z');
+        assert.deepEqual(await page.evaluate(() => window.mmvi.state.clip.box), after.box);
+      }
+      // A drag away from every handle orbits, as without the box.
+      const far = { x: view.x + view.width * 0.08, y: view.y + view.height * 0.5 };
+      await drag(page, cdp, far, { x: far.x + 60, y: far.y }, 8);
+      const orbit = await page.evaluate(() => ({ box: window.mmvi.state.clip.box, az: window.mmvi.state.camera.azimuth_deg }));
+      assert.notEqual(orbit.az, after.az, 'a drag elsewhere orbits');
+      assert.deepEqual(orbit.box, after.box, 'and leaves the box alone');
+      // Back to no clipping for the steps after this one.
+      await openClipCard();
+      const m = await mark(page);
+      await page.locator('#btn-reset-clip').click();
+      if (vp.name === 'phone') await page.locator('#show-clip-box').uncheck();
+      await page.evaluate(() => (document.getElementById('card-clip').open = false));
+      await settled(page, m, 'after reset clipping');
+      assert.equal(await page.evaluate(() => window.mmvi.scene().clip), null, 'reset clipping sends no clip');
+      await closePanelOnPhone();
+    });
+
     test('the screenshot button downloads a full-quality PNG at the view\'s resolution', STEP_TIMEOUT, async () => {
       await closePanelOnPhone();
       // The view's pixels (device pixels, at most 2 per CSS pixel), not the live frames'

@@ -253,9 +253,16 @@ export function toPixels(cam, f, extent, width, height) {
 }
 
 /**
- * Where a face's handle is and which way its axis runs on screen: {x, y, dir: [dx, dy]} with
- * dir the pixels per unit fraction along the axis (growing values), or null when the face
- * centre is not in front of the camera.
+ * A handle moves its face only where its axis spans at least this many pixels per whole box
+ * on screen; an axis pointing at the viewer has no handle (it would only block orbit drags).
+ */
+export const MIN_AXIS_PX = 20;
+
+/**
+ * Where a face's handle is and which way its axis runs on screen: {x, y, dir: [dx, dy],
+ * grabbable} with dir the pixels per unit fraction along the axis (growing values) and
+ * grabbable whether it spans MIN_AXIS_PX, or null when the face centre is not in front of
+ * the camera.
  */
 export function faceHandle(cam, box, axis, side, extent, width, height) {
   const c = faceCentre(box, axis, side);
@@ -266,22 +273,21 @@ export function faceHandle(cam, box, axis, side, extent, width, height) {
   q[axis] += h;
   const p2 = toPixels(cam, q, extent, width, height);
   const dir = p2 ? [(p2[0] - p[0]) / h, (p2[1] - p[1]) / h] : [0, 0];
-  return { x: p[0], y: p[1], dir };
+  return { x: p[0], y: p[1], dir, grabbable: Math.hypot(dir[0], dir[1]) >= MIN_AXIS_PX };
 }
 
 /**
  * The box after dragging the handle of face (axis, side) by (dx, dy) pixels from where the
  * drag began (`box` and `cam` as they were then): the drag projected onto the axis's screen
  * direction moves that face, clamped to [0, 1] and to keep the box at least MIN_BOX_SIZE
- * long. An axis that points at the viewer (under 4 px of screen per whole box) does not move.
+ * long. An axis that points at the viewer (under MIN_AXIS_PX on screen per whole box) does not move.
  */
 export function dragFace({ cam, box, axis, side, extent, width, height, dx, dy }) {
   const hd = faceHandle(cam, box, axis, side, extent, width, height);
   const out = box.map((c) => c.slice());
-  if (!hd) return out;
+  if (!hd || !hd.grabbable) return out;
   const [vx, vy] = hd.dir;
   const len2 = vx * vx + vy * vy;
-  if (!(len2 >= 16)) return out;
   const delta = (dx * vx + dy * vy) / len2;
   const v = box[side][axis] + delta;
   out[side][axis] = side === 0 ? clamp(r4(v), 0, r4(box[1][axis] - MIN_BOX_SIZE)) : clamp(r4(v), r4(box[0][axis] + MIN_BOX_SIZE), 1);
@@ -289,14 +295,15 @@ export function dragFace({ cam, box, axis, side, extent, width, height, dx, dy }
 }
 
 /**
- * The face whose handle is within `radius` px of (x, y), the nearest one: {axis, side}, or null.
+ * The face whose handle is within `radius` px of (x, y), the nearest grabbable one:
+ * {axis, side}, or null.
  */
 export function hitFace(cam, box, extent, width, height, x, y, radius) {
   let best = null;
   let bestD = radius;
   for (const f of FACES) {
     const hd = faceHandle(cam, box, f.axis, f.side, extent, width, height);
-    if (!hd) continue;
+    if (!hd || !hd.grabbable) continue;
     const d = Math.hypot(hd.x - x, hd.y - y);
     if (d <= bestD) {
       bestD = d;
@@ -305,6 +312,45 @@ export function hitFace(cam, box, extent, width, height, x, y, radius) {
   }
   return best;
 }
+
+/**
+ * Where plane {normal, offset} cuts the crop box: the corners (fractions) of that polygon in
+ * order around it, or [] when the plane misses the box.
+ */
+export function planePolygon(box, plane) {
+  const n = plane.normal;
+  const side = (p) => n[0] * (p[0] - 0.5) + n[1] * (p[1] - 0.5) + n[2] * (p[2] - 0.5) - plane.offset;
+  const corners = boxCorners(box);
+  const pts = [];
+  for (const [i, j] of BOX_EDGES) {
+    const a = corners[i];
+    const b = corners[j];
+    const sa = side(a);
+    const sb = side(b);
+    if ((sa < 0 && sb < 0) || (sa > 0 && sb > 0) || sa === sb) continue;
+    const t = sa / (sa - sb);
+    pts.push([0, 1, 2].map((k) => a[k] + t * (b[k] - a[k])));
+  }
+  if (pts.length < 3) return [];
+  // Order around the centroid, in a basis of the plane.
+  const c = [0, 1, 2].map((k) => pts.reduce((sum, p) => sum + p[k], 0) / pts.length);
+  const l = Math.hypot(...n);
+  const nn = n.map((x) => x / l);
+  const helper = Math.abs(nn[0]) < 0.9 ? [1, 0, 0] : [0, 1, 0];
+  const u = normalize3(cross3(nn, helper));
+  const v = cross3(nn, u);
+  const ang = (p) => {
+    const d = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+    return Math.atan2(d[0] * v[0] + d[1] * v[1] + d[2] * v[2], d[0] * u[0] + d[1] * u[1] + d[2] * u[2]);
+  };
+  return pts.sort((p, q) => ang(p) - ang(q));
+}
+
+const cross3 = (a, b) => [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+const normalize3 = (a) => {
+  const l = Math.hypot(...a) || 1;
+  return a.map((x) => x / l);
+};
 
 /** A short description of a clip for a toast or a tooltip ("x 0–50 %, 1 plane"). */
 export function describeClip(clip) {

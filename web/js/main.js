@@ -1,6 +1,9 @@
 // The viewer: wires the connection, the view, the panels and the URL together.
 
 import { drawAnnotations } from './annotations.js';
+import { boxExtent } from './clip.js';
+import { ClipHandles } from './clip-handles.js';
+import { ClipPanel } from './clip-panel.js';
 import { Connection, socketUrl } from './connection.js';
 import { History } from './history.js';
 import { drawLightMarkers, LightsPanel } from './lights.js';
@@ -107,6 +110,8 @@ window.mmvi = app; // for the browser tests and for poking around from the conso
 /** Sends app.state as if a control had changed it (tests, console). */
 app.debugChanged = () => changed({ camera: true, lights: true });
 app.defaultTfs = () => defaultTfs();
+/** The scene JSON the page sends for its current state (tests, console): `mmvi.scene()`. */
+app.scene = () => buildScene(app.state, { pan: app.caps.pan, qualityKeys: app.caps.qualityKeys });
 
 // ---- tokens ------------------------------------------------------------------------------
 function initialToken() {
@@ -261,6 +266,7 @@ function sendResize(force = false) {
 let resizeTimer = null;
 new ResizeObserver(() => {
   drawMarkers();
+  app.clipHandles?.draw();
   if (rows.shot) syncShotSize();
   clearTimeout(resizeTimer);
   resizeTimer = setTimeout(() => sendResize(), 120);
@@ -355,10 +361,10 @@ function onRefused(text) {
 /**
  * Everything that changes the scene ends here. `record: false` for changes that are no step
  * of their own (an undo, a refused scene put back); `step: true` starts a new undo step even
- * right after another change.
+ * right after another change; `merge: true` joins the step in progress (the moves of a drag).
  */
-function changed({ camera = false, lights = false, record = true, step = false } = {}) {
-  if (record) app.history.record(app.state, performance.now(), { step });
+function changed({ camera = false, lights = false, record = true, step = false, merge = false } = {}) {
+  if (record) app.history.record(app.state, performance.now(), { step, merge });
   else app.history.replace(app.state);
   syncUndo();
   scheduleSend();
@@ -366,6 +372,7 @@ function changed({ camera = false, lights = false, record = true, step = false }
   if (camera || lights) drawMarkers();
   else drawViewAnnotations(); // the legend follows the transfer functions
   if (camera) app.lights?.drawGizmos();
+  app.clipHandles?.draw(); // the crop box follows the camera and the clip
 }
 
 // ---- undo / redo and resets -------------------------------------------------------------------
@@ -448,7 +455,9 @@ window.addEventListener('hashchange', () => {
     openVolume(d.volume);
     return;
   }
-  app.state = stateFromHash(app.state, d);
+  const warnings = [];
+  app.state = stateFromHash(app.state, d, warnings);
+  clipSkipped(warnings, 'The link');
   syncPanels();
   changed({ camera: true, lights: true });
 });
@@ -576,7 +585,9 @@ function adoptVolume(meta) {
   s.tfs = tfsForModalities(meta.modalities, {}, suggested);
   const h = app.pendingHash;
   const fromHash = h && (!h.volume || h.volume === meta.id);
-  if (fromHash) s = stateFromHash(s, h);
+  const warnings = [];
+  if (fromHash) s = stateFromHash(s, h, warnings);
+  clipSkipped(warnings, 'The link');
   app.pendingHash = null;
   s.algorithm = pickAlgorithm(s.algorithm, meta, { first, requested: fromHash ? h.algorithm : null });
   app.state = s;
@@ -666,6 +677,47 @@ $('show-lights').addEventListener('change', (e) => {
   app.showLights = e.target.checked;
   drawMarkers();
 });
+
+// ---- clipping -------------------------------------------------------------------------------------
+app.clipPanel = new ClipPanel(
+  { boxRows: $('clip-box'), planeList: $('clip-planes'), addButton: $('btn-add-plane'), resetButton: $('btn-reset-clip'), summary: $('clip-summary') },
+  {
+    get: () => app.state,
+    onChange: (clip, { interactive }) => {
+      app.state.clip = clip;
+      changed({ step: !interactive });
+    },
+    extent: () => boxExtent(app.volume),
+  },
+);
+
+/** The crop box and its handles show while the Clipping card is open on screen, or with "show box". */
+function clipBoxVisible() {
+  if ($('show-clip-box').checked) return true;
+  return $('card-clip').open && !document.body.classList.contains('panel-closed');
+}
+
+app.clipHandles = new ClipHandles(viewport, $('clip-overlay'), {
+  get: () => ({ camera: app.state.camera, clip: app.state.clip, extent: boxExtent(app.volume) }),
+  visible: () => Boolean(app.volume) && clipBoxVisible(),
+  // One undo step per drag: the first move starts it, the others join it.
+  onDrag: (box, { first, last }) => {
+    if (last) return;
+    app.state.clip = { ...app.state.clip, box };
+    app.clipPanel.sync();
+    changed({ step: first, merge: !first });
+  },
+});
+$('card-clip').addEventListener('toggle', () => app.clipHandles.draw());
+$('show-clip-box').addEventListener('change', () => app.clipHandles.draw());
+
+/** Says that a clip from a file or a link was skipped (the server would refuse it). */
+function clipSkipped(warnings, where) {
+  if (!warnings.length) return false;
+  const w = warnings[0];
+  toast(`${where} has a clip the server would refuse (${w.field}: ${w.message}); it was skipped and the clipping stays as it was.`, { kind: 'warn', title: 'Clip skipped', key: 'clip-skipped', timeoutMs: 9000 });
+  return true;
+}
 
 function drawMarkers() {
   app.lightMarks = drawLightMarkers($('markers'), app.state, app.showLights);
@@ -908,6 +960,7 @@ function syncPanels() {
   app.lights.render();
   $('btn-add-light').disabled = s.lights.length >= 8;
   syncShotSize();
+  app.clipPanel.sync();
 }
 
 // ---- camera ----------------------------------------------------------------------------------
@@ -1244,6 +1297,7 @@ function togglePanel(open) {
   document.body.classList.toggle('panel-closed', closed);
   $('btn-panel').setAttribute('aria-expanded', String(!closed));
   $('btn-panel').setAttribute('aria-pressed', String(!closed));
+  app.clipHandles?.draw();
 }
 
 /** Shows or hides the slice views (V, the Slices button); `open` undefined toggles. */
@@ -1290,10 +1344,14 @@ function initButtons() {
     if (!file) return;
     try {
       const skipped = [];
-      app.state = importDocument(app.state, await readJsonFile(file), skipped);
+      const warnings = [];
+      app.state = importDocument(app.state, await readJsonFile(file), skipped, warnings);
       syncPanels();
       changed({ camera: true, lights: true });
-      if (skipped.length) {
+      if (clipSkipped(warnings, file.name)) {
+        // said; the modalities skipped, if any, are in the next message
+        if (skipped.length) toast(`${file.name}: no transfer function for ${skipped.map((n) => `“${n}”`).join(', ')} (${app.volumeId} has no such modality).`, { kind: 'warn', title: 'Imported in part', key: 'import', timeoutMs: 9000 });
+      } else if (skipped.length) {
         const have = Object.keys(app.state.tfs).join(', ') || 'none';
         const list = skipped.map((n) => `“${n}”`).join(', ');
         toast(`${file.name} loaded without the transfer function${skipped.length > 1 ? 's' : ''} of ${list}: ${app.volumeId} has no such modality (it has ${have}).`, { kind: 'warn', title: 'Imported in part', key: 'import', timeoutMs: 9000 });
@@ -1349,6 +1407,7 @@ document.addEventListener('keydown', (e) => {
     s: screenshot,
     a: addLight,
     l: () => toggleCheck('show-lights'),
+    c: () => toggleCheck('show-clip-box'),
     i: () => toggleCheck('show-stats'),
     o: () => toggleCheck('show-annotations'),
     p: () => togglePanel(),
