@@ -5,6 +5,14 @@
 // 1280×800 and on a 390×844 phone (touch). Screenshots of every step go to
 // tests/artifacts/browser/ (git-ignored).
 //
+// Clipping (web/README.md, "Clipping"): typing 50 into the crop box's x max changes the frame
+// and the link carries the clip (a reload restores it, desktop); the page's clipped scene
+// (`mmvi.scene()`) rendered through `POST /api/render` at 64×64 by `deferred` and `reference`,
+// with and without the clip: the two agree with the clip (NAE printed) while the clip changes
+// each of them a lot; a drag on a crop box handle in the view moves that face only (one undo
+// step), and a drag away from the handles still orbits. Only these steps:
+// `tests/browser/run --test-name-pattern='page loads|crop|clip'`.
+//
 // "interactive at the default resolution (1280×800)" checks the interactive service's
 // behaviour at the page's default resolution, deterministically: every wait is on the page's
 // `mmvi-frame` event (each frame as it lands on the canvas; web/README.md, "Test hooks"), never
@@ -1019,6 +1027,10 @@ for (const vp of VIEWPORTS) {
 
     test('accessibility: no serious or critical axe-core violations; toasts take turns in one region; Tab leaves the curve', STEP_TIMEOUT, async () => {
       await openPanel();
+      // The Clipping card open with a plane, so that its controls are checked too.
+      await page.evaluate(() => (document.getElementById('card-clip').open = true));
+      await page.locator('#btn-add-plane').click();
+      await page.locator('.plane-card').first().waitFor({ timeout: 5000 });
       await page.addScriptTag({ content: AXE_SOURCE });
       const violations = await page.evaluate(async () => {
         // eslint-disable-next-line no-undef
@@ -1078,6 +1090,8 @@ for (const vp of VIEWPORTS) {
       }
       await page.evaluate(() => document.activeElement?.blur());
       await shot('5b-accessibility');
+      await page.locator('#btn-reset-clip').click();
+      await page.evaluate(() => (document.getElementById('card-clip').open = false));
     });
 
     test('a dropped connection reconnects and frames resume', STEP_TIMEOUT, async () => {

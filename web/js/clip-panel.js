@@ -67,7 +67,7 @@ export class ClipPanel {
     const a = AXES[axis];
     const name = `${a.name} ${side === 0 ? 'min' : 'max'} (${side === 0 ? a.low : a.high})`;
     const range = el('input', { type: 'range', min: 0, max: 100, step: 0.5, 'aria-label': `Crop box ${name}, %` });
-    const num = el('input', { type: 'number', class: 'num', min: 0, max: 100, step: 1, inputmode: 'decimal', 'aria-label': `Crop box ${name} in %`, dataset: { clip: `${a.name}${side ? 'max' : 'min'}` } });
+    const num = el('input', { type: 'number', class: 'num', min: 0, max: 100, step: 'any', inputmode: 'decimal', 'aria-label': `Crop box ${name} in %`, dataset: { clip: `${a.name}${side ? 'max' : 'min'}` } });
     const apply = (v, interactive) => {
       const next = setBoxBound(this.clip, axis, side, v / 100);
       this._set(next, interactive);

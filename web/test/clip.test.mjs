@@ -204,3 +204,18 @@ test('handles follow the camera: a perspective view from another side', () => {
   assert.equal(cl.BOX_EDGES.length, 12);
   assert.equal(cl.describeClip(cut()), 'x 0–50 %, y 10–100 %, z 0–90 %, 1 plane');
 });
+
+test('a plane’s cut through the crop box: the polygon drawn over the view', () => {
+  const box = cl.defaultClip().box;
+  const square = cl.planePolygon(box, { normal: [0, 0, 1], offset: 0 });
+  assert.equal(square.length, 4, 'a horizontal plane through the centre cuts a square');
+  for (const p of square) assert.ok(Math.abs(p[2] - 0.5) < 1e-9);
+  // In order around it: consecutive corners are neighbours (one coordinate differs).
+  for (let i = 0; i < 4; i++) {
+    const [a, b] = [square[i], square[(i + 1) % 4]];
+    assert.equal([0, 1].filter((k) => Math.abs(a[k] - b[k]) > 1e-9).length, 1, `${a} → ${b}`);
+  }
+  assert.equal(cl.planePolygon(box, { normal: [1, 1, 1], offset: 0 }).length, 6, 'a diagonal plane cuts a hexagon');
+  assert.deepEqual(cl.planePolygon(box, { normal: [1, 0, 0], offset: 0.7 }), [], 'a plane beyond the box cuts nothing');
+  assert.equal(cl.planePolygon([[0, 0, 0], [0.5, 1, 1]], { normal: [1, 0, 0], offset: 0.25 }).length, 0, 'nor one beyond the crop box');
+});
