@@ -1212,6 +1212,24 @@ for (const vp of VIEWPORTS) {
       assert.ok(Math.abs((await page.evaluate(() => window.mmvi.state.camera.azimuth_deg)) - 77) < 1e-6);
     });
 
+    test('importing a scene with a clip the server would refuse skips the clip with a warning, never sends it', STEP_TIMEOUT, async (t) => {
+      if (vp.name === 'phone') return t.skip('the desktop run covers import');
+      const clip0 = await page.evaluate(() => window.mmvi.state.clip);
+      const doc = { camera: { azimuth_deg: 64, elevation_deg: 15, distance: 3, fov_y_deg: 30 }, clip: { box: [[0, 0, 0.8], [1, 1, 0.2]] } };
+      const n = await mark(page);
+      await page.setInputFiles('#import-file', { name: 'bad-clip.json', mimeType: 'application/json', buffer: Buffer.from(JSON.stringify(doc)) });
+      await page.locator('.toast-warn', { hasText: 'clip.box[0][2]' }).waitFor({ timeout: 5000 });
+      // settled() fails on a server error: nothing refused was sent.
+      await settled(page, n, 'after importing a scene with a bad clip');
+      const st = await page.evaluate(() => ({ clip: window.mmvi.state.clip, sent: window.mmvi.scene().clip, az: window.mmvi.state.camera.azimuth_deg }));
+      assert.ok(Math.abs(st.az - 64) < 1e-6, 'the rest of the scene was imported');
+      assert.deepEqual(st.clip, clip0, 'the clip stays as it was');
+      await page.waitForTimeout(500); // the hash is written 300 ms after the last change
+      const linked = await clipOfLink();
+      assert.ok(linked === null || linked.box[0][2] < linked.box[1][2], `the link holds no bad clip: ${JSON.stringify(linked)}`);
+      await shot('7d-import-bad-clip');
+    });
+
     test('a reload restores the view from the URL hash', STEP_TIMEOUT, async () => {
       await page.waitForTimeout(500); // the hash is written 300 ms after the last change
       const before = await page.evaluate(() => ({ camera: window.mmvi.state.camera, lights: window.mmvi.state.lights.length, hash: location.hash }));
