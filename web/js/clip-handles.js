@@ -70,6 +70,8 @@ export class ClipHandles {
     e.stopImmediatePropagation();
     e.preventDefault();
     this.viewport.setPointerCapture?.(e.pointerId);
+    // As an orbit drag does: the view takes the focus, so Ctrl+Z undoes the drag right away.
+    if (document.activeElement !== this.viewport) this.viewport.focus({ preventScroll: true });
     const { camera, clip } = this.get();
     const p = this._point(e);
     this.drag = { pointerId: e.pointerId, face, x0: p.x, y0: p.y, box: clip.box.map((c) => c.slice()), camera: structuredClone(camera), moved: false };

@@ -72,6 +72,7 @@ export class ClipPanel {
       const next = setBoxBound(this.clip, axis, side, v / 100);
       this._set(next, interactive);
       this.sync();
+      num.value = String(pct(next.box[side][axis])); // the value kept (clamped), even while typing
     };
     range.addEventListener('input', () => apply(+range.value, true));
     range.addEventListener('change', () => apply(+range.value, false));
