@@ -18,8 +18,10 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 use tokio_tungstenite::tungstenite::Message;
 
-/// Generous bound for any single wait in these tests.
-pub const WAIT: Duration = Duration::from_secs(60);
+/// Generous bound for any single wait in these tests: a safety net for a hung server, never a
+/// speed check. A 181 × 217 × 181 upload's first deferred render (pipelines, light volumes)
+/// took over a minute on lavapipe with the 2 cores busy compiling, so this is 5 minutes.
+pub const WAIT: Duration = Duration::from_secs(300);
 
 /// A config for tests: loopback, port 0, short still delay, a 32³ demo phantom.
 pub fn test_config() -> ServiceConfig {
@@ -28,6 +30,9 @@ pub fn test_config() -> ServiceConfig {
         still_delay_ms: 100,
         shutdown_grace_secs: 5,
         demo_size: 32,
+        // The server's own cut of a REST render: as generous as the client's wait (tests of
+        // the cut set a short one).
+        request_timeout_secs: WAIT.as_secs(),
         ..ServiceConfig::default()
     }
 }

@@ -311,3 +311,97 @@ async fn service_upload_cancel_and_shutdown_clean_up() {
     wait_listing(&data, &before).await;
     drop(state);
 }
+
+/// `dir` as a zip archive with its files under `prefix/` (what zipping a folder gives).
+fn zip_folder(dir: &Path, prefix: &str) -> Vec<u8> {
+    use std::io::Write;
+    let mut z = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+    let opts = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Deflated);
+    let mut names: Vec<_> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
+    names.sort();
+    for p in names {
+        z.start_file(format!("{prefix}/{}", p.file_name().unwrap().to_string_lossy()), opts).unwrap();
+        z.write_all(&std::fs::read(&p).unwrap()).unwrap();
+    }
+    z.finish().unwrap().into_inner()
+}
+
+fn dicom_fixture() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/dicom/ct_series")
+}
+
+/// A DICOM series zipped as one file is unpacked by the job and read as a series, alone (the
+/// modality named after the zip) and through a manifest naming the unpacked folder.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_upload_of_a_zipped_dicom_series_is_unpacked_and_read() {
+    let tmp = tempfile::tempdir().unwrap();
+    let srv = server_with(&tmp, None, 64 << 20, false).await;
+    let zipped = zip_folder(&dicom_fixture(), "series");
+    let p = [
+        Part { name: "id", file_name: None, data: b"ct" },
+        Part { name: "file", file_name: Some("ct.zip"), data: &zipped },
+        Part { name: "clusters", file_name: None, data: b"4" },
+    ];
+    let r = upload(srv.addr, None, &p).await;
+    assert_eq!(r.status, 202, "{}", r.text());
+    let job = wait_job(srv.addr, r.json()["url"].as_str().unwrap(), None).await;
+    assert_eq!(job["state"], "succeeded", "{job}");
+    let v = get(srv.addr, "/api/volumes/ct", None).await.json();
+    assert_eq!(v["modalities"][0]["name"], "ct", "{v}");
+    assert_eq!(v["modalities"][0]["unit"], "HU", "{v}");
+    let manifest = b"name = \"ct2\"\n[[modality]]\nname = \"CT\"\npath = \"scan/series\"\n";
+    let p = [
+        Part { name: "id", file_name: None, data: b"ct2" },
+        Part { name: "manifest", file_name: Some("manifest.toml"), data: manifest },
+        Part { name: "file", file_name: Some("scan.zip"), data: &zipped },
+        Part { name: "clusters", file_name: None, data: b"4" },
+    ];
+    let r = upload(srv.addr, None, &p).await;
+    assert_eq!(r.status, 202, "{}", r.text());
+    let job = wait_job(srv.addr, r.json()["url"].as_str().unwrap(), None).await;
+    assert_eq!(job["state"], "succeeded", "{job}");
+    let v = get(srv.addr, "/api/volumes/ct2", None).await.json();
+    assert_eq!(v["modalities"][0]["name"], "CT", "{v}");
+    srv.shutdown().await;
+}
+
+/// A zip whose entry climbs out of its folder fails the job naming the entry, writes nothing
+/// outside, and leaves the data directory as it was.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_upload_a_zip_entry_outside_its_folder_fails_the_job_and_leaves_nothing() {
+    use std::io::Write;
+    let tmp = tempfile::tempdir().unwrap();
+    let srv = server_with(&tmp, None, 64 << 20, false).await;
+    let mut z = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+    z.start_file("../../escaped.dcm", zip::write::SimpleFileOptions::default()).unwrap();
+    z.write_all(b"x").unwrap();
+    let bad = z.finish().unwrap().into_inner();
+    let before = listing(&tmp.path().join("data"));
+    let p = [
+        Part { name: "id", file_name: None, data: b"evil" },
+        Part { name: "file", file_name: Some("evil.zip"), data: &bad },
+    ];
+    let r = upload(srv.addr, None, &p).await;
+    assert_eq!(r.status, 202, "{}", r.text());
+    let job = wait_job(srv.addr, r.json()["url"].as_str().unwrap(), None).await;
+    assert_eq!(job["state"], "failed", "{job}");
+    assert!(job["error"].to_string().contains("leaves the archive's folder"), "{job}");
+    assert_eq!(listing(&tmp.path().join("data")), before);
+    let found = walkdir(tmp.path()).into_iter().any(|p| p.ends_with("escaped.dcm"));
+    assert!(!found, "an entry was written outside its folder");
+    srv.shutdown().await;
+}
+
+fn walkdir(p: &Path) -> Vec<std::path::PathBuf> {
+    let mut out = vec![];
+    if let Ok(rd) = std::fs::read_dir(p) {
+        for e in rd.flatten() {
+            let q = e.path();
+            if q.is_dir() {
+                out.extend(walkdir(&q));
+            }
+            out.push(q);
+        }
+    }
+    out
+}

@@ -594,8 +594,21 @@ pub fn safe_file_name(name: &str) -> Option<String> {
     (ok && base == name).then(|| base.to_string())
 }
 
+/// Whether `named` (in a manifest) is the folder an uploaded zip `uploaded` unpacks into, or a
+/// path inside it without `..` (`ct` or `ct/series2` for `ct.zip`).
+fn names_inside_zip(uploaded: &str, named: &str) -> bool {
+    if !super::unzip::is_zip(uploaded) {
+        return false;
+    }
+    let folder = super::unzip::folder_name(uploaded);
+    let inside =
+        named.strip_prefix(folder.as_str()).is_some_and(|rest| rest.is_empty() || rest.starts_with('/'));
+    inside && !named.split('/').any(|c| c == "..")
+}
+
 /// Checks that a manifest only names files that were uploaded beside it (no absolute paths,
-/// no `..`): every string under a key `file`, `files`, `path` or `data_file`.
+/// no `..`): every string under a key `file`, `files`, `path` or `data_file`; a zip's folder
+/// (`ct` for `ct.zip`) and paths inside it count as uploaded.
 pub fn check_manifest_paths(text: &str, uploaded: &[String]) -> Result<(), String> {
     let value: toml::Value = toml::from_str(text).map_err(|e| format!("manifest is not valid TOML: {e}"))?;
     fn walk(v: &toml::Value, key: &str, uploaded: &[String], out: &mut Result<(), String>) {
@@ -605,7 +618,7 @@ pub fn check_manifest_paths(text: &str, uploaded: &[String]) -> Result<(), Strin
             toml::Value::String(s)
                 if matches!(key, "file" | "files" | "path" | "data_file")
                     && out.is_ok()
-                    && !uploaded.iter().any(|u| u == s) =>
+                    && !uploaded.iter().any(|u| u == s || names_inside_zip(u, s)) =>
             {
                 *out = Err(format!("manifest names `{s}`, which is not one of the uploaded files"));
             }
@@ -688,9 +701,28 @@ impl Pipeline for TransformPipeline {
             if e.is_cancelled() { JobError::Cancelled } else { JobError::Input(e.to_string()) }
         };
         let cancel = ctx.cancel_flag();
-        ctx.progress("reading", 0.02)?;
         // Every path named inside an uploaded file stays in the upload's input folder.
         let input_dir = work_dir.join("input");
+        // Zipped folders (a DICOM series) are unpacked beside the other files first.
+        let mut files = Vec::with_capacity(input.files.len());
+        for f in &input.files {
+            let name = f.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            if !super::unzip::is_zip(&name) {
+                files.push(f.clone());
+                continue;
+            }
+            ctx.progress("unpacking", 0.01)?;
+            let dest = f.with_file_name(super::unzip::folder_name(&name));
+            let limits = super::unzip::UnzipLimits {
+                max_bytes: self.max_load_bytes,
+                max_entries: super::unzip::MAX_ENTRIES,
+            };
+            super::unzip::extract(f, &dest, &limits, &cancel)
+                .map_err(|m| if cancel.is_cancelled() { JobError::Cancelled } else { JobError::Input(m) })?;
+            let _ = std::fs::remove_file(f);
+            files.push(dest);
+        }
+        ctx.progress("reading", 0.02)?;
         let load = LoadLimits {
             max_voxels_per_file: self.max_voxels,
             max_modalities: limits::MAX_MODALITIES,
@@ -701,10 +733,10 @@ impl Pipeline for TransformPipeline {
         let volume = match &input.manifest {
             Some(m) => manifest::load_manifest_with(m, &load).map_err(vol)?,
             None => {
-                load.check_modalities("upload", input.files.len()).map_err(|e| bad(&e))?;
+                load.check_modalities("upload", files.len()).map_err(|e| bad(&e))?;
                 let mut modalities = Vec::new();
                 let mut used = 0u64;
-                for f in &input.files {
+                for f in &files {
                     ctx.progress("reading", 0.02)?;
                     let opts = ReadOptions {
                         max_voxels: Some(load.next_file_voxels(used)),
@@ -773,6 +805,15 @@ mod tests {
         assert!(check_manifest_paths("[[modality]]\nfile = \"/etc/passwd\"\n", &up).is_err());
         assert!(check_manifest_paths("[[modality]]\nfile = \"../a.nii\"\n", &up).is_err());
         assert!(check_manifest_paths("not toml [", &up).is_err());
+        let up = vec!["ct.zip".to_string()];
+        assert!(check_manifest_paths("[[modality]]\nfile = \"ct\"\n", &up).is_ok());
+        assert!(check_manifest_paths("[[modality]]\nfile = \"ct/series\"\n", &up).is_ok());
+        for bad in ["ct/../../etc", "ctx", "ct.zip/../a", "/ct"] {
+            assert!(
+                check_manifest_paths(&format!("[[modality]]\nfile = \"{bad}\"\n"), &up).is_err(),
+                "{bad}"
+            );
+        }
     }
 
     #[test]

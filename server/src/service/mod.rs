@@ -36,6 +36,7 @@ pub mod render_thread;
 pub mod rest;
 pub mod scene_model;
 pub mod slice;
+pub mod unzip;
 pub mod volumes;
 pub mod warm;
 pub mod web;

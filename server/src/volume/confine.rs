@@ -54,6 +54,30 @@ pub fn check_inside(root: &Path, from: &Path, field: &str, named: &str, path: &P
     Ok(real)
 }
 
+/// As [`check_inside`], but a folder passes too: a manifest entry may name a DICOM series
+/// folder (which cannot block a read as a device or FIFO can).
+pub fn check_inside_file_or_folder(
+    root: &Path,
+    from: &Path,
+    field: &str,
+    named: &str,
+    path: &Path,
+) -> Result<PathBuf> {
+    if path.is_dir() {
+        let root_real = root.canonicalize().map_err(|e| VolumeError::io(root, e))?;
+        let real = path.canonicalize().map_err(|e| VolumeError::io(path, e))?;
+        if !real.starts_with(&root_real) {
+            return Err(VolumeError::field(
+                from,
+                field,
+                format!("`{named}` resolves outside the volume's folder: refused"),
+            ));
+        }
+        return Ok(real);
+    }
+    check_inside(root, from, field, named, path)
+}
+
 /// Refuses a file that is not a regular file (a device, FIFO, socket or folder): reading one
 /// can block forever or never end. Readers call it on every file they open for voxels.
 pub fn check_regular(path: &Path) -> Result<()> {

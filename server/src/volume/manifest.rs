@@ -257,7 +257,7 @@ pub fn load_manifest_with(path: &Path, limits: &LoadLimits) -> Result<MultiVolum
             return Err(wrap(VolumeError::NotFound { path: m.resolved_path.clone() }));
         }
         let file = match &limits.confine {
-            Some(root) => super::confine::check_inside(
+            Some(root) => super::confine::check_inside_file_or_folder(
                 root,
                 path,
                 &format!("modality[{index}].path"),
