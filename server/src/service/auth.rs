@@ -23,9 +23,12 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
+use axum::extract::FromRequestParts;
 use axum::http::HeaderMap;
+use axum::http::request::Parts;
 use serde::{Deserialize, Serialize};
 
+use super::AppState;
 use super::error::ApiError;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
@@ -83,6 +86,44 @@ impl Principal {
     /// does not learn which volumes exist.
     pub fn require_volume(&self, volume: &str) -> Result<(), ApiError> {
         if self.can_access(volume) { Ok(()) } else { Err(ApiError::not_found("volume", volume)) }
+    }
+}
+
+/// A handler argument `who: Principal` authenticates the request (`Authorization: Bearer`,
+/// else `?token=`), rejecting it with [`ApiError::Unauthorized`].
+impl FromRequestParts<AppState> for Principal {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
+        state.auth.authenticate_request(&parts.headers, parts.uri.query())
+    }
+}
+
+/// An authenticated principal with at least the role `editor`: a handler argument
+/// `Editor(who)` rejects other requests with [`ApiError::Unauthorized`] or
+/// [`ApiError::Forbidden`].
+pub struct Editor(pub Principal);
+
+/// An authenticated principal with the role `admin` (see [`Editor`]).
+pub struct Admin(pub Principal);
+
+impl FromRequestParts<AppState> for Editor {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
+        let who = Principal::from_request_parts(parts, state).await?;
+        who.require(Role::Editor)?;
+        Ok(Editor(who))
+    }
+}
+
+impl FromRequestParts<AppState> for Admin {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
+        let who = Principal::from_request_parts(parts, state).await?;
+        who.require(Role::Admin)?;
+        Ok(Admin(who))
     }
 }
 

@@ -7,23 +7,19 @@ use axum::Json;
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
 use axum::extract::{Multipart, Path, State};
-use axum::http::{HeaderMap, HeaderValue, StatusCode, Uri, header};
+use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde_json::{Value, json};
 use tokio::io::AsyncWriteExt;
 
 use super::AppState;
-use super::auth::{Principal, Role};
+use super::auth::{Admin, Editor, Principal};
 use super::backend::{BackendError, SceneModel};
 use super::encode::{self, Format};
 use super::error::{ApiError, ApiResult};
 use super::jobs::{UploadInput, check_manifest_paths, safe_file_name};
 use super::metrics;
 use super::volumes::{VolumeMeta, valid_id};
-
-fn principal(state: &AppState, headers: &HeaderMap, uri: &Uri) -> ApiResult<Principal> {
-    state.auth.authenticate_request(headers, uri.query())
-}
 
 /// Parses a JSON body (already limited in size by `DefaultBodyLimit`).
 pub fn parse_json(body: Result<Bytes, BytesRejection>, limit: usize) -> ApiResult<Value> {
@@ -162,12 +158,7 @@ pub async fn metrics(State(state): State<AppState>) -> Response {
         .into_response()
 }
 
-pub async fn list_volumes(
-    State(state): State<AppState>,
-    headers: HeaderMap,
-    uri: Uri,
-) -> ApiResult<Json<Value>> {
-    let who = principal(&state, &headers, &uri)?;
+pub async fn list_volumes(State(state): State<AppState>, who: Principal) -> ApiResult<Json<Value>> {
     let reg = state.registry.clone();
     let list = tokio::task::spawn_blocking(move || reg.list())
         .await
@@ -179,10 +170,8 @@ pub async fn list_volumes(
 pub async fn get_volume(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    headers: HeaderMap,
-    uri: Uri,
+    who: Principal,
 ) -> ApiResult<Json<Value>> {
-    let who = principal(&state, &headers, &uri)?;
     who.require_volume(&id)?;
     let v = state.registry.get(&id).await?;
     let mut meta = serde_json::to_value(&*v.meta).map_err(|e| ApiError::Internal(e.to_string()))?;
@@ -196,11 +185,8 @@ pub async fn get_volume(
 pub async fn delete_volume(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    headers: HeaderMap,
-    uri: Uri,
+    Admin(who): Admin,
 ) -> ApiResult<Json<Value>> {
-    let who = principal(&state, &headers, &uri)?;
-    who.require(Role::Admin)?;
     who.require_volume(&id)?;
     if !valid_id(&id) || !state.registry.exists(&id) {
         return Err(ApiError::not_found("volume", id));
@@ -215,21 +201,16 @@ pub async fn delete_volume(
 pub async fn get_job(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    headers: HeaderMap,
-    uri: Uri,
+    who: Principal,
 ) -> ApiResult<Json<Value>> {
-    let who = principal(&state, &headers, &uri)?;
     Ok(Json(json!(state.jobs.get(&id, &who)?)))
 }
 
 pub async fn cancel_job(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    headers: HeaderMap,
-    uri: Uri,
+    Editor(who): Editor,
 ) -> ApiResult<Json<Value>> {
-    let who = principal(&state, &headers, &uri)?;
-    who.require(Role::Editor)?;
     Ok(Json(json!(state.jobs.cancel(&id, &who)?)))
 }
 
@@ -240,11 +221,9 @@ pub async fn method_not_allowed() -> ApiError {
 /// `POST /api/render`: scene in, image out.
 pub async fn render(
     State(state): State<AppState>,
-    headers: HeaderMap,
-    uri: Uri,
+    who: Principal,
     body: Result<Bytes, BytesRejection>,
 ) -> ApiResult<Response> {
-    let who = principal(&state, &headers, &uri)?;
     let req = parse_json(body, state.config.max_body_bytes)?;
     let (req, id) =
         request_object(&req, &["volume", "scene", "algorithm", "width", "height", "format", "quality"])?;
@@ -370,12 +349,9 @@ const MAX_UPLOAD_CLUSTERS: usize = 1 << 24;
 /// job's status.
 pub async fn upload(
     State(state): State<AppState>,
-    headers: HeaderMap,
-    uri: Uri,
+    Editor(who): Editor,
     multipart: Result<Multipart, axum::extract::multipart::MultipartRejection>,
 ) -> ApiResult<Response> {
-    let who = principal(&state, &headers, &uri)?;
-    who.require(Role::Editor)?;
     let mut multipart = multipart.map_err(|r| ApiError::BadRequest(format!("upload: {}", r.body_text())))?;
     let limit = state.config.max_upload_bytes;
     let field_limit = state.config.max_field_bytes;

@@ -16,12 +16,13 @@ use axum::body::Bytes;
 use axum::extract::rejection::{BytesRejection, QueryRejection};
 use axum::extract::ws::Message;
 use axum::extract::{Path, Query, State};
-use axum::http::{HeaderMap, HeaderValue, StatusCode, Uri, header};
+use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde_json::{Map, Value, json};
 use tokio::sync::{Semaphore, mpsc};
 
 use super::AppState;
+use super::auth::Principal;
 use super::encode::{self, Format};
 use super::error::{ApiError, ApiResult};
 use super::rest::{frame_size, parse_json, prepare_scene, request_object};
@@ -194,11 +195,9 @@ pub fn probe_json(volume: &VolumeData, p: [f64; 3]) -> Value {
 /// `POST /api/slice`: `{volume, axis, position, width, height, scene}` in, PNG out.
 pub async fn rest_slice(
     State(state): State<AppState>,
-    headers: HeaderMap,
-    uri: Uri,
+    who: Principal,
     body: Result<Bytes, BytesRejection>,
 ) -> ApiResult<Response> {
-    let who = state.auth.authenticate_request(&headers, uri.query())?;
     let req = parse_json(body, state.config.max_body_bytes)?;
     let (req, id) = request_object(&req, &["volume", "axis", "position", "width", "height", "scene"])?;
     who.require_volume(id)?;
@@ -226,10 +225,8 @@ pub async fn rest_probe(
     State(state): State<AppState>,
     Path(id): Path<String>,
     query: Result<Query<std::collections::HashMap<String, String>>, QueryRejection>,
-    headers: HeaderMap,
-    uri: Uri,
+    who: Principal,
 ) -> ApiResult<Json<Value>> {
-    let who = state.auth.authenticate_request(&headers, uri.query())?;
     who.require_volume(&id)?;
     let Query(query) = query.map_err(|r| ApiError::BadRequest(format!("query: {}", r.body_text())))?;
     for k in query.keys() {
