@@ -9,7 +9,8 @@
 //!   and GPU LRU; [`budget`]: the interactive frame-time budget and its learned cost model;
 //! - [`backend`]: the trait the render thread drives, and a CPU test backend;
 //! - [`gpu_backend`]: the GPU renderer behind that trait (the default);
-//! - [`ws`]: WebSocket sessions; [`rest`]: REST handlers; [`jobs`]: upload jobs;
+//! - [`ws`]: WebSocket sessions; [`rest`]: REST handlers ([`request`]: their typed JSON
+//!   bodies); [`jobs`]: upload jobs;
 //! - [`slice`]: slice views and probes (REST and WebSocket), cut on the CPU;
 //! - [`origin`]: `Host` and `Origin` checks (DNS rebinding, cross-site use);
 //! - [`warm`]: the warm-up `mmvi serve` runs at start (pipelines, residency, first costs);
@@ -33,6 +34,7 @@ pub mod openapi;
 pub mod origin;
 pub mod quota;
 pub mod render_thread;
+pub mod request;
 pub mod rest;
 pub mod scene_model;
 pub mod slice;

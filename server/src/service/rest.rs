@@ -1,5 +1,7 @@
-//! REST handlers (documented in `docs/api.md` and `/api/openapi.json`). Bodies are parsed
-//! here, not by axum's extractors, so that every bad request gets the service's JSON error.
+//! REST handlers (documented in `docs/api.md` and `/api/openapi.json`). JSON bodies are
+//! parsed by [`super::request`], not by axum's `Json` extractor, so that every bad request
+//! gets the service's JSON error naming the field; the caller is a handler argument (the
+//! [`Principal`], [`Editor`] and [`Admin`] extractors of `auth.rs`).
 
 use std::sync::Arc;
 
@@ -19,51 +21,12 @@ use super::encode::{self, Format};
 use super::error::{ApiError, ApiResult};
 use super::jobs::{UploadInput, check_manifest_paths, safe_file_name};
 use super::metrics;
+use super::request::{RenderRequest, frame_edges, parse_body, positive_int, volume_id};
 use super::volumes::{VolumeMeta, valid_id};
 
-/// Parses a JSON body (already limited in size by `DefaultBodyLimit`).
-pub fn parse_json(body: Result<Bytes, BytesRejection>, limit: usize) -> ApiResult<Value> {
-    let body = body.map_err(|r| {
-        if r.status() == StatusCode::PAYLOAD_TOO_LARGE {
-            ApiError::PayloadTooLarge { limit }
-        } else {
-            ApiError::BadRequest(format!("reading the body: {}", r.body_text()))
-        }
-    })?;
-    serde_json::from_slice(&body).map_err(|e| ApiError::BadRequest(format!("malformed JSON: {e}")))
-}
-
 /// A frame size from two JSON values: integers in 1..=max_edge.
-/// A JSON request body as an object with only the `allowed` fields, and its `volume` id.
-pub fn request_object<'a>(
-    req: &'a Value,
-    allowed: &[&str],
-) -> ApiResult<(&'a serde_json::Map<String, Value>, &'a str)> {
-    let req = req.as_object().ok_or_else(|| ApiError::BadRequest("the body must be a JSON object".into()))?;
-    for k in req.keys() {
-        if !allowed.contains(&k.as_str()) {
-            return Err(ApiError::invalid(k, "unknown field"));
-        }
-    }
-    let id = req
-        .get("volume")
-        .and_then(Value::as_str)
-        .ok_or_else(|| ApiError::invalid("volume", "missing (a volume id string)"))?;
-    Ok((req, id))
-}
-
 pub fn frame_size(w: &Value, h: &Value, max_edge: u32) -> ApiResult<(u32, u32)> {
-    let dim = |v: &Value, field: &str| -> ApiResult<u64> {
-        match v {
-            Value::Number(n) => match n.as_u64() {
-                Some(x) if x >= 1 => Ok(x),
-                _ => Err(ApiError::invalid(field, format!("{n} is not a positive integer"))),
-            },
-            Value::Null => Err(ApiError::invalid(field, "missing")),
-            _ => Err(ApiError::invalid(field, "must be a positive integer")),
-        }
-    };
-    let (w, h) = (dim(w, "width")?, dim(h, "height")?);
+    let (w, h) = (positive_int(w, "width")?, positive_int(h, "height")?);
     if w > max_edge as u64 || h > max_edge as u64 {
         return Err(ApiError::FrameTooLarge { width: w, height: h, max_edge });
     }
@@ -224,33 +187,15 @@ pub async fn render(
     who: Principal,
     body: Result<Bytes, BytesRejection>,
 ) -> ApiResult<Response> {
-    let req = parse_json(body, state.config.max_body_bytes)?;
-    let (req, id) =
-        request_object(&req, &["volume", "scene", "algorithm", "width", "height", "format", "quality"])?;
-    who.require_volume(id)?;
-    let (width, height) = frame_size(
-        req.get("width").unwrap_or(&Value::Null),
-        req.get("height").unwrap_or(&Value::Null),
-        state.config.max_frame_edge,
-    )?;
-    let format = match req.get("format") {
-        None | Some(Value::Null) => Format::Png,
-        Some(Value::String(s)) if s == "png" => Format::Png,
-        Some(Value::String(s)) if s == "jpeg" || s == "jpg" => Format::Jpeg,
-        Some(other) => {
-            return Err(ApiError::invalid("format", format!("{other} is not \"png\" or \"jpeg\"")));
-        }
-    };
-    let quality = match req.get("quality") {
-        None | Some(Value::Null) => 90,
-        Some(v) => match v.as_u64() {
-            Some(q @ 1..=100) => q as u8,
-            _ => return Err(ApiError::invalid("quality", format!("{v} is not an integer in 1..=100"))),
-        },
-    };
-    let algorithm = algorithm(&state, req.get("algorithm"))?;
-    let volume = state.registry.get(id).await?;
-    let scene = prepare_scene(&**state.render.scene_model(), &volume.meta, None, req.get("scene"))?;
+    let req: RenderRequest = parse_body(body, state.config.max_body_bytes)?;
+    let id = volume_id(req.volume)?;
+    who.require_volume(&id)?;
+    let (width, height) = frame_edges(req.width, req.height, state.config.max_frame_edge)?;
+    let format = req.format.map_or(Format::Png, |f| f.0);
+    let quality = req.quality.map_or(90, |q| q.0);
+    let algorithm = algorithm(&state, req.algorithm.map(Value::String).as_ref())?;
+    let volume = state.registry.get(&id).await?;
+    let scene = prepare_scene(&**state.render.scene_model(), &volume.meta, None, req.scene.as_ref())?;
     check_frame_cost(&state, &scene, &volume.meta, width, height, &algorithm)?;
     super::quota::charge_frame(&state, &who, &scene, &volume.meta, (width, height), &algorithm)
         .map_err(|e| e.to_api_error())?;

@@ -25,7 +25,10 @@ use super::AppState;
 use super::auth::Principal;
 use super::encode::{self, Format};
 use super::error::{ApiError, ApiResult};
-use super::rest::{frame_size, parse_json, prepare_scene, request_object};
+use super::request::{
+    AXIS_MISSING, FRACTION_MISSING, SliceBody, axis, fraction, frame_edges, parse_body, volume_id,
+};
+use super::rest::{frame_size, prepare_scene};
 use super::volumes::VolumeData;
 use crate::render::Scene;
 use crate::render::slice::{self, Axis};
@@ -51,32 +54,9 @@ pub struct SliceRequest {
     pub height: u32,
 }
 
-/// A fraction of the world box: a finite number in [0, 1].
-fn fraction(v: Option<&Value>, field: &str) -> ApiResult<f64> {
-    match v {
-        None | Some(Value::Null) => {
-            Err(ApiError::invalid(field, "missing (a fraction 0..1 of the world box)"))
-        }
-        Some(Value::Number(n)) => match n.as_f64() {
-            Some(f) if f.is_finite() && (0.0..=1.0).contains(&f) => Ok(f),
-            _ => Err(ApiError::invalid(field, format!("{n} is not in [0, 1] (a fraction of the world box)"))),
-        },
-        Some(other) => Err(ApiError::invalid(field, format!("{other} is not a number in [0, 1]"))),
-    }
-}
-
 /// Parses `axis`, `position`, `width` and `height` of a slice request.
 pub fn parse_slice(req: &Map<String, Value>, max_edge: u32) -> ApiResult<SliceRequest> {
-    let axis = match req.get("axis") {
-        Some(Value::String(s)) => Axis::parse(s).ok_or_else(|| {
-            let s: String = s.chars().take(32).collect();
-            ApiError::invalid("axis", format!("`{s}` is not axial, coronal or sagittal"))
-        })?,
-        None | Some(Value::Null) => {
-            return Err(ApiError::invalid("axis", "missing (axial, coronal or sagittal)"));
-        }
-        Some(_) => return Err(ApiError::invalid("axis", "must be \"axial\", \"coronal\" or \"sagittal\"")),
-    };
+    let axis = axis(req.get("axis"))?;
     let position = fraction(req.get("position"), "position")?;
     let null = Value::Null;
     let (width, height) =
@@ -198,12 +178,15 @@ pub async fn rest_slice(
     who: Principal,
     body: Result<Bytes, BytesRejection>,
 ) -> ApiResult<Response> {
-    let req = parse_json(body, state.config.max_body_bytes)?;
-    let (req, id) = request_object(&req, &["volume", "axis", "position", "width", "height", "scene"])?;
-    who.require_volume(id)?;
-    let slice_req = parse_slice(req, state.config.max_frame_edge)?;
-    let volume = state.registry.get(id).await?;
-    let scene = prepare_scene(&**state.render.scene_model(), &volume.meta, None, req.get("scene"))?;
+    let req: SliceBody = parse_body(body, state.config.max_body_bytes)?;
+    let id = volume_id(req.volume)?;
+    who.require_volume(&id)?;
+    let axis = req.axis.ok_or_else(|| ApiError::invalid("axis", AXIS_MISSING))?.0;
+    let position = req.position.ok_or_else(|| ApiError::invalid("position", FRACTION_MISSING))?.0;
+    let (width, height) = frame_edges(req.width, req.height, state.config.max_frame_edge)?;
+    let slice_req = SliceRequest { axis, position, width, height };
+    let volume = state.registry.get(&id).await?;
+    let scene = prepare_scene(&**state.render.scene_model(), &volume.meta, None, req.scene.as_ref())?;
     let out = render_blocking(volume, Arc::new(scene), slice_req).await?;
     let mut resp = (StatusCode::OK, out.png).into_response();
     let h = resp.headers_mut();
