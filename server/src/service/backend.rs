@@ -13,6 +13,7 @@ use std::time::Duration;
 use image::RgbaImage;
 use serde_json::Value;
 
+use super::hash::fnv1a;
 use super::scene_model::RenderSceneModel;
 use super::volumes::{VolumeData, VolumeKey, VolumeMeta};
 use crate::render::CancelToken;
@@ -156,16 +157,6 @@ pub fn merge_patch(target: &mut Value, patch: &Value) {
         }
         other => *target = other.clone(),
     }
-}
-
-/// FNV-1a, 64 bits: a stable hash (std's hasher may change between releases).
-pub fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    h
 }
 
 // --- the CPU test backend -------------------------------------------------------------------

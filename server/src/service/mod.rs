@@ -9,12 +9,12 @@
 //!   and GPU LRU; [`budget`]: the interactive frame-time budget and its learned cost model;
 //! - [`backend`]: the trait the render thread drives, and a CPU test backend;
 //! - [`gpu_backend`]: the GPU renderer behind that trait (the default);
-//! - [`ws`]: WebSocket sessions; [`rest`]: REST handlers ([`request`]: their typed JSON
-//!   bodies); [`jobs`]: upload jobs;
+//! - [`ws`]: WebSocket sessions; [`rest`]: REST handlers; [`jobs`]: upload jobs;
+//! - [`request`]: checks of what clients ask for (both), the typed REST bodies;
 //! - [`slice`]: slice views and probes (REST and WebSocket), cut on the CPU;
 //! - [`origin`]: `Host` and `Origin` checks (DNS rebinding, cross-site use);
 //! - [`warm`]: the warm-up `mmvi serve` runs at start (pipelines, residency, first costs);
-//! - [`encode`], [`metrics`], [`error`], [`web`] (the embedded viewer), [`openapi`].
+//! - [`encode`], [`metrics`], [`error`], [`hash`], [`web`] (the embedded viewer), [`openapi`].
 //!
 //! [`app`] builds the router from an [`AppState`]; [`Server`] binds it, and shuts everything
 //! down in order (sessions, HTTP, jobs, render thread).
@@ -27,6 +27,7 @@ pub mod encode;
 pub mod error;
 pub mod frame_cost;
 pub mod gpu_backend;
+pub mod hash;
 pub mod jobs;
 pub mod listener;
 pub mod metrics;

@@ -1,11 +1,13 @@
-//! The JSON bodies of `POST /api/render` and `POST /api/slice`, parsed into typed requests.
+//! Checking what clients ask for, for REST and WebSocket alike: frame sizes, algorithms,
+//! scenes (a patch merged onto a base, validated), frame costs, slice axes and positions.
 //!
-//! Each envelope is a `deny_unknown_fields` struct whose fields check their own JSON value
-//! with the same checks (and the same words) as the WebSocket messages, so an error names
-//! its field: `{"code": "invalid", "message": "width: 0 is not a positive integer"}`. Fields
-//! are optional in the struct (`null` is the same as absent) and required ones are checked
-//! after parsing, in the order the handlers need them. The scene stays a JSON value: it is
-//! a patch merged onto the volume's default scene, then validated as a whole.
+//! The JSON bodies of `POST /api/render` and `POST /api/slice` are parsed into typed
+//! requests: each envelope is a `deny_unknown_fields` struct whose fields check their own
+//! JSON value with the same checks (and the same words) as the WebSocket messages, so an error
+//! names its field: `{"code": "invalid", "message": "width: 0 is not a positive integer"}`.
+//! Fields are optional in the struct (`null` is the same as absent) and required ones are
+//! checked after parsing, in the order the handlers need them. The scene stays a JSON value:
+//! it is a patch merged onto the volume's default scene, then validated as a whole.
 
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
@@ -14,8 +16,11 @@ use serde::Deserialize;
 use serde::de::{DeserializeOwned, Deserializer, Error as _};
 use serde_json::Value;
 
+use super::AppState;
+use super::backend::SceneModel;
 use super::encode::Format;
 use super::error::{ApiError, ApiResult};
+use super::volumes::VolumeMeta;
 use crate::render::slice::Axis;
 
 /// Parses a JSON body (already limited in size by `DefaultBodyLimit`).
@@ -129,6 +134,67 @@ pub fn fraction(v: Option<&Value>, field: &str) -> ApiResult<f64> {
             _ => Err(ApiError::invalid(field, format!("{n} is not in [0, 1] (a fraction of the world box)"))),
         },
         Some(other) => Err(ApiError::invalid(field, format!("{other} is not a number in [0, 1]"))),
+    }
+}
+
+/// A frame size from two JSON values: integers in 1..=max_edge.
+pub fn frame_size(w: &Value, h: &Value, max_edge: u32) -> ApiResult<(u32, u32)> {
+    let (w, h) = (positive_int(w, "width")?, positive_int(h, "height")?);
+    if w > max_edge as u64 || h > max_edge as u64 {
+        return Err(ApiError::FrameTooLarge { width: w, height: h, max_edge });
+    }
+    Ok((w as u32, h as u32))
+}
+
+/// `base` (or the volume's default scene) with `patch` merged in, validated.
+pub fn prepare_scene(
+    model: &dyn SceneModel,
+    meta: &VolumeMeta,
+    base: Option<&Value>,
+    patch: Option<&Value>,
+) -> ApiResult<Value> {
+    let base = match base {
+        Some(b) => b.clone(),
+        None => model.default_scene(meta),
+    };
+    let merged = match patch {
+        Some(p) if !p.is_null() => {
+            if !p.is_object() {
+                return Err(ApiError::invalid("scene", "must be an object"));
+            }
+            model.merge(&base, p)
+        }
+        _ => base,
+    };
+    model.validate(&merged, meta).map_err(|e| {
+        let field = if e.field == "scene" { e.field } else { format!("scene.{}", e.field) };
+        ApiError::invalid(field, e.message)
+    })
+}
+
+/// Refuses a frame over the server's cost budget ([`super::frame_cost`]).
+pub fn check_frame_cost(
+    state: &AppState,
+    scene: &Value,
+    meta: &VolumeMeta,
+    width: u32,
+    height: u32,
+    algorithm: &str,
+) -> ApiResult<()> {
+    let input = super::frame_cost::input_from_scene(scene, meta.dims, width, height, algorithm);
+    super::frame_cost::check(&input, state.config.max_frame_cost)
+}
+
+/// An algorithm name: given and known, or the backend's default.
+pub fn algorithm(state: &AppState, v: Option<&Value>) -> ApiResult<String> {
+    let info = state.render.info();
+    match v {
+        None | Some(Value::Null) => Ok(info.default_algorithm.clone()),
+        Some(Value::String(s)) if info.algorithms.iter().any(|a| a == s) => Ok(s.clone()),
+        Some(other) => Err(ApiError::invalid(
+            "algorithm",
+            format!("{other} is not one of {}", info.algorithms.join(", ")),
+        )),
     }
 }
 

@@ -16,74 +16,15 @@ use tokio::io::AsyncWriteExt;
 
 use super::AppState;
 use super::auth::{Admin, Editor, Principal};
-use super::backend::{BackendError, SceneModel};
+use super::backend::BackendError;
 use super::encode::{self, Format};
 use super::error::{ApiError, ApiResult};
 use super::jobs::{UploadInput, check_manifest_paths, safe_file_name};
 use super::metrics;
-use super::request::{RenderRequest, frame_edges, parse_body, positive_int, volume_id};
-use super::volumes::{VolumeMeta, valid_id};
-
-/// A frame size from two JSON values: integers in 1..=max_edge.
-pub fn frame_size(w: &Value, h: &Value, max_edge: u32) -> ApiResult<(u32, u32)> {
-    let (w, h) = (positive_int(w, "width")?, positive_int(h, "height")?);
-    if w > max_edge as u64 || h > max_edge as u64 {
-        return Err(ApiError::FrameTooLarge { width: w, height: h, max_edge });
-    }
-    Ok((w as u32, h as u32))
-}
-
-/// `base` (or the volume's default scene) with `patch` merged in, validated.
-pub fn prepare_scene(
-    model: &dyn SceneModel,
-    meta: &VolumeMeta,
-    base: Option<&Value>,
-    patch: Option<&Value>,
-) -> ApiResult<Value> {
-    let base = match base {
-        Some(b) => b.clone(),
-        None => model.default_scene(meta),
-    };
-    let merged = match patch {
-        Some(p) if !p.is_null() => {
-            if !p.is_object() {
-                return Err(ApiError::invalid("scene", "must be an object"));
-            }
-            model.merge(&base, p)
-        }
-        _ => base,
-    };
-    model.validate(&merged, meta).map_err(|e| {
-        let field = if e.field == "scene" { e.field } else { format!("scene.{}", e.field) };
-        ApiError::invalid(field, e.message)
-    })
-}
-
-/// Refuses a frame over the server's cost budget ([`super::frame_cost`]).
-pub fn check_frame_cost(
-    state: &AppState,
-    scene: &Value,
-    meta: &super::volumes::VolumeMeta,
-    width: u32,
-    height: u32,
-    algorithm: &str,
-) -> ApiResult<()> {
-    let input = super::frame_cost::input_from_scene(scene, meta.dims, width, height, algorithm);
-    super::frame_cost::check(&input, state.config.max_frame_cost)
-}
-
-/// An algorithm name: given and known, or the backend's default.
-pub fn algorithm(state: &AppState, v: Option<&Value>) -> ApiResult<String> {
-    let info = state.render.info();
-    match v {
-        None | Some(Value::Null) => Ok(info.default_algorithm.clone()),
-        Some(Value::String(s)) if info.algorithms.iter().any(|a| a == s) => Ok(s.clone()),
-        Some(other) => Err(ApiError::invalid(
-            "algorithm",
-            format!("{other} is not one of {}", info.algorithms.join(", ")),
-        )),
-    }
-}
+use super::request::{
+    RenderRequest, algorithm, check_frame_cost, frame_edges, parse_body, prepare_scene, volume_id,
+};
+use super::volumes::valid_id;
 
 pub async fn health(State(state): State<AppState>) -> Response {
     let info = state.render.info();

@@ -26,9 +26,9 @@ use super::auth::Principal;
 use super::encode::{self, Format};
 use super::error::{ApiError, ApiResult};
 use super::request::{
-    AXIS_MISSING, FRACTION_MISSING, SliceBody, axis, fraction, frame_edges, parse_body, volume_id,
+    AXIS_MISSING, FRACTION_MISSING, SliceBody, axis, fraction, frame_edges, frame_size, parse_body,
+    prepare_scene, volume_id,
 };
-use super::rest::{frame_size, prepare_scene};
 use super::volumes::VolumeData;
 use crate::render::Scene;
 use crate::render::slice::{self, Axis};

@@ -23,8 +23,8 @@ use std::time::SystemTime;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use super::backend::fnv1a;
 use super::error::ApiError;
+use super::hash::fnv1a;
 use crate::transform::{ClusteredVolume, MmviLimits};
 use crate::volume::label_names::LabelNames;
 use crate::volume::{ResampledVolume, phantom, resample};

@@ -15,7 +15,7 @@ use super::AppState;
 use super::backend::BackendError;
 use super::budget;
 use super::render_thread::{Priority, RenderDone, RenderJob};
-use super::rest::prepare_scene;
+use super::request::prepare_scene;
 
 /// The window the warm-up frames are sized for.
 const WINDOW: (u32, u32) = (640, 400);

@@ -41,7 +41,7 @@ use super::encode::{self, Format};
 use super::error::ApiError;
 use super::metrics;
 use super::render_thread::{Priority, RenderDone, RenderJob};
-use super::rest::{algorithm, check_frame_cost, frame_size, prepare_scene};
+use super::request::{algorithm, check_frame_cost, frame_size, prepare_scene};
 use super::volumes::VolumeData;
 
 /// The protocol version this server speaks (`hello.protocol`, `ready.protocol`).
