@@ -81,9 +81,7 @@ pub trait SceneModel: Send + Sync {
     /// Merges a partial scene into `base` (default: RFC 7396 JSON merge patch: objects merge
     /// key by key, anything else replaces, `null` removes).
     fn merge(&self, base: &Value, patch: &Value) -> Value {
-        let mut out = base.clone();
-        merge_patch(&mut out, patch);
-        out
+        crate::render::scene::merge(base.clone(), patch.clone())
     }
 
     /// Checks a full scene: types, finite numbers, ranges. Returns it normalized (the form
@@ -139,24 +137,10 @@ pub fn default_factory() -> BackendFactory {
     super::gpu_backend::GpuBackend::factory(crate::render::GpuOptions::from_env())
 }
 
-/// RFC 7396 JSON merge patch.
+/// RFC 7396 JSON merge patch applied in place: [`crate::render::scene::merge`], the one
+/// implementation.
 pub fn merge_patch(target: &mut Value, patch: &Value) {
-    match patch {
-        Value::Object(p) => {
-            if !target.is_object() {
-                *target = Value::Object(Default::default());
-            }
-            let t = target.as_object_mut().expect("made an object above");
-            for (k, v) in p {
-                if v.is_null() {
-                    t.remove(k);
-                } else {
-                    merge_patch(t.entry(k.clone()).or_insert(Value::Null), v);
-                }
-            }
-        }
-        other => *target = other.clone(),
-    }
+    *target = crate::render::scene::merge(std::mem::take(target), patch.clone());
 }
 
 // --- the CPU test backend -------------------------------------------------------------------

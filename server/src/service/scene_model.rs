@@ -7,7 +7,7 @@ use serde_json::Value;
 
 use super::backend::{SceneError, SceneModel};
 use super::volumes::{SourceKind, VolumeMeta};
-use crate::render::scene::{self, TransferFunction};
+use crate::render::scene::TransferFunction;
 use crate::render::{RenderError, Scene};
 
 /// The renderer's scene (`crate::render::Scene`, `docs/scene.md`) as the service's scene
@@ -54,10 +54,6 @@ impl SceneModel for RenderSceneModel {
             s.transfer_functions = Some(tfs.collect());
         }
         s.to_value()
-    }
-
-    fn merge(&self, base: &Value, patch: &Value) -> Value {
-        scene::merge(base.clone(), patch.clone())
     }
 
     fn validate(&self, value: &Value, volume: &VolumeMeta) -> Result<Value, SceneError> {
