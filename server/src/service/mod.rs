@@ -10,10 +10,11 @@
 //! - [`backend`]: the trait the render thread drives, and a CPU test backend;
 //! - [`gpu_backend`]: the GPU renderer behind that trait (the default);
 //! - [`ws`]: WebSocket sessions; [`rest`]: REST handlers; [`jobs`]: upload jobs;
+//! - [`request`]: checks of what clients ask for (both), the typed REST bodies;
 //! - [`slice`]: slice views and probes (REST and WebSocket), cut on the CPU;
 //! - [`origin`]: `Host` and `Origin` checks (DNS rebinding, cross-site use);
 //! - [`warm`]: the warm-up `mmvi serve` runs at start (pipelines, residency, first costs);
-//! - [`encode`], [`metrics`], [`error`], [`web`] (the embedded viewer), [`openapi`].
+//! - [`encode`], [`metrics`], [`error`], [`hash`], [`web`] (the embedded viewer), [`openapi`].
 //!
 //! [`app`] builds the router from an [`AppState`]; [`Server`] binds it, and shuts everything
 //! down in order (sessions, HTTP, jobs, render thread).
@@ -26,6 +27,7 @@ pub mod encode;
 pub mod error;
 pub mod frame_cost;
 pub mod gpu_backend;
+pub mod hash;
 pub mod jobs;
 pub mod listener;
 pub mod metrics;
@@ -33,6 +35,7 @@ pub mod openapi;
 pub mod origin;
 pub mod quota;
 pub mod render_thread;
+pub mod request;
 pub mod rest;
 pub mod scene_model;
 pub mod slice;

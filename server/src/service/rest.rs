@@ -1,5 +1,7 @@
-//! REST handlers (documented in `docs/api.md` and `/api/openapi.json`). Bodies are parsed
-//! here, not by axum's extractors, so that every bad request gets the service's JSON error.
+//! REST handlers (documented in `docs/api.md` and `/api/openapi.json`). JSON bodies are
+//! parsed by [`super::request`], not by axum's `Json` extractor, so that every bad request
+//! gets the service's JSON error naming the field; the caller is a handler argument (the
+//! [`Principal`], [`Editor`] and [`Admin`] extractors of `auth.rs`).
 
 use std::sync::Arc;
 
@@ -7,124 +9,22 @@ use axum::Json;
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
 use axum::extract::{Multipart, Path, State};
-use axum::http::{HeaderMap, HeaderValue, StatusCode, Uri, header};
+use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde_json::{Value, json};
 use tokio::io::AsyncWriteExt;
 
 use super::AppState;
-use super::auth::{Principal, Role};
-use super::backend::{BackendError, SceneModel};
+use super::auth::{Admin, Editor, Principal};
+use super::backend::BackendError;
 use super::encode::{self, Format};
 use super::error::{ApiError, ApiResult};
 use super::jobs::{UploadInput, check_manifest_paths, safe_file_name};
 use super::metrics;
-use super::volumes::{VolumeMeta, valid_id};
-
-fn principal(state: &AppState, headers: &HeaderMap, uri: &Uri) -> ApiResult<Principal> {
-    state.auth.authenticate_request(headers, uri.query())
-}
-
-/// Parses a JSON body (already limited in size by `DefaultBodyLimit`).
-pub fn parse_json(body: Result<Bytes, BytesRejection>, limit: usize) -> ApiResult<Value> {
-    let body = body.map_err(|r| {
-        if r.status() == StatusCode::PAYLOAD_TOO_LARGE {
-            ApiError::PayloadTooLarge { limit }
-        } else {
-            ApiError::BadRequest(format!("reading the body: {}", r.body_text()))
-        }
-    })?;
-    serde_json::from_slice(&body).map_err(|e| ApiError::BadRequest(format!("malformed JSON: {e}")))
-}
-
-/// A frame size from two JSON values: integers in 1..=max_edge.
-/// A JSON request body as an object with only the `allowed` fields, and its `volume` id.
-pub fn request_object<'a>(
-    req: &'a Value,
-    allowed: &[&str],
-) -> ApiResult<(&'a serde_json::Map<String, Value>, &'a str)> {
-    let req = req.as_object().ok_or_else(|| ApiError::BadRequest("the body must be a JSON object".into()))?;
-    for k in req.keys() {
-        if !allowed.contains(&k.as_str()) {
-            return Err(ApiError::invalid(k, "unknown field"));
-        }
-    }
-    let id = req
-        .get("volume")
-        .and_then(Value::as_str)
-        .ok_or_else(|| ApiError::invalid("volume", "missing (a volume id string)"))?;
-    Ok((req, id))
-}
-
-pub fn frame_size(w: &Value, h: &Value, max_edge: u32) -> ApiResult<(u32, u32)> {
-    let dim = |v: &Value, field: &str| -> ApiResult<u64> {
-        match v {
-            Value::Number(n) => match n.as_u64() {
-                Some(x) if x >= 1 => Ok(x),
-                _ => Err(ApiError::invalid(field, format!("{n} is not a positive integer"))),
-            },
-            Value::Null => Err(ApiError::invalid(field, "missing")),
-            _ => Err(ApiError::invalid(field, "must be a positive integer")),
-        }
-    };
-    let (w, h) = (dim(w, "width")?, dim(h, "height")?);
-    if w > max_edge as u64 || h > max_edge as u64 {
-        return Err(ApiError::FrameTooLarge { width: w, height: h, max_edge });
-    }
-    Ok((w as u32, h as u32))
-}
-
-/// `base` (or the volume's default scene) with `patch` merged in, validated.
-pub fn prepare_scene(
-    model: &dyn SceneModel,
-    meta: &VolumeMeta,
-    base: Option<&Value>,
-    patch: Option<&Value>,
-) -> ApiResult<Value> {
-    let base = match base {
-        Some(b) => b.clone(),
-        None => model.default_scene(meta),
-    };
-    let merged = match patch {
-        Some(p) if !p.is_null() => {
-            if !p.is_object() {
-                return Err(ApiError::invalid("scene", "must be an object"));
-            }
-            model.merge(&base, p)
-        }
-        _ => base,
-    };
-    model.validate(&merged, meta).map_err(|e| {
-        let field = if e.field == "scene" { e.field } else { format!("scene.{}", e.field) };
-        ApiError::invalid(field, e.message)
-    })
-}
-
-/// Refuses a frame over the server's cost budget ([`super::frame_cost`]).
-pub fn check_frame_cost(
-    state: &AppState,
-    scene: &Value,
-    meta: &super::volumes::VolumeMeta,
-    width: u32,
-    height: u32,
-    algorithm: &str,
-) -> ApiResult<()> {
-    let input = super::frame_cost::input_from_scene(scene, meta.dims, width, height, algorithm);
-    super::frame_cost::check(&input, state.config.max_frame_cost)
-}
-
-/// An algorithm name: given and known, or the backend's default.
-pub fn algorithm(state: &AppState, v: Option<&Value>) -> ApiResult<String> {
-    let info = state.render.info();
-    match v {
-        None | Some(Value::Null) => Ok(info.default_algorithm.clone()),
-        Some(Value::String(s)) if info.algorithms.iter().any(|a| a == s) => Ok(s.clone()),
-        Some(other) => Err(ApiError::invalid(
-            "algorithm",
-            format!("{other} is not one of {}", info.algorithms.join(", ")),
-        )),
-    }
-}
+use super::request::{
+    RenderRequest, algorithm, check_frame_cost, frame_edges, parse_body, prepare_scene, volume_id,
+};
+use super::volumes::valid_id;
 
 pub async fn health(State(state): State<AppState>) -> Response {
     let info = state.render.info();
@@ -162,12 +62,7 @@ pub async fn metrics(State(state): State<AppState>) -> Response {
         .into_response()
 }
 
-pub async fn list_volumes(
-    State(state): State<AppState>,
-    headers: HeaderMap,
-    uri: Uri,
-) -> ApiResult<Json<Value>> {
-    let who = principal(&state, &headers, &uri)?;
+pub async fn list_volumes(State(state): State<AppState>, who: Principal) -> ApiResult<Json<Value>> {
     let reg = state.registry.clone();
     let list = tokio::task::spawn_blocking(move || reg.list())
         .await
@@ -179,10 +74,8 @@ pub async fn list_volumes(
 pub async fn get_volume(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    headers: HeaderMap,
-    uri: Uri,
+    who: Principal,
 ) -> ApiResult<Json<Value>> {
-    let who = principal(&state, &headers, &uri)?;
     who.require_volume(&id)?;
     let v = state.registry.get(&id).await?;
     let mut meta = serde_json::to_value(&*v.meta).map_err(|e| ApiError::Internal(e.to_string()))?;
@@ -196,11 +89,8 @@ pub async fn get_volume(
 pub async fn delete_volume(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    headers: HeaderMap,
-    uri: Uri,
+    Admin(who): Admin,
 ) -> ApiResult<Json<Value>> {
-    let who = principal(&state, &headers, &uri)?;
-    who.require(Role::Admin)?;
     who.require_volume(&id)?;
     if !valid_id(&id) || !state.registry.exists(&id) {
         return Err(ApiError::not_found("volume", id));
@@ -215,21 +105,16 @@ pub async fn delete_volume(
 pub async fn get_job(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    headers: HeaderMap,
-    uri: Uri,
+    who: Principal,
 ) -> ApiResult<Json<Value>> {
-    let who = principal(&state, &headers, &uri)?;
     Ok(Json(json!(state.jobs.get(&id, &who)?)))
 }
 
 pub async fn cancel_job(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    headers: HeaderMap,
-    uri: Uri,
+    Editor(who): Editor,
 ) -> ApiResult<Json<Value>> {
-    let who = principal(&state, &headers, &uri)?;
-    who.require(Role::Editor)?;
     Ok(Json(json!(state.jobs.cancel(&id, &who)?)))
 }
 
@@ -240,38 +125,18 @@ pub async fn method_not_allowed() -> ApiError {
 /// `POST /api/render`: scene in, image out.
 pub async fn render(
     State(state): State<AppState>,
-    headers: HeaderMap,
-    uri: Uri,
+    who: Principal,
     body: Result<Bytes, BytesRejection>,
 ) -> ApiResult<Response> {
-    let who = principal(&state, &headers, &uri)?;
-    let req = parse_json(body, state.config.max_body_bytes)?;
-    let (req, id) =
-        request_object(&req, &["volume", "scene", "algorithm", "width", "height", "format", "quality"])?;
-    who.require_volume(id)?;
-    let (width, height) = frame_size(
-        req.get("width").unwrap_or(&Value::Null),
-        req.get("height").unwrap_or(&Value::Null),
-        state.config.max_frame_edge,
-    )?;
-    let format = match req.get("format") {
-        None | Some(Value::Null) => Format::Png,
-        Some(Value::String(s)) if s == "png" => Format::Png,
-        Some(Value::String(s)) if s == "jpeg" || s == "jpg" => Format::Jpeg,
-        Some(other) => {
-            return Err(ApiError::invalid("format", format!("{other} is not \"png\" or \"jpeg\"")));
-        }
-    };
-    let quality = match req.get("quality") {
-        None | Some(Value::Null) => 90,
-        Some(v) => match v.as_u64() {
-            Some(q @ 1..=100) => q as u8,
-            _ => return Err(ApiError::invalid("quality", format!("{v} is not an integer in 1..=100"))),
-        },
-    };
-    let algorithm = algorithm(&state, req.get("algorithm"))?;
-    let volume = state.registry.get(id).await?;
-    let scene = prepare_scene(&**state.render.scene_model(), &volume.meta, None, req.get("scene"))?;
+    let req: RenderRequest = parse_body(body, state.config.max_body_bytes)?;
+    let id = volume_id(req.volume)?;
+    who.require_volume(&id)?;
+    let (width, height) = frame_edges(req.width, req.height, state.config.max_frame_edge)?;
+    let format = req.format.map_or(Format::Png, |f| f.0);
+    let quality = req.quality.map_or(90, |q| q.0);
+    let algorithm = algorithm(&state, req.algorithm.map(Value::String).as_ref())?;
+    let volume = state.registry.get(&id).await?;
+    let scene = prepare_scene(&**state.render.scene_model(), &volume.meta, None, req.scene.as_ref())?;
     check_frame_cost(&state, &scene, &volume.meta, width, height, &algorithm)?;
     super::quota::charge_frame(&state, &who, &scene, &volume.meta, (width, height), &algorithm)
         .map_err(|e| e.to_api_error())?;
@@ -370,12 +235,9 @@ const MAX_UPLOAD_CLUSTERS: usize = 1 << 24;
 /// job's status.
 pub async fn upload(
     State(state): State<AppState>,
-    headers: HeaderMap,
-    uri: Uri,
+    Editor(who): Editor,
     multipart: Result<Multipart, axum::extract::multipart::MultipartRejection>,
 ) -> ApiResult<Response> {
-    let who = principal(&state, &headers, &uri)?;
-    who.require(Role::Editor)?;
     let mut multipart = multipart.map_err(|r| ApiError::BadRequest(format!("upload: {}", r.body_text())))?;
     let limit = state.config.max_upload_bytes;
     let field_limit = state.config.max_field_bytes;

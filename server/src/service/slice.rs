@@ -16,15 +16,19 @@ use axum::body::Bytes;
 use axum::extract::rejection::{BytesRejection, QueryRejection};
 use axum::extract::ws::Message;
 use axum::extract::{Path, Query, State};
-use axum::http::{HeaderMap, HeaderValue, StatusCode, Uri, header};
+use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde_json::{Map, Value, json};
 use tokio::sync::{Semaphore, mpsc};
 
 use super::AppState;
+use super::auth::Principal;
 use super::encode::{self, Format};
 use super::error::{ApiError, ApiResult};
-use super::rest::{frame_size, parse_json, prepare_scene, request_object};
+use super::request::{
+    AXIS_MISSING, FRACTION_MISSING, SliceBody, axis, fraction, frame_edges, frame_size, parse_body,
+    prepare_scene, volume_id,
+};
 use super::volumes::VolumeData;
 use crate::render::Scene;
 use crate::render::slice::{self, Axis};
@@ -50,32 +54,9 @@ pub struct SliceRequest {
     pub height: u32,
 }
 
-/// A fraction of the world box: a finite number in [0, 1].
-fn fraction(v: Option<&Value>, field: &str) -> ApiResult<f64> {
-    match v {
-        None | Some(Value::Null) => {
-            Err(ApiError::invalid(field, "missing (a fraction 0..1 of the world box)"))
-        }
-        Some(Value::Number(n)) => match n.as_f64() {
-            Some(f) if f.is_finite() && (0.0..=1.0).contains(&f) => Ok(f),
-            _ => Err(ApiError::invalid(field, format!("{n} is not in [0, 1] (a fraction of the world box)"))),
-        },
-        Some(other) => Err(ApiError::invalid(field, format!("{other} is not a number in [0, 1]"))),
-    }
-}
-
 /// Parses `axis`, `position`, `width` and `height` of a slice request.
 pub fn parse_slice(req: &Map<String, Value>, max_edge: u32) -> ApiResult<SliceRequest> {
-    let axis = match req.get("axis") {
-        Some(Value::String(s)) => Axis::parse(s).ok_or_else(|| {
-            let s: String = s.chars().take(32).collect();
-            ApiError::invalid("axis", format!("`{s}` is not axial, coronal or sagittal"))
-        })?,
-        None | Some(Value::Null) => {
-            return Err(ApiError::invalid("axis", "missing (axial, coronal or sagittal)"));
-        }
-        Some(_) => return Err(ApiError::invalid("axis", "must be \"axial\", \"coronal\" or \"sagittal\"")),
-    };
+    let axis = axis(req.get("axis"))?;
     let position = fraction(req.get("position"), "position")?;
     let null = Value::Null;
     let (width, height) =
@@ -194,17 +175,18 @@ pub fn probe_json(volume: &VolumeData, p: [f64; 3]) -> Value {
 /// `POST /api/slice`: `{volume, axis, position, width, height, scene}` in, PNG out.
 pub async fn rest_slice(
     State(state): State<AppState>,
-    headers: HeaderMap,
-    uri: Uri,
+    who: Principal,
     body: Result<Bytes, BytesRejection>,
 ) -> ApiResult<Response> {
-    let who = state.auth.authenticate_request(&headers, uri.query())?;
-    let req = parse_json(body, state.config.max_body_bytes)?;
-    let (req, id) = request_object(&req, &["volume", "axis", "position", "width", "height", "scene"])?;
-    who.require_volume(id)?;
-    let slice_req = parse_slice(req, state.config.max_frame_edge)?;
-    let volume = state.registry.get(id).await?;
-    let scene = prepare_scene(&**state.render.scene_model(), &volume.meta, None, req.get("scene"))?;
+    let req: SliceBody = parse_body(body, state.config.max_body_bytes)?;
+    let id = volume_id(req.volume)?;
+    who.require_volume(&id)?;
+    let axis = req.axis.ok_or_else(|| ApiError::invalid("axis", AXIS_MISSING))?.0;
+    let position = req.position.ok_or_else(|| ApiError::invalid("position", FRACTION_MISSING))?.0;
+    let (width, height) = frame_edges(req.width, req.height, state.config.max_frame_edge)?;
+    let slice_req = SliceRequest { axis, position, width, height };
+    let volume = state.registry.get(&id).await?;
+    let scene = prepare_scene(&**state.render.scene_model(), &volume.meta, None, req.scene.as_ref())?;
     let out = render_blocking(volume, Arc::new(scene), slice_req).await?;
     let mut resp = (StatusCode::OK, out.png).into_response();
     let h = resp.headers_mut();
@@ -226,10 +208,8 @@ pub async fn rest_probe(
     State(state): State<AppState>,
     Path(id): Path<String>,
     query: Result<Query<std::collections::HashMap<String, String>>, QueryRejection>,
-    headers: HeaderMap,
-    uri: Uri,
+    who: Principal,
 ) -> ApiResult<Json<Value>> {
-    let who = state.auth.authenticate_request(&headers, uri.query())?;
     who.require_volume(&id)?;
     let Query(query) = query.map_err(|r| ApiError::BadRequest(format!("query: {}", r.body_text())))?;
     for k in query.keys() {
