@@ -302,6 +302,20 @@ export function decodeHash(hash) {
 }
 
 /**
+ * What a change of the URL hash (the user edited or pasted a link) asks for, given the hash
+ * the page wrote itself last (`written`, which is no change) and the open volume:
+ * null (nothing), {open: volume, decoded} (another volume, then its state from the link), or
+ * {apply: decoded} (the link's state on the open volume).
+ */
+export function hashChange(hash, written, volumeId) {
+  const h = String(hash || '').replace(/^#/, '');
+  if (h === written) return null;
+  const decoded = decodeHash(h);
+  if (decoded.volume && decoded.volume !== volumeId) return { open: decoded.volume, decoded };
+  return { apply: decoded };
+}
+
+/**
  * Splits a scene's transfer functions into those of modalities the volume has and the rest:
  * {scene (a copy without the unknown ones), unknown: [names]}. A server refuses a scene that
  * names a modality the volume lacks, and every later full scene with it, so such names are
