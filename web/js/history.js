@@ -81,3 +81,10 @@ export class History {
 function sameState(a, b) {
   return JSON.stringify(a) === JSON.stringify(b);
 }
+
+/** What a key press with Ctrl or ⌘ does to the history (Ctrl+Z, Ctrl+Shift+Z, Ctrl+Y): 'undo', 'redo' or null. */
+export function undoKey(e) {
+  const k = e.key.toLowerCase();
+  if (k !== 'z' && k !== 'y') return null;
+  return k === 'y' || e.shiftKey ? 'redo' : 'undo';
+}

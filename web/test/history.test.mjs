@@ -1,6 +1,6 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { History } from '../js/history.js';
+import { History, undoKey } from '../js/history.js';
 
 const st = (az, tf = 0.1) => ({ camera: { azimuth_deg: az }, tfs: { CT: { points: [[0, 1, 1, 1, tf]], visible: true } } });
 
@@ -56,4 +56,12 @@ test('the history is bounded', () => {
   let n = 0;
   while (h.undo()) n++;
   assert.equal(n, 3);
+});
+
+test('Ctrl+Z undoes, Ctrl+Shift+Z and Ctrl+Y redo, other keys are no history step', () => {
+  assert.equal(undoKey({ key: 'z', shiftKey: false }), 'undo');
+  assert.equal(undoKey({ key: 'Z', shiftKey: true }), 'redo');
+  assert.equal(undoKey({ key: 'y', shiftKey: false }), 'redo');
+  assert.equal(undoKey({ key: 'Y', shiftKey: true }), 'redo');
+  assert.equal(undoKey({ key: 'c', shiftKey: false }), null);
 });
