@@ -930,6 +930,17 @@ for (const vp of VIEWPORTS) {
     });
 
     test('a handle drag in the view moves that face of the crop box; a drag elsewhere still orbits (clip)', STEP_TIMEOUT, async () => {
+      // From the default view: the steps before this one zoomed, panned and orbited, which can
+      // put the handles at the view's edge or off it.
+      await closePanelOnPhone();
+      const r0 = await mark(page);
+      const seq0 = await page.evaluate(() => window.mmvi.sentSeq);
+      if (cdp) await tap(page, cdp, '#btn-reset');
+      else await page.locator('#btn-reset').click();
+      // Wait for the reset's frame when the reset changed the camera (a scene was sent).
+      await page.waitForTimeout(0);
+      const sent = await page.evaluate((s0) => window.mmvi.sentSeq > s0 || window.mmvi.sendPending(), seq0);
+      if (sent) await settled(page, r0, 'after resetting the view');
       await openClipCard();
       // On the phone the sheet covers the view: "show box" keeps the box shown with the sheet closed.
       if (vp.name === 'phone') {
@@ -941,7 +952,11 @@ for (const vp of VIEWPORTS) {
       const info = await page.evaluate(() => ({ handles: window.mmvi.clipHandles.handles(), box: window.mmvi.state.clip.box, az: window.mmvi.state.camera.azimuth_deg }));
       // The handle whose axis spans the most screen: the x max face where it can be grabbed.
       const len = (h) => Math.hypot(h.dir[0], h.dir[1]);
-      const hd = info.handles.find((h) => h.axis === 0 && h.side === 1) || info.handles.sort((p, q) => len(q) - len(p))[0];
+      // Only handles well inside the view (away from its edges and the overlays there).
+      const inside = (h) => h.x > 0.15 * view.width && h.x < 0.85 * view.width && h.y > 0.15 * view.height && h.y < 0.85 * view.height;
+      const grab = info.handles.filter(inside);
+      assert.ok(grab.length > 0, `a handle inside the view: ${JSON.stringify(info.handles)}`);
+      const hd = grab.find((h) => h.axis === 0 && h.side === 1) || grab.sort((p, q) => len(q) - len(p))[0];
       // Inwards by a quarter of the box (the drag projected on the axis on screen).
       const k = hd.side === 1 ? -0.25 : 0.25;
       const from = { x: view.x + hd.x, y: view.y + hd.y };
