@@ -558,6 +558,7 @@ fn sign_extend(v: &mut Voxels, bits_stored: u16) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::volume::header_fuzz::mutate_bytes;
     use proptest::prelude::*;
 
     fn fixture(name: &str) -> Vec<u8> {
@@ -598,16 +599,7 @@ mod tests {
             }
             let target = dir.path().join(format!("CT{which:04}.dcm"));
             let mut bytes = std::fs::read(&target).unwrap();
-            for (pos, op, v) in ops {
-                if bytes.is_empty() { break; }
-                let i = pos % bytes.len();
-                match op % 4 {
-                    0 => bytes[i] = v,
-                    1 => { bytes.remove(i); }
-                    2 => bytes.insert(i, v),
-                    _ => bytes.truncate(i),
-                }
-            }
+            mutate_bytes(&mut bytes, &ops);
             std::fs::write(&target, &bytes).unwrap();
             let opts = ReadOptions { max_voxels: Some(1 << 16), ..Default::default() };
             for path in [target.as_path(), dir.path()] {

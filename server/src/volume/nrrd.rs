@@ -700,7 +700,7 @@ mod tests {
         );
     }
 
-    use crate::volume::header_fuzz::mutate;
+    use crate::volume::header_fuzz::{mutate, mutate_bytes};
 
     proptest! {
         #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
@@ -736,16 +736,7 @@ mod tests {
                 bytes = text.into_bytes();
                 bytes.extend(std::iter::repeat_n(7u8, 240));
             }
-            for (pos, op, v) in ops {
-                if bytes.is_empty() { break; }
-                let i = pos % bytes.len();
-                match op % 4 {
-                    0 => bytes[i] = v,
-                    1 => { bytes.remove(i); }
-                    2 => bytes.insert(i, v),
-                    _ => bytes.truncate(i),
-                }
-            }
+            mutate_bytes(&mut bytes, &ops);
             std::fs::write(&p, &bytes).unwrap();
             let opts = ReadOptions { max_voxels: Some(1 << 16), ..Default::default() };
             if let Ok(m) = read_nrrd(&p, &opts) {
