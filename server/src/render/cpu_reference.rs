@@ -117,11 +117,19 @@ fn v3(a: [f32; 4]) -> Vec3 {
 }
 
 /// The sampled volume: u16 voxels and baked transfer functions, as on the GPU.
-struct Field<'a> {
+pub struct Field<'a> {
     vol: &'a VolumeUniform,
     channels: &'a [Vec<u16>],
     tfs: &'a BakedTransferFunctions,
     mask: u32,
+}
+
+impl<'a> Field<'a> {
+    /// The field of quantized `channels` (one per modality, [`quantized_channels`]) on `vol`
+    /// under the baked transfer functions `tfs`.
+    pub fn new(vol: &'a VolumeUniform, channels: &'a [Vec<u16>], tfs: &'a BakedTransferFunctions) -> Self {
+        Field { vol, channels, tfs, mask: tfs.visible_mask }
+    }
 }
 
 impl Field<'_> {
@@ -258,14 +266,20 @@ impl Field<'_> {
     }
 }
 
-struct Pixel {
+/// One pixel of `standard` or `reference`: colour before the background, transmittance, and
+/// its view and shadow samples.
+#[derive(Clone, Copy, Debug)]
+pub struct Pixel {
     rgb: Vec3,
     trans: f32,
     samples: u64,
     shadow_samples: u64,
 }
 
-fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y: u32) -> Pixel {
+/// The ray of pixel (x, y) (mirrors the ray loops of `shaders/standard.wgsl` and
+/// `shaders/reference.wgsl`). A sample of zero opacity adds nothing, so its gradient is
+/// not computed.
+pub fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y: u32) -> Pixel {
     let (origin, dir) = frame.camera_ray(x, y);
     let vol = field.vol;
     let mut px = Pixel { rgb: Vec3::ZERO, trans: 1.0, samples: 0, shadow_samples: 0 };
@@ -288,14 +302,9 @@ fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y: u3
         let t = (k as f32 + 0.5) * ds;
         let pv = pv0 + dv * t;
         px.samples += 1;
-        let (c, alpha, grad) = if shade_gradient {
-            field.classify_gradient(pv)
-        } else {
-            {
-                let (c, a) = field.classify(pv);
-                (c, a, Vec3::ZERO)
-            }
-        };
+        let (c, alpha) = field.classify(pv);
+        let (c, alpha, grad) =
+            if shade_gradient && alpha > 0.0 { field.classify_gradient(pv) } else { (c, alpha, Vec3::ZERO) };
         if alpha > 0.0 {
             let a = correct_alpha(alpha, exponent);
             if reference {
@@ -332,6 +341,75 @@ fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y: u3
     px
 }
 
+/// The modalities quantized to u16, as the GPU textures hold them.
+pub fn quantized_channels(volume: &ResampledVolume) -> Vec<Vec<u16>> {
+    volume.channels.iter().map(|c| c.data.par_iter().map(|&v| quantize(v)).collect()).collect()
+}
+
+/// Checks the inputs of a CPU `standard` / `reference` frame: whether it is `reference`, and
+/// the scene's transfer functions baked for `volume`.
+pub fn raycast_inputs(
+    names: &[String],
+    labels: &[bool],
+    scene: &Scene,
+    algorithm: Algorithm,
+    width: u32,
+    height: u32,
+) -> Result<(bool, BakedTransferFunctions)> {
+    check_size(width, height)?;
+    scene.validate()?;
+    let reference = match algorithm {
+        Algorithm::Standard => false,
+        Algorithm::Reference => true,
+        Algorithm::Deferred => return Err(RenderError::NotAvailable { algorithm }),
+    };
+    let tfs = scene.resolve_transfer_functions(names, labels)?;
+    Ok((reference, BakedTransferFunctions::bake(&tfs)))
+}
+
+/// The frame of marched `pixels` (row-major) over `frame`'s background.
+pub fn raycast_frame(
+    pixels: &[Pixel],
+    frame: &FrameUniform,
+    algorithm: Algorithm,
+    lights: u32,
+    adapter: &str,
+    start: Instant,
+) -> Frame {
+    let (width, height) = (frame.size[0], frame.size[1]);
+    let bg = v3(frame.background);
+    let mut rgba8 = Vec::with_capacity(pixels.len() * 4);
+    let mut linear = Vec::with_capacity(pixels.len() * 4);
+    let (mut samples, mut shadow_samples) = (0u64, 0u64);
+    for p in pixels {
+        let c = p.rgb + p.trans * bg;
+        rgba8.extend_from_slice(&srgb8([c.x, c.y, c.z]));
+        linear.extend_from_slice(&[c.x, c.y, c.z, 1.0 - p.trans]);
+        samples += p.samples;
+        shadow_samples += p.shadow_samples;
+    }
+    Frame {
+        width,
+        height,
+        rgba8,
+        linear: Some(linear),
+        stats: RenderStats {
+            algorithm,
+            width,
+            height,
+            adapter: adapter.into(),
+            render_ms: start.elapsed().as_secs_f64() * 1e3,
+            samples: samples + shadow_samples,
+            view_samples: samples,
+            shadow_samples,
+            lights,
+            volume_gpu_bytes: 0,
+            frame_gpu_bytes: 0,
+            deferred: None,
+        },
+    }
+}
+
 /// Renders `scene` on the CPU with the math of the GPU `standard` or `reference` pass.
 /// The frame holds the linear image too. Meant for tiny sizes (tests, oracles).
 pub fn render_cpu(
@@ -342,57 +420,18 @@ pub fn render_cpu(
     height: u32,
 ) -> Result<Frame> {
     let start = Instant::now();
-    check_size(width, height)?;
     check_volume(volume)?;
-    scene.validate()?;
-    let reference = match algorithm {
-        Algorithm::Standard => false,
-        Algorithm::Reference => true,
-        Algorithm::Deferred => return Err(RenderError::NotAvailable { algorithm }),
-    };
     let names: Vec<String> = volume.channels.iter().map(|c| c.name.clone()).collect();
     let labels: Vec<bool> = volume.channels.iter().map(|c| c.labels).collect();
-    let tfs = scene.resolve_transfer_functions(&names, &labels)?;
-    let baked = BakedTransferFunctions::bake(&tfs);
-    let channels: Vec<Vec<u16>> =
-        volume.channels.iter().map(|c| c.data.par_iter().map(|&v| quantize(v)).collect()).collect();
+    let (reference, baked) = raycast_inputs(&names, &labels, scene, algorithm, width, height)?;
+    let channels = quantized_channels(volume);
     let vol = VolumeUniform::new(&volume.grid, &labels);
     let mut frame = FrameUniform::new(scene, &volume.grid, width, height);
     frame.misc[2] = baked.visible_mask;
-    let field = Field { vol: &vol, channels: &channels, tfs: &baked, mask: baked.visible_mask };
-    let bg = v3(frame.background);
+    let field = Field::new(&vol, &channels, &baked);
     let pixels: Vec<Pixel> = (0..width * height)
         .into_par_iter()
         .map(|i| march(&field, &frame, reference, i % width, i / width))
         .collect();
-    let mut rgba8 = Vec::with_capacity(pixels.len() * 4);
-    let mut linear = Vec::with_capacity(pixels.len() * 4);
-    let (mut samples, mut shadow_samples) = (0u64, 0u64);
-    for p in &pixels {
-        let c = p.rgb + p.trans * bg;
-        rgba8.extend_from_slice(&srgb8([c.x, c.y, c.z]));
-        linear.extend_from_slice(&[c.x, c.y, c.z, 1.0 - p.trans]);
-        samples += p.samples;
-        shadow_samples += p.shadow_samples;
-    }
-    Ok(Frame {
-        width,
-        height,
-        rgba8,
-        linear: Some(linear),
-        stats: RenderStats {
-            algorithm,
-            width,
-            height,
-            adapter: "cpu (rayon)".into(),
-            render_ms: start.elapsed().as_secs_f64() * 1e3,
-            samples: samples + shadow_samples,
-            view_samples: samples,
-            shadow_samples,
-            lights: scene.lights.len() as u32,
-            volume_gpu_bytes: 0,
-            frame_gpu_bytes: 0,
-            deferred: None,
-        },
-    })
+    Ok(raycast_frame(&pixels, &frame, algorithm, scene.lights.len() as u32, "cpu (rayon)", start))
 }

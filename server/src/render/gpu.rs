@@ -139,7 +139,7 @@ fn env_u64(name: &str) -> Option<u64> {
 }
 
 /// MemAvailable from /proc/meminfo (Linux), in bytes.
-fn available_system_memory() -> Option<u64> {
+pub(crate) fn available_system_memory() -> Option<u64> {
     let text = std::fs::read_to_string("/proc/meminfo").ok()?;
     let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
     let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;

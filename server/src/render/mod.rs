@@ -53,8 +53,10 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
+pub mod backend;
 pub mod chunks;
 pub mod clip;
+pub mod cpu;
 pub mod cpu_reference;
 pub mod deferred;
 pub mod error;

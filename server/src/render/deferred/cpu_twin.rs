@@ -523,6 +523,19 @@ pub fn f32_from_ordered(u: u32) -> f32 {
 // ---------------------------------------------------------------------------------------
 // The passes.
 
+/// What the visibility pass computed for one pixel.
+#[derive(Clone, Debug)]
+pub struct PixelVisibility {
+    /// The stored nodes (`layers` of them).
+    pub nodes: Vec<[f32; 2]>,
+    /// Base colour (rgb, coverage).
+    pub base: [f32; 4],
+    /// Interior nodes merged away.
+    pub merges: u32,
+    /// Samples classified.
+    pub samples: u32,
+}
+
 /// The visibility pass of one pixel (mirrors `shaders/deferred_visibility.wgsl`, without
 /// empty-space skipping): stored nodes, base colour (rgb, coverage), samples, merges.
 pub fn visibility(
@@ -533,11 +546,12 @@ pub fn visibility(
     classification: VisClassification,
     x: u32,
     y: u32,
-) -> (Vec<[f32; 2]>, [f32; 4], u32) {
+) -> PixelVisibility {
     let (origin, dir) = frame.camera_ray(x, y);
     let vol = &field.vol;
     let mut avf = Avf::new(layers);
     let (mut rgb, mut trans, mut last_t, mut last_hit) = (Vec3::ZERO, 1.0f32, 1.0f32, 0.0f32);
+    let mut samples = 0u32;
     let (near, far) = clip_segment(origin, dir, &frame.clip);
     let t0 = near.max(0.0);
     if far > t0 {
@@ -554,6 +568,7 @@ pub fn visibility(
                 VisClassification::Pre => field.classify_pre(pv),
                 VisClassification::Post => field.classify_post(pv),
             };
+            samples += 1;
             if s[3] > 0.0 {
                 let a = correct_alpha(s[3], exponent);
                 let start = t0 + k as f32 * ds;
@@ -569,7 +584,7 @@ pub fn visibility(
     avf.finish(last_hit, trans, last_t);
     let bg = v3(frame.background);
     let c = frame.background[3] * rgb + trans * bg;
-    (avf.nodes(), [c.x, c.y, c.z, 1.0 - trans], avf.merges)
+    PixelVisibility { nodes: avf.nodes(), base: [c.x, c.y, c.z, 1.0 - trans], merges: avf.merges, samples }
 }
 
 /// The entry-point image of one light (mirrors `shaders/deferred_entry.wgsl`): per texel,
@@ -582,35 +597,53 @@ pub fn rasterize_entry(
 ) -> Vec<[u32; 2]> {
     let side = geometry.side;
     let mut img = vec![[0u32; 2]; (side * side) as usize];
-    let width = frame.size[0];
     for (idx, n) in nodes.iter().enumerate() {
-        let first = n[0][0];
-        if first >= 0.5 * NO_HIT {
-            continue;
-        }
-        let last = n[n.len() - 1][0];
-        let (origin, dir) = frame.camera_ray(idx as u32 % width, idx as u32 / width);
-        let p0 = origin + dir * (first - geometry.view_pad).max(0.0);
-        let p1 = origin + dir * (last + geometry.view_pad);
-        let (q0, q1) = (project_light(lc, side, p0), project_light(lc, side, p1));
-        let steps = match (q0, q1) {
-            (Some(a), Some(b)) => ((b.0 - a.0).abs().max((b.1 - a.1).abs())).ceil().min(2.0 * side as f32),
-            _ => side as f32,
-        };
-        let n = steps as u32 + 1;
-        for s in 0..n {
-            let f = if n == 1 { 0.0 } else { s as f32 / (n - 1) as f32 };
-            let Some(q) = project_light(lc, side, p0.lerp(p1, f)) else { continue };
-            let (tx, ty) = ((q.0 + 0.5).floor(), (q.1 + 0.5).floor());
-            if tx < 0.0 || ty < 0.0 || tx >= side as f32 || ty >= side as f32 {
-                continue;
-            }
-            let t = (ty as u32 * side + tx as u32) as usize;
-            img[t][0] = img[t][0].max(!ordered_from_f32(q.2 - geometry.depth_pad));
-            img[t][1] = img[t][1].max(ordered_from_f32(q.2 + geometry.depth_pad));
-        }
+        rasterize_pixel(frame, n, idx, lc, geometry, &mut img);
     }
     img
+}
+
+/// The entry-point writes of pixel `idx` (its stored nodes `n`) into `img`: a max per texel,
+/// so pixels may be rasterized in any order or into separate images merged by max.
+/// Returns the texel writes.
+pub fn rasterize_pixel(
+    frame: &FrameUniform,
+    n: &[[f32; 2]],
+    idx: usize,
+    lc: &LightCamera,
+    geometry: &FrameGeometry,
+    img: &mut [[u32; 2]],
+) -> u32 {
+    let side = geometry.side;
+    let width = frame.size[0];
+    let first = n[0][0];
+    if first >= 0.5 * NO_HIT {
+        return 0;
+    }
+    let last = n[n.len() - 1][0];
+    let (origin, dir) = frame.camera_ray(idx as u32 % width, idx as u32 / width);
+    let p0 = origin + dir * (first - geometry.view_pad).max(0.0);
+    let p1 = origin + dir * (last + geometry.view_pad);
+    let (q0, q1) = (project_light(lc, side, p0), project_light(lc, side, p1));
+    let steps = match (q0, q1) {
+        (Some(a), Some(b)) => ((b.0 - a.0).abs().max((b.1 - a.1).abs())).ceil().min(2.0 * side as f32),
+        _ => side as f32,
+    };
+    let n = steps as u32 + 1;
+    let mut writes = 0;
+    for s in 0..n {
+        let f = if n == 1 { 0.0 } else { s as f32 / (n - 1) as f32 };
+        let Some(q) = project_light(lc, side, p0.lerp(p1, f)) else { continue };
+        let (tx, ty) = ((q.0 + 0.5).floor(), (q.1 + 0.5).floor());
+        if tx < 0.0 || ty < 0.0 || tx >= side as f32 || ty >= side as f32 {
+            continue;
+        }
+        let t = (ty as u32 * side + tx as u32) as usize;
+        img[t][0] = img[t][0].max(!ordered_from_f32(q.2 - geometry.depth_pad));
+        img[t][1] = img[t][1].max(ordered_from_f32(q.2 + geometry.depth_pad));
+        writes += 1;
+    }
+    writes
 }
 
 /// Mirrors `entry_band` (shaders/deferred_light.wgsl): (near, far) or `None` = no ray.
@@ -651,14 +684,32 @@ fn trilinear_cell(dims: [u32; 3], pv: Vec3) -> (impl Fn(usize) -> [u32; 3], Vec3
     (corner, f)
 }
 
+/// The sample counts of one light ray (or, summed, of a light pass).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RayCounts {
+    pub atten: u64,
+    pub band: u64,
+    pub splat_count: u64,
+    pub negligible: u64,
+    /// 1 where the ray stopped at the termination threshold.
+    pub terminated: u64,
+}
+
+impl std::ops::AddAssign for RayCounts {
+    fn add_assign(&mut self, o: RayCounts) {
+        self.atten += o.atten;
+        self.band += o.band;
+        self.splat_count += o.splat_count;
+        self.negligible += o.negligible;
+        self.terminated += o.terminated;
+    }
+}
+
 /// What one light ray adds: (pixel, linear RGB) splats, and its sample counts.
 #[derive(Default)]
 struct RayOutput {
     splats: Vec<(usize, Vec3)>,
-    atten: u64,
-    band: u64,
-    splat_count: u64,
-    negligible: u64,
+    counts: RayCounts,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -673,7 +724,29 @@ fn light_ray_contributions(
     tx: u32,
     ty: u32,
 ) -> RayOutput {
-    let mut out = RayOutput::default();
+    let mut splats = Vec::new();
+    let counts = march_light_ray(field, frame, deferred, cams, nodes, l, band, tx, ty, &mut |p, v| {
+        splats.push((p, v))
+    });
+    RayOutput { splats, counts }
+}
+
+/// One light ray of light `l` through texel (tx, ty) over its entry band (mirrors the ray
+/// loop of `shaders/deferred_light.wgsl`): every splat goes to `splat(pixel, linear RGB)`.
+#[allow(clippy::too_many_arguments)]
+pub fn march_light_ray(
+    field: &ClusteredField<'_>,
+    frame: &FrameUniform,
+    deferred: &DeferredUniform,
+    cams: &[LightCamera],
+    nodes: &[Vec<[f32; 2]>],
+    l: usize,
+    band: (f32, f32),
+    tx: u32,
+    ty: u32,
+    splat: &mut impl FnMut(usize, Vec3),
+) -> RayCounts {
+    let mut out = RayCounts::default();
     let lc = &cams[l];
     let light = &frame.lights[l];
     let side = deferred.config[1];
@@ -718,6 +791,7 @@ fn light_ray_contributions(
             if a > 0.0 {
                 tl *= 1.0 - correct_alpha(a, exponent * span as f32);
                 if tl < tl_eps {
+                    out.terminated = 1;
                     break;
                 }
             }
@@ -764,7 +838,7 @@ fn light_ray_contributions(
                         radiance * (tl_mid * phi * sigma_ds * (a_light / area)) * Vec3::new(c[0], c[1], c[2]);
                     for q in 0..4 {
                         if vw[q] > 0.0 {
-                            out.splats.push((pix[q], value * vw[q]));
+                            splat(pix[q], value * vw[q]);
                         }
                     }
                     out.splat_count += 1;
@@ -775,6 +849,7 @@ fn light_ray_contributions(
         }
         tl *= 1.0 - a;
         if tl < tl_eps {
+            out.terminated = 1;
             break;
         }
     }
@@ -805,6 +880,63 @@ pub struct TwinFrame {
     pub counts: TwinCounts,
 }
 
+/// The per-frame numbers of a deferred frame on the CPU: the frame and deferred uniforms,
+/// the light cameras and geometry, the visibility layers.
+pub struct DeferredSetup {
+    pub frame: FrameUniform,
+    pub deferred: DeferredUniform,
+    pub geometry: FrameGeometry,
+    pub cams: Vec<LightCamera>,
+    pub layers: u32,
+}
+
+impl DeferredSetup {
+    /// The uniforms of `scene` over `volume` at `width` × `height`, for the visible
+    /// modalities `mask` (what the GPU path writes before its passes).
+    pub fn new(
+        volume: &ClusteredVolume,
+        scene: &Scene,
+        width: u32,
+        height: u32,
+        options: &DeferredOptions,
+        mask: u32,
+    ) -> DeferredSetup {
+        let mut frame = FrameUniform::new(scene, &volume.grid, width, height);
+        frame.misc[2] = mask;
+        let layers = scene.quality.layers;
+        let (_, _, centre, radius) = bounds(&volume.grid);
+        let side = light_side(&frame, centre, radius, scene.quality.light_oversampling);
+        let (geometry, cams) = FrameGeometry::new(&frame, &volume.grid, side, scene.quality.step_voxels);
+        let deferred =
+            super::deferred_uniform(&frame, scene, options, &geometry, &cams, layers, false, false, 1);
+        DeferredSetup { frame, deferred, geometry, cams, layers }
+    }
+}
+
+/// Checks the inputs of a CPU deferred frame and bakes the scene's transfer functions for
+/// `volume`.
+pub fn bake_for(
+    volume: &ClusteredVolume,
+    scene: &Scene,
+    width: u32,
+    height: u32,
+) -> Result<BakedTransferFunctions> {
+    check_size(width, height)?;
+    scene.validate()?;
+    check_clustered(volume)?;
+    let names: Vec<String> = volume.modalities.iter().map(|m| m.name.clone()).collect();
+    let labels: Vec<bool> = volume.modalities.iter().map(|m| m.labels).collect();
+    let tfs = scene.resolve_transfer_functions(&names, &labels)?;
+    Ok(BakedTransferFunctions::bake(&tfs))
+}
+
+/// The resolve of one pixel (mirrors `shaders/deferred_resolve.wgsl`): base colour plus the
+/// accumulated light; (sRGB8, linear RGB + coverage).
+pub fn resolve(base: [f32; 4], light: [f32; 3]) -> ([u8; 4], [f32; 4]) {
+    let c = [base[0] + light[0], base[1] + light[1], base[2] + light[2]];
+    (srgb8(c), [c[0], c[1], c[2], base[3]])
+}
+
 /// Renders `scene` on the CPU with the deferred method and the numbers of the GPU passes
 /// (float accumulation, summed in a fixed order). Tiny sizes only.
 pub fn render_deferred_cpu(
@@ -815,22 +947,15 @@ pub fn render_deferred_cpu(
     options: &DeferredOptions,
 ) -> Result<TwinFrame> {
     let start = std::time::Instant::now();
-    check_size(width, height)?;
-    scene.validate()?;
-    check_clustered(volume)?;
-    let names: Vec<String> = volume.modalities.iter().map(|m| m.name.clone()).collect();
-    let labels: Vec<bool> = volume.modalities.iter().map(|m| m.labels).collect();
-    let tfs = scene.resolve_transfer_functions(&names, &labels)?;
-    let baked = BakedTransferFunctions::bake(&tfs);
+    let baked = bake_for(volume, scene, width, height)?;
     let mut field = ClusteredField::new(volume, &baked, options.error_aware_strength);
     if scene.quality.light_classification == LightClassification::Pre && !scene.lights.is_empty() {
         field.light_volumes = Some(LightVolumes::new(&field));
     }
-    let mut frame = FrameUniform::new(scene, &volume.grid, width, height);
-    frame.misc[2] = field.mask;
-    let layers = scene.quality.layers;
+    let DeferredSetup { frame, deferred, geometry, cams, layers } =
+        DeferredSetup::new(volume, scene, width, height, options, field.mask);
     let pixels = (width * height) as usize;
-    let vis: Vec<(Vec<[f32; 2]>, [f32; 4], u32)> = (0..pixels)
+    let vis: Vec<PixelVisibility> = (0..pixels)
         .into_par_iter()
         .map(|i| {
             visibility(
@@ -844,11 +969,8 @@ pub fn render_deferred_cpu(
             )
         })
         .collect();
-    let nodes: Vec<Vec<[f32; 2]>> = vis.iter().map(|v| v.0.clone()).collect();
-    let (_, _, centre, radius) = bounds(&volume.grid);
-    let side = light_side(&frame, centre, radius, scene.quality.light_oversampling);
-    let (geometry, cams) = FrameGeometry::new(&frame, &volume.grid, side, scene.quality.step_voxels);
-    let deferred = super::deferred_uniform(&frame, scene, options, &geometry, &cams, layers, false, false, 1);
+    let nodes: Vec<Vec<[f32; 2]>> = vis.iter().map(|v| v.nodes.clone()).collect();
+    let side = geometry.side;
     let mut lights = vec![[0.0f32; 3]; pixels];
     let mut entry = Vec::new();
     let mut counts = TwinCounts::default();
@@ -868,10 +990,10 @@ pub fn render_deferred_cpu(
                 None => counts.rays_skipped += 1,
                 Some(r) => {
                     counts.rays_cast += 1;
-                    counts.attenuation_samples += r.atten;
-                    counts.band_samples += r.band;
-                    counts.splats += r.splat_count;
-                    counts.negligible += r.negligible;
+                    counts.attenuation_samples += r.counts.atten;
+                    counts.band_samples += r.counts.band;
+                    counts.splats += r.counts.splat_count;
+                    counts.negligible += r.counts.negligible;
                     for (p, v) in r.splats {
                         for c in 0..3 {
                             lights[p][c] += v[c];
@@ -882,13 +1004,13 @@ pub fn render_deferred_cpu(
         }
         entry.push(img);
     }
+    counts.visibility_samples = vis.iter().map(|v| v.samples as u64).sum();
     let mut rgba8 = Vec::with_capacity(pixels * 4);
     let mut linear = Vec::with_capacity(pixels * 4);
     for (i, v) in vis.iter().enumerate() {
-        let b = v.1;
-        let c = [b[0] + lights[i][0], b[1] + lights[i][1], b[2] + lights[i][2]];
-        rgba8.extend_from_slice(&srgb8(c));
-        linear.extend_from_slice(&[c[0], c[1], c[2], b[3]]);
+        let (srgb, lin) = resolve(v.base, lights[i]);
+        rgba8.extend_from_slice(&srgb);
+        linear.extend_from_slice(&lin);
     }
     let frame_out = Frame {
         width,

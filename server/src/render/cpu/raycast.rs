@@ -1,0 +1,62 @@
+//! `standard` and `reference` on the CPU: the ray loop of the CPU twin
+//! ([`crate::render::cpu_reference::march`], the arithmetic of `shaders/standard.wgsl` and
+//! `shaders/reference.wgsl`) over the volume's u16 modalities kept since upload, tiles in
+//! parallel, cancellable between tiles.
+
+use std::time::Instant;
+
+use super::super::cpu_reference::{Field, Pixel, march, quantized_channels, raycast_frame, raycast_inputs};
+use super::super::uniforms::{FrameUniform, VolumeUniform};
+use super::super::{Algorithm, CancelToken, Frame, Result, Scene};
+use super::tiles;
+use crate::volume::{ReferenceGrid, ResampledVolume};
+
+/// The modalities as the ray casters sample them: u16 per voxel, as the GPU textures.
+pub struct RawVolume {
+    pub grid: ReferenceGrid,
+    pub names: Vec<String>,
+    pub labels: Vec<bool>,
+    vol: VolumeUniform,
+    channels: Vec<Vec<u16>>,
+}
+
+impl RawVolume {
+    pub fn new(volume: &ResampledVolume) -> RawVolume {
+        let labels: Vec<bool> = volume.channels.iter().map(|c| c.labels).collect();
+        RawVolume {
+            grid: volume.grid.clone(),
+            names: volume.channels.iter().map(|c| c.name.clone()).collect(),
+            vol: VolumeUniform::new(&volume.grid, &labels),
+            labels,
+            channels: quantized_channels(volume),
+        }
+    }
+
+    /// Bytes held (2 per voxel and modality).
+    pub fn bytes(&self) -> u64 {
+        self.channels.iter().map(|c| c.len() as u64 * 2).sum()
+    }
+
+    /// Renders `standard` or `reference`.
+    pub fn render(
+        &self,
+        scene: &Scene,
+        algorithm: Algorithm,
+        width: u32,
+        height: u32,
+        cancel: &CancelToken,
+        adapter: &str,
+    ) -> Result<Frame> {
+        let start = Instant::now();
+        let (reference, baked) = raycast_inputs(&self.names, &self.labels, scene, algorithm, width, height)?;
+        let mut frame = FrameUniform::new(scene, &self.grid, width, height);
+        frame.misc[2] = baked.visible_mask;
+        let field = Field::new(&self.vol, &self.channels, &baked);
+        let what = format!("rendering {algorithm} {width}x{height} on the CPU");
+        let pixels: Vec<Pixel> =
+            tiles::map_pixels(width, height, cancel, &what, |x, y| march(&field, &frame, reference, x, y))?;
+        let mut f = raycast_frame(&pixels, &frame, algorithm, scene.lights.len() as u32, adapter, start);
+        f.stats.frame_gpu_bytes = std::mem::size_of_val(pixels.as_slice()) as u64;
+        Ok(f)
+    }
+}

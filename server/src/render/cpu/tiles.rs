@@ -1,0 +1,55 @@
+//! Work split for the CPU passes: pixels in tiles of whole rows (about [`TILE_PIXELS`] each)
+//! through rayon, the [`CancelToken`] checked before every tile, so that a cancelled frame
+//! stops within about one tile per thread.
+
+use rayon::prelude::*;
+
+use super::super::chunks::CancelToken;
+use super::super::error::{RenderError, Result};
+
+/// Pixels per tile: small enough that a tile takes a few milliseconds (cancellation, load
+/// balance), large enough that rayon's per-task cost does not show.
+pub const TILE_PIXELS: u32 = 1024;
+
+/// Rows per tile of an image `width` pixels wide.
+pub fn rows_per_tile(width: u32) -> u32 {
+    (TILE_PIXELS / width.max(1)).max(1)
+}
+
+/// `f(x, y)` for every pixel of a `width` × `height` image, row-major, tiles in parallel.
+/// `Err(Cancelled)` once `cancel` is cancelled.
+pub fn map_pixels<T: Send>(
+    width: u32,
+    height: u32,
+    cancel: &CancelToken,
+    what: &str,
+    f: impl Fn(u32, u32) -> T + Sync,
+) -> Result<Vec<T>> {
+    let rows = rows_per_tile(width);
+    let tiles: Vec<Option<Vec<T>>> = (0..height.div_ceil(rows))
+        .into_par_iter()
+        .map(|t| {
+            if cancel.is_cancelled() {
+                return None;
+            }
+            let (y0, y1) = (t * rows, ((t + 1) * rows).min(height));
+            Some((y0..y1).flat_map(|y| (0..width).map(move |x| (x, y))).map(|(x, y)| f(x, y)).collect())
+        })
+        .collect();
+    cancel.check(what)?;
+    let mut out = Vec::with_capacity(width as usize * height as usize);
+    for t in tiles {
+        // A tile is skipped only once the token is cancelled, which `check` reported.
+        out.extend(
+            t.ok_or_else(|| RenderError::Cancelled { what: what.into(), reason: "cancelled".into() })?,
+        );
+    }
+    Ok(out)
+}
+
+/// How many independent accumulation buffers a pass splits its work into: one per rayon
+/// thread (at most 8, which bounds the memory), so that the same machine sums in the same
+/// order every frame.
+pub fn groups() -> usize {
+    rayon::current_num_threads().clamp(1, 8)
+}
