@@ -3,6 +3,8 @@
 //! errors. Every test name starts with `gpu_` (nextest runs them two at a time).
 
 use glam::Vec3;
+use mmvi::render::backend::AnyRenderer;
+use mmvi::render::cpu::CpuRenderer;
 use mmvi::render::output::nae_rgba8;
 use mmvi::render::scene::{LightKind, TransferFunction};
 use mmvi::render::uniforms::{FrameUniform, bounds, direction};
@@ -17,6 +19,12 @@ fn context() -> GpuContext {
         Ok(c) => c,
         Err(e) => panic!("no GPU context for the tests: {e}"),
     }
+}
+
+/// Both backends: the GPU renderer on the test adapter and the native CPU backend (the
+/// analytic checks hold for both).
+fn backends() -> Vec<AnyRenderer> {
+    vec![AnyRenderer::Gpu(Renderer::new(&context()).unwrap()), AnyRenderer::Cpu(CpuRenderer::new())]
 }
 
 fn scene(v: serde_json::Value) -> Scene {
@@ -148,36 +156,37 @@ fn gpu_standard_matches_cpu_standard() {
 
 #[test]
 fn gpu_slab_transmittance_matches_exp_minus_sigma_l() {
-    let ctx = context();
-    let mut r = Renderer::new(&ctx).unwrap();
-    let alpha: f32 = 0.04;
-    for (dims_z, spacing_z) in [(6usize, 1.0f64), (20, 1.0), (33, 2.0)] {
-        let v = test_scenes::uniform_block([8, 8, dims_z], [1.0, 1.0, spacing_z], 1.0);
-        let handle = r.upload("slab", &v).unwrap();
-        for step in [0.25f32, 0.5, 1.0, 1.7, 3.0] {
-            let s = scene(json!({
-                "camera": {"azimuth_deg": 0, "elevation_deg": 90, "distance": 3, "fov_y_deg": 0},
-                "lights": [],
-                "transfer_functions": {"density": {"points": [[0.0, 0, 0, 0, alpha]]}},
-                "ambient": 0, "background": [1, 1, 1],
-                "quality": {"step_voxels": step}
-            }));
-            for a in [Algorithm::Standard, Algorithm::Reference] {
-                let f = r.render_linear(&handle, &s, a, 16, 16).unwrap();
-                let got = f.linear_at(8, 8).unwrap()[1];
-                // sigma = -ln(1 - alpha) / ds_ref with ds_ref = finest spacing = 1; L = thickness.
-                let sigma = -(1.0 - alpha as f64).ln();
-                let l = dims_z as f64 * spacing_z;
-                let want = (-sigma * l).exp();
-                let rel = (got as f64 - want).abs() / want;
-                assert!(
-                    rel < 0.01,
-                    "{a} L={l} step={step}: transmitted {got}, exp(-sigma L) = {want} ({:.3}% off)",
-                    rel * 100.0
-                );
+    for mut r in backends() {
+        eprintln!("backend {}", r.kind());
+        let alpha: f32 = 0.04;
+        for (dims_z, spacing_z) in [(6usize, 1.0f64), (20, 1.0), (33, 2.0)] {
+            let v = test_scenes::uniform_block([8, 8, dims_z], [1.0, 1.0, spacing_z], 1.0);
+            let handle = r.upload("slab", &v).unwrap();
+            for step in [0.25f32, 0.5, 1.0, 1.7, 3.0] {
+                let s = scene(json!({
+                    "camera": {"azimuth_deg": 0, "elevation_deg": 90, "distance": 3, "fov_y_deg": 0},
+                    "lights": [],
+                    "transfer_functions": {"density": {"points": [[0.0, 0, 0, 0, alpha]]}},
+                    "ambient": 0, "background": [1, 1, 1],
+                    "quality": {"step_voxels": step}
+                }));
+                for a in [Algorithm::Standard, Algorithm::Reference] {
+                    let f = r.render_linear(&handle, &s, a, 16, 16).unwrap();
+                    let got = f.linear_at(8, 8).unwrap()[1];
+                    // sigma = -ln(1 - alpha) / ds_ref with ds_ref = finest spacing = 1; L = thickness.
+                    let sigma = -(1.0 - alpha as f64).ln();
+                    let l = dims_z as f64 * spacing_z;
+                    let want = (-sigma * l).exp();
+                    let rel = (got as f64 - want).abs() / want;
+                    assert!(
+                        rel < 0.01,
+                        "{a} L={l} step={step}: transmitted {got}, exp(-sigma L) = {want} ({:.3}% off)",
+                        rel * 100.0
+                    );
+                }
             }
+            r.release(&handle);
         }
-        r.release(&handle);
     }
 }
 
@@ -216,82 +225,88 @@ fn shadow_centre(v: &ResampledVolume, l: &mmvi::render::scene::Light, sphere: Ve
 
 #[test]
 fn gpu_sphere_shadow_falls_where_geometry_puts_it_and_moves_with_the_light() {
-    let ctx = context();
-    let mut r = Renderer::new(&ctx).unwrap();
-    let (v, sphere, radius, plane_z) = shadow_setup();
-    let handle = r.upload("shadow", &v).unwrap();
-    let (w, h) = (128u32, 128u32);
-    let mut shadows = Vec::new();
-    for az in [0.0f32, 180.0] {
-        let s = shadow_scene(json!([{"type": "directional", "azimuth_deg": az, "elevation_deg": 45}]));
-        let f = r.render_linear(&handle, &s, Algorithm::Reference, w, h).unwrap();
-        let fu = FrameUniform::new(&s, &v.grid, w, h);
-        let px_per_voxel = w as f32 / (2.0 * fu.up[3]);
-        let c = shadow_centre(&v, &s.lights[0], sphere, plane_z);
-        let (sx, sy) = project_ortho(&fu, c);
-        let shadow = disk_mean(&f, sx, sy, (radius - 2.0) * px_per_voxel);
-        shadows.push((sx, sy, f, px_per_voxel));
-        eprintln!("light azimuth {az}: shadow at pixel ({sx:.1}, {sy:.1}), mean {:.3}", shadow.x);
-        assert!(shadow.x < 0.05, "shadow region not dark: {shadow}");
+    for mut r in backends() {
+        eprintln!("backend {}", r.kind());
+        let (v, sphere, radius, plane_z) = shadow_setup();
+        let handle = r.upload("shadow", &v).unwrap();
+        let (w, h) = (128u32, 128u32);
+        let mut shadows = Vec::new();
+        for az in [0.0f32, 180.0] {
+            let s = shadow_scene(json!([{"type": "directional", "azimuth_deg": az, "elevation_deg": 45}]));
+            let f = r.render_linear(&handle, &s, Algorithm::Reference, w, h).unwrap();
+            let fu = FrameUniform::new(&s, &v.grid, w, h);
+            let px_per_voxel = w as f32 / (2.0 * fu.up[3]);
+            let c = shadow_centre(&v, &s.lights[0], sphere, plane_z);
+            let (sx, sy) = project_ortho(&fu, c);
+            let shadow = disk_mean(&f, sx, sy, (radius - 2.0) * px_per_voxel);
+            shadows.push((sx, sy, f, px_per_voxel));
+            eprintln!("light azimuth {az}: shadow at pixel ({sx:.1}, {sy:.1}), mean {:.3}", shadow.x);
+            assert!(shadow.x < 0.05, "shadow region not dark: {shadow}");
+        }
+        // Each shadow's place is lit under the other light: the shadow moved with the light.
+        for (i, j) in [(0, 1), (1, 0)] {
+            let (sx, sy, _, ppv) = &shadows[i];
+            let other = &shadows[j].2;
+            let lit = disk_mean(other, *sx, *sy, (radius - 2.0) * ppv);
+            let shadow = disk_mean(&shadows[i].2, *sx, *sy, (radius - 2.0) * ppv);
+            eprintln!("place of shadow {i}: {:.4} in shadow, {:.4} under light {j}", shadow.x, lit.x);
+            assert!(
+                lit.x > 0.1 && lit.x > 20.0 * shadow.x,
+                "place of shadow {i} not lit under light {j}: {lit}"
+            );
+        }
+        // Open slab far from both shadows and the sphere: as bright as the lit places.
+        let fu0 = FrameUniform::new(&shadow_scene(json!([])), &v.grid, w, h);
+        let (ox, oy) = project_ortho(&fu0, Vec3::new(31.0, 4.0, plane_z));
+        let open = disk_mean(&shadows[0].2, ox, oy, 2.0);
+        assert!(open.x > 0.1, "open slab not lit: {open}");
+        // The sphere itself is where geometry puts it, and lit.
+        let fu = FrameUniform::new(&shadow_scene(json!([])), &v.grid, w, h);
+        let (cx, cy) = project_ortho(&fu, sphere);
+        let top = disk_mean(&shadows[0].2, cx, cy, 2.0);
+        assert!(top.x > 0.1, "sphere top not lit: {top}");
+        r.release(&handle);
     }
-    // Each shadow's place is lit under the other light: the shadow moved with the light.
-    for (i, j) in [(0, 1), (1, 0)] {
-        let (sx, sy, _, ppv) = &shadows[i];
-        let other = &shadows[j].2;
-        let lit = disk_mean(other, *sx, *sy, (radius - 2.0) * ppv);
-        let shadow = disk_mean(&shadows[i].2, *sx, *sy, (radius - 2.0) * ppv);
-        eprintln!("place of shadow {i}: {:.4} in shadow, {:.4} under light {j}", shadow.x, lit.x);
-        assert!(lit.x > 0.1 && lit.x > 20.0 * shadow.x, "place of shadow {i} not lit under light {j}: {lit}");
-    }
-    // Open slab far from both shadows and the sphere: as bright as the lit places.
-    let fu0 = FrameUniform::new(&shadow_scene(json!([])), &v.grid, w, h);
-    let (ox, oy) = project_ortho(&fu0, Vec3::new(31.0, 4.0, plane_z));
-    let open = disk_mean(&shadows[0].2, ox, oy, 2.0);
-    assert!(open.x > 0.1, "open slab not lit: {open}");
-    // The sphere itself is where geometry puts it, and lit.
-    let fu = FrameUniform::new(&shadow_scene(json!([])), &v.grid, w, h);
-    let (cx, cy) = project_ortho(&fu, sphere);
-    let top = disk_mean(&shadows[0].2, cx, cy, 2.0);
-    assert!(top.x > 0.1, "sphere top not lit: {top}");
-    r.release(&handle);
 }
 
 #[test]
 fn gpu_coloured_light_tints_only_what_it_reaches() {
-    let ctx = context();
-    let mut r = Renderer::new(&ctx).unwrap();
-    let (v, sphere, radius, plane_z) = shadow_setup();
-    let handle = r.upload("shadow", &v).unwrap();
-    let (w, h) = (128u32, 128u32);
-    let s = shadow_scene(json!([
-        {"type": "directional", "azimuth_deg": 0, "elevation_deg": 45, "color": [1, 1, 1], "intensity": 0.5},
-        {"type": "point", "azimuth_deg": 180, "elevation_deg": 50, "distance": 1.5, "color": [1, 0, 0], "intensity": 0.5}
-    ]));
-    let f = r.render_linear(&handle, &s, Algorithm::Reference, w, h).unwrap();
-    let fu = FrameUniform::new(&s, &v.grid, w, h);
-    let ppv = w as f32 / (2.0 * fu.up[3]);
-    let rad = (radius - 2.5) * ppv;
-    // In the white light's shadow only the red light arrives: red, no green or blue.
-    let (wx, wy) = project_ortho(&fu, shadow_centre(&v, &s.lights[0], sphere, plane_z));
-    let in_white_shadow = disk_mean(&f, wx, wy, rad);
-    // In the red light's shadow only white arrives: neutral.
-    let (rx, ry) = project_ortho(&fu, shadow_centre(&v, &s.lights[1], sphere, plane_z));
-    let in_red_shadow = disk_mean(&f, rx, ry, rad);
-    // Where both arrive (open slab away from both shadows): red dominates but green is there.
-    let (bx, by) = project_ortho(&fu, Vec3::new(8.0, 6.0, plane_z));
-    let both = disk_mean(&f, bx, by, 2.0);
-    eprintln!("white shadow {in_white_shadow}, red shadow {in_red_shadow}, both {both}");
-    assert!(
-        in_white_shadow.x > 0.08 && in_white_shadow.y < 0.02 && in_white_shadow.z < 0.02,
-        "{in_white_shadow}"
-    );
-    assert!(in_red_shadow.y > 0.08, "{in_red_shadow}");
-    assert!(
-        (in_red_shadow.x - in_red_shadow.y).abs() < 0.02 && (in_red_shadow.y - in_red_shadow.z).abs() < 0.01,
-        "{in_red_shadow}"
-    );
-    assert!(both.x > both.y + 0.05 && both.y > 0.1, "{both}");
-    r.release(&handle);
+    for mut r in backends() {
+        eprintln!("backend {}", r.kind());
+        let (v, sphere, radius, plane_z) = shadow_setup();
+        let handle = r.upload("shadow", &v).unwrap();
+        let (w, h) = (128u32, 128u32);
+        let s = shadow_scene(json!([
+            {"type": "directional", "azimuth_deg": 0, "elevation_deg": 45, "color": [1, 1, 1], "intensity": 0.5},
+            {"type": "point", "azimuth_deg": 180, "elevation_deg": 50, "distance": 1.5, "color": [1, 0, 0], "intensity": 0.5}
+        ]));
+        let f = r.render_linear(&handle, &s, Algorithm::Reference, w, h).unwrap();
+        let fu = FrameUniform::new(&s, &v.grid, w, h);
+        let ppv = w as f32 / (2.0 * fu.up[3]);
+        let rad = (radius - 2.5) * ppv;
+        // In the white light's shadow only the red light arrives: red, no green or blue.
+        let (wx, wy) = project_ortho(&fu, shadow_centre(&v, &s.lights[0], sphere, plane_z));
+        let in_white_shadow = disk_mean(&f, wx, wy, rad);
+        // In the red light's shadow only white arrives: neutral.
+        let (rx, ry) = project_ortho(&fu, shadow_centre(&v, &s.lights[1], sphere, plane_z));
+        let in_red_shadow = disk_mean(&f, rx, ry, rad);
+        // Where both arrive (open slab away from both shadows): red dominates but green is there.
+        let (bx, by) = project_ortho(&fu, Vec3::new(8.0, 6.0, plane_z));
+        let both = disk_mean(&f, bx, by, 2.0);
+        eprintln!("white shadow {in_white_shadow}, red shadow {in_red_shadow}, both {both}");
+        assert!(
+            in_white_shadow.x > 0.08 && in_white_shadow.y < 0.02 && in_white_shadow.z < 0.02,
+            "{in_white_shadow}"
+        );
+        assert!(in_red_shadow.y > 0.08, "{in_red_shadow}");
+        assert!(
+            (in_red_shadow.x - in_red_shadow.y).abs() < 0.02
+                && (in_red_shadow.y - in_red_shadow.z).abs() < 0.01,
+            "{in_red_shadow}"
+        );
+        assert!(both.x > both.y + 0.05 && both.y > 0.1, "{both}");
+        r.release(&handle);
+    }
 }
 
 #[test]

@@ -8,6 +8,8 @@ use mmvi_tests::mmvi_bin;
 fn mmvi(args: &[&str]) -> Output {
     Command::new(mmvi_bin())
         .args(args)
+        // These tests mean the wgpu renderer (`auto` would pick the CPU backend on lavapipe).
+        .env("MMVI_BACKEND", "gpu")
         .env("MMVI_ADAPTER", std::env::var("MMVI_ADAPTER").unwrap_or_else(|_| "llvmpipe".into()))
         .output()
         .expect("run mmvi")
@@ -146,7 +148,7 @@ fn gpu_cli_adapter_errors_are_clear() {
     let out = out.to_str().unwrap();
     // No Vulkan driver at all: the message names the package that provides lavapipe.
     let o = Command::new(mmvi_bin())
-        .args(["render", "--demo", "--demo-size", "8", "-o", out])
+        .args(["render", "--backend", "gpu", "--demo", "--demo-size", "8", "-o", out])
         .env("WGPU_BACKEND", "vulkan")
         .env("VK_ICD_FILENAMES", dir.path().join("none.json"))
         .env("VK_DRIVER_FILES", dir.path().join("none.json"))
@@ -157,10 +159,33 @@ fn gpu_cli_adapter_errors_are_clear() {
     assert!(stderr(&o).contains("mesa-vulkan-drivers"), "{}", stderr(&o));
     // An adapter name that matches nothing: the message lists what there is.
     let o = Command::new(mmvi_bin())
-        .args(["render", "--demo", "--demo-size", "8", "-o", out])
+        .args(["render", "--backend", "gpu", "--demo", "--demo-size", "8", "-o", out])
         .env("MMVI_ADAPTER", "no-such-gpu")
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("no-such-gpu") && stderr(&o).contains("llvmpipe"), "{}", stderr(&o));
+}
+
+/// `--backend auto` (the default) on a machine without any GPU driver renders on the CPU
+/// backend and says why.
+#[test]
+fn cli_render_without_any_adapter_uses_the_cpu_backend() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("x.png");
+    let o = Command::new(mmvi_bin())
+        .args(["render", "--demo", "--demo-size", "16", "--size", "32", "-o"])
+        .arg(&out)
+        .env("WGPU_BACKEND", "vulkan")
+        .env("VK_ICD_FILENAMES", dir.path().join("none.json"))
+        .env("VK_DRIVER_FILES", dir.path().join("none.json"))
+        .env_remove("MMVI_ADAPTER")
+        .env_remove("MMVI_BACKEND")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("backend cpu") && err.contains("no adapter"), "{err}");
+    let img = image::open(&out).expect("a PNG").to_rgba8();
+    assert_eq!(img.dimensions(), (32, 32));
 }

@@ -7,7 +7,8 @@ use std::process::{Command, Output};
 use mmvi_tests::mmvi_bin;
 
 fn mmvi(args: &[&str]) -> Output {
-    Command::new(mmvi_bin()).args(args).output().expect("run mmvi")
+    // These tests mean the wgpu renderer (`auto` would pick the CPU backend on lavapipe).
+    Command::new(mmvi_bin()).args(args).env("MMVI_BACKEND", "gpu").output().expect("run mmvi")
 }
 
 fn stderr(o: &Output) -> String {

@@ -395,3 +395,38 @@ async fn gpu_service_rest_a_manifest_in_the_data_dir_is_clustered_on_load_for_de
     assert!(stats["deferred"]["light_rays_cast"].as_u64().unwrap() > 0, "{stats}");
     srv.shutdown().await;
 }
+
+/// A server started with `backend = "cpu"` renders all three algorithms on the native CPU
+/// backend and says so: `/api/health` (`backend`, `adapter`, `backend_reason`), the frame's
+/// `x-mmvi-backend` header and its stats.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_rest_cpu_backend_renders_and_reports_itself() {
+    let mut cfg = test_config();
+    cfg.backend = mmvi::render::backend::BackendChoice::Cpu;
+    let srv = TestServer::start_with(cfg, mmvi::service::Options::default()).await;
+    let h = get(srv.addr, "/api/health", None).await.json();
+    assert_eq!(h["backend"], "cpu", "{h}");
+    assert!(h["adapter"].as_str().unwrap().starts_with("cpu"), "{h}");
+    assert!(h["backend_reason"].as_str().unwrap().contains("asked for"), "{h}");
+    assert_eq!(h["algorithms"], json!(["deferred", "standard", "reference"]));
+    for algorithm in ["deferred", "standard", "reference"] {
+        let r = post_json(
+            srv.addr,
+            "/api/render",
+            None,
+            &json!({"volume": "demo", "width": 40, "height": 32, "format": "png", "algorithm": algorithm}),
+        )
+        .await;
+        assert_eq!(r.status, 200, "{algorithm}: {}", r.text());
+        assert_eq!(r.header("x-mmvi-backend"), Some("cpu"));
+        let img = image::load_from_memory(&r.body).unwrap().to_rgba8();
+        assert_eq!(img.dimensions(), (40, 32));
+        assert!(img.pixels().any(|p| p.0[..3] != img.get_pixel(0, 0).0[..3]), "{algorithm}: the phantom shows up");
+        let stats: Value = serde_json::from_str(r.header("x-mmvi-stats").expect("x-mmvi-stats")).unwrap();
+        assert_eq!((stats["backend"].as_str(), stats["algorithm"].as_str()), (Some("cpu"), Some(algorithm)));
+        if algorithm == "deferred" {
+            assert!(stats["deferred"]["light_rays_cast"].as_u64().unwrap() > 0, "{stats}");
+        }
+    }
+    srv.shutdown().await;
+}

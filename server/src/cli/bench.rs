@@ -17,10 +17,11 @@ use serde_json::json;
 
 use super::render::{cluster_on_the_fly, parse_algorithm, read_scene};
 use super::source::SourceArgs;
+use crate::render::backend::{AnyRenderer, BackendChoice, BackendKind};
 use crate::render::deferred::{DeferredOptions, PassTime};
 use crate::render::output::nae_rgba8;
 use crate::render::scene::{Light, LightKind};
-use crate::render::{Algorithm, GpuContext, MAX_IMAGE_SIDE, Renderer, Scene, VolumeHandle};
+use crate::render::{Algorithm, GpuOptions, MAX_IMAGE_SIDE, Scene, VolumeHandle};
 use crate::transform::ClusteredVolume;
 use crate::volume::resample;
 
@@ -75,10 +76,23 @@ pub struct BenchArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Renderer: auto (a hardware GPU, else the CPU backend), gpu, cpu.
+    #[arg(long, env = "MMVI_BACKEND", default_value = "auto", value_parser = parse_backend)]
+    pub backend: BackendChoice,
+    /// Run every configuration on each of these backends in one run (e.g. `gpu,cpu`);
+    /// overrides --backend. The rows carry `backend`.
+    #[arg(long, value_delimiter = ',', value_parser = parse_backend)]
+    pub backends: Option<Vec<BackendChoice>>,
+}
+
+pub fn parse_backend(s: &str) -> Result<BackendChoice, String> {
+    s.parse()
 }
 
 #[derive(Debug, Serialize)]
 struct Row {
+    /// `gpu` or `cpu`.
+    backend: BackendKind,
     dataset: String,
     modalities: usize,
     dims: [usize; 3],
@@ -124,6 +138,7 @@ struct DatasetInfo {
 
 #[derive(Debug, Serialize)]
 struct NaeRow {
+    backend: BackendKind,
     layers: u32,
     image_size: u32,
     nae_exact: f64,
@@ -226,8 +241,99 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     info.compression = info.clustered_bytes.map(|c| info.original_bytes as f64 / c.max(1) as f64);
     base.check_modalities(&info.modalities)?;
 
-    let ctx = GpuContext::new()?;
-    let mut renderer = Renderer::new(&ctx)?;
+    let choices = args.backends.clone().unwrap_or_else(|| vec![args.backend]);
+    let gpu_options = GpuOptions::from_env();
+    let mut rows = Vec::new();
+    let mut nae_rows = Vec::new();
+    let mut backends = Vec::new();
+    for choice in choices {
+        let (kind, reason) = crate::render::backend::resolve(choice, gpu_options.adapter.as_deref());
+        if !args.json {
+            eprintln!("bench: backend {kind} ({reason})");
+        }
+        let mut renderer = AnyRenderer::new(kind, &gpu_options)?;
+        let adapter = renderer.adapter();
+        bench_backend(
+            &args,
+            &mut renderer,
+            &base,
+            raw.as_ref(),
+            clustered.as_ref(),
+            &info,
+            &mut rows,
+            &mut nae_rows,
+        )?;
+        backends.push(json!({"backend": kind, "adapter": adapter, "reason": reason}));
+    }
+
+    let ratios = ratios(&rows);
+    let speedups = speedups(&rows);
+    let adapter = backends.first().and_then(|b| b["adapter"].as_str()).unwrap_or_default().to_string();
+    if args.json {
+        let out = json!({
+            "adapter": adapter,
+            "backends": backends,
+            "dataset": info,
+            "rows": rows,
+            "ratios": ratios,
+            "cpu_over_gpu": speedups,
+            "nae_layers": nae_rows,
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    for b in &backends {
+        println!(
+            "backend {}: {} ({})",
+            b["backend"].as_str().unwrap_or_default(),
+            b["adapter"].as_str().unwrap_or_default(),
+            b["reason"].as_str().unwrap_or_default()
+        );
+    }
+    for kind in [BackendKind::Gpu, BackendKind::Cpu] {
+        let mine: Vec<&Row> = rows.iter().filter(|r| r.backend == kind).collect();
+        if mine.is_empty() {
+            continue;
+        }
+        println!();
+        println!("[{kind}]");
+        print_table1(&info, &mine, &args.sizes);
+    }
+    println!();
+    print_rows(&rows);
+    if !ratios.is_empty() {
+        println!();
+        for r in &ratios {
+            println!("{}", r["text"].as_str().unwrap_or_default());
+        }
+    }
+    for r in &speedups {
+        println!("{}", r["text"].as_str().unwrap_or_default());
+    }
+    if !nae_rows.is_empty() {
+        println!();
+        println!("NAE against reference (1 light, {}², first orbit frame):", nae_rows[0].image_size);
+        println!("{:>8} {:>7} {:>10} {:>10}", "backend", "layers", "exact", "paper");
+        for r in &nae_rows {
+            println!("{:>8} {:>7} {:>10.4} {:>10.4}", r.backend.name(), r.layers, r.nae_exact, r.nae_paper);
+        }
+    }
+    Ok(())
+}
+
+/// Every configuration of `args` on one renderer.
+#[allow(clippy::too_many_arguments)]
+fn bench_backend(
+    args: &BenchArgs,
+    renderer: &mut AnyRenderer,
+    base: &Scene,
+    raw: Option<&crate::volume::ResampledVolume>,
+    clustered: Option<&ClusteredVolume>,
+    info: &DatasetInfo,
+    rows: &mut Vec<Row>,
+    nae_rows: &mut Vec<NaeRow>,
+) -> anyhow::Result<()> {
+    let backend = renderer.kind();
     let clustered_handle = match &clustered {
         Some(cv) => Some(renderer.upload_clustered(&cv.name, cv)?),
         None => None,
@@ -247,7 +353,6 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     };
     let timed = DeferredOptions { pass_timing: false, ..DeferredOptions::default() };
     let with_passes = DeferredOptions::default();
-    let mut rows = Vec::new();
     for &size in &args.sizes {
         for &algorithm in &args.algorithms {
             let lights = match algorithm {
@@ -281,6 +386,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
                     samples += f.stats.samples;
                 }
                 let mut row = Row {
+                    backend,
                     dataset: info.name.clone(),
                     modalities: info.modalities.len(),
                     dims: info.id_dims,
@@ -323,7 +429,6 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         }
     }
 
-    let mut nae_rows = Vec::new();
     if let (Some(layers), Some(h)) = (&args.nae_layers, clustered_handle.as_ref()) {
         let size = args.nae_size.unwrap_or_else(|| args.sizes.iter().copied().min().unwrap_or(256));
         let mut scene = base.clone();
@@ -346,86 +451,89 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             if !args.json {
                 eprintln!("bench: NAE {size}² {l} layers: exact {:.4}, paper {:.4}", nae[0], nae[1]);
             }
-            nae_rows.push(NaeRow { layers: l, image_size: size, nae_exact: nae[0], nae_paper: nae[1] });
+            nae_rows.push(NaeRow {
+                backend,
+                layers: l,
+                image_size: size,
+                nae_exact: nae[0],
+                nae_paper: nae[1],
+            });
         }
     }
 
-    let ratios = ratios(&rows);
-    if args.json {
-        let out = json!({
-            "adapter": ctx.adapter_name(),
-            "adapter_summary": ctx.adapter_summary().to_string(),
-            "dataset": info,
-            "rows": rows,
-            "ratios": ratios,
-            "nae_layers": nae_rows,
-        });
-        println!("{}", serde_json::to_string_pretty(&out)?);
-        return Ok(());
-    }
-    println!("adapter: {}", ctx.adapter_summary());
-    print_table1(&info, &rows, &args.sizes);
-    println!();
-    print_rows(&rows);
-    if !ratios.is_empty() {
-        println!();
-        for r in &ratios {
-            println!("{}", r["text"].as_str().unwrap_or_default());
-        }
-    }
-    if !nae_rows.is_empty() {
-        println!();
-        println!("NAE against reference (1 light, {}², first orbit frame):", nae_rows[0].image_size);
-        println!("{:>7} {:>10} {:>10}", "layers", "exact", "paper");
-        for r in &nae_rows {
-            println!("{:>7} {:>10.4} {:>10.4}", r.layers, r.nae_exact, r.nae_paper);
-        }
-    }
     Ok(())
 }
 
-fn find(rows: &[Row], size: u32, a: Algorithm, lights: usize) -> Option<&Row> {
-    rows.iter().find(|r| r.image_size == size && r.algorithm == a && r.lights == lights)
+fn find<'a>(rows: &[&'a Row], size: u32, a: Algorithm, lights: usize) -> Option<&'a Row> {
+    rows.iter().copied().find(|r| r.image_size == size && r.algorithm == a && r.lights == lights)
 }
 
-/// The ratios of docs/architecture.md per image size: deferred-1 ÷ standard, deferred-2 ÷ deferred-1,
-/// reference ÷ deferred-1 (frame times), and the share of light rays skipped.
-fn ratios(rows: &[Row]) -> Vec<serde_json::Value> {
-    let sizes: std::collections::BTreeSet<u32> = rows.iter().map(|r| r.image_size).collect();
+/// Per configuration run on both backends: the CPU backend's frame rate over the GPU's.
+fn speedups(rows: &[Row]) -> Vec<serde_json::Value> {
+    let gpu: Vec<&Row> = rows.iter().filter(|r| r.backend == BackendKind::Gpu).collect();
     let mut out = Vec::new();
-    for size in sizes {
-        let std0 = find(rows, size, Algorithm::Standard, 0);
-        let d1 = find(rows, size, Algorithm::Deferred, 1);
-        let d2 = find(rows, size, Algorithm::Deferred, 2);
-        let ref1 = find(rows, size, Algorithm::Reference, 1);
-        let r = |a: Option<&Row>, b: Option<&Row>| a.zip(b).map(|(a, b)| a.frame_ms / b.frame_ms);
-        let d1_std = r(d1, std0);
-        let d2_d1 = r(d2, d1);
-        let ref_d1 = r(ref1, d1);
-        let skipped = d1.and_then(|d| d.skipped_share);
-        let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.2}"));
-        let text = format!(
-            "{size}²: deferred 1 light / standard = {} (target <= 1.5), deferred 2 lights / 1 light = {} (target <= 1.4), \
-             reference / deferred 1 light = {} (target >= 10), light rays skipped (1 light) = {}",
-            f(d1_std),
-            f(d2_d1),
-            f(ref_d1),
-            skipped.map_or("-".to_string(), |s| format!("{:.0}%", 100.0 * s))
-        );
+    for c in rows.iter().filter(|r| r.backend == BackendKind::Cpu) {
+        let Some(g) = find(&gpu, c.image_size, c.algorithm, c.lights) else { continue };
+        let x = g.frame_ms / c.frame_ms;
         out.push(json!({
-            "image_size": size,
-            "deferred1_over_standard": d1_std,
-            "deferred2_over_deferred1": d2_d1,
-            "reference_over_deferred1": ref_d1,
-            "skipped_share_1_light": skipped,
-            "text": text,
+            "image_size": c.image_size,
+            "algorithm": c.algorithm,
+            "lights": c.lights,
+            "gpu_ms": g.frame_ms,
+            "cpu_ms": c.frame_ms,
+            "cpu_over_gpu_fps": x,
+            "text": format!(
+                "{}² {} {} lights: cpu {:.1} ms, gpu {:.1} ms: cpu {:.1}x the gpu's frame rate",
+                c.image_size, c.algorithm, c.lights, c.frame_ms, g.frame_ms, x
+            ),
         }));
     }
     out
 }
 
+/// The ratios of docs/architecture.md per image size: deferred-1 ÷ standard, deferred-2 ÷ deferred-1,
+/// reference ÷ deferred-1 (frame times), and the share of light rays skipped.
+fn ratios(all: &[Row]) -> Vec<serde_json::Value> {
+    let mut out = Vec::new();
+    for backend in [BackendKind::Gpu, BackendKind::Cpu] {
+        let rows: Vec<&Row> = all.iter().filter(|r| r.backend == backend).collect();
+        let rows = rows.as_slice();
+        let sizes: std::collections::BTreeSet<u32> = rows.iter().map(|r| r.image_size).collect();
+        for size in sizes {
+            let std0 = find(rows, size, Algorithm::Standard, 0);
+            let d1 = find(rows, size, Algorithm::Deferred, 1);
+            let d2 = find(rows, size, Algorithm::Deferred, 2);
+            let ref1 = find(rows, size, Algorithm::Reference, 1);
+            let r = |a: Option<&Row>, b: Option<&Row>| a.zip(b).map(|(a, b)| a.frame_ms / b.frame_ms);
+            let d1_std = r(d1, std0);
+            let d2_d1 = r(d2, d1);
+            let ref_d1 = r(ref1, d1);
+            let skipped = d1.and_then(|d| d.skipped_share);
+            let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.2}"));
+            let text = format!(
+                "{backend} {size}²: deferred 1 light / standard = {} (target <= 1.5), deferred 2 lights / 1 light = {} (target <= 1.4), \
+             reference / deferred 1 light = {} (target >= 10), light rays skipped (1 light) = {}",
+                f(d1_std),
+                f(d2_d1),
+                f(ref_d1),
+                skipped.map_or("-".to_string(), |s| format!("{:.0}%", 100.0 * s))
+            );
+            out.push(json!({
+                "backend": backend,
+                "image_size": size,
+                "deferred1_over_standard": d1_std,
+                "deferred2_over_deferred1": d2_d1,
+                "reference_over_deferred1": ref_d1,
+                "skipped_share_1_light": skipped,
+                "text": text,
+            }));
+        }
+    }
+    out
+}
+
 /// The paper's Table 1: one line per image size.
-fn print_table1(info: &DatasetInfo, rows: &[Row], sizes: &[u32]) {
+fn print_table1(info: &DatasetInfo, rows: &[&Row], sizes: &[u32]) {
     let dims = |d: &[usize; 3]| format!("{}x{}x{}", d[0], d[1], d[2]);
     println!(
         "{:<10} {:<10} {:>13} {:>13} {:>8} {:>6} {:>6} {:>9} {:>9} {:>9} {:>9} {:>9}",
@@ -492,12 +600,22 @@ fn print_table1(info: &DatasetInfo, rows: &[Row], sizes: &[u32]) {
 
 fn print_rows(rows: &[Row]) {
     println!(
-        "{:<10} {:>6} {:>10} {:>6} {:>7} {:>11} {:>9} {:>14} {:>8}",
-        "dataset", "image", "algorithm", "lights", "frames", "frame_ms", "fps", "samples/frame", "skipped"
+        "{:<4} {:<10} {:>6} {:>10} {:>6} {:>7} {:>11} {:>9} {:>14} {:>8}",
+        "",
+        "dataset",
+        "image",
+        "algorithm",
+        "lights",
+        "frames",
+        "frame_ms",
+        "fps",
+        "samples/frame",
+        "skipped"
     );
     for r in rows {
         println!(
-            "{:<10} {:>6} {:>10} {:>6} {:>7} {:>11.1} {:>9.2} {:>14} {:>8}",
+            "{:<4} {:<10} {:>6} {:>10} {:>6} {:>7} {:>11.1} {:>9.2} {:>14} {:>8}",
+            r.backend.name(),
             r.dataset,
             format!("{}²", r.image_size),
             r.algorithm.name(),

@@ -6,8 +6,9 @@ use anyhow::{Context, bail};
 use clap::Args;
 
 use super::source::SourceArgs;
+use crate::render::backend::{AnyRenderer, BackendChoice};
 use crate::render::output::{write_atomic, write_png};
-use crate::render::{Algorithm, GpuContext, MAX_IMAGE_SIDE, Renderer, Scene, VolumeHandle};
+use crate::render::{Algorithm, GpuOptions, MAX_IMAGE_SIDE, Scene, VolumeHandle};
 use crate::transform::{self, ClusteredVolume};
 use crate::volume::ResampledVolume;
 
@@ -39,6 +40,9 @@ pub struct RenderArgs {
     /// Also write the frame's statistics as JSON.
     #[arg(long)]
     pub stats_json: Option<PathBuf>,
+    /// Renderer: auto (a hardware GPU, else the native CPU backend), gpu, cpu.
+    #[arg(long, env = "MMVI_BACKEND", default_value = "auto", value_parser = super::bench::parse_backend)]
+    pub backend: BackendChoice,
 }
 
 pub fn parse_algorithm(s: &str) -> Result<Algorithm, String> {
@@ -98,8 +102,8 @@ impl Data {
         }
     }
 
-    /// Uploads to the GPU (a `.mmvi` as decoded intensities plus its ID volume and table).
-    pub fn upload(&self, renderer: &mut Renderer) -> anyhow::Result<VolumeHandle> {
+    /// Uploads to the renderer (a `.mmvi` as decoded intensities plus its ID volume and table).
+    pub fn upload(&self, renderer: &mut AnyRenderer) -> anyhow::Result<VolumeHandle> {
         Ok(match self {
             Data::Resampled(v) => renderer.upload(&v.name, v)?,
             Data::Clustered(v) => renderer.upload_clustered(&v.name, v)?,
@@ -157,8 +161,10 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
         bail!("--clusters applies to --algorithm deferred only");
     }
     scene.check_modalities(&volume.modality_names())?;
-    let ctx = GpuContext::new()?;
-    let mut renderer = Renderer::new(&ctx)?;
+    let options = GpuOptions::from_env();
+    let (kind, reason) = crate::render::backend::resolve(args.backend, options.adapter.as_deref());
+    eprintln!("mmvi render: backend {kind} ({reason})");
+    let mut renderer = AnyRenderer::new(kind, &options)?;
     let handle = volume.upload(&mut renderer)?;
     let (w, h) = args.size;
     let frame = renderer.render(&handle, &scene, args.algorithm, w, h)?;
@@ -195,7 +201,9 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
         );
     }
     if let Some(p) = &args.stats_json {
-        let text = serde_json::to_string_pretty(&frame.stats)?;
+        let mut stats = serde_json::to_value(&frame.stats)?;
+        stats["backend"] = serde_json::Value::from(kind.name());
+        let text = serde_json::to_string_pretty(&stats)?;
         write_atomic(p, format!("{text}\n").as_bytes())?;
     }
     Ok(())

@@ -47,7 +47,11 @@ pub struct ServeArgs {
     /// Concurrent WebSocket sessions.
     #[arg(long)]
     pub max_sessions: Option<usize>,
-    /// GPU memory for resident volumes, MiB.
+    /// Renderer: auto (a hardware GPU, else the native CPU backend), gpu, cpu (also
+    /// MMVI_BACKEND, config key `backend`).
+    #[arg(long, value_parser = super::bench::parse_backend)]
+    pub backend: Option<crate::render::backend::BackendChoice>,
+    /// GPU memory for resident volumes, MiB (the CPU backend's memory counts against it too).
     #[arg(long)]
     pub gpu_budget_mib: Option<u64>,
     /// Origins besides the server's own allowed to open a WebSocket or send POST/DELETE
@@ -80,6 +84,7 @@ impl ServeArgs {
             still_delay_ms: self.still_delay_ms,
             interactive_budget_ms: self.interactive_budget_ms,
             max_sessions: self.max_sessions,
+            backend: self.backend,
             gpu_budget_mib: self.gpu_budget_mib,
             allowed_origins: self.allowed_origins.clone(),
             allowed_hosts: self.allowed_hosts.clone(),

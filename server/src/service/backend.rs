@@ -23,6 +23,12 @@ use crate::render::CancelToken;
 pub struct BackendInfo {
     /// Renderer and adapter, e.g. `wgpu: llvmpipe (LLVM 15.0.6, 256 bits) (Vulkan)`.
     pub name: String,
+    /// `gpu` (wgpu), `cpu` (the native CPU backend) or `cpu-test`.
+    pub backend: String,
+    /// The adapter the frames are drawn on (a GPU adapter, or the CPU).
+    pub adapter: String,
+    /// Why this backend (`auto`'s choice, or asked for).
+    pub reason: String,
     /// Algorithm names accepted by [`RenderBackend::render`].
     pub algorithms: Vec<String>,
     /// The best one available: used when a client names none.
@@ -131,10 +137,24 @@ pub trait RenderBackend: Send {
 /// Builds the backend on the render thread (GPU contexts like to be created where they live).
 pub type BackendFactory = Box<dyn FnOnce() -> Result<Box<dyn RenderBackend>, BackendError> + Send>;
 
-/// The renderer `mmvi serve` uses: the GPU renderer on the adapter `MMVI_ADAPTER` names (or
-/// the best one; lavapipe on machines without a GPU).
+/// The renderer `mmvi serve` uses by default: `auto` ([`factory_for`]).
 pub fn default_factory() -> BackendFactory {
-    super::gpu_backend::GpuBackend::factory(crate::render::GpuOptions::from_env())
+    factory_for(crate::render::backend::BackendChoice::Auto)
+}
+
+/// The renderer for `choice` (config key `backend`, `MMVI_BACKEND`, `--backend`): `auto` is
+/// the GPU renderer on a hardware adapter, else the native CPU backend; `gpu` the GPU
+/// renderer on the adapter `MMVI_ADAPTER` names (or the best one, lavapipe included); `cpu`
+/// the CPU backend. The choice and its reason are logged and reported in [`BackendInfo`].
+pub fn factory_for(choice: crate::render::backend::BackendChoice) -> BackendFactory {
+    use crate::render::backend::{BackendKind, resolve};
+    let options = crate::render::GpuOptions::from_env();
+    let (kind, reason) = resolve(choice, options.adapter.as_deref());
+    tracing::info!(backend = kind.name(), requested = choice.name(), %reason, "renderer backend");
+    match kind {
+        BackendKind::Gpu => super::gpu_backend::GpuBackend::factory_with_reason(options, reason),
+        BackendKind::Cpu => super::cpu_backend::CpuBackend::factory(reason),
+    }
 }
 
 /// RFC 7396 JSON merge patch applied in place: [`crate::render::scene::merge`], the one
@@ -184,6 +204,9 @@ impl RenderBackend for TestBackend {
     fn info(&self) -> BackendInfo {
         BackendInfo {
             name: "cpu-test (deterministic pattern, no GPU)".into(),
+            backend: "cpu-test".into(),
+            adapter: "none".into(),
+            reason: "tests".into(),
             algorithms: vec!["deferred".into(), "standard".into(), "reference".into()],
             default_algorithm: "deferred".into(),
         }

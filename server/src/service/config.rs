@@ -46,6 +46,8 @@ pub struct ServiceConfig {
     pub tokens_file: Option<PathBuf>,
     /// Allow listening on a non-loopback address without a tokens file.
     pub insecure: bool,
+    /// Renderer: `auto` (a hardware GPU, else the CPU backend), `gpu`, `cpu`.
+    pub backend: crate::render::backend::BackendChoice,
     /// GPU memory for resident volumes; least-recently-used volumes are evicted beyond it.
     pub gpu_budget_mib: u64,
     /// Host memory for loaded volumes (the CPU copies that GPU uploads are made from).
@@ -134,6 +136,7 @@ impl Default for ServiceConfig {
             demo_size: crate::volume::phantom::DEFAULT_DEMO_SIZE,
             tokens_file: None,
             insecure: false,
+            backend: crate::render::backend::BackendChoice::Auto,
             gpu_budget_mib: 2048,
             cpu_cache_mib: 4096,
             max_voxels: crate::volume::resample::DEFAULT_MAX_VOXELS,
@@ -184,6 +187,7 @@ pub struct ConfigLayer {
     pub demo_size: Option<usize>,
     pub tokens_file: Option<PathBuf>,
     pub insecure: Option<bool>,
+    pub backend: Option<crate::render::backend::BackendChoice>,
     pub gpu_budget_mib: Option<u64>,
     pub cpu_cache_mib: Option<u64>,
     pub max_voxels: Option<u64>,
@@ -230,6 +234,7 @@ pub const ENV_VARS: &[(&str, &str)] = &[
     ("MMVI_DEMO_SIZE", "demo_size"),
     ("MMVI_TOKENS", "tokens_file"),
     ("MMVI_INSECURE", "insecure"),
+    ("MMVI_BACKEND", "backend"),
     ("MMVI_GPU_BUDGET_MIB", "gpu_budget_mib"),
     ("MMVI_CPU_CACHE_MIB", "cpu_cache_mib"),
     ("MMVI_MAX_VOXELS", "max_voxels"),
@@ -331,6 +336,7 @@ impl ConfigLayer {
                 "demo_size" => l.demo_size = Some(parse_num(v).map_err(err)?),
                 "tokens_file" => l.tokens_file = Some(PathBuf::from(v)),
                 "insecure" => l.insecure = Some(parse_bool(v).map_err(err)?),
+                "backend" => l.backend = Some(v.parse().map_err(err)?),
                 "gpu_budget_mib" => l.gpu_budget_mib = Some(parse_num(v).map_err(err)?),
                 "cpu_cache_mib" => l.cpu_cache_mib = Some(parse_num(v).map_err(err)?),
                 "max_voxels" => l.max_voxels = Some(parse_num(v).map_err(err)?),
@@ -385,6 +391,7 @@ impl ConfigLayer {
             demo,
             demo_size,
             insecure,
+            backend,
             gpu_budget_mib,
             cpu_cache_mib,
             max_voxels,

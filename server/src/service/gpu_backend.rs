@@ -49,10 +49,18 @@ pub struct GpuBackend {
 impl GpuBackend {
     /// Opens the adapter `options` choose (`MMVI_ADAPTER`; lavapipe without a GPU).
     pub fn new(options: GpuOptions) -> Result<GpuBackend, BackendError> {
+        GpuBackend::with_reason(options, "asked for (backend = gpu)".into())
+    }
+
+    /// [`GpuBackend::new`], reporting `reason` as why the GPU backend was chosen.
+    pub fn with_reason(options: GpuOptions, reason: String) -> Result<GpuBackend, BackendError> {
         let ctx = GpuContext::with_options(&options).map_err(|e| BackendError::Gpu(e.to_string()))?;
         let renderer = Renderer::new(&ctx).map_err(|e| BackendError::Gpu(e.to_string()))?;
         let info = BackendInfo {
             name: format!("mmvi renderer on {}", ctx.adapter_summary()),
+            backend: "gpu".into(),
+            adapter: ctx.adapter_summary().to_string(),
+            reason,
             algorithms: PREFERENCE.iter().map(|a| a.name().to_string()).collect(),
             default_algorithm: PREFERENCE[0].name().to_string(),
         };
@@ -62,6 +70,11 @@ impl GpuBackend {
     /// A factory for the render thread.
     pub fn factory(options: GpuOptions) -> BackendFactory {
         Box::new(move || Ok(Box::new(GpuBackend::new(options)?) as Box<dyn RenderBackend>))
+    }
+
+    /// A factory for the render thread, with the reason the GPU backend was chosen.
+    pub fn factory_with_reason(options: GpuOptions, reason: String) -> BackendFactory {
+        Box::new(move || Ok(Box::new(GpuBackend::with_reason(options, reason)?) as Box<dyn RenderBackend>))
     }
 
     fn recreate(&mut self) -> Result<(), BackendError> {
@@ -142,7 +155,8 @@ impl RenderBackend for GpuBackend {
             Ok(f) => f,
             Err(e) => return Err(self.lost(gpu_err(e))),
         };
-        let stats = serde_json::to_value(&frame.stats).unwrap_or(Value::Null);
+        let mut stats = serde_json::to_value(&frame.stats).unwrap_or(Value::Null);
+        stats["backend"] = Value::from("gpu");
         let image = RgbaImage::from_raw(frame.width, frame.height, frame.rgba8)
             .ok_or_else(|| BackendError::Gpu("the renderer returned a buffer of the wrong size".into()))?;
         Ok(RenderOutput { image, stats })

@@ -23,6 +23,7 @@ pub mod auth;
 pub mod backend;
 pub mod budget;
 pub mod config;
+pub mod cpu_backend;
 pub mod encode;
 pub mod error;
 pub mod frame_cost;
@@ -171,7 +172,7 @@ impl AppState {
             ),
         };
         let jobs = Arc::new(Jobs::new(registry.clone(), pipeline, metrics.clone(), job_limits));
-        let factory = options.backend.unwrap_or_else(backend::default_factory);
+        let factory = options.backend.unwrap_or_else(|| backend::factory_for(config.backend));
         let render = RenderHandle::start(factory, metrics.clone(), config.gpu_budget_bytes())?;
         let (shutdown_tx, _) = watch::channel(false);
         let quotas = quota::FrameQuotas::new(config.frame_quota_per_minute);

@@ -660,6 +660,9 @@ mod tests {
                 name: "panicky".into(),
                 algorithms: vec!["x".into()],
                 default_algorithm: "x".into(),
+                backend: "test".into(),
+                adapter: "none".into(),
+                reason: "tests".into(),
             }
         }
         fn scene_model(&self) -> Arc<dyn SceneModel> {

@@ -38,6 +38,9 @@ pub async fn health(State(state): State<AppState>) -> Response {
         "status": status,
         "version": env!("CARGO_PKG_VERSION"),
         "renderer": info.name,
+        "backend": info.backend,
+        "adapter": info.adapter,
+        "backend_reason": info.reason,
         "algorithms": info.algorithms,
         "default_algorithm": info.default_algorithm,
         "sessions": state.sessions.load(std::sync::atomic::Ordering::Relaxed),
@@ -183,6 +186,7 @@ pub async fn render(
         ("x-mmvi-encode-ms", ms(encode_time)),
         ("x-mmvi-queue-ms", ms(done.queue_time)),
         ("x-mmvi-algorithm", algorithm),
+        ("x-mmvi-backend", state.render.info().backend.clone()),
         ("x-mmvi-stats", stats),
     ] {
         if let Ok(v) = HeaderValue::from_str(&value) {

@@ -597,6 +597,8 @@ impl Session {
             "algorithm": algorithm,
             "algorithms": info.algorithms,
             "renderer": info.name,
+            "backend": info.backend,
+            "adapter": info.adapter,
             "width": width,
             "height": height,
             "role": who.role,
@@ -895,6 +897,8 @@ impl Session {
             "scene_seq": e.meta.scene_seq,
             "algorithm": e.meta.algorithm,
             "quality": e.meta.quality,
+            "backend": self.state.render.info().backend,
+            "adapter": self.state.render.info().adapter,
         })
         .to_string();
         let mut msg = Vec::with_capacity(4 + header.len() + bytes.len());
