@@ -421,7 +421,10 @@ async fn service_rest_cpu_backend_renders_and_reports_itself() {
         assert_eq!(r.header("x-mmvi-backend"), Some("cpu"));
         let img = image::load_from_memory(&r.body).unwrap().to_rgba8();
         assert_eq!(img.dimensions(), (40, 32));
-        assert!(img.pixels().any(|p| p.0[..3] != img.get_pixel(0, 0).0[..3]), "{algorithm}: the phantom shows up");
+        assert!(
+            img.pixels().any(|p| p.0[..3] != img.get_pixel(0, 0).0[..3]),
+            "{algorithm}: the phantom shows up"
+        );
         let stats: Value = serde_json::from_str(r.header("x-mmvi-stats").expect("x-mmvi-stats")).unwrap();
         assert_eq!((stats["backend"].as_str(), stats["algorithm"].as_str()), (Some("cpu"), Some(algorithm)));
         if algorithm == "deferred" {

@@ -12,7 +12,7 @@ use super::clip::{ClipUniform, clip_segment};
 use super::output::srgb8;
 use super::scene::{MAX_LIGHTS, Scene};
 use super::uniforms::{
-    FrameUniform, LightUniform, SHADOW_TERMINATION, TF_SIZE, VIEW_TERMINATION, VolumeUniform,
+    BRICK_SIZE, FrameUniform, LightUniform, SHADOW_TERMINATION, TF_SIZE, VIEW_TERMINATION, VolumeUniform,
 };
 use super::volume_gpu::{BakedTransferFunctions, check_volume, quantize};
 use super::{Algorithm, Frame, RenderError, RenderStats, Result, check_size};
@@ -122,13 +122,35 @@ pub struct Field<'a> {
     channels: &'a [Vec<u16>],
     tfs: &'a BakedTransferFunctions,
     mask: u32,
+    /// The occupancy grid (1 = a sample in the brick can have opacity) and its brick counts:
+    /// samples in empty bricks are skipped, as the GPU skips them. `None`: nothing skipped.
+    occupancy: Option<(&'a [u8], [u32; 3])>,
 }
 
 impl<'a> Field<'a> {
     /// The field of quantized `channels` (one per modality, [`quantized_channels`]) on `vol`
     /// under the baked transfer functions `tfs`.
     pub fn new(vol: &'a VolumeUniform, channels: &'a [Vec<u16>], tfs: &'a BakedTransferFunctions) -> Self {
-        Field { vol, channels, tfs, mask: tfs.visible_mask }
+        Field { vol, channels, tfs, mask: tfs.visible_mask, occupancy: None }
+    }
+
+    /// The field that skips the samples of empty bricks (`occupancy`, from
+    /// [`BakedTransferFunctions::occupancy`] over `bricks` bricks of [`BRICK_SIZE`] voxels).
+    pub fn with_occupancy(mut self, occupancy: &'a [u8], bricks: [u32; 3]) -> Self {
+        self.occupancy = Some((occupancy, bricks));
+        self
+    }
+
+    /// Whether the sample at voxel coordinates `pv` lies in an empty brick (its opacity is 0:
+    /// the brick's ranges cover every voxel its trilinear or nearest lookup reads).
+    fn skips(&self, pv: Vec3) -> bool {
+        let Some((occ, nb)) = self.occupancy else { return false };
+        let d = self.vol.dims;
+        let top = Vec3::new((d[0] - 1) as f32, (d[1] - 1) as f32, (d[2] - 1) as f32);
+        let p = pv.clamp(Vec3::ZERO, top);
+        let b = |x: f32, n: u32| ((x as u32) / BRICK_SIZE).min(n - 1);
+        let (bx, by, bz) = (b(p.x, nb[0]), b(p.y, nb[1]), b(p.z, nb[2]));
+        occ[(bx + nb[0] * (by + nb[1] * bz)) as usize] == 0
     }
 }
 
@@ -255,6 +277,10 @@ impl Field<'_> {
         let mut k = 0u32;
         while k < n && trans >= SHADOW_TERMINATION {
             let t = (k as f32 + 0.5) * ds;
+            if self.skips(pv0 + dv * t) {
+                k += 1;
+                continue;
+            }
             let a = self.classify(pv0 + dv * t).1;
             samples += 1;
             if a > 0.0 {
@@ -301,6 +327,10 @@ pub fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y
     while k < n && px.trans >= VIEW_TERMINATION {
         let t = (k as f32 + 0.5) * ds;
         let pv = pv0 + dv * t;
+        if field.skips(pv) {
+            k += 1;
+            continue;
+        }
         px.samples += 1;
         let (c, alpha) = field.classify(pv);
         let (c, alpha, grad) =

@@ -32,11 +32,13 @@ pub struct DeferredCache {
 }
 
 impl DeferredCache {
-    /// Bytes of the light volumes (fused RGBA + gradient, f32: 28 per voxel).
+    /// Bytes of the light volumes (fused RGBA + gradient, f32, + the empty-cell mask: 29 per
+    /// voxel).
     pub fn bytes(&self) -> u64 {
         self.light_volumes.as_ref().map_or(0, |lv| {
-            (std::mem::size_of_val(lv.fused.as_slice()) + std::mem::size_of_val(lv.gradient.as_slice()))
-                as u64
+            (std::mem::size_of_val(lv.fused.as_slice())
+                + std::mem::size_of_val(lv.gradient.as_slice())
+                + lv.empty_cells.len()) as u64
         })
     }
 }

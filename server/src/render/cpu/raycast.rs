@@ -7,6 +7,7 @@ use std::time::Instant;
 
 use super::super::cpu_reference::{Field, Pixel, march, quantized_channels, raycast_frame, raycast_inputs};
 use super::super::uniforms::{FrameUniform, VolumeUniform};
+use super::super::volume_gpu::BrickRanges;
 use super::super::{Algorithm, CancelToken, Frame, Result, Scene};
 use super::tiles;
 use crate::volume::{ReferenceGrid, ResampledVolume};
@@ -18,23 +19,27 @@ pub struct RawVolume {
     pub labels: Vec<bool>,
     vol: VolumeUniform,
     channels: Vec<Vec<u16>>,
+    /// Per brick and modality the range of values its samples read (for the occupancy grid).
+    ranges: BrickRanges,
 }
 
 impl RawVolume {
     pub fn new(volume: &ResampledVolume) -> RawVolume {
         let labels: Vec<bool> = volume.channels.iter().map(|c| c.labels).collect();
+        let channels = quantized_channels(volume);
         RawVolume {
             grid: volume.grid.clone(),
             names: volume.channels.iter().map(|c| c.name.clone()).collect(),
             vol: VolumeUniform::new(&volume.grid, &labels),
             labels,
-            channels: quantized_channels(volume),
+            ranges: BrickRanges::compute(&volume.grid, &channels),
+            channels,
         }
     }
 
-    /// Bytes held (2 per voxel and modality).
+    /// Bytes held (2 per voxel and modality, plus the brick ranges).
     pub fn bytes(&self) -> u64 {
-        self.channels.iter().map(|c| c.len() as u64 * 2).sum()
+        self.channels.iter().map(|c| c.len() as u64 * 2).sum::<u64>() + self.ranges.ranges.len() as u64 * 4
     }
 
     /// Renders `standard` or `reference`.
@@ -51,7 +56,10 @@ impl RawVolume {
         let (reference, baked) = raycast_inputs(&self.names, &self.labels, scene, algorithm, width, height)?;
         let mut frame = FrameUniform::new(scene, &self.grid, width, height);
         frame.misc[2] = baked.visible_mask;
-        let field = Field::new(&self.vol, &self.channels, &baked);
+        // The occupancy grid of this frame's transfer functions (one byte per brick).
+        let occupancy = baked.occupancy(&self.ranges);
+        let field =
+            Field::new(&self.vol, &self.channels, &baked).with_occupancy(&occupancy, self.ranges.bricks);
         let what = format!("rendering {algorithm} {width}x{height} on the CPU");
         let pixels: Vec<Pixel> =
             tiles::map_pixels(width, height, cancel, &what, |x, y| march(&field, &frame, reference, x, y))?;

@@ -187,6 +187,10 @@ pub struct ClusteredField<'a> {
 pub struct LightVolumes {
     pub fused: Vec<[f32; 4]>,
     pub gradient: Vec<[f32; 3]>,
+    /// Per trilinear cell (indexed by its lower corner), whether all its 8 corners have zero
+    /// fused alpha: a sample there has alpha exactly 0 and is skipped without filtering
+    /// (empty-space skipping that changes no pixel).
+    pub empty_cells: Vec<bool>,
 }
 
 fn f16_round(x: f32) -> f32 {
@@ -197,7 +201,7 @@ impl LightVolumes {
     pub fn new(field: &ClusteredField<'_>) -> LightVolumes {
         let d = field.dims();
         let n = (d[0] * d[1] * d[2]) as usize;
-        let (fused, gradient) = (0..n)
+        let (fused, gradient): (Vec<[f32; 4]>, Vec<[f32; 3]>) = (0..n)
             .into_par_iter()
             .map(|v| {
                 let v = v as u32;
@@ -207,8 +211,36 @@ impl LightVolumes {
                 (c.map(f16_round), g.to_array().map(f16_round))
             })
             .unzip();
-        LightVolumes { fused, gradient }
+        let empty_cells = empty_cells(d, &fused);
+        LightVolumes { fused, gradient, empty_cells }
     }
+
+    /// Whether the trilinear cell of `pv` (clamped as [`trilinear_cell`] clamps) is empty.
+    fn cell_is_empty(&self, dims: [u32; 3], pv: Vec3) -> bool {
+        let top = Vec3::new((dims[0] - 1) as f32, (dims[1] - 1) as f32, (dims[2] - 1) as f32);
+        let p = pv.clamp(Vec3::ZERO, top);
+        let (x, y, z) = (p.x as u32, p.y as u32, p.z as u32);
+        self.empty_cells[(x + dims[0] * (y + dims[1] * z)) as usize]
+    }
+}
+
+/// Per cell (lower corner v, upper neighbours clamped to the grid), whether all 8 corners
+/// have zero alpha.
+fn empty_cells(d: [u32; 3], fused: &[[f32; 4]]) -> Vec<bool> {
+    let n = (d[0] * d[1] * d[2]) as usize;
+    (0..n)
+        .into_par_iter()
+        .map(|v| {
+            let v = v as u32;
+            let (x, y, z) = (v % d[0], (v / d[0]) % d[1], v / (d[0] * d[1]));
+            let xs = [x, (x + 1).min(d[0] - 1)];
+            let ys = [y, (y + 1).min(d[1] - 1)];
+            let zs = [z, (z + 1).min(d[2] - 1)];
+            zs.iter().all(|&k| {
+                ys.iter().all(|&j| xs.iter().all(|&i| fused[(i + d[0] * (j + d[1] * k)) as usize][3] <= 0.0))
+            })
+        })
+        .collect()
 }
 
 fn v3(a: [f32; 4]) -> Vec3 {
@@ -293,6 +325,7 @@ impl<'a> ClusteredField<'a> {
     /// of the fused volume) where the light volumes are made, else `classify_post`.
     pub fn classify_light(&self, pv: Vec3) -> [f32; 4] {
         match &self.light_volumes {
+            Some(lv) if lv.cell_is_empty(self.dims(), pv) => [0.0; 4],
             Some(lv) => self.filtered(&lv.fused, pv),
             None => self.classify_post(pv),
         }
