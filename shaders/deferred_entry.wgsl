@@ -19,23 +19,23 @@
 
 @compute @workgroup_size(8, 8)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    // This dispatch's slice of rows: frame.misc.x is its first row, frame.misc.y its count.
-    let px = vec2<u32>(gid.x, gid.y + frame.misc.x);
-    if px.x >= frame.size.x || gid.y >= frame.misc.y || px.y >= frame.size.y {
+    // This dispatch's slice of rows: frame.first_row is its first row, frame.rows its count.
+    let px = vec2<u32>(gid.x, gid.y + frame.first_row);
+    if px.x >= frame.width || gid.y >= frame.rows || px.y >= frame.height {
         return;
     }
-    let layers = deferred.config.x;
-    let side = deferred.config.y;
-    let idx = px.y * frame.size.x + px.x;
+    let layers = deferred.layers;
+    let side = deferred.light_side;
+    let idx = px.y * frame.width + px.x;
     let first = nodes[idx * layers].x;
     if first >= 0.5 * NO_HIT {
         return;
     }
     let last = nodes[idx * layers + layers - 1u].x;
     let lc = deferred.cam;
-    let ray = camera_ray(frame.eye, frame.forward, frame.right, frame.up, frame.size.xy, px);
-    let pad_view = deferred.camera.z;
-    let pad_light = deferred.camera.y;
+    let ray = camera_ray(frame.eye, frame.forward, frame.right, frame.up, vec2<u32>(frame.width, frame.height), px);
+    let pad_view = deferred.view_pad;
+    let pad_light = deferred.light_depth_pad;
     let p0 = ray.origin + ray.dir * max(first - pad_view, 0.0);
     let p1 = ray.origin + ray.dir * (last + pad_view);
     let q0 = project_light(lc, side, p0);
@@ -64,5 +64,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         atomicMax(&entry[2u * t + 1u], ordered_from_f32(q.z + pad_light));
         writes += 1u;
     }
-    atomicAdd(&counters[C_ENTRY_WRITES * deferred.config.w + px.y], writes);
+    atomicAdd(&counters[C_ENTRY_WRITES * deferred.counter_rows + px.y], writes);
 }

@@ -104,7 +104,7 @@ struct RayCounts {
 // added by the caller.
 fn trace(t: vec2<u32>, side: u32) -> RayCounts {
     var rc = RayCounts(0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u);
-    let band = entry_band(t, side, deferred.extra.x);
+    let band = entry_band(t, side, deferred.dilation);
     if !band.touched {
         rc.skipped = 1u;
         return rc;
@@ -117,12 +117,12 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
     let t_in = max(hit.x, 0.0);
     let t_out = hit.y;
     var t_begin = t_in;
-    if (deferred.config.z & DFLAG_PAPER_ENTRY) != 0u {
+    if (deferred.flags & DFLAG_PAPER_ENTRY) != 0u {
         t_begin = max(band.near, t_in);
     }
     let t_end = min(band.far, t_out);
     let ds_ref = volume.spacing.w;
-    let ds = deferred.march.x;
+    let ds = deferred.light_step;
     let exponent = ds / ds_ref;
     // No sample when the ray misses the box or the band lies outside it.
     let n = select(0u, u32(ceil((t_end - t_begin) / ds)), t_out > t_in && t_end > t_begin);
@@ -130,20 +130,20 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
     let inv_dv = safe_inverse(dv);
     let pv0 = voxel_of(ray.origin + ray.dir * t_begin);
     let mask = visible_mask();
-    let layers = deferred.config.x;
-    let width = frame.size.x;
-    let height = frame.size.y;
-    let pixel_area = deferred.camera.x;
-    let v_eps = deferred.params.z;
-    let shade_gradient = GRADIENT_SHADING && frame.params.z > 0.0;
-    let gate = deferred.camera.w;
-    let tl_eps = deferred.params.w;
+    let layers = deferred.layers;
+    let width = frame.width;
+    let height = frame.height;
+    let pixel_area = deferred.pixel_area;
+    let v_eps = deferred.negligible_visibility;
+    let shade_gradient = GRADIENT_SHADING && frame.gradient_shading > 0.0;
+    let gate = deferred.splat_gate;
+    let tl_eps = deferred.light_termination;
     let point_light = lc.origin.w > 0.5;
     // Before the nearest depth, samples only attenuate: there they are taken `stride` steps
     // at a time (one sample at the span's centre, its opacity corrected for the longer
     // step), at indices that are multiples of the stride, while the whole span lies before
     // the nearest depth. The CPU twin takes the same samples.
-    let stride = max(u32(deferred.march.y), 1u);
+    let stride = max(u32(deferred.attenuation_stride), 1u);
     var tl = 1.0;
     var k = 0u;
     // The splats held for one quad of pixels (top-left corner `held_quad`).
@@ -187,7 +187,7 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
         if c.a > 0.0 {
             let a = correct_alpha(c.a, exponent);
             let x = ray.origin + ray.dir * td;
-            let cam = project_camera(frame.eye, frame.forward, frame.right, frame.up, frame.size.xy, pixel_area, x);
+            let cam = project_camera(frame.eye, frame.forward, frame.right, frame.up, vec2<u32>(frame.width, frame.height), pixel_area, x);
             let x0 = floor(cam.pix.x);
             let y0 = floor(cam.pix.y);
             if cam.ok && x0 >= -1.0 && y0 >= -1.0 && x0 < f32(width) && y0 < f32(height) {
@@ -213,11 +213,11 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
                     var gw = 0.0;
                     if shade_gradient {
                         let grad = light_gradient(pv, mask);
-                        gw = gradient_weight(length(grad), c.a, ds_ref, frame.params.z);
+                        gw = gradient_weight(length(grad), c.a, ds_ref, frame.gradient_shading);
                         normal = normal_from_gradient(grad);
                     }
                     let ls = light_sample(light, x, ds_ref);
-                    let phi = light_shading(normal, gw, ls.to_light, cam.view_dir, frame.params.y);
+                    let phi = light_shading(normal, gw, ls.to_light, cam.view_dir, frame.phase_g);
                     var a_light = ray.footprint;
                     if point_light {
                         a_light *= td * td;
@@ -259,15 +259,15 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
 
 @compute @workgroup_size(8, 8)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let side = deferred.config.y;
-    // This dispatch's slice of light-image rows: frame.misc.x first row, frame.misc.y count.
-    let t = vec2<u32>(gid.x, gid.y + frame.misc.x);
-    if t.x >= side || gid.y >= frame.misc.y || t.y >= side {
+    let side = deferred.light_side;
+    // This dispatch's slice of light-image rows: frame.first_row first row, frame.rows count.
+    let t = vec2<u32>(gid.x, gid.y + frame.first_row);
+    if t.x >= side || gid.y >= frame.rows || t.y >= side {
         return;
     }
     let rc = trace(t, side);
     let row = t.y;
-    let rows = deferred.config.w;
+    let rows = deferred.counter_rows;
     atomicAdd(&counters[C_RAYS_CAST * rows + row], rc.casts);
     atomicAdd(&counters[C_RAYS_SKIPPED * rows + row], rc.skipped);
     atomicAdd(&counters[C_RAYS_TERMINATED * rows + row], rc.terminated);

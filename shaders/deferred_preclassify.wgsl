@@ -12,14 +12,14 @@
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
     let k = gid.x + gid.y * groups.x * 64u;
-    if k >= clusters.shape.x {
+    if k >= clusters.count {
         return;
     }
     var x = Intensities(table_texel(k, 0u), vec4<f32>(0.0));
-    if clusters.shape.z > 1u {
+    if clusters.texels_per_cluster > 1u {
         x.hi = table_texel(k, 1u);
     }
     x.lo *= 1.0 / 65535.0;
     x.hi *= 1.0 / 65535.0;
-    fused_table[k] = fuse(x, clusters.state.x);
+    fused_table[k] = fuse(x, clusters.visible_mask);
 }

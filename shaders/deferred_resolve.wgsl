@@ -16,25 +16,25 @@
 
 fn light_channel(i: u32) -> f32 {
     let raw = accum[i];
-    if (deferred.config.z & DFLAG_FLOAT_ACCUM) != 0u {
+    if (deferred.flags & DFLAG_FLOAT_ACCUM) != 0u {
         return bitcast<f32>(raw);
     }
-    return f32(raw) / deferred.params.y;
+    return f32(raw) / deferred.fixed_scale;
 }
 
 @compute @workgroup_size(8, 8)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    // This dispatch's slice of rows: frame.misc.x is its first row, frame.misc.y its count.
-    let px = vec2<u32>(gid.x, gid.y + frame.misc.x);
-    if px.x >= frame.size.x || gid.y >= frame.misc.y || px.y >= frame.size.y {
+    // This dispatch's slice of rows: frame.first_row is its first row, frame.rows its count.
+    let px = vec2<u32>(gid.x, gid.y + frame.first_row);
+    if px.x >= frame.width || gid.y >= frame.rows || px.y >= frame.height {
         return;
     }
-    let idx = px.y * frame.size.x + px.x;
+    let idx = px.y * frame.width + px.x;
     let b = base[idx];
     let lights = vec3<f32>(light_channel(3u * idx), light_channel(3u * idx + 1u), light_channel(3u * idx + 2u));
     let color = b.rgb + lights;
     out_rgba8[idx] = pack_srgb8(color);
-    if (deferred.config.z & DFLAG_KEEP_LINEAR) != 0u {
+    if (deferred.flags & DFLAG_KEEP_LINEAR) != 0u {
         base[idx] = vec4<f32>(color, b.a);
     }
 }

@@ -27,14 +27,14 @@ override VIS_POST: bool = false;
 
 @compute @workgroup_size(8, 8)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    // This dispatch's slice of rows: frame.misc.x is its first row, frame.misc.y its count.
-    let px = vec2<u32>(gid.x, gid.y + frame.misc.x);
-    if px.x >= frame.size.x || gid.y >= frame.misc.y || px.y >= frame.size.y {
+    // This dispatch's slice of rows: frame.first_row is its first row, frame.rows its count.
+    let px = vec2<u32>(gid.x, gid.y + frame.first_row);
+    if px.x >= frame.width || gid.y >= frame.rows || px.y >= frame.height {
         return;
     }
-    let layers = deferred.config.x;
-    let threshold = deferred.params.x;
-    let ray = camera_ray(frame.eye, frame.forward, frame.right, frame.up, frame.size.xy, px);
+    let layers = deferred.layers;
+    let threshold = deferred.node_threshold;
+    let ray = camera_ray(frame.eye, frame.forward, frame.right, frame.up, vec2<u32>(frame.width, frame.height), px);
     var rgb = vec3<f32>(0.0);
     var trans = 1.0;
     var last_t = 1.0;
@@ -45,7 +45,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let t0 = max(hit.x, 0.0);
     if hit.y > t0 {
         let ds_ref = volume.spacing.w;
-        let steps = segment_steps(hit.y - t0, frame.params.x * ds_ref);
+        let steps = segment_steps(hit.y - t0, frame.step_voxels * ds_ref);
         let n = u32(steps.x);
         let ds = steps.y;
         let exponent = ds / ds_ref;
@@ -85,12 +85,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
     }
     avf_finish(last_hit, trans, last_t, layers);
-    let idx = px.y * frame.size.x + px.x;
+    let idx = px.y * frame.width + px.x;
     for (var i = 0u; i < layers; i++) {
         nodes[idx * layers + i] = avf_node(i);
     }
     base[idx] = vec4<f32>(frame.background.w * rgb + trans * frame.background.rgb, 1.0 - trans);
-    let rows = deferred.config.w;
+    let rows = deferred.counter_rows;
     atomicAdd(&counters[C_VIS_SAMPLES * rows + px.y], samples);
     if avf_count > 0u {
         atomicAdd(&counters[C_VIS_HIT_PIXELS * rows + px.y], 1u);

@@ -24,11 +24,11 @@ override GRADIENT_SHADING: bool = true;
 
 @compute @workgroup_size(8, 8)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let px = vec2<u32>(gid.x, gid.y + frame.misc.x);
-    if gid.x >= frame.size.x || gid.y >= frame.misc.y || px.y >= frame.size.y {
+    let px = vec2<u32>(gid.x, gid.y + frame.first_row);
+    if gid.x >= frame.width || gid.y >= frame.rows || px.y >= frame.height {
         return;
     }
-    let ray = camera_ray(frame.eye, frame.forward, frame.right, frame.up, frame.size.xy, px);
+    let ray = camera_ray(frame.eye, frame.forward, frame.right, frame.up, vec2<u32>(frame.width, frame.height), px);
     var rgb = vec3<f32>(0.0);
     var trans = 1.0;
     var samples = 0u;
@@ -37,16 +37,16 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let t0 = max(hit.x, 0.0);
     if hit.y > t0 {
         let ds_ref = volume.spacing.w;
-        let steps = segment_steps(hit.y - t0, frame.params.x * ds_ref);
+        let steps = segment_steps(hit.y - t0, frame.step_voxels * ds_ref);
         let n = u32(steps.x);
         let ds = steps.y;
         let exponent = ds / ds_ref;
         let dv = ray.dir / volume.spacing.xyz;
         let inv_dv = safe_inverse(dv);
         let pv0 = voxel_of(ray.origin + ray.dir * t0);
-        let mask = frame.misc.z;
-        let n_lights = min(frame.size.z, MAX_LIGHTS);
-        let shade_gradient = GRADIENT_SHADING && frame.params.z > 0.0 && n_lights > 0u;
+        let mask = frame.visible_mask;
+        let n_lights = min(frame.light_count, MAX_LIGHTS);
+        let shade_gradient = GRADIENT_SHADING && frame.gradient_shading > 0.0 && n_lights > 0u;
         var k = 0u;
         var last_brick = vec3<u32>(0xffffffffu);
         var occupied = false;
@@ -83,14 +83,14 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                     var normal = vec3<f32>(0.0);
                     var w = 0.0;
                     if shade_gradient {
-                        w = gradient_weight(length(grad), s.a, ds_ref, frame.params.z);
+                        w = gradient_weight(length(grad), s.a, ds_ref, frame.gradient_shading);
                         normal = normal_from_gradient(grad);
                     }
                     for (var l = 0u; l < n_lights; l++) {
                         let ls = light_sample(frame.lights[l], p, ds_ref);
-                        let sh = shadow_transmittance(p, ls.to_light, ls.t_max, mask, frame.params.x, frame.clip);
+                        let sh = shadow_transmittance(p, ls.to_light, ls.t_max, mask, frame.step_voxels, frame.clip);
                         shadow_samples += u32(sh.y);
-                        light += ls.radiance * (sh.x * light_shading(normal, w, ls.to_light, ray.dir, frame.params.y));
+                        light += ls.radiance * (sh.x * light_shading(normal, w, ls.to_light, ray.dir, frame.phase_g));
                     }
                 }
                 rgb += (trans * a) * s.rgb * light;
@@ -100,9 +100,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
     }
     let color = rgb + trans * frame.background.rgb;
-    let idx = px.y * frame.size.x + px.x;
+    let idx = px.y * frame.width + px.x;
     out_rgba8[idx] = pack_srgb8(color);
-    if (frame.size.w & FLAG_KEEP_LINEAR) != 0u {
+    if (frame.flags & FLAG_KEEP_LINEAR) != 0u {
         out_linear[idx] = vec4<f32>(color, 1.0 - trans);
     }
     atomicAdd(&counters[2u * px.y], samples);

@@ -7,7 +7,7 @@
 
 // Adds `value` (>= 0) to channel c of pixel `pixel`.
 fn accum_add(pixel: u32, c: u32, value: f32) {
-    let q = u32(min(value * deferred.params.y + 0.5, 4294967040.0));
+    let q = u32(min(value * deferred.fixed_scale + 0.5, 4294967040.0));
     if q != 0u {
         atomicAdd(&accum[3u * pixel + c], q);
     }

@@ -25,13 +25,26 @@
 
 // Rust: ClusterUniform.
 struct ClusterInfo {
-    // K, clusters per texture line, texels per cluster (ceil(n / 4)), label-modality mask.
-    shape: vec4<u32>,
-    // error per unit of the r8unorm texel (normalized units), error-aware strength, 1 if an error volume is
-    // bound, unused.
-    error: vec4<f32>,
-    // visible-modality mask of the baked transfer functions, unused x 3.
-    state: vec4<u32>,
+    // K.
+    count: u32,
+    // Clusters per texture line.
+    per_line: u32,
+    // Texels per cluster (ceil(n / 4)).
+    texels_per_cluster: u32,
+    // Mask of label modalities.
+    label_mask: u32,
+    // Error per unit of the r8unorm texel (normalized units).
+    error_unit: f32,
+    // Error-aware strength.
+    error_strength: f32,
+    // 1 if an error volume is bound.
+    has_error_volume: f32,
+    pad0: f32,
+    // Visible-modality mask of the baked transfer functions.
+    visible_mask: u32,
+    pad1: u32,
+    pad2: u32,
+    pad3: u32,
 }
 
 // Pipeline variant: trilinear weights lowered by the per-voxel clustering error.
@@ -72,8 +85,8 @@ fn cluster_of(i: vec3<u32>) -> u32 {
 
 // Texel t of cluster k's row, as u16 values in f32.
 fn table_texel(k: u32, t: u32) -> vec4<f32> {
-    let per_line = max(clusters.shape.y, 1u);
-    let tpr = clusters.shape.z;
+    let per_line = max(clusters.per_line, 1u);
+    let tpr = clusters.texels_per_cluster;
     let c = vec2<i32>(i32((k % per_line) * tpr + t), i32(k / per_line));
     return vec4<f32>(textureLoad(cluster_table, c, 0));
 }
@@ -98,7 +111,7 @@ fn nearest_intensities(pv: vec3<f32>) -> Intensities {
     let i = min(vec3<u32>(floor(p + vec3<f32>(0.5))), top);
     let k = cluster_of(i);
     var x = Intensities(table_texel(k, 0u), vec4<f32>(0.0));
-    if clusters.shape.z > 1u {
+    if clusters.texels_per_cluster > 1u {
         x.hi = table_texel(k, 1u);
     }
     x.lo *= 1.0 / 65535.0;
@@ -108,7 +121,7 @@ fn nearest_intensities(pv: vec3<f32>) -> Intensities {
 
 // Per-voxel clustering error (normalized units) of voxel i.
 fn voxel_error(i: vec3<u32>) -> f32 {
-    return textureLoad(cluster_error, vec3<i32>(i), 0).r * clusters.error.x;
+    return textureLoad(cluster_error, vec3<i32>(i), 0).r * clusters.error_unit;
 }
 
 // Post-classification input: the 8 neighbouring IDs, their table rows, trilinear weights
@@ -119,7 +132,7 @@ fn post_intensities(pv: vec3<f32>, mask: u32) -> Intensities {
     let i0 = min(vec3<u32>(floor(p)), top);
     let i1 = min(i0 + vec3<u32>(1u), top);
     let f = p - vec3<f32>(i0);
-    let two = clusters.shape.z > 1u;
+    let two = clusters.texels_per_cluster > 1u;
     var lo: array<vec4<f32>, 8>;
     var hi: array<vec4<f32>, 8>;
     var err: array<f32, 8>;
@@ -130,12 +143,12 @@ fn post_intensities(pv: vec3<f32>, mask: u32) -> Intensities {
         if two {
             hi[c] = table_texel(k, 1u);
         }
-        if ERROR_AWARE && clusters.error.z > 0.5 {
+        if ERROR_AWARE && clusters.has_error_volume > 0.5 {
             err[c] = voxel_error(idx);
         }
     }
     var x: Intensities;
-    if ERROR_AWARE && clusters.error.z > 0.5 {
+    if ERROR_AWARE && clusters.has_error_volume > 0.5 {
         // Weights w_c (1 - strength * error_c), renormalized.
         var sum = 0.0;
         var acc_lo = vec4<f32>(0.0);
@@ -144,7 +157,7 @@ fn post_intensities(pv: vec3<f32>, mask: u32) -> Intensities {
             let wx = select(1.0 - f.x, f.x, (c & 1u) != 0u);
             let wy = select(1.0 - f.y, f.y, (c & 2u) != 0u);
             let wz = select(1.0 - f.z, f.z, (c & 4u) != 0u);
-            let w = wx * wy * wz * max(1.0 - clusters.error.y * err[c], 0.0);
+            let w = wx * wy * wz * max(1.0 - clusters.error_strength * err[c], 0.0);
             sum += w;
             acc_lo += w * lo[c];
             acc_hi += w * hi[c];
@@ -175,10 +188,10 @@ fn post_intensities(pv: vec3<f32>, mask: u32) -> Intensities {
     }
     x.lo *= 1.0 / 65535.0;
     x.hi *= 1.0 / 65535.0;
-    if (clusters.shape.w & mask) != 0u {
+    if (clusters.label_mask & mask) != 0u {
         let n = nearest_intensities(pv);
         for (var m = 0u; m < volume.dims.w; m++) {
-            if ((clusters.shape.w >> m) & 1u) != 0u {
+            if ((clusters.label_mask >> m) & 1u) != 0u {
                 if m < 4u {
                     x.lo[m] = n.lo[m];
                 } else {
@@ -208,7 +221,7 @@ fn classify_post(pv: vec3<f32>, mask: u32) -> vec4<f32> {
 
 // The visible-modality mask of the baked transfer functions.
 fn visible_mask() -> u32 {
-    return clusters.state.x;
+    return clusters.visible_mask;
 }
 
 // Pre-classified (rgb, alpha) of the nearest voxel: one ID fetch, one fused-table fetch (the
@@ -250,7 +263,7 @@ struct PostGradient {
 
 fn classify_gradient_post(pv: vec3<f32>, mask: u32) -> PostGradient {
     let x = post_intensities(pv, mask);
-    let labels = clusters.shape.w;
+    let labels = clusters.label_mask;
     var need = false;
     for (var m = 0u; m < volume.dims.w; m++) {
         if ((mask >> m) & 1u) != 0u {

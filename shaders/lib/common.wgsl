@@ -16,8 +16,11 @@ struct VolumeInfo {
     origin: vec4<f32>,
     box_min: vec4<f32>,
     box_max: vec4<f32>,
-    // Mask of label modalities (sampled nearest), unused x 3.
-    flags: vec4<u32>,
+    // Mask of label modalities (sampled nearest).
+    label_mask: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
 }
 
 // Rust: LightUniform.
@@ -48,12 +51,23 @@ struct FrameInfo {
     up: vec4<f32>,
     // Background RGB; w = ambient.
     background: vec4<f32>,
-    // width, height, lights, flags.
-    size: vec4<u32>,
-    // step_voxels, phase_g, gradient_shading, unused.
-    params: vec4<f32>,
-    // first row, rows, visible modality mask, unused.
-    misc: vec4<u32>,
+    width: u32,
+    height: u32,
+    // Lights in use (at most MAX_LIGHTS).
+    light_count: u32,
+    // FLAG_*.
+    flags: u32,
+    step_voxels: f32,
+    // Henyey-Greenstein anisotropy.
+    phase_g: f32,
+    gradient_shading: f32,
+    pad0: f32,
+    // The row slice of this dispatch (render::chunks): first row and rows in it.
+    first_row: u32,
+    rows: u32,
+    // Bit i: modality i has a transfer function with some opacity.
+    visible_mask: u32,
+    pad1: u32,
     clip: ClipInfo,
     lights: array<LightInfo, MAX_LIGHTS>,
 }

@@ -26,18 +26,42 @@ struct LightCamera {
 // light array with a run-time index, and the light passes bind no uniform beyond four: both
 // crashed lavapipe 22.3's compiler).
 struct DeferredInfo {
-    // layers L, light image side, flags (DFLAG_*), counter rows.
-    config: vec4<u32>,
-    // node threshold, fixed-point scale, negligible visibility, light-ray termination.
-    params: vec4<f32>,
-    // camera pixel footprint on the unit plane (pw * ph), light-depth pad (world),
-    // view-segment pad (world), splat gate tolerance (world).
-    camera: vec4<f32>,
-    // light-ray step (world; at most the reference step, at most a camera pixel at the
-    // volume centre), unused x 3.
-    march: vec4<f32>,
-    // entry-point dilation radius (texels), index of the current light, unused x 2.
-    extra: vec4<u32>,
+    // Visibility layers L.
+    layers: u32,
+    // Side of the light images (texels).
+    light_side: u32,
+    // DFLAG_*.
+    flags: u32,
+    // Rows of each counter slot (C_*).
+    counter_rows: u32,
+    // Transmittance drop that makes a visibility node.
+    node_threshold: f32,
+    // Fixed-point scale of the light accumulation (accum_fixed.wgsl).
+    fixed_scale: f32,
+    // Visibility below this is negligible (the splat is skipped).
+    negligible_visibility: f32,
+    // A light ray stops below this transmittance.
+    light_termination: f32,
+    // Camera pixel footprint on the unit plane (pw * ph).
+    pixel_area: f32,
+    // Pads (world units): light depths, view segments, and the splat gate tolerance.
+    light_depth_pad: f32,
+    view_pad: f32,
+    splat_gate: f32,
+    // Light-ray step (world; at most the reference step, at most a camera pixel at the
+    // volume centre).
+    light_step: f32,
+    // Attenuation stride before the nearest visible depth (samples, as f32).
+    attenuation_stride: f32,
+    pad0: f32,
+    pad1: f32,
+    // From here on: the light slot (LightSlot) of the current light.
+    // Entry-point dilation radius (texels).
+    dilation: u32,
+    // Index of the current light.
+    light_index: u32,
+    pad2: u32,
+    pad3: u32,
     cam: LightCamera,
     light: LightInfo,
 }

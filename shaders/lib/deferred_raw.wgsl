@@ -8,7 +8,7 @@
 #include "lib/raw_volume.wgsl"
 
 fn visible_mask() -> u32 {
-    return frame.misc.z;
+    return frame.visible_mask;
 }
 
 fn classify_post(pv: vec3<f32>, mask: u32) -> vec4<f32> {

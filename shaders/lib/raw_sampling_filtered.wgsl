@@ -23,7 +23,7 @@ fn filtered(t: texture_3d<f32>, labels: bool, pv: vec3<f32>) -> f32 {
 }
 
 fn sample_modality(m: u32, pv: vec3<f32>) -> f32 {
-    let labels = ((volume.flags.x >> m) & 1u) != 0u;
+    let labels = ((volume.label_mask >> m) & 1u) != 0u;
     switch m {
         case 0u: { return filtered(modality0, labels, pv); }
         case 1u: { return filtered(modality1, labels, pv); }

@@ -65,7 +65,7 @@ fn classify_gradient(pv: vec3<f32>, mask: u32) -> Classified {
         if ((mask >> m) & 1u) != 0u {
             let s = tf_lookup_slope(tf_table, m, sample_modality(m, pv));
             var ga = vec3<f32>(0.0);
-            if ((volume.flags.x >> m) & 1u) != 0u {
+            if ((volume.label_mask >> m) & 1u) != 0u {
                 ga = alpha_differences(m, pv);
             } else if s.slope != 0.0 {
                 ga = s.slope * intensity_differences(m, pv);

@@ -11,7 +11,7 @@
 //! a pixel: every pass computes each pixel (or light texel) on its own, and the splats of the
 //! light pass are order-independent sums.
 //!
-//! The shaders see the slice in `frame.misc`: `x` = first row, `y` = rows in this dispatch
+//! The shaders see the slice in `frame.first_row` and `frame.rows`
 //! (`shaders/lib/common.wgsl`).
 
 use std::collections::HashMap;

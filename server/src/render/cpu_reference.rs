@@ -136,7 +136,7 @@ impl Field<'_> {
         let top = [d[0] - 1, d[1] - 1, d[2] - 1];
         let topf = Vec3::new(top[0] as f32, top[1] as f32, top[2] as f32);
         let p = pv.clamp(Vec3::ZERO, topf);
-        if (self.vol.flags[0] >> m) & 1 != 0 {
+        if (self.vol.label_mask >> m) & 1 != 0 {
             let q = p + Vec3::splat(0.5);
             let i = [
                 (q.x.floor() as u32).min(top[0]),
@@ -202,7 +202,7 @@ impl Field<'_> {
                 continue;
             }
             let (c, slope) = tf_lookup_slope(table, m, self.sample(m, pv));
-            let ga = if (self.vol.flags[0] >> m) & 1 != 0 {
+            let ga = if (self.vol.label_mask >> m) & 1 != 0 {
                 let d = |o: Vec3| {
                     tf_lookup(table, m, self.sample(m, pv + o))[3]
                         - tf_lookup(table, m, self.sample(m, pv - o))[3]
@@ -275,13 +275,13 @@ fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y: u3
         return px;
     }
     let ds_ref = vol.spacing[3];
-    let step_voxels = frame.params[0];
+    let step_voxels = frame.step_voxels;
     let (n, ds) = segment_steps(far - t0, step_voxels * ds_ref);
     let exponent = ds / ds_ref;
     let dv = dir / v3(vol.spacing);
     let pv0 = field.voxel_of(origin + dir * t0);
-    let gradient_shading = frame.params[2];
-    let n_lights = (frame.size[2] as usize).min(MAX_LIGHTS);
+    let gradient_shading = frame.gradient_shading;
+    let n_lights = (frame.light_count as usize).min(MAX_LIGHTS);
     let shade_gradient = gradient_shading > 0.0 && (!reference || n_lights > 0);
     let mut k = 0u32;
     while k < n && px.trans >= VIEW_TERMINATION {
@@ -313,7 +313,7 @@ fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y: u3
                         let (tl, s) =
                             field.shadow_transmittance(p, to_light, t_max, step_voxels, &frame.clip);
                         px.shadow_samples += s;
-                        light += radiance * (tl * light_shading(normal, w, to_light, dir, frame.params[1]));
+                        light += radiance * (tl * light_shading(normal, w, to_light, dir, frame.phase_g));
                     }
                 }
                 px.rgb += (px.trans * a) * c * light;
@@ -358,7 +358,7 @@ pub fn render_cpu(
         volume.channels.iter().map(|c| c.data.par_iter().map(|&v| quantize(v)).collect()).collect();
     let vol = VolumeUniform::new(&volume.grid, &labels);
     let mut frame = FrameUniform::new(scene, &volume.grid, width, height);
-    frame.misc[2] = baked.visible_mask;
+    frame.visible_mask = baked.visible_mask;
     let field = Field { vol: &vol, channels: &channels, tfs: &baked, mask: baked.visible_mask };
     let bg = v3(frame.background);
     let pixels: Vec<Pixel> = (0..width * height)

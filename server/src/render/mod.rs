@@ -501,9 +501,9 @@ impl Renderer {
         })?;
 
         let mut uniform = FrameUniform::new(scene, &grid, width, height);
-        uniform.misc[2] = mask;
+        uniform.visible_mask = mask;
         if keep_linear {
-            uniform.size[3] |= FLAG_KEEP_LINEAR;
+            uniform.flags |= FLAG_KEEP_LINEAR;
         }
         let what = format!("rendering {algorithm} {width}x{height}");
         let sliced = match pass {
@@ -513,8 +513,8 @@ impl Renderer {
         let mut first = true;
         let shape = chunks::PassShape { pass: sliced, width, height, max_rows: rows_per_dispatch };
         chunks::for_each_slice(&mut self.pacer, cancel, shape, &what, |row, rows| {
-            uniform.misc[0] = row;
-            uniform.misc[1] = rows;
+            uniform.first_row = row;
+            uniform.rows = rows;
             ctx.queue().write_buffer(&frame.uniform, 0, bytemuck::bytes_of(&uniform));
             let mut encoder = ctx
                 .device()

@@ -38,8 +38,11 @@ pub struct VolumeUniform {
     /// World box (voxel centres ± half a voxel).
     pub box_min: [f32; 4],
     pub box_max: [f32; 4],
-    /// Mask of label modalities (sampled nearest, never interpolated), unused × 3.
-    pub flags: [u32; 4],
+    /// Mask of label modalities (sampled nearest, never interpolated).
+    pub label_mask: u32,
+    pub pad0: u32,
+    pub pad1: u32,
+    pub pad2: u32,
 }
 const _: () = assert!(std::mem::size_of::<VolumeUniform>() == 112);
 
@@ -71,17 +74,35 @@ pub struct FrameUniform {
     pub up: [f32; 4],
     /// Linear background RGB; w = ambient.
     pub background: [f32; 4],
-    /// width, height, number of lights, flags (`FLAG_*`).
-    pub size: [u32; 4],
-    /// step_voxels, phase_g, gradient_shading, unused.
-    pub params: [f32; 4],
-    /// First row of this dispatch, rows in it, mask of visible modalities (bit i = modality
-    /// i has a transfer function with some opacity), unused.
-    pub misc: [u32; 4],
+    /// Image size in pixels.
+    pub width: u32,
+    pub height: u32,
+    /// Lights in use (at most `MAX_LIGHTS`).
+    pub light_count: u32,
+    /// `FLAG_*`.
+    pub flags: u32,
+    /// The scene's `quality.step_voxels`.
+    pub step_voxels: f32,
+    /// Henyey–Greenstein anisotropy (`shading.phase_g`).
+    pub phase_g: f32,
+    /// `shading.gradient_shading`.
+    pub gradient_shading: f32,
+    pub pad0: f32,
+    /// The row slice of this dispatch (`render::chunks`): first row and rows in it.
+    pub first_row: u32,
+    pub rows: u32,
+    /// Mask of visible modalities (bit i = modality i has a transfer function with some
+    /// opacity).
+    pub visible_mask: u32,
+    pub pad1: u32,
     /// The clip region in world units (the scene's crop box and planes, `render::clip`).
     pub clip: ClipUniform,
     pub lights: [LightUniform; MAX_LIGHTS],
 }
+/// Byte offset of [`FrameUniform::first_row`], followed by [`FrameUniform::rows`]: the row
+/// slice written before each dispatch.
+pub const ROW_SLICE_OFFSET: u64 = std::mem::offset_of!(FrameUniform, first_row) as u64;
+const _: () = assert!(std::mem::offset_of!(FrameUniform, rows) == ROW_SLICE_OFFSET as usize + 4);
 const _: () = assert!(
     std::mem::size_of::<FrameUniform>() == 128 + std::mem::size_of::<ClipUniform>() + 32 * MAX_LIGHTS
 );
@@ -122,7 +143,10 @@ impl VolumeUniform {
             origin: [grid.origin[0] as f32, grid.origin[1] as f32, grid.origin[2] as f32, 0.0],
             box_min: [lo.x, lo.y, lo.z, 0.0],
             box_max: [hi.x, hi.y, hi.z, 0.0],
-            flags: [labels_mask, 0, 0, 0],
+            label_mask: labels_mask,
+            pad0: 0,
+            pad1: 0,
+            pad2: 0,
         }
     }
 }
@@ -169,9 +193,18 @@ impl FrameUniform {
             right: [right.x, right.y, right.z, half_h * aspect],
             up: [up.x, up.y, up.z, half_h],
             background: [bg[0], bg[1], bg[2], scene.ambient],
-            size: [width, height, scene.lights.len().min(MAX_LIGHTS) as u32, 0],
-            params: [scene.quality.step_voxels, scene.shading.phase_g, scene.shading.gradient_shading, 0.0],
-            misc: [0, height, u32::MAX, 0],
+            width,
+            height,
+            light_count: scene.lights.len().min(MAX_LIGHTS) as u32,
+            flags: 0,
+            step_voxels: scene.quality.step_voxels,
+            phase_g: scene.shading.phase_g,
+            gradient_shading: scene.shading.gradient_shading,
+            pad0: 0.0,
+            first_row: 0,
+            rows: height,
+            visible_mask: u32::MAX,
+            pad1: 0,
             clip: ClipUniform::new(&scene.clip, box_lo, box_hi),
             lights,
         }
@@ -181,7 +214,7 @@ impl FrameUniform {
     /// Mirrors WGSL `camera_ray` (shaders/lib/ray.wgsl).
     pub fn camera_ray(&self, x: u32, y: u32) -> (Vec3, Vec3) {
         let v = |a: [f32; 4]| Vec3::new(a[0], a[1], a[2]);
-        let (w, h) = (self.size[0] as f32, self.size[1] as f32);
+        let (w, h) = (self.width as f32, self.height as f32);
         let sx = ((x as f32 + 0.5) / w) * 2.0 - 1.0;
         let sy = 1.0 - ((y as f32 + 0.5) / h) * 2.0;
         let (eye, fwd, right, up) = (v(self.eye), v(self.forward), v(self.right), v(self.up));
@@ -206,7 +239,7 @@ impl FrameUniform {
         } else {
             (d.dot(v(self.right)) / hw, d.dot(v(self.up)) / hh)
         };
-        let (w, h) = (self.size[0] as f32, self.size[1] as f32);
+        let (w, h) = (self.width as f32, self.height as f32);
         ((sx + 1.0) * 0.5 * w - 0.5, (1.0 - sy) * 0.5 * h - 0.5, z)
     }
 }

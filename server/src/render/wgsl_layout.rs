@@ -35,17 +35,85 @@ macro_rules! twin {
 
 fn twins() -> Vec<Twin> {
     vec![
-        twin!("VolumeInfo", VolumeUniform, [dims, bricks, spacing, origin, box_min, box_max, flags]),
+        twin!(
+            "VolumeInfo",
+            VolumeUniform,
+            [dims, bricks, spacing, origin, box_min, box_max, label_mask, pad0, pad1, pad2]
+        ),
         twin!("LightInfo", LightUniform, [vector, radiance]),
         twin!("ClipInfo", ClipUniform, [lo, hi, planes]),
         twin!(
             "FrameInfo",
             FrameUniform,
-            [eye, forward, right, up, background, size, params, misc, clip, lights]
+            [
+                eye,
+                forward,
+                right,
+                up,
+                background,
+                width,
+                height,
+                light_count,
+                flags,
+                step_voxels,
+                phase_g,
+                gradient_shading,
+                pad0,
+                first_row,
+                rows,
+                visible_mask,
+                pad1,
+                clip,
+                lights
+            ]
         ),
         twin!("LightCamera", LightCamera, [origin, forward, right, up]),
-        twin!("DeferredInfo", DeferredUniform, [config, params, camera, march, extra, cam, light]),
-        twin!("ClusterInfo", ClusterUniform, [shape, error, state]),
+        twin!(
+            "DeferredInfo",
+            DeferredUniform,
+            [
+                layers,
+                light_side,
+                flags,
+                counter_rows,
+                node_threshold,
+                fixed_scale,
+                negligible_visibility,
+                light_termination,
+                pixel_area,
+                light_depth_pad,
+                view_pad,
+                splat_gate,
+                light_step,
+                attenuation_stride,
+                pad0,
+                pad1,
+                dilation,
+                light_index,
+                pad2,
+                pad3,
+                cam,
+                light
+            ]
+        ),
+        twin!(
+            "ClusterInfo",
+            ClusterUniform,
+            [
+                count,
+                per_line,
+                texels_per_cluster,
+                label_mask,
+                error_unit,
+                error_strength,
+                has_error_volume,
+                pad0,
+                visible_mask,
+                pad1,
+                pad2,
+                pad3
+            ]
+        ),
     ]
 }
 

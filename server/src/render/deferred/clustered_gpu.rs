@@ -17,6 +17,7 @@ use super::super::{RenderError, Result};
 use super::uniforms::{ClusterUniform, MAX_TEXELS_PER_ROW};
 use crate::transform::ClusteredVolume;
 use crate::volume::ReferenceGrid;
+use bytemuck::Zeroable;
 
 /// The grid uniform of a volume with `modalities` channels (what `GpuVolume` binds).
 pub fn volume_uniform(grid: &ReferenceGrid, labels: &[bool]) -> VolumeUniform {
@@ -246,9 +247,15 @@ impl ClusteredGpu {
             });
             // The error texture is r8unorm: a load gives value / 255; the error is value × error_scale.
             let uniform = ClusterUniform {
-                shape: [k as u32, ct.clusters_per_line, ct.texels_per_row, labels],
-                error: [255.0 * ct.error_scale, 0.0, if ct.error.is_some() { 1.0 } else { 0.0 }, 0.0],
-                state: [0; 4],
+                count: k as u32,
+                per_line: ct.clusters_per_line,
+                texels_per_cluster: ct.texels_per_row,
+                label_mask: labels,
+                error_unit: 255.0 * ct.error_scale,
+                error_strength: 0.0,
+                has_error_volume: if ct.error.is_some() { 1.0 } else { 0.0 },
+                visible_mask: 0,
+                ..ClusterUniform::zeroed()
             };
             let uniform_buffer = device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("ClusteredGpu::uniform"),
@@ -428,8 +435,8 @@ impl ClusteredGpu {
         {
             return false;
         }
-        self.uniform.state[0] = mask;
-        self.uniform.error[1] = error_strength;
+        self.uniform.visible_mask = mask;
+        self.uniform.error_strength = error_strength;
         ctx.queue().write_buffer(&self.uniform_buffer, 0, bytemuck::bytes_of(&self.uniform));
         let groups = self.clusters.div_ceil(64).max(1);
         let gx = groups.min(65535);

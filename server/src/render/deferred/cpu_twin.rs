@@ -468,7 +468,7 @@ pub fn project_camera(frame: &FrameUniform, pixel_area: f32, x: Vec3) -> Option<
         area = pixel_area;
         dir = fwd;
     }
-    let (w, h) = (frame.size[0] as f32, frame.size[1] as f32);
+    let (w, h) = (frame.width as f32, frame.height as f32);
     Some(((sx + 1.0) * 0.5 * w - 0.5, (1.0 - sy) * 0.5 * h - 0.5, depth, area, dir))
 }
 
@@ -542,7 +542,7 @@ pub fn visibility(
     let t0 = near.max(0.0);
     if far > t0 {
         let ds_ref = vol.spacing[3];
-        let (n, ds) = segment_steps(far - t0, frame.params[0] * ds_ref);
+        let (n, ds) = segment_steps(far - t0, frame.step_voxels * ds_ref);
         let exponent = ds / ds_ref;
         let dv = dir / v3(vol.spacing);
         let pv0 = field.voxel_of(origin + dir * t0);
@@ -582,7 +582,7 @@ pub fn rasterize_entry(
 ) -> Vec<[u32; 2]> {
     let side = geometry.side;
     let mut img = vec![[0u32; 2]; (side * side) as usize];
-    let width = frame.size[0];
+    let width = frame.width;
     for (idx, n) in nodes.iter().enumerate() {
         let first = n[0][0];
         if first >= 0.5 * NO_HIT {
@@ -676,7 +676,7 @@ fn light_ray_contributions(
     let mut out = RayOutput::default();
     let lc = &cams[l];
     let light = &frame.lights[l];
-    let side = deferred.config[1];
+    let side = deferred.light_side;
     let (origin, dir, footprint) = light_ray(lc, tx, ty, side);
     let vol = &field.vol;
     let (near, far) = clip_segment(origin, dir, &frame.clip);
@@ -684,22 +684,22 @@ fn light_ray_contributions(
     if far <= t_in {
         return out;
     }
-    let t_begin = if deferred.config[2] & DFLAG_PAPER_ENTRY != 0 { band.0.max(t_in) } else { t_in };
+    let t_begin = if deferred.flags & DFLAG_PAPER_ENTRY != 0 { band.0.max(t_in) } else { t_in };
     let t_end = band.1.min(far);
     if t_end <= t_begin {
         return out;
     }
     let ds_ref = vol.spacing[3];
-    let ds = deferred.march[0];
+    let ds = deferred.light_step;
     let exponent = ds / ds_ref;
     let n = ((t_end - t_begin) / ds).ceil() as u32;
     let dv = dir / v3(vol.spacing);
     let pv0 = field.voxel_of(origin + dir * t_begin);
-    let (width, height) = (frame.size[0], frame.size[1]);
-    let pixel_area = deferred.camera[0];
-    let (v_eps, tl_eps) = (deferred.params[2], deferred.params[3]);
+    let (width, height) = (frame.width, frame.height);
+    let pixel_area = deferred.pixel_area;
+    let (v_eps, tl_eps) = (deferred.negligible_visibility, deferred.light_termination);
     // Before the nearest depth, `stride` samples at a time (as the light pass takes them).
-    let stride = (deferred.march[1] as u32).max(1);
+    let stride = (deferred.attenuation_stride as u32).max(1);
     let mut tl = 1.0f32;
     let mut k = 0u32;
     while k < n {
@@ -744,19 +744,19 @@ fn light_ray_contributions(
                         let p = qy as usize * width as usize + qx as usize;
                         pix[q] = p;
                         if w > 0.0 {
-                            vw[q] = w * query_gated(&nodes[p], depth, deferred.camera[3]);
+                            vw[q] = w * query_gated(&nodes[p], depth, deferred.splat_gate);
                         }
                     }
                 }
                 if vw.iter().cloned().fold(0.0, f32::max) > v_eps {
                     let (mut normal, mut gw) = (Vec3::ZERO, 0.0);
-                    if frame.params[2] > 0.0 {
+                    if frame.gradient_shading > 0.0 {
                         let grad = field.gradient_light(pv);
-                        gw = gradient_weight(grad.length(), c[3], ds_ref, frame.params[2]);
+                        gw = gradient_weight(grad.length(), c[3], ds_ref, frame.gradient_shading);
                         normal = normal_from_gradient(grad);
                     }
                     let (to_light, _, radiance) = light_sample(light, x, ds_ref);
-                    let phi = light_shading(normal, gw, to_light, view_dir, frame.params[1]);
+                    let phi = light_shading(normal, gw, to_light, view_dir, frame.phase_g);
                     let a_light = if lc.origin[3] > 0.5 { footprint * td * td } else { footprint };
                     let sigma_ds = -(1.0 - c[3]).max(1e-6).ln() * exponent;
                     let tl_mid = tl * (1.0 - a).sqrt();
@@ -827,7 +827,7 @@ pub fn render_deferred_cpu(
         field.light_volumes = Some(LightVolumes::new(&field));
     }
     let mut frame = FrameUniform::new(scene, &volume.grid, width, height);
-    frame.misc[2] = field.mask;
+    frame.visible_mask = field.mask;
     let layers = scene.quality.layers;
     let pixels = (width * height) as usize;
     let vis: Vec<(Vec<[f32; 2]>, [f32; 4], u32)> = (0..pixels)

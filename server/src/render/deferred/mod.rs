@@ -501,16 +501,26 @@ pub fn deferred_uniform(
         flags |= DFLAG_KEEP_LINEAR;
     }
     DeferredUniform {
-        config: [layers, geometry.side, flags, counter_rows],
-        params: [
-            options.node_threshold,
-            fixed_point_scale(frame, scene, geometry.centre, geometry.radius, geometry.ds_ref),
-            options.negligible_visibility,
-            options.light_termination,
-        ],
-        camera: [pixel_area(frame), geometry.depth_pad, geometry.view_pad, geometry.gate],
-        march: [geometry.light_step, options.attenuation_stride as f32, 0.0, 0.0],
-        extra: [geometry.dilation, 0, 0, 0],
+        layers,
+        light_side: geometry.side,
+        flags,
+        counter_rows,
+        node_threshold: options.node_threshold,
+        fixed_scale: fixed_point_scale(frame, scene, geometry.centre, geometry.radius, geometry.ds_ref),
+        negligible_visibility: options.negligible_visibility,
+        light_termination: options.light_termination,
+        pixel_area: pixel_area(frame),
+        light_depth_pad: geometry.depth_pad,
+        view_pad: geometry.view_pad,
+        splat_gate: geometry.gate,
+        light_step: geometry.light_step,
+        attenuation_stride: options.attenuation_stride as f32,
+        pad0: 0.0,
+        pad1: 0.0,
+        dilation: geometry.dilation,
+        light_index: 0,
+        pad2: 0,
+        pad3: 0,
         cam: cams.first().copied().unwrap_or_else(LightCamera::zeroed),
         light: frame.lights[0],
     }
@@ -518,7 +528,14 @@ pub fn deferred_uniform(
 
 /// The tail of the deferred uniform that makes light `l` current.
 pub fn light_slot(du: &DeferredUniform, l: usize, cam: &LightCamera, frame: &FrameUniform) -> LightSlot {
-    LightSlot { extra: [du.extra[0], l as u32, 0, 0], cam: *cam, light: frame.lights[l.min(MAX_LIGHTS - 1)] }
+    LightSlot {
+        dilation: du.dilation,
+        light_index: l as u32,
+        pad2: 0,
+        pad3: 0,
+        cam: *cam,
+        light: frame.lights[l.min(MAX_LIGHTS - 1)],
+    }
 }
 
 /// Where a pass's timestamps go (query indices 2i, 2i + 1).
@@ -683,7 +700,7 @@ impl Renderer {
             self.deferred.pipeline(&ctx, &self.raw_layout, k)?;
         }
         let mut fu = FrameUniform::new(scene, &grid, width, height);
-        fu.misc[2] = mask;
+        fu.visible_mask = mask;
         let (_, _, centre, radius) = super::uniforms::bounds(&grid);
         let side = light_side(&fu, centre, radius, scene.quality.light_oversampling);
         let fkey =
@@ -761,7 +778,7 @@ impl Renderer {
         // timestamps the passes go whole into one submission instead.
         let sliced = !timestamps;
         let pacer = &mut self.pacer;
-        let misc_offset = std::mem::offset_of!(FrameUniform, misc) as u64;
+        let rows_offset = crate::render::uniforms::ROW_SLICE_OFFSET;
         let mut cpu_times: Vec<PassTime> = Vec::new();
         let mut encoder = new_encoder();
         let t0 = Instant::now();
@@ -806,7 +823,7 @@ impl Renderer {
         };
         if !sliced {
             // Whole passes: every dispatch covers all its rows.
-            q.write_buffer(&frame.frame_uniform, misc_offset, bytemuck::bytes_of(&[0u32, u32::MAX]));
+            q.write_buffer(&frame.frame_uniform, rows_offset, bytemuck::bytes_of(&[0u32, u32::MAX]));
         }
         // One pass over `rows` rows `threads` invocations wide; `last` records the readback
         // copies after it.
@@ -839,7 +856,7 @@ impl Renderer {
             }
             let shape = chunks::PassShape { pass: sp, width: threads, height: rows, max_rows: u32::MAX };
             chunks::for_each_slice(pacer, cancel, shape, &what, |row, n| {
-                q.write_buffer(&frame.frame_uniform, misc_offset, bytemuck::bytes_of(&[row, n]));
+                q.write_buffer(&frame.frame_uniform, rows_offset, bytemuck::bytes_of(&[row, n]));
                 record(encoder, (threads.div_ceil(8), n.div_ceil(8)), None);
                 if last && row + n >= rows {
                     frame.record_copies(encoder);
@@ -996,7 +1013,7 @@ impl Renderer {
             visibility_bytes: frame.visibility_bytes(),
         };
         self.deferred.debug = read.debug.map(|(nodes, entry, accum)| {
-            let scale = du.params[1];
+            let scale = du.fixed_scale;
             let lights = accum
                 .chunks_exact(3)
                 .map(|p| {

@@ -15,7 +15,7 @@ pub const MAX_LAYERS: u32 = 63;
 /// Depth of node 0 of a pixel whose ray hits nothing. Mirrors WGSL `NO_HIT`.
 pub const NO_HIT: f32 = 1e30;
 
-/// `DeferredUniform::config[2]` flags (WGSL `DFLAG_*`).
+/// `DeferredUniform::flags` (WGSL `DFLAG_*`).
 pub const DFLAG_PAPER_ENTRY: u32 = 1;
 pub const DFLAG_FLOAT_ACCUM: u32 = 2;
 pub const DFLAG_KEEP_LINEAR: u32 = 4;
@@ -66,31 +66,58 @@ const _: () = assert!(std::mem::size_of::<LightCamera>() == 64);
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 pub struct DeferredUniform {
-    /// layers L, light image side, flags (`DFLAG_*`), counter rows.
-    pub config: [u32; 4],
-    /// node threshold, fixed-point scale, negligible visibility, light-ray termination.
-    pub params: [f32; 4],
-    /// camera pixel footprint on the unit plane (pw · ph), light-depth pad, view-segment
-    /// pad, splat gate tolerance (world units).
-    pub camera: [f32; 4],
-    /// light-ray step (world units), attenuation stride (samples, as f32), unused × 2.
-    pub march: [f32; 4],
-    /// entry-point dilation radius (texels), index of the current light, unused × 2.
-    pub extra: [u32; 4],
+    /// Visibility layers L.
+    pub layers: u32,
+    /// Side of the light images (texels).
+    pub light_side: u32,
+    /// `DFLAG_*`.
+    pub flags: u32,
+    /// Rows of each counter slot (`C_*`).
+    pub counter_rows: u32,
+    /// Transmittance drop that makes a visibility node.
+    pub node_threshold: f32,
+    /// Fixed-point scale of the light accumulation ([`fixed_point_scale`]).
+    pub fixed_scale: f32,
+    /// Visibility below this is negligible (the splat is skipped).
+    pub negligible_visibility: f32,
+    /// A light ray stops below this transmittance.
+    pub light_termination: f32,
+    /// Camera pixel footprint on the unit plane (pw · ph; world area when orthographic).
+    pub pixel_area: f32,
+    /// Pads (world units): light depths, view segments, and the splat gate tolerance.
+    pub light_depth_pad: f32,
+    pub view_pad: f32,
+    pub splat_gate: f32,
+    /// Light-ray step (world units).
+    pub light_step: f32,
+    /// Attenuation stride before the nearest visible depth (samples, as f32).
+    pub attenuation_stride: f32,
+    pub pad0: f32,
+    pub pad1: f32,
+    /// From here on the [`LightSlot`] of the current light. Entry-point dilation radius
+    /// (texels).
+    pub dilation: u32,
+    /// Index of the current light.
+    pub light_index: u32,
+    pub pad2: u32,
+    pub pad3: u32,
     pub cam: LightCamera,
     pub light: LightUniform,
 }
 const _: () = assert!(std::mem::size_of::<DeferredUniform>() == 80 + 64 + 32);
 
-/// Byte offset of [`DeferredUniform::extra`]: a [`LightSlot`] is copied there.
-pub const LIGHT_SLOT_OFFSET: u64 = 64;
+/// Byte offset of [`DeferredUniform::dilation`]: a [`LightSlot`] is copied there.
+pub const LIGHT_SLOT_OFFSET: u64 = std::mem::offset_of!(DeferredUniform, dilation) as u64;
 
 /// What is copied into the [`DeferredUniform`] (from `extra` on) to make a light current:
 /// mirrors the tail of WGSL `struct DeferredInfo`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 pub struct LightSlot {
-    pub extra: [u32; 4],
+    pub dilation: u32,
+    pub light_index: u32,
+    pub pad2: u32,
+    pub pad3: u32,
     pub cam: LightCamera,
     pub light: LightUniform,
 }
@@ -106,13 +133,26 @@ pub const SLOT_STRIDE: u64 = 256;
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 pub struct ClusterUniform {
-    /// K, clusters per texture line, texels per cluster, label-modality mask.
-    pub shape: [u32; 4],
-    /// error per unit of the r8unorm texel (normalized units), error-aware strength, 1 if an error volume is
-    /// bound, unused.
-    pub error: [f32; 4],
-    /// visible-modality mask of the baked transfer functions, unused × 3.
-    pub state: [u32; 4],
+    /// K.
+    pub count: u32,
+    /// Clusters per texture line.
+    pub per_line: u32,
+    /// Texels per cluster (⌈modalities / 4⌉).
+    pub texels_per_cluster: u32,
+    /// Mask of label modalities.
+    pub label_mask: u32,
+    /// Error per unit of the r8unorm texel (normalized units).
+    pub error_unit: f32,
+    /// Error-aware strength.
+    pub error_strength: f32,
+    /// 1 if an error volume is bound.
+    pub has_error_volume: f32,
+    pub pad0: f32,
+    /// Visible-modality mask of the baked transfer functions.
+    pub visible_mask: u32,
+    pub pad1: u32,
+    pub pad2: u32,
+    pub pad3: u32,
 }
 const _: () = assert!(std::mem::size_of::<ClusterUniform>() == 48);
 
@@ -184,7 +224,7 @@ pub fn view_half_extents(frame: &FrameUniform, centre: Vec3) -> (f32, f32) {
 /// light rays whether the volume fills the view or a small part of it; at most
 /// `oversampling × max(width, height) × MAX_ZOOM`, in [8, `MAX_LIGHT_SIDE`].
 pub fn light_side(frame: &FrameUniform, centre: Vec3, radius: f32, oversampling: f32) -> u32 {
-    let (w, h) = (frame.size[0].max(1) as f32, frame.size[1].max(1) as f32);
+    let (w, h) = (frame.width.max(1) as f32, frame.height.max(1) as f32);
     let os = oversampling.max(0.0);
     let pixel = pixel_at_centre(frame, centre).max(1e-12 * radius);
     let s = (os * 2.0 * radius / pixel).min(os * w.max(h) * MAX_ZOOM).ceil();
@@ -194,19 +234,19 @@ pub fn light_side(frame: &FrameUniform, centre: Vec3, radius: f32, oversampling:
 /// The camera pixel's footprint on the unit plane (perspective) or in world units
 /// (orthographic): (2 half_w / W) · (2 half_h / H).
 pub fn pixel_area(frame: &FrameUniform) -> f32 {
-    let (w, h) = (frame.size[0].max(1) as f32, frame.size[1].max(1) as f32);
+    let (w, h) = (frame.width.max(1) as f32, frame.height.max(1) as f32);
     (2.0 * frame.right[3] / w) * (2.0 * frame.up[3] / h)
 }
 
 /// The smaller side of a camera pixel at the volume centre (world units).
 pub fn pixel_at_centre(frame: &FrameUniform, centre: Vec3) -> f32 {
     let (hw, hh) = view_half_extents(frame, centre);
-    (2.0 * hw / frame.size[0].max(1) as f32).min(2.0 * hh / frame.size[1].max(1) as f32)
+    (2.0 * hw / frame.width.max(1) as f32).min(2.0 * hh / frame.height.max(1) as f32)
 }
 
 /// The largest side of a camera pixel anywhere in the bounding sphere (world units).
 pub fn max_pixel_world(frame: &FrameUniform, centre: Vec3, radius: f32) -> f32 {
-    let (w, h) = (frame.size[0].max(1) as f32, frame.size[1].max(1) as f32);
+    let (w, h) = (frame.width.max(1) as f32, frame.height.max(1) as f32);
     let p = (2.0 * frame.right[3] / w).max(2.0 * frame.up[3] / h);
     if frame.eye[3] > 0.5 { p * ((v3(frame.eye) - centre).length() + radius) } else { p }
 }
@@ -278,7 +318,7 @@ impl FrameGeometry {
         step_voxels: f32,
     ) -> (FrameGeometry, Vec<LightCamera>) {
         let (_, _, centre, radius) = bounds(grid);
-        let n = (frame.size[2] as usize).min(MAX_LIGHTS);
+        let n = (frame.light_count as usize).min(MAX_LIGHTS);
         let cams: Vec<LightCamera> = (0..n).map(|l| light_camera(frame, l, centre, radius, side)).collect();
         let ds_ref = grid.finest_spacing() as f32;
         let ds = step_voxels * ds_ref;
