@@ -121,12 +121,12 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
         t_begin = max(band.near, t_in);
     }
     let t_end = min(band.far, t_out);
-    let ds_ref = volume.spacing.w;
+    let ds_ref = volume.ds_ref;
     let ds = deferred.light_step;
     let exponent = ds / ds_ref;
     // No sample when the ray misses the box or the band lies outside it.
     let n = select(0u, u32(ceil((t_end - t_begin) / ds)), t_out > t_in && t_end > t_begin);
-    let dv = ray.dir / volume.spacing.xyz;
+    let dv = ray.dir / volume.spacing;
     let inv_dv = safe_inverse(dv);
     let pv0 = voxel_of(ray.origin + ray.dir * t_begin);
     let mask = visible_mask();

@@ -17,7 +17,7 @@
 
 @compute @workgroup_size(4, 4, 4)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    if any(gid >= volume.dims.xyz) {
+    if any(gid >= volume.dims) {
         return;
     }
     textureStore(fused_out, vec3<i32>(gid), fused_table[cluster_of(gid)]);

@@ -44,12 +44,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let hit = clip_segment(ray.origin, ray.dir, frame.clip);
     let t0 = max(hit.x, 0.0);
     if hit.y > t0 {
-        let ds_ref = volume.spacing.w;
+        let ds_ref = volume.ds_ref;
         let steps = segment_steps(hit.y - t0, frame.step_voxels * ds_ref);
         let n = u32(steps.x);
         let ds = steps.y;
         let exponent = ds / ds_ref;
-        let dv = ray.dir / volume.spacing.xyz;
+        let dv = ray.dir / volume.spacing;
         let inv_dv = safe_inverse(dv);
         let pv0 = voxel_of(ray.origin + ray.dir * t0);
         let mask = visible_mask();
@@ -89,7 +89,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (var i = 0u; i < layers; i++) {
         nodes[idx * layers + i] = avf_node(i);
     }
-    base[idx] = vec4<f32>(frame.background.w * rgb + trans * frame.background.rgb, 1.0 - trans);
+    base[idx] = vec4<f32>(frame.ambient * rgb + trans * frame.background, 1.0 - trans);
     let rows = deferred.counter_rows;
     atomicAdd(&counters[C_VIS_SAMPLES * rows + px.y], samples);
     if avf_count > 0u {

@@ -33,12 +33,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let hit = clip_segment(ray.origin, ray.dir, frame.clip);
     let t0 = max(hit.x, 0.0);
     if hit.y > t0 {
-        let ds_ref = volume.spacing.w;
+        let ds_ref = volume.ds_ref;
         let steps = segment_steps(hit.y - t0, frame.step_voxels * ds_ref);
         let n = u32(steps.x);
         let ds = steps.y;
         let exponent = ds / ds_ref;
-        let dv = ray.dir / volume.spacing.xyz;
+        let dv = ray.dir / volume.spacing;
         let inv_dv = safe_inverse(dv);
         let pv0 = voxel_of(ray.origin + ray.dir * t0);
         let mask = frame.visible_mask;
@@ -84,7 +84,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             k += 1u;
         }
     }
-    let color = rgb + trans * frame.background.rgb;
+    let color = rgb + trans * frame.background;
     let idx = px.y * frame.width + px.x;
     out_rgba8[idx] = pack_srgb8(color);
     if (frame.flags & FLAG_KEEP_LINEAR) != 0u {

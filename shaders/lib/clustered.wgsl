@@ -51,13 +51,13 @@ struct ClusterInfo {
 override ERROR_AWARE: bool = false;
 
 fn voxel_of(p: vec3<f32>) -> vec3<f32> {
-    return (p - volume.origin.xyz) / volume.spacing.xyz;
+    return (p - volume.origin.xyz) / volume.spacing;
 }
 
 fn brick_of(pv: vec3<f32>) -> vec3<u32> {
-    let top = volume.dims.xyz - vec3<u32>(1u);
+    let top = volume.dims - vec3<u32>(1u);
     let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
-    return min(vec3<u32>(floor(p)) / volume.bricks.w, volume.bricks.xyz - vec3<u32>(1u));
+    return min(vec3<u32>(floor(p)) / volume.brick_edge, volume.bricks - vec3<u32>(1u));
 }
 
 fn brick_occupied(b: vec3<u32>) -> bool {
@@ -65,11 +65,11 @@ fn brick_occupied(b: vec3<u32>) -> bool {
 }
 
 fn brick_exit(pv: vec3<f32>, dv: vec3<f32>, inv_dv: vec3<f32>, b: vec3<u32>) -> f32 {
-    let size = f32(volume.bricks.w);
+    let size = f32(volume.brick_edge);
     let first = b == vec3<u32>(0u);
-    let last = b == volume.bricks.xyz - vec3<u32>(1u);
+    let last = b == volume.bricks - vec3<u32>(1u);
     let lo = select(vec3<f32>(b) * size, vec3<f32>(-0.5), first);
-    let hi = select(vec3<f32>(b + vec3<u32>(1u)) * size, vec3<f32>(volume.dims.xyz) - vec3<f32>(0.5), last);
+    let hi = select(vec3<f32>(b + vec3<u32>(1u)) * size, vec3<f32>(volume.dims) - vec3<f32>(0.5), last);
     let t = select(lo - pv, hi - pv, dv >= vec3<f32>(0.0)) * inv_dv;
     return max(min(min(t.x, t.y), t.z), 0.0);
 }
@@ -106,7 +106,7 @@ fn intensity(x: Intensities, m: u32) -> f32 {
 
 // The intensities of the nearest voxel (what label modalities use).
 fn nearest_intensities(pv: vec3<f32>) -> Intensities {
-    let top = volume.dims.xyz - vec3<u32>(1u);
+    let top = volume.dims - vec3<u32>(1u);
     let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
     let i = min(vec3<u32>(floor(p + vec3<f32>(0.5))), top);
     let k = cluster_of(i);
@@ -127,7 +127,7 @@ fn voxel_error(i: vec3<u32>) -> f32 {
 // Post-classification input: the 8 neighbouring IDs, their table rows, trilinear weights
 // (optionally lowered by each voxel's error), label modalities from the nearest voxel.
 fn post_intensities(pv: vec3<f32>, mask: u32) -> Intensities {
-    let top = volume.dims.xyz - vec3<u32>(1u);
+    let top = volume.dims - vec3<u32>(1u);
     let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
     let i0 = min(vec3<u32>(floor(p)), top);
     let i1 = min(i0 + vec3<u32>(1u), top);
@@ -190,7 +190,7 @@ fn post_intensities(pv: vec3<f32>, mask: u32) -> Intensities {
     x.hi *= 1.0 / 65535.0;
     if (clusters.label_mask & mask) != 0u {
         let n = nearest_intensities(pv);
-        for (var m = 0u; m < volume.dims.w; m++) {
+        for (var m = 0u; m < volume.modalities; m++) {
             if ((clusters.label_mask >> m) & 1u) != 0u {
                 if m < 4u {
                     x.lo[m] = n.lo[m];
@@ -206,7 +206,7 @@ fn post_intensities(pv: vec3<f32>, mask: u32) -> Intensities {
 // Fused (rgb, alpha) of intensities x (alpha per reference step).
 fn fuse(x: Intensities, mask: u32) -> vec4<f32> {
     var f = fusion_begin();
-    for (var m = 0u; m < volume.dims.w; m++) {
+    for (var m = 0u; m < volume.modalities; m++) {
         if ((mask >> m) & 1u) != 0u {
             f = fusion_add(f, tf_lookup(tf_table, m, intensity(x, m)));
         }
@@ -227,7 +227,7 @@ fn visible_mask() -> u32 {
 // Pre-classified (rgb, alpha) of the nearest voxel: one ID fetch, one fused-table fetch (the
 // mask is baked into the table).
 fn classify_pre(pv: vec3<f32>, mask: u32) -> vec4<f32> {
-    let top = volume.dims.xyz - vec3<u32>(1u);
+    let top = volume.dims - vec3<u32>(1u);
     let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
     let i = min(vec3<u32>(floor(p + vec3<f32>(0.5))), top);
     return fused_table[cluster_of(i)];
@@ -236,7 +236,7 @@ fn classify_pre(pv: vec3<f32>, mask: u32) -> vec4<f32> {
 // Texture coordinates of voxel coordinates pv (voxel centres at integers); clamp-to-edge
 // gives the clamped trilinear of post_intensities at the borders.
 fn volume_coords(pv: vec3<f32>) -> vec3<f32> {
-    return (pv + vec3<f32>(0.5)) / vec3<f32>(volume.dims.xyz);
+    return (pv + vec3<f32>(0.5)) / vec3<f32>(volume.dims);
 }
 
 // Pre-classified, trilinearly filtered (rgb, alpha) at voxel coordinates pv: one fetch of the
@@ -265,7 +265,7 @@ fn classify_gradient_post(pv: vec3<f32>, mask: u32) -> PostGradient {
     let x = post_intensities(pv, mask);
     let labels = clusters.label_mask;
     var need = false;
-    for (var m = 0u; m < volume.dims.w; m++) {
+    for (var m = 0u; m < volume.modalities; m++) {
         if ((mask >> m) & 1u) != 0u {
             if ((labels >> m) & 1u) != 0u || tf_lookup_slope(tf_table, m, intensity(x, m)).slope != 0.0 {
                 need = true;
@@ -288,7 +288,7 @@ fn classify_gradient_post(pv: vec3<f32>, mask: u32) -> PostGradient {
     }
     var f = fusion_begin();
     var grad_transmit = vec3<f32>(0.0);
-    for (var m = 0u; m < volume.dims.w; m++) {
+    for (var m = 0u; m < volume.modalities; m++) {
         if ((mask >> m) & 1u) != 0u {
             let s = tf_lookup_slope(tf_table, m, intensity(x, m));
             var ga = vec3<f32>(0.0);
@@ -307,5 +307,5 @@ fn classify_gradient_post(pv: vec3<f32>, mask: u32) -> PostGradient {
             f = fusion_add(f, s.rgba);
         }
     }
-    return PostGradient(fusion_end(f), -grad_transmit / (2.0 * volume.spacing.xyz));
+    return PostGradient(fusion_end(f), -grad_transmit / (2.0 * volume.spacing));
 }

@@ -6,12 +6,17 @@
 
 // Rust: VolumeUniform.
 struct VolumeInfo {
-    // Voxel dims (xyz), number of modalities (w).
-    dims: vec4<u32>,
-    // Brick grid dims (xyz), brick edge in voxels (w).
-    bricks: vec4<u32>,
-    // World spacing (xyz), reference step = finest spacing (w).
-    spacing: vec4<f32>,
+    // Voxel dims.
+    dims: vec3<u32>,
+    modalities: u32,
+    // Brick grid dims.
+    bricks: vec3<u32>,
+    // Brick edge in voxels.
+    brick_edge: u32,
+    // World spacing.
+    spacing: vec3<f32>,
+    // The reference step = finest spacing.
+    ds_ref: f32,
     // World position of voxel (0,0,0)'s centre.
     origin: vec4<f32>,
     box_min: vec4<f32>,
@@ -33,9 +38,12 @@ struct LightInfo {
 
 // Rust: ClipUniform (render::clip). The clip region in world units: the crop box ∩ the planes.
 struct ClipInfo {
-    // Crop box low corner (xyz); w = number of planes in use.
-    lo: vec4<f32>,
-    hi: vec4<f32>,
+    // Crop box corners (world).
+    lo: vec3<f32>,
+    // Planes in use (at most MAX_CLIP_PLANES).
+    plane_count: u32,
+    hi: vec3<f32>,
+    pad0: f32,
     // Keep the points p with xyz · p <= w.
     planes: array<vec4<f32>, MAX_CLIP_PLANES>,
 }
@@ -49,8 +57,9 @@ struct FrameInfo {
     right: vec4<f32>,
     // Unit up; w = half view height.
     up: vec4<f32>,
-    // Background RGB; w = ambient.
-    background: vec4<f32>,
+    // Background RGB.
+    background: vec3<f32>,
+    ambient: f32,
     width: u32,
     height: u32,
     // Lights in use (at most MAX_LIGHTS).

@@ -12,13 +12,13 @@
 @group(0) @binding(11) var linear_clamp: sampler;
 
 fn filtered(t: texture_3d<f32>, labels: bool, pv: vec3<f32>) -> f32 {
-    let top = volume.dims.xyz - vec3<u32>(1u);
+    let top = volume.dims - vec3<u32>(1u);
     if labels {
         let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
         let i = min(vec3<u32>(floor(p + vec3<f32>(0.5))), top);
         return textureLoad(t, vec3<i32>(i), 0).r;
     }
-    let uvw = (pv + vec3<f32>(0.5)) / vec3<f32>(volume.dims.xyz);
+    let uvw = (pv + vec3<f32>(0.5)) / vec3<f32>(volume.dims);
     return textureSampleLevel(t, linear_clamp, uvw, 0.0).r;
 }
 

@@ -14,7 +14,7 @@
 // Trilinear interpolation of a u16 texture at voxel coordinates, clamped to the edge,
 // in [0, 1].
 fn trilinear(t: texture_3d<u32>, pv: vec3<f32>) -> f32 {
-    let top = volume.dims.xyz - vec3<u32>(1u);
+    let top = volume.dims - vec3<u32>(1u);
     let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
     let i0 = min(vec3<u32>(floor(p)), top);
     let i1 = min(i0 + vec3<u32>(1u), top);
@@ -40,7 +40,7 @@ fn trilinear(t: texture_3d<u32>, pv: vec3<f32>) -> f32 {
 
 // The nearest voxel (label volumes are never interpolated), in [0, 1].
 fn nearest(t: texture_3d<u32>, pv: vec3<f32>) -> f32 {
-    let top = volume.dims.xyz - vec3<u32>(1u);
+    let top = volume.dims - vec3<u32>(1u);
     let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
     let i = min(vec3<u32>(floor(p + vec3<f32>(0.5))), top);
     return f32(textureLoad(t, vec3<i32>(i), 0).r) * (1.0 / 65535.0);

@@ -11,7 +11,7 @@
 @group(0) @binding(2) var occupancy: texture_3d<u32>;
 // World position -> continuous voxel coordinates (voxel centres at integers).
 fn voxel_of(p: vec3<f32>) -> vec3<f32> {
-    return (p - volume.origin.xyz) / volume.spacing.xyz;
+    return (p - volume.origin.xyz) / volume.spacing;
 }
 
 #include "lib/raw_sampling.wgsl"
@@ -20,7 +20,7 @@ fn voxel_of(p: vec3<f32>) -> vec3<f32> {
 // reference step, not yet corrected for the step length).
 fn classify(pv: vec3<f32>, mask: u32) -> vec4<f32> {
     var f = fusion_begin();
-    for (var m = 0u; m < volume.dims.w; m++) {
+    for (var m = 0u; m < volume.modalities; m++) {
         if ((mask >> m) & 1u) != 0u {
             f = fusion_add(f, tf_lookup(tf_table, m, sample_modality(m, pv)));
         }
@@ -61,7 +61,7 @@ struct Classified {
 fn classify_gradient(pv: vec3<f32>, mask: u32) -> Classified {
     var f = fusion_begin();
     var grad_transmit = vec3<f32>(0.0);
-    for (var m = 0u; m < volume.dims.w; m++) {
+    for (var m = 0u; m < volume.modalities; m++) {
         if ((mask >> m) & 1u) != 0u {
             let s = tf_lookup_slope(tf_table, m, sample_modality(m, pv));
             var ga = vec3<f32>(0.0);
@@ -74,14 +74,14 @@ fn classify_gradient(pv: vec3<f32>, mask: u32) -> Classified {
             f = fusion_add(f, s.rgba);
         }
     }
-    return Classified(fusion_end(f), -grad_transmit / (2.0 * volume.spacing.xyz));
+    return Classified(fusion_end(f), -grad_transmit / (2.0 * volume.spacing));
 }
 
 // The brick holding the trilinear footprint of `pv`.
 fn brick_of(pv: vec3<f32>) -> vec3<u32> {
-    let top = volume.dims.xyz - vec3<u32>(1u);
+    let top = volume.dims - vec3<u32>(1u);
     let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
-    return min(vec3<u32>(floor(p)) / volume.bricks.w, volume.bricks.xyz - vec3<u32>(1u));
+    return min(vec3<u32>(floor(p)) / volume.brick_edge, volume.bricks - vec3<u32>(1u));
 }
 
 fn brick_occupied(b: vec3<u32>) -> bool {
@@ -91,11 +91,11 @@ fn brick_occupied(b: vec3<u32>) -> bool {
 // Ray parameter distance from `pv` to where the ray (voxel-space direction `dv`, inverse
 // `inv_dv`) leaves brick `b`.
 fn brick_exit(pv: vec3<f32>, dv: vec3<f32>, inv_dv: vec3<f32>, b: vec3<u32>) -> f32 {
-    let size = f32(volume.bricks.w);
+    let size = f32(volume.brick_edge);
     let first = b == vec3<u32>(0u);
-    let last = b == volume.bricks.xyz - vec3<u32>(1u);
+    let last = b == volume.bricks - vec3<u32>(1u);
     let lo = select(vec3<f32>(b) * size, vec3<f32>(-0.5), first);
-    let hi = select(vec3<f32>(b + vec3<u32>(1u)) * size, vec3<f32>(volume.dims.xyz) - vec3<f32>(0.5), last);
+    let hi = select(vec3<f32>(b + vec3<u32>(1u)) * size, vec3<f32>(volume.dims) - vec3<f32>(0.5), last);
     let t = select(lo - pv, hi - pv, dv >= vec3<f32>(0.0)) * inv_dv;
     return max(min(min(t.x, t.y), t.z), 0.0);
 }
@@ -111,7 +111,7 @@ fn next_sample_after(k: u32, n: u32, t_start: f32, ds: f32, t_exit: f32) -> u32 
 // step rule and empty-space skipping, inside the clip region. Returns (transmittance, samples
 // taken).
 fn shadow_transmittance(p: vec3<f32>, dir: vec3<f32>, t_max: f32, mask: u32, step_voxels: f32, clip: ClipInfo) -> vec2<f32> {
-    let ds_ref = volume.spacing.w;
+    let ds_ref = volume.ds_ref;
     let hit = clip_segment(p, dir, clip);
     let t_end = min(hit.y, t_max);
     if t_end <= 0.0 {
@@ -121,7 +121,7 @@ fn shadow_transmittance(p: vec3<f32>, dir: vec3<f32>, t_max: f32, mask: u32, ste
     let n = u32(steps.x);
     let ds = steps.y;
     let exponent = ds / ds_ref;
-    let dv = dir / volume.spacing.xyz;
+    let dv = dir / volume.spacing;
     let inv_dv = safe_inverse(dv);
     let pv0 = voxel_of(p);
     var trans = 1.0;

@@ -41,8 +41,8 @@ fn intersect_box(origin: vec3<f32>, inv_dir: vec3<f32>, lo: vec3<f32>, hi: vec3<
 // has t_near > t_far. Every ray of every pass (view, shadow, light) is marched inside it.
 // Mirrored by render::clip::clip_segment.
 fn clip_segment(origin: vec3<f32>, dir: vec3<f32>, clip: ClipInfo) -> vec2<f32> {
-    var hit = intersect_box(origin, safe_inverse(dir), clip.lo.xyz, clip.hi.xyz);
-    let n_planes = min(u32(clip.lo.w), MAX_CLIP_PLANES);
+    var hit = intersect_box(origin, safe_inverse(dir), clip.lo, clip.hi);
+    let n_planes = min(clip.plane_count, MAX_CLIP_PLANES);
     // A local copy, so that the planes are indexed through memory (dynamic index).
     var planes = clip.planes;
     for (var i = 0u; i < n_planes; i++) {

@@ -118,10 +118,13 @@ impl Clip {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 pub struct ClipUniform {
-    /// The crop box's low world corner (xyz); w = number of planes in use.
-    pub lo: [f32; 4],
-    /// The crop box's high world corner (xyz).
-    pub hi: [f32; 4],
+    /// The crop box's low world corner.
+    pub lo: [f32; 3],
+    /// Planes in use (at most `MAX_CLIP_PLANES`).
+    pub plane_count: u32,
+    /// The crop box's high world corner.
+    pub hi: [f32; 3],
+    pub pad0: f32,
     /// World planes: keep the points p with xyz · p ≤ w.
     pub planes: [[f32; 4]; MAX_CLIP_PLANES],
 }
@@ -145,23 +148,22 @@ impl ClipUniform {
         // The full box stays exactly the volume box (no rounding through the fractions).
         let lo = Vec3::select(glam::BVec3::from(clip.crop[0].map(|v| v <= 0.0)), box_lo, lo);
         let hi = Vec3::select(glam::BVec3::from(clip.crop[1].map(|v| v >= 1.0)), box_hi, hi);
-        ClipUniform { lo: [lo.x, lo.y, lo.z, n_planes as f32], hi: [hi.x, hi.y, hi.z, 0.0], planes }
+        ClipUniform { lo: lo.to_array(), plane_count: n_planes as u32, hi: hi.to_array(), pad0: 0.0, planes }
     }
 
     /// The region is the whole volume box (no crop, no plane).
     pub fn is_whole(&self, box_lo: Vec3, box_hi: Vec3) -> bool {
-        self.lo[3] == 0.0
-            && Vec3::new(self.lo[0], self.lo[1], self.lo[2]) == box_lo
-            && Vec3::new(self.hi[0], self.hi[1], self.hi[2]) == box_hi
+        self.plane_count == 0 && Vec3::from(self.lo) == box_lo && Vec3::from(self.hi) == box_hi
     }
 
     /// Whether world point `p` is kept (inside the box and on the kept side of every plane).
     pub fn contains(&self, p: Vec3) -> bool {
-        let (lo, hi) =
-            (Vec3::new(self.lo[0], self.lo[1], self.lo[2]), Vec3::new(self.hi[0], self.hi[1], self.hi[2]));
+        let (lo, hi) = (Vec3::from(self.lo), Vec3::from(self.hi));
         p.cmpge(lo).all()
             && p.cmple(hi).all()
-            && self.planes[..self.lo[3] as usize].iter().all(|q| Vec3::new(q[0], q[1], q[2]).dot(p) <= q[3])
+            && self.planes[..self.plane_count as usize]
+                .iter()
+                .all(|q| Vec3::new(q[0], q[1], q[2]).dot(p) <= q[3])
     }
 }
 
@@ -171,11 +173,11 @@ pub const PLANE_EPS: f32 = 1e-12;
 /// (t_near, t_far) of the ray against the clip region; a miss has t_near > t_far. Mirrors WGSL
 /// `clip_segment` (shaders/lib/ray.wgsl) step by step.
 pub fn clip_segment(origin: Vec3, dir: Vec3, clip: &ClipUniform) -> (f32, f32) {
-    let lo = Vec3::new(clip.lo[0], clip.lo[1], clip.lo[2]);
-    let hi = Vec3::new(clip.hi[0], clip.hi[1], clip.hi[2]);
+    let lo = Vec3::from(clip.lo);
+    let hi = Vec3::from(clip.hi);
     let (mut near, mut far) =
         super::cpu_reference::intersect_box(origin, super::cpu_reference::safe_inverse(dir), lo, hi);
-    for q in &clip.planes[..(clip.lo[3] as usize).min(MAX_CLIP_PLANES)] {
+    for q in &clip.planes[..(clip.plane_count as usize).min(MAX_CLIP_PLANES)] {
         let n = Vec3::new(q[0], q[1], q[2]);
         let denom = n.dot(dir);
         let num = q[3] - n.dot(origin);

@@ -126,7 +126,7 @@ struct Field<'a> {
 
 impl Field<'_> {
     fn voxel_of(&self, p: Vec3) -> Vec3 {
-        (p - v3(self.vol.origin)) / v3(self.vol.spacing)
+        (p - v3(self.vol.origin)) / Vec3::from(self.vol.spacing)
     }
 
     /// Mirrors `sample_modality` (shaders/lib/raw_volume.wgsl): nearest for labels, else
@@ -177,7 +177,7 @@ impl Field<'_> {
         let mut transmit = 1.0f32;
         let mut weighted = Vec3::ZERO;
         let mut weight = 0.0f32;
-        for m in 0..self.vol.dims[3] as usize {
+        for m in 0..self.vol.modalities as usize {
             if (self.mask >> m) & 1 != 0 {
                 let c = tf_lookup(&self.tfs.table, m, self.sample(m, pv));
                 transmit *= 1.0 - c[3];
@@ -197,7 +197,7 @@ impl Field<'_> {
         let mut weighted = Vec3::ZERO;
         let mut weight = 0.0f32;
         let mut grad_transmit = Vec3::ZERO;
-        for m in 0..self.vol.dims[3] as usize {
+        for m in 0..self.vol.modalities as usize {
             if (self.mask >> m) & 1 == 0 {
                 continue;
             }
@@ -219,7 +219,7 @@ impl Field<'_> {
             weighted += c[3] * Vec3::new(c[0], c[1], c[2]);
             weight += c[3];
         }
-        let grad = -grad_transmit / (2.0 * v3(self.vol.spacing));
+        let grad = -grad_transmit / (2.0 * Vec3::from(self.vol.spacing));
         if weight <= 0.0 { (Vec3::ZERO, 0.0, grad) } else { (weighted / weight, 1.0 - transmit, grad) }
     }
 
@@ -232,7 +232,7 @@ impl Field<'_> {
         step_voxels: f32,
         clip: &ClipUniform,
     ) -> (f32, u64) {
-        let ds_ref = self.vol.spacing[3];
+        let ds_ref = self.vol.ds_ref;
         let (_, far) = clip_segment(p, dir, clip);
         let t_end = far.min(t_max);
         if t_end <= 0.0 {
@@ -240,7 +240,7 @@ impl Field<'_> {
         }
         let (n, ds) = segment_steps(t_end, step_voxels * ds_ref);
         let exponent = ds / ds_ref;
-        let dv = dir / v3(self.vol.spacing);
+        let dv = dir / Vec3::from(self.vol.spacing);
         let pv0 = self.voxel_of(p);
         let mut trans = 1.0f32;
         let mut samples = 0u64;
@@ -274,11 +274,11 @@ fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y: u3
     if far <= t0 {
         return px;
     }
-    let ds_ref = vol.spacing[3];
+    let ds_ref = vol.ds_ref;
     let step_voxels = frame.step_voxels;
     let (n, ds) = segment_steps(far - t0, step_voxels * ds_ref);
     let exponent = ds / ds_ref;
-    let dv = dir / v3(vol.spacing);
+    let dv = dir / Vec3::from(vol.spacing);
     let pv0 = field.voxel_of(origin + dir * t0);
     let gradient_shading = frame.gradient_shading;
     let n_lights = (frame.light_count as usize).min(MAX_LIGHTS);
@@ -299,7 +299,7 @@ fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y: u3
         if alpha > 0.0 {
             let a = correct_alpha(alpha, exponent);
             if reference {
-                let mut light = Vec3::splat(frame.background[3]);
+                let mut light = Vec3::splat(frame.ambient);
                 if n_lights > 0 {
                     let p = origin + dir * (t0 + t);
                     let mut normal = Vec3::ZERO;
@@ -360,7 +360,7 @@ pub fn render_cpu(
     let mut frame = FrameUniform::new(scene, &volume.grid, width, height);
     frame.visible_mask = baked.visible_mask;
     let field = Field { vol: &vol, channels: &channels, tfs: &baked, mask: baked.visible_mask };
-    let bg = v3(frame.background);
+    let bg = Vec3::from(frame.background);
     let pixels: Vec<Pixel> = (0..width * height)
         .into_par_iter()
         .map(|i| march(&field, &frame, reference, i % width, i / width))

@@ -27,12 +27,17 @@ pub const FLAG_KEEP_LINEAR: u32 = 1;
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 pub struct VolumeUniform {
-    /// Voxel dims (x, y, z) and the number of modalities (w).
-    pub dims: [u32; 4],
-    /// Brick grid dims (x, y, z) and the brick edge in voxels (w).
-    pub bricks: [u32; 4],
-    /// World spacing (x, y, z) and the reference step Δs_ref = finest spacing (w).
-    pub spacing: [f32; 4],
+    /// Voxel dims.
+    pub dims: [u32; 3],
+    pub modalities: u32,
+    /// Brick grid dims.
+    pub bricks: [u32; 3],
+    /// Brick edge in voxels.
+    pub brick_edge: u32,
+    /// World spacing.
+    pub spacing: [f32; 3],
+    /// The reference step Δs_ref = finest spacing.
+    pub ds_ref: f32,
     /// World position of voxel (0, 0, 0)'s centre.
     pub origin: [f32; 4],
     /// World box (voxel centres ± half a voxel).
@@ -72,8 +77,9 @@ pub struct FrameUniform {
     pub right: [f32; 4],
     /// Unit screen up (xyz); w = half the view height.
     pub up: [f32; 4],
-    /// Linear background RGB; w = ambient.
-    pub background: [f32; 4],
+    /// Linear background RGB.
+    pub background: [f32; 3],
+    pub ambient: f32,
     /// Image size in pixels.
     pub width: u32,
     pub height: u32,
@@ -132,14 +138,12 @@ impl VolumeUniform {
         let d = grid.dims;
         let b = |n: usize| (n as u32).div_ceil(BRICK_SIZE);
         VolumeUniform {
-            dims: [d[0] as u32, d[1] as u32, d[2] as u32, modalities as u32],
-            bricks: [b(d[0]), b(d[1]), b(d[2]), BRICK_SIZE],
-            spacing: [
-                grid.spacing[0] as f32,
-                grid.spacing[1] as f32,
-                grid.spacing[2] as f32,
-                grid.finest_spacing() as f32,
-            ],
+            dims: [d[0] as u32, d[1] as u32, d[2] as u32],
+            modalities: modalities as u32,
+            bricks: [b(d[0]), b(d[1]), b(d[2])],
+            brick_edge: BRICK_SIZE,
+            spacing: [grid.spacing[0] as f32, grid.spacing[1] as f32, grid.spacing[2] as f32],
+            ds_ref: grid.finest_spacing() as f32,
             origin: [grid.origin[0] as f32, grid.origin[1] as f32, grid.origin[2] as f32, 0.0],
             box_min: [lo.x, lo.y, lo.z, 0.0],
             box_max: [hi.x, hi.y, hi.z, 0.0],
@@ -192,7 +196,8 @@ impl FrameUniform {
             forward: [forward.x, forward.y, forward.z, 0.0],
             right: [right.x, right.y, right.z, half_h * aspect],
             up: [up.x, up.y, up.z, half_h],
-            background: [bg[0], bg[1], bg[2], scene.ambient],
+            background: bg,
+            ambient: scene.ambient,
             width,
             height,
             light_count: scene.lights.len().min(MAX_LIGHTS) as u32,

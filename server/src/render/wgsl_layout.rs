@@ -38,10 +38,13 @@ fn twins() -> Vec<Twin> {
         twin!(
             "VolumeInfo",
             VolumeUniform,
-            [dims, bricks, spacing, origin, box_min, box_max, label_mask, pad0, pad1, pad2]
+            [
+                dims, modalities, bricks, brick_edge, spacing, ds_ref, origin, box_min, box_max, label_mask,
+                pad0, pad1, pad2
+            ]
         ),
         twin!("LightInfo", LightUniform, [vector, radiance]),
-        twin!("ClipInfo", ClipUniform, [lo, hi, planes]),
+        twin!("ClipInfo", ClipUniform, [lo, plane_count, hi, pad0, planes]),
         twin!(
             "FrameInfo",
             FrameUniform,
@@ -51,6 +54,7 @@ fn twins() -> Vec<Twin> {
                 right,
                 up,
                 background,
+                ambient,
                 width,
                 height,
                 light_count,

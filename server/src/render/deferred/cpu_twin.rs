@@ -331,7 +331,7 @@ impl<'a> ClusteredField<'a> {
     }
 
     pub fn voxel_of(&self, p: Vec3) -> Vec3 {
-        (p - v3(self.vol.origin)) / v3(self.vol.spacing)
+        (p - v3(self.vol.origin)) / Vec3::from(self.vol.spacing)
     }
 
     fn nearest_index(&self, pv: Vec3) -> [u32; 3] {
@@ -396,7 +396,7 @@ impl<'a> ClusteredField<'a> {
     /// Mirrors `classify_post`.
     pub fn classify_post(&self, pv: Vec3) -> [f32; 4] {
         let x = self.post_intensities(pv);
-        fuse(self.baked, self.mask, self.vol.dims[3] as usize, |m| x[m])
+        fuse(self.baked, self.mask, self.vol.modalities as usize, |m| x[m])
     }
 
     /// Mirrors `classify_pre`.
@@ -408,7 +408,7 @@ impl<'a> ClusteredField<'a> {
     /// modality, alpha differences for labels, product rule across modalities).
     pub fn gradient_post(&self, pv: Vec3) -> Vec3 {
         let table = &self.baked.table;
-        let n = self.vol.dims[3] as usize;
+        let n = self.vol.modalities as usize;
         let x = self.post_intensities(pv);
         let visible = |m: usize| (self.mask >> m) & 1 != 0;
         let label = |m: usize| (self.labels >> m) & 1 != 0;
@@ -437,7 +437,7 @@ impl<'a> ClusteredField<'a> {
             grad_transmit = grad_transmit * (1.0 - c[3]) - transmit * ga;
             transmit *= 1.0 - c[3];
         }
-        -grad_transmit / (2.0 * v3(self.vol.spacing))
+        -grad_transmit / (2.0 * Vec3::from(self.vol.spacing))
     }
 }
 
@@ -541,10 +541,10 @@ pub fn visibility(
     let (near, far) = clip_segment(origin, dir, &frame.clip);
     let t0 = near.max(0.0);
     if far > t0 {
-        let ds_ref = vol.spacing[3];
+        let ds_ref = vol.ds_ref;
         let (n, ds) = segment_steps(far - t0, frame.step_voxels * ds_ref);
         let exponent = ds / ds_ref;
-        let dv = dir / v3(vol.spacing);
+        let dv = dir / Vec3::from(vol.spacing);
         let pv0 = field.voxel_of(origin + dir * t0);
         let mut k = 0u32;
         while k < n && trans >= VIEW_TERMINATION {
@@ -567,8 +567,8 @@ pub fn visibility(
         }
     }
     avf.finish(last_hit, trans, last_t);
-    let bg = v3(frame.background);
-    let c = frame.background[3] * rgb + trans * bg;
+    let bg = Vec3::from(frame.background);
+    let c = frame.ambient * rgb + trans * bg;
     (avf.nodes(), [c.x, c.y, c.z, 1.0 - trans], avf.merges)
 }
 
@@ -689,11 +689,11 @@ fn light_ray_contributions(
     if t_end <= t_begin {
         return out;
     }
-    let ds_ref = vol.spacing[3];
+    let ds_ref = vol.ds_ref;
     let ds = deferred.light_step;
     let exponent = ds / ds_ref;
     let n = ((t_end - t_begin) / ds).ceil() as u32;
-    let dv = dir / v3(vol.spacing);
+    let dv = dir / Vec3::from(vol.spacing);
     let pv0 = field.voxel_of(origin + dir * t_begin);
     let (width, height) = (frame.width, frame.height);
     let pixel_area = deferred.pixel_area;
