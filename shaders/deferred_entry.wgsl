@@ -33,7 +33,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let last = nodes[idx * layers + layers - 1u].x;
     let lc = deferred.cam;
-    let ray = camera_ray(frame.eye, frame.forward, frame.right, frame.up, vec2<u32>(frame.width, frame.height), px);
+    let ray = camera_ray(px);
     let pad_view = deferred.view_pad;
     let pad_light = deferred.light_depth_pad;
     let p0 = ray.origin + ray.dir * max(first - pad_view, 0.0);

@@ -138,7 +138,7 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
     let shade_gradient = GRADIENT_SHADING && frame.gradient_shading > 0.0;
     let gate = deferred.splat_gate;
     let tl_eps = deferred.light_termination;
-    let point_light = lc.origin.w > 0.5;
+    let point_light = lc.point != 0u;
     // Before the nearest depth, samples only attenuate: there they are taken `stride` steps
     // at a time (one sample at the span's centre, its opacity corrected for the longer
     // step), at indices that are multiples of the stride, while the whole span lies before
@@ -187,7 +187,7 @@ fn trace(t: vec2<u32>, side: u32) -> RayCounts {
         if c.a > 0.0 {
             let a = correct_alpha(c.a, exponent);
             let x = ray.origin + ray.dir * td;
-            let cam = project_camera(frame.eye, frame.forward, frame.right, frame.up, vec2<u32>(frame.width, frame.height), pixel_area, x);
+            let cam = project_camera(pixel_area, x);
             let x0 = floor(cam.pix.x);
             let y0 = floor(cam.pix.y);
             if cam.ok && x0 >= -1.0 && y0 >= -1.0 && x0 < f32(width) && y0 < f32(height) {

@@ -34,7 +34,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let layers = deferred.layers;
     let threshold = deferred.node_threshold;
-    let ray = camera_ray(frame.eye, frame.forward, frame.right, frame.up, vec2<u32>(frame.width, frame.height), px);
+    let ray = camera_ray(px);
     var rgb = vec3<f32>(0.0);
     var trans = 1.0;
     var last_t = 1.0;

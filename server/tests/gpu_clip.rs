@@ -96,7 +96,7 @@ fn gpu_clipped_away_material_neither_shows_nor_casts_a_shadow() {
         ("plane", json!({"planes": [{"normal": [0, 0, 1], "offset": -0.2}]})),
     ];
     let fu = FrameUniform::new(&shadow_scene(Value::Null), &both.grid, w, h);
-    let px_per_voxel = w as f32 / (2.0 * fu.up[3]);
+    let px_per_voxel = w as f32 / (2.0 * fu.half_height);
     // The light shines from +x at 45°: the sphere's shadow centre lies −x of the sphere.
     let shadow = Vec3::new(SPHERE[0] - (SPHERE[2] - SLAB_TOP), SPHERE[1], SLAB_TOP);
     let (sx, sy, _) = fu.project(shadow);

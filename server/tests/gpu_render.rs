@@ -226,7 +226,7 @@ fn gpu_sphere_shadow_falls_where_geometry_puts_it_and_moves_with_the_light() {
         let s = shadow_scene(json!([{"type": "directional", "azimuth_deg": az, "elevation_deg": 45}]));
         let f = r.render_linear(&handle, &s, Algorithm::Reference, w, h).unwrap();
         let fu = FrameUniform::new(&s, &v.grid, w, h);
-        let px_per_voxel = w as f32 / (2.0 * fu.up[3]);
+        let px_per_voxel = w as f32 / (2.0 * fu.half_height);
         let c = shadow_centre(&v, &s.lights[0], sphere, plane_z);
         let (sx, sy) = project_ortho(&fu, c);
         let shadow = disk_mean(&f, sx, sy, (radius - 2.0) * px_per_voxel);
@@ -269,7 +269,7 @@ fn gpu_coloured_light_tints_only_what_it_reaches() {
     ]));
     let f = r.render_linear(&handle, &s, Algorithm::Reference, w, h).unwrap();
     let fu = FrameUniform::new(&s, &v.grid, w, h);
-    let ppv = w as f32 / (2.0 * fu.up[3]);
+    let ppv = w as f32 / (2.0 * fu.half_height);
     let rad = (radius - 2.5) * ppv;
     // In the white light's shadow only the red light arrives: red, no green or blue.
     let (wx, wy) = project_ortho(&fu, shadow_centre(&v, &s.lights[0], sphere, plane_z));

@@ -30,10 +30,14 @@ struct VolumeInfo {
 
 // Rust: LightUniform.
 struct LightInfo {
-    // Directional (w = 0): unit vector towards the light. Point (w = 1): world position.
-    vector: vec4<f32>,
-    // RGB x intensity; w = squared distance light -> volume centre (point lights).
-    radiance: vec4<f32>,
+    // Directional: unit vector towards the light. Point: world position.
+    vector: vec3<f32>,
+    // 1 for a point light, 0 for a directional one.
+    point: u32,
+    // RGB x intensity.
+    radiance: vec3<f32>,
+    // Squared distance light -> volume centre (point lights: the falloff's normalization).
+    distance2: f32,
 }
 
 // Rust: ClipUniform (render::clip). The clip region in world units: the crop box ∩ the planes.
@@ -50,13 +54,20 @@ struct ClipInfo {
 
 // Rust: FrameUniform.
 struct FrameInfo {
-    // Camera position; w = 1 perspective, 0 orthographic.
-    eye: vec4<f32>,
-    forward: vec4<f32>,
-    // Unit right; w = half view width.
-    right: vec4<f32>,
-    // Unit up; w = half view height.
-    up: vec4<f32>,
+    // Camera position.
+    eye: vec3<f32>,
+    // 1 perspective, 0 orthographic.
+    perspective: u32,
+    // Unit view direction.
+    forward: vec3<f32>,
+    pad0: f32,
+    // Unit screen right and half the view width (tan(fov/2) * aspect, or world units when
+    // orthographic).
+    right: vec3<f32>,
+    half_width: f32,
+    // Unit screen up and half the view height.
+    up: vec3<f32>,
+    half_height: f32,
     // Background RGB.
     background: vec3<f32>,
     ambient: f32,
@@ -70,13 +81,13 @@ struct FrameInfo {
     // Henyey-Greenstein anisotropy.
     phase_g: f32,
     gradient_shading: f32,
-    pad0: f32,
+    pad1: f32,
     // The row slice of this dispatch (render::chunks): first row and rows in it.
     first_row: u32,
     rows: u32,
     // Bit i: modality i has a transfer function with some opacity.
     visible_mask: u32,
-    pad1: u32,
+    pad2: u32,
     clip: ClipInfo,
     lights: array<LightInfo, MAX_LIGHTS>,
 }

@@ -8,17 +8,23 @@
 // Rust: LightCamera. The light's "camera": orthographic for a directional light, perspective
 // for a point light, framing the volume's bounding sphere.
 struct LightCamera {
-    // Directional (w = 0): centre of the light plane (outside the bounding sphere).
-    // Point (w = 1): the light's position.
-    origin: vec4<f32>,
-    // Unit direction of travel through the image centre; w = half extent of the image
-    // (world units for directional, tan(half angle) for point lights).
-    forward: vec4<f32>,
-    // Unit image right; w = texel footprint: world area (directional) or area on the unit
-    // plane (point; times cos^3 * distance^2 gives the ray's cross-section).
-    right: vec4<f32>,
-    // Unit image up; w unused.
-    up: vec4<f32>,
+    // Directional: centre of the light plane (outside the bounding sphere). Point: the
+    // light's position.
+    origin: vec3<f32>,
+    // 1 for a point light (perspective), 0 for a directional one (orthographic).
+    point: u32,
+    // Unit direction of travel through the image centre.
+    forward: vec3<f32>,
+    // Half extent of the image (world units for directional, tan(half angle) for point).
+    half_extent: f32,
+    // Unit image right.
+    right: vec3<f32>,
+    // Texel footprint: world area (directional) or area on the unit plane (point; times
+    // cos^3 * distance^2 gives the ray's cross-section).
+    texel_footprint: f32,
+    // Unit image up.
+    up: vec3<f32>,
+    pad0: f32,
 }
 
 // Rust: DeferredUniform. `cam` and `light` are the light of the current entry and light pass:
@@ -95,33 +101,33 @@ struct CameraPoint {
 }
 
 // Mirrors cpu_twin::project_camera. `pixel_area` = (2 half_w / W) (2 half_h / H).
-fn project_camera(eye: vec4<f32>, forward: vec4<f32>, right: vec4<f32>, up: vec4<f32>, size: vec2<u32>, pixel_area: f32, x: vec3<f32>) -> CameraPoint {
-    let v = x - eye.xyz;
-    let z = dot(v, forward.xyz);
+fn project_camera(pixel_area: f32, x: vec3<f32>) -> CameraPoint {
+    let v = x - frame.eye;
+    let z = dot(v, frame.forward);
     var cp: CameraPoint;
     cp.ok = true;
     var sx = 0.0;
     var sy = 0.0;
-    if eye.w > 0.5 {
+    if frame.perspective != 0u {
         if z <= 1e-6 {
             cp.ok = false;
             return cp;
         }
         let d = length(v);
-        sx = dot(v, right.xyz) / (z * right.w);
-        sy = dot(v, up.xyz) / (z * up.w);
+        sx = dot(v, frame.right) / (z * frame.half_width);
+        sy = dot(v, frame.up) / (z * frame.half_height);
         let c = z / d;
         cp.depth = d;
         cp.area = d * d * pixel_area * c * c * c;
         cp.view_dir = v / d;
     } else {
-        sx = dot(v, right.xyz) / right.w;
-        sy = dot(v, up.xyz) / up.w;
+        sx = dot(v, frame.right) / frame.half_width;
+        sy = dot(v, frame.up) / frame.half_height;
         cp.depth = z;
         cp.area = pixel_area;
-        cp.view_dir = forward.xyz;
+        cp.view_dir = frame.forward;
     }
-    cp.pix = vec2<f32>((sx + 1.0) * 0.5 * f32(size.x) - 0.5, (1.0 - sy) * 0.5 * f32(size.y) - 0.5);
+    cp.pix = vec2<f32>((sx + 1.0) * 0.5 * f32(frame.width) - 0.5, (1.0 - sy) * 0.5 * f32(frame.height) - 0.5);
     return cp;
 }
 
@@ -138,37 +144,37 @@ struct LightRay {
 fn light_ray(lc: LightCamera, t: vec2<u32>, side: u32) -> LightRay {
     let sx = ((f32(t.x) + 0.5) / f32(side)) * 2.0 - 1.0;
     let sy = 1.0 - ((f32(t.y) + 0.5) / f32(side)) * 2.0;
-    let h = lc.forward.w;
-    let offset = lc.right.xyz * (sx * h) + lc.up.xyz * (sy * h);
-    if lc.origin.w > 0.5 {
-        let dir = normalize(lc.forward.xyz + offset);
-        let c = dot(dir, lc.forward.xyz);
-        return LightRay(lc.origin.xyz, dir, lc.right.w * c * c * c);
+    let h = lc.half_extent;
+    let offset = lc.right * (sx * h) + lc.up * (sy * h);
+    if lc.point != 0u {
+        let dir = normalize(lc.forward + offset);
+        let c = dot(dir, lc.forward);
+        return LightRay(lc.origin, dir, lc.texel_footprint * c * c * c);
     }
-    return LightRay(lc.origin.xyz + offset, lc.forward.xyz, lc.right.w);
+    return LightRay(lc.origin + offset, lc.forward, lc.texel_footprint);
 }
 
 // A world point in the light image: continuous texel coordinates (x, y) and light depth (z,
 // the light ray's parameter); w = 1 when the point is in front of the light.
 // Mirrors cpu_twin::project_light.
 fn project_light(lc: LightCamera, side: u32, x: vec3<f32>) -> vec4<f32> {
-    let v = x - lc.origin.xyz;
-    let z = dot(v, lc.forward.xyz);
-    let h = lc.forward.w;
+    let v = x - lc.origin;
+    let z = dot(v, lc.forward);
+    let h = lc.half_extent;
     var sx = 0.0;
     var sy = 0.0;
     var depth = z;
     var ok = 1.0;
-    if lc.origin.w > 0.5 {
+    if lc.point != 0u {
         if z <= 1e-6 {
             return vec4<f32>(0.0, 0.0, 0.0, 0.0);
         }
-        sx = dot(v, lc.right.xyz) / (z * h);
-        sy = dot(v, lc.up.xyz) / (z * h);
+        sx = dot(v, lc.right) / (z * h);
+        sy = dot(v, lc.up) / (z * h);
         depth = length(v);
     } else {
-        sx = dot(v, lc.right.xyz) / h;
-        sy = dot(v, lc.up.xyz) / h;
+        sx = dot(v, lc.right) / h;
+        sy = dot(v, lc.up) / h;
     }
     let s = f32(side);
     return vec4<f32>((sx + 1.0) * 0.5 * s - 0.5, (1.0 - sy) * 0.5 * s - 0.5, depth, ok);

@@ -10,11 +10,11 @@ struct LightSample {
 }
 
 fn light_sample(light: LightInfo, p: vec3<f32>, ds_ref: f32) -> LightSample {
-    if light.vector.w < 0.5 {
-        return LightSample(light.vector.xyz, 1e30, light.radiance.rgb);
+    if light.point == 0u {
+        return LightSample(light.vector, 1e30, light.radiance);
     }
-    let to = light.vector.xyz - p;
+    let to = light.vector - p;
     let r2 = max(dot(to, to), 0.25 * ds_ref * ds_ref);
     let r = sqrt(r2);
-    return LightSample(to / r, r, light.radiance.rgb * (light.radiance.w / r2));
+    return LightSample(to / r, r, light.radiance * (light.distance2 / r2));
 }

@@ -8,14 +8,14 @@ struct Ray {
 
 // The ray through the centre of pixel `px` (row 0 at the top).
 // `eye`, `forward`, `right`, `up` and `size` as in FrameInfo.
-fn camera_ray(eye: vec4<f32>, forward: vec4<f32>, right: vec4<f32>, up: vec4<f32>, size: vec2<u32>, px: vec2<u32>) -> Ray {
-    let sx = ((f32(px.x) + 0.5) / f32(size.x)) * 2.0 - 1.0;
-    let sy = 1.0 - ((f32(px.y) + 0.5) / f32(size.y)) * 2.0;
-    let offset = right.xyz * (sx * right.w) + up.xyz * (sy * up.w);
-    if eye.w > 0.5 {
-        return Ray(eye.xyz, normalize(forward.xyz + offset));
+fn camera_ray(px: vec2<u32>) -> Ray {
+    let sx = ((f32(px.x) + 0.5) / f32(frame.width)) * 2.0 - 1.0;
+    let sy = 1.0 - ((f32(px.y) + 0.5) / f32(frame.height)) * 2.0;
+    let offset = frame.right * (sx * frame.half_width) + frame.up * (sy * frame.half_height);
+    if frame.perspective != 0u {
+        return Ray(frame.eye, normalize(frame.forward + offset));
     }
-    return Ray(eye.xyz + offset, forward.xyz);
+    return Ray(frame.eye + offset, frame.forward);
 }
 
 // Direction components this small count as zero (WGSL may assume no infinities).

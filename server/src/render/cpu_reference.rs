@@ -101,15 +101,15 @@ pub fn normal_from_gradient(grad: Vec3) -> Vec3 {
 
 /// Mirrors `light_sample` (shaders/lib/light.wgsl): (to_light, t_max, radiance).
 pub fn light_sample(light: &LightUniform, p: Vec3, ds_ref: f32) -> (Vec3, f32, Vec3) {
-    let v = Vec3::new(light.vector[0], light.vector[1], light.vector[2]);
-    let rad = Vec3::new(light.radiance[0], light.radiance[1], light.radiance[2]);
-    if light.vector[3] < 0.5 {
+    let v = Vec3::from(light.vector);
+    let rad = Vec3::from(light.radiance);
+    if light.point == 0 {
         return (v, 1e30, rad);
     }
     let to = v - p;
     let r2 = to.dot(to).max(0.25 * ds_ref * ds_ref);
     let r = r2.sqrt();
-    (to / r, r, rad * (light.radiance[3] / r2))
+    (to / r, r, rad * (light.distance2 / r2))
 }
 
 fn v3(a: [f32; 4]) -> Vec3 {

@@ -55,12 +55,16 @@ const _: () = assert!(std::mem::size_of::<VolumeUniform>() == 112);
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 pub struct LightUniform {
-    /// Directional (w = 0): unit vector from the centre towards the light.
-    /// Point (w = 1): world position of the light.
-    pub vector: [f32; 4],
-    /// Linear RGB × intensity; w = squared distance from the point light to the volume
-    /// centre (the falloff is normalized so that the centre receives `intensity`).
-    pub radiance: [f32; 4],
+    /// Directional: unit vector from the centre towards the light. Point: world position
+    /// of the light.
+    pub vector: [f32; 3],
+    /// 1 for a point light, 0 for a directional one.
+    pub point: u32,
+    /// Linear RGB × intensity.
+    pub radiance: [f32; 3],
+    /// Squared distance from the point light to the volume centre (the falloff is
+    /// normalized so that the centre receives `intensity`).
+    pub distance2: f32,
 }
 const _: () = assert!(std::mem::size_of::<LightUniform>() == 32);
 
@@ -68,15 +72,21 @@ const _: () = assert!(std::mem::size_of::<LightUniform>() == 32);
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 pub struct FrameUniform {
-    /// Camera position (xyz); w = 1 perspective, 0 orthographic.
-    pub eye: [f32; 4],
-    /// Unit view direction (xyz).
-    pub forward: [f32; 4],
-    /// Unit screen right (xyz); w = half the view width (tan(fov/2)·aspect, or world units
-    /// when orthographic).
-    pub right: [f32; 4],
-    /// Unit screen up (xyz); w = half the view height.
-    pub up: [f32; 4],
+    /// Camera position.
+    pub eye: [f32; 3],
+    /// 1 perspective, 0 orthographic.
+    pub perspective: u32,
+    /// Unit view direction.
+    pub forward: [f32; 3],
+    pub pad0: f32,
+    /// Unit screen right.
+    pub right: [f32; 3],
+    /// Half the view width: tan(fov/2)·aspect, or world units when orthographic.
+    pub half_width: f32,
+    /// Unit screen up.
+    pub up: [f32; 3],
+    /// Half the view height.
+    pub half_height: f32,
     /// Linear background RGB.
     pub background: [f32; 3],
     pub ambient: f32,
@@ -93,14 +103,14 @@ pub struct FrameUniform {
     pub phase_g: f32,
     /// `shading.gradient_shading`.
     pub gradient_shading: f32,
-    pub pad0: f32,
+    pub pad1: f32,
     /// The row slice of this dispatch (`render::chunks`): first row and rows in it.
     pub first_row: u32,
     pub rows: u32,
     /// Mask of visible modalities (bit i = modality i has a transfer function with some
     /// opacity).
     pub visible_mask: u32,
-    pub pad1: u32,
+    pub pad2: u32,
     /// The clip region in world units (the scene's crop box and planes, `render::clip`).
     pub clip: ClipUniform,
     pub lights: [LightUniform; MAX_LIGHTS],
@@ -178,24 +188,30 @@ impl FrameUniform {
             let rgb = Vec3::from(l.color) * l.intensity;
             *dst = match l.kind {
                 LightKind::Directional => {
-                    LightUniform { vector: [d.x, d.y, d.z, 0.0], radiance: [rgb.x, rgb.y, rgb.z, 0.0] }
+                    LightUniform { vector: d.to_array(), point: 0, radiance: rgb.to_array(), distance2: 0.0 }
                 }
                 LightKind::Point => {
                     let dist = l.distance * radius;
                     let p = centre + d * dist;
                     LightUniform {
-                        vector: [p.x, p.y, p.z, 1.0],
-                        radiance: [rgb.x, rgb.y, rgb.z, dist * dist],
+                        vector: p.to_array(),
+                        point: 1,
+                        radiance: rgb.to_array(),
+                        distance2: dist * dist,
                     }
                 }
             };
         }
         let bg = scene.background;
         FrameUniform {
-            eye: [eye.x, eye.y, eye.z, if perspective { 1.0 } else { 0.0 }],
-            forward: [forward.x, forward.y, forward.z, 0.0],
-            right: [right.x, right.y, right.z, half_h * aspect],
-            up: [up.x, up.y, up.z, half_h],
+            eye: eye.to_array(),
+            perspective: perspective as u32,
+            forward: forward.to_array(),
+            pad0: 0.0,
+            right: right.to_array(),
+            half_width: half_h * aspect,
+            up: up.to_array(),
+            half_height: half_h,
             background: bg,
             ambient: scene.ambient,
             width,
@@ -205,11 +221,11 @@ impl FrameUniform {
             step_voxels: scene.quality.step_voxels,
             phase_g: scene.shading.phase_g,
             gradient_shading: scene.shading.gradient_shading,
-            pad0: 0.0,
+            pad1: 0.0,
             first_row: 0,
             rows: height,
             visible_mask: u32::MAX,
-            pad1: 0,
+            pad2: 0,
             clip: ClipUniform::new(&scene.clip, box_lo, box_hi),
             lights,
         }
@@ -218,13 +234,13 @@ impl FrameUniform {
     /// The ray through the centre of pixel (x, y) (row 0 at the top): origin and unit direction.
     /// Mirrors WGSL `camera_ray` (shaders/lib/ray.wgsl).
     pub fn camera_ray(&self, x: u32, y: u32) -> (Vec3, Vec3) {
-        let v = |a: [f32; 4]| Vec3::new(a[0], a[1], a[2]);
+        let v = Vec3::from;
         let (w, h) = (self.width as f32, self.height as f32);
         let sx = ((x as f32 + 0.5) / w) * 2.0 - 1.0;
         let sy = 1.0 - ((y as f32 + 0.5) / h) * 2.0;
         let (eye, fwd, right, up) = (v(self.eye), v(self.forward), v(self.right), v(self.up));
-        let (hw, hh) = (self.right[3], self.up[3]);
-        if self.eye[3] > 0.5 {
+        let (hw, hh) = (self.half_width, self.half_height);
+        if self.perspective != 0 {
             (eye, (fwd + right * (sx * hw) + up * (sy * hh)).normalize())
         } else {
             (eye + right * (sx * hw) + up * (sy * hh), fwd)
@@ -235,11 +251,11 @@ impl FrameUniform {
     /// pixel centres at integers + 0.5 − 0.5 = integers (pixel (i, j) is centred at (i, j)).
     /// The inverse of [`FrameUniform::camera_ray`].
     pub fn project(&self, p: Vec3) -> (f32, f32, f32) {
-        let v = |a: [f32; 4]| Vec3::new(a[0], a[1], a[2]);
+        let v = Vec3::from;
         let d = p - v(self.eye);
         let z = d.dot(v(self.forward));
-        let (hw, hh) = (self.right[3], self.up[3]);
-        let (sx, sy) = if self.eye[3] > 0.5 {
+        let (hw, hh) = (self.half_width, self.half_height);
+        let (sx, sy) = if self.perspective != 0 {
             (d.dot(v(self.right)) / (z * hw), d.dot(v(self.up)) / (z * hh))
         } else {
             (d.dot(v(self.right)) / hw, d.dot(v(self.up)) / hh)
@@ -329,7 +345,7 @@ mod tests {
         s.camera.fov_y_deg = 0.0;
         let f = FrameUniform::new(&s, &grid(), 100, 50);
         let (_, _, _, radius) = bounds(&grid());
-        assert!((f.up[3] - radius).abs() < 1e-4 && (f.right[3] - 2.0 * radius).abs() < 1e-4);
+        assert!((f.half_height - radius).abs() < 1e-4 && (f.half_width - 2.0 * radius).abs() < 1e-4);
     }
 
     #[test]
@@ -343,7 +359,7 @@ mod tests {
         let l = f.lights[0];
         let pos = Vec3::from_slice(&l.vector[..3]);
         assert!(((pos - centre).length() - 2.0 * radius).abs() < 1e-3);
-        assert!((l.radiance[3] - (2.0 * radius).powi(2)).abs() < 1e-2);
+        assert!((l.distance2 - (2.0 * radius).powi(2)).abs() < 1e-2);
         assert!((l.radiance[0] - 3.0).abs() < 1e-6);
     }
 }

@@ -43,16 +43,20 @@ fn twins() -> Vec<Twin> {
                 pad0, pad1, pad2
             ]
         ),
-        twin!("LightInfo", LightUniform, [vector, radiance]),
+        twin!("LightInfo", LightUniform, [vector, point, radiance, distance2]),
         twin!("ClipInfo", ClipUniform, [lo, plane_count, hi, pad0, planes]),
         twin!(
             "FrameInfo",
             FrameUniform,
             [
                 eye,
+                perspective,
                 forward,
+                pad0,
                 right,
+                half_width,
                 up,
+                half_height,
                 background,
                 ambient,
                 width,
@@ -62,16 +66,20 @@ fn twins() -> Vec<Twin> {
                 step_voxels,
                 phase_g,
                 gradient_shading,
-                pad0,
+                pad1,
                 first_row,
                 rows,
                 visible_mask,
-                pad1,
+                pad2,
                 clip,
                 lights
             ]
         ),
-        twin!("LightCamera", LightCamera, [origin, forward, right, up]),
+        twin!(
+            "LightCamera",
+            LightCamera,
+            [origin, point, forward, half_extent, right, texel_footprint, up, pad0]
+        ),
         twin!(
             "DeferredInfo",
             DeferredUniform,

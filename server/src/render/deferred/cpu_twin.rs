@@ -446,24 +446,25 @@ impl<'a> ClusteredField<'a> {
 
 /// Mirrors `project_camera`: (pixel x, pixel y, depth, pixel cross-section, view direction).
 pub fn project_camera(frame: &FrameUniform, pixel_area: f32, x: Vec3) -> Option<(f32, f32, f32, f32, Vec3)> {
-    let (eye, fwd, right, up) = (v3(frame.eye), v3(frame.forward), v3(frame.right), v3(frame.up));
+    let (eye, fwd, right, up) =
+        (Vec3::from(frame.eye), Vec3::from(frame.forward), Vec3::from(frame.right), Vec3::from(frame.up));
     let v = x - eye;
     let z = v.dot(fwd);
     let (sx, sy, depth, area, dir);
-    if frame.eye[3] > 0.5 {
+    if frame.perspective != 0 {
         if z <= 1e-6 {
             return None;
         }
         let d = v.length();
-        sx = v.dot(right) / (z * frame.right[3]);
-        sy = v.dot(up) / (z * frame.up[3]);
+        sx = v.dot(right) / (z * frame.half_width);
+        sy = v.dot(up) / (z * frame.half_height);
         let c = z / d;
         depth = d;
         area = d * d * pixel_area * c * c * c;
         dir = v / d;
     } else {
-        sx = v.dot(right) / frame.right[3];
-        sy = v.dot(up) / frame.up[3];
+        sx = v.dot(right) / frame.half_width;
+        sy = v.dot(up) / frame.half_height;
         depth = z;
         area = pixel_area;
         dir = fwd;
@@ -476,33 +477,33 @@ pub fn project_camera(frame: &FrameUniform, pixel_area: f32, x: Vec3) -> Option<
 pub fn light_ray(lc: &LightCamera, tx: u32, ty: u32, side: u32) -> (Vec3, Vec3, f32) {
     let sx = ((tx as f32 + 0.5) / side as f32) * 2.0 - 1.0;
     let sy = 1.0 - ((ty as f32 + 0.5) / side as f32) * 2.0;
-    let h = lc.forward[3];
-    let offset = v3(lc.right) * (sx * h) + v3(lc.up) * (sy * h);
-    if lc.origin[3] > 0.5 {
-        let dir = (v3(lc.forward) + offset).normalize();
-        let c = dir.dot(v3(lc.forward));
-        (v3(lc.origin), dir, lc.right[3] * c * c * c)
+    let h = lc.half_extent;
+    let offset = Vec3::from(lc.right) * (sx * h) + Vec3::from(lc.up) * (sy * h);
+    if lc.point != 0 {
+        let dir = (Vec3::from(lc.forward) + offset).normalize();
+        let c = dir.dot(Vec3::from(lc.forward));
+        (Vec3::from(lc.origin), dir, lc.texel_footprint * c * c * c)
     } else {
-        (v3(lc.origin) + offset, v3(lc.forward), lc.right[3])
+        (Vec3::from(lc.origin) + offset, Vec3::from(lc.forward), lc.texel_footprint)
     }
 }
 
 /// Mirrors `project_light`: (texel x, texel y, light depth), `None` behind a point light.
 pub fn project_light(lc: &LightCamera, side: u32, x: Vec3) -> Option<(f32, f32, f32)> {
-    let v = x - v3(lc.origin);
-    let z = v.dot(v3(lc.forward));
-    let h = lc.forward[3];
+    let v = x - Vec3::from(lc.origin);
+    let z = v.dot(Vec3::from(lc.forward));
+    let h = lc.half_extent;
     let (sx, sy, depth);
-    if lc.origin[3] > 0.5 {
+    if lc.point != 0 {
         if z <= 1e-6 {
             return None;
         }
-        sx = v.dot(v3(lc.right)) / (z * h);
-        sy = v.dot(v3(lc.up)) / (z * h);
+        sx = v.dot(Vec3::from(lc.right)) / (z * h);
+        sy = v.dot(Vec3::from(lc.up)) / (z * h);
         depth = v.length();
     } else {
-        sx = v.dot(v3(lc.right)) / h;
-        sy = v.dot(v3(lc.up)) / h;
+        sx = v.dot(Vec3::from(lc.right)) / h;
+        sy = v.dot(Vec3::from(lc.up)) / h;
         depth = z;
     }
     let s = side as f32;
@@ -757,7 +758,7 @@ fn light_ray_contributions(
                     }
                     let (to_light, _, radiance) = light_sample(light, x, ds_ref);
                     let phi = light_shading(normal, gw, to_light, view_dir, frame.phase_g);
-                    let a_light = if lc.origin[3] > 0.5 { footprint * td * td } else { footprint };
+                    let a_light = if lc.point != 0 { footprint * td * td } else { footprint };
                     let sigma_ds = -(1.0 - c[3]).max(1e-6).ln() * exponent;
                     let tl_mid = tl * (1.0 - a).sqrt();
                     let value =

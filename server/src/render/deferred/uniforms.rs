@@ -48,15 +48,21 @@ pub const MAX_TEXELS_PER_ROW: u32 = 2;
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 pub struct LightCamera {
-    /// Directional (w = 0): centre of the light plane. Point (w = 1): the light's position.
-    pub origin: [f32; 4],
-    /// Unit direction of travel at the image centre; w = half extent (world units or
-    /// tan(half angle)).
-    pub forward: [f32; 4],
-    /// Unit image right; w = texel footprint (world area, or area on the unit plane).
-    pub right: [f32; 4],
-    /// Unit image up; w unused.
-    pub up: [f32; 4],
+    /// Directional: centre of the light plane. Point: the light's position.
+    pub origin: [f32; 3],
+    /// 1 for a point light (a perspective image), 0 for a directional one (orthographic).
+    pub point: u32,
+    /// Unit direction of travel at the image centre.
+    pub forward: [f32; 3],
+    /// Half extent of the image (world units, or tan(half angle) for a point light).
+    pub half_extent: f32,
+    /// Unit image right.
+    pub right: [f32; 3],
+    /// Texel footprint (world area, or area on the unit plane for a point light).
+    pub texel_footprint: f32,
+    /// Unit image up.
+    pub up: [f32; 3],
+    pub pad0: f32,
 }
 const _: () = assert!(std::mem::size_of::<LightCamera>() == 64);
 
@@ -156,10 +162,6 @@ pub struct ClusterUniform {
 }
 const _: () = assert!(std::mem::size_of::<ClusterUniform>() == 48);
 
-fn v3(a: [f32; 4]) -> Vec3 {
-    Vec3::new(a[0], a[1], a[2])
-}
-
 /// An orthonormal (right, up) pair for a direction of travel `forward`.
 pub fn basis(forward: Vec3) -> (Vec3, Vec3) {
     let hint = if forward.z.abs() > 0.99 { Vec3::X } else { Vec3::Z };
@@ -177,21 +179,25 @@ pub const MAX_POINT_HALF_ANGLE_DEG: f32 = 80.0;
 pub fn light_camera(frame: &FrameUniform, l: usize, centre: Vec3, radius: f32, side: u32) -> LightCamera {
     let light = &frame.lights[l];
     let side = side.max(1) as f32;
-    if light.vector[3] < 0.5 {
-        let forward = -v3(light.vector).normalize();
+    if light.point == 0 {
+        let forward = -Vec3::from(light.vector).normalize();
         let (right, up) = basis(forward);
         // A margin of one texel keeps the sphere's rim inside the image.
         let h = radius * (1.0 + 2.0 / side);
         let origin = centre - forward * (2.0 * radius);
         let texel = 2.0 * h / side;
         LightCamera {
-            origin: [origin.x, origin.y, origin.z, 0.0],
-            forward: [forward.x, forward.y, forward.z, h],
-            right: [right.x, right.y, right.z, texel * texel],
-            up: [up.x, up.y, up.z, 0.0],
+            origin: origin.to_array(),
+            point: 0,
+            forward: forward.to_array(),
+            half_extent: h,
+            right: right.to_array(),
+            texel_footprint: texel * texel,
+            up: up.to_array(),
+            pad0: 0.0,
         }
     } else {
-        let p = v3(light.vector);
+        let p = Vec3::from(light.vector);
         let to_centre = centre - p;
         let dist = to_centre.length();
         let forward = if dist > 1e-6 * radius { to_centre / dist } else { Vec3::NEG_Z };
@@ -201,10 +207,14 @@ pub fn light_camera(frame: &FrameUniform, l: usize, centre: Vec3, radius: f32, s
         let h = half.tan() * (1.0 + 2.0 / side);
         let texel = 2.0 * h / side;
         LightCamera {
-            origin: [p.x, p.y, p.z, 1.0],
-            forward: [forward.x, forward.y, forward.z, h],
-            right: [right.x, right.y, right.z, texel * texel],
-            up: [up.x, up.y, up.z, 0.0],
+            origin: p.to_array(),
+            point: 1,
+            forward: forward.to_array(),
+            half_extent: h,
+            right: right.to_array(),
+            texel_footprint: texel * texel,
+            up: up.to_array(),
+            pad0: 0.0,
         }
     }
 }
@@ -214,8 +224,12 @@ pub const MAX_ZOOM: f32 = 8.0;
 
 /// Half width and half height of the camera's view at the volume centre (world units).
 pub fn view_half_extents(frame: &FrameUniform, centre: Vec3) -> (f32, f32) {
-    let d = if frame.eye[3] > 0.5 { (centre - v3(frame.eye)).dot(v3(frame.forward)).max(0.0) } else { 1.0 };
-    (frame.right[3] * d, frame.up[3] * d)
+    let d = if frame.perspective != 0 {
+        (centre - Vec3::from(frame.eye)).dot(Vec3::from(frame.forward)).max(0.0)
+    } else {
+        1.0
+    };
+    (frame.half_width * d, frame.half_height * d)
 }
 
 /// Side of the light images, matched to the camera's footprint: a light image spans the
@@ -235,7 +249,7 @@ pub fn light_side(frame: &FrameUniform, centre: Vec3, radius: f32, oversampling:
 /// (orthographic): (2 half_w / W) · (2 half_h / H).
 pub fn pixel_area(frame: &FrameUniform) -> f32 {
     let (w, h) = (frame.width.max(1) as f32, frame.height.max(1) as f32);
-    (2.0 * frame.right[3] / w) * (2.0 * frame.up[3] / h)
+    (2.0 * frame.half_width / w) * (2.0 * frame.half_height / h)
 }
 
 /// The smaller side of a camera pixel at the volume centre (world units).
@@ -247,15 +261,15 @@ pub fn pixel_at_centre(frame: &FrameUniform, centre: Vec3) -> f32 {
 /// The largest side of a camera pixel anywhere in the bounding sphere (world units).
 pub fn max_pixel_world(frame: &FrameUniform, centre: Vec3, radius: f32) -> f32 {
     let (w, h) = (frame.width.max(1) as f32, frame.height.max(1) as f32);
-    let p = (2.0 * frame.right[3] / w).max(2.0 * frame.up[3] / h);
-    if frame.eye[3] > 0.5 { p * ((v3(frame.eye) - centre).length() + radius) } else { p }
+    let p = (2.0 * frame.half_width / w).max(2.0 * frame.half_height / h);
+    if frame.perspective != 0 { p * ((Vec3::from(frame.eye) - centre).length() + radius) } else { p }
 }
 
 /// The smallest side of a light texel anywhere in the bounding sphere (world units).
 pub fn min_texel_world(lc: &LightCamera, centre: Vec3, radius: f32, side: u32) -> f32 {
-    let t = 2.0 * lc.forward[3] / side.max(1) as f32;
-    if lc.origin[3] > 0.5 {
-        let dist = (v3(lc.origin) - centre).length();
+    let t = 2.0 * lc.half_extent / side.max(1) as f32;
+    if lc.point != 0 {
+        let dist = (Vec3::from(lc.origin) - centre).length();
         t * (dist - radius).max(1e-3 * radius)
     } else {
         t
@@ -275,10 +289,10 @@ pub fn fixed_point_scale(frame: &FrameUniform, scene: &Scene, centre: Vec3, radi
     let mut bound = 1.0f32;
     for light in frame.lights.iter().take(scene.lights.len().min(MAX_LIGHTS)) {
         let rad = light.radiance[0].max(light.radiance[1]).max(light.radiance[2]);
-        let falloff = if light.vector[3] > 0.5 {
-            let dist = (v3(light.vector) - centre).length();
+        let falloff = if light.point != 0 {
+            let dist = (Vec3::from(light.vector) - centre).length();
             let near = (dist - radius).max(0.5 * ds_ref);
-            light.radiance[3] / (near * near)
+            light.distance2 / (near * near)
         } else {
             1.0
         };
