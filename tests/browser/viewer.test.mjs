@@ -1379,6 +1379,33 @@ async function shownCurrent(page, from, what, { kind = 'any', timeout = WAIT_MS 
   }
 }
 
+// The first frame of the newest scene sent and, after it, a refining frame of that scene at a
+// higher quality level.
+async function finerOfNewestScene(page, timeout = WAIT_MS) {
+  try {
+    const h = await page.waitForFunction(
+      (e0) => {
+        const m = window.mmvi;
+        if (m.errors.length > e0) return { error: m.errors.at(-1) };
+        if (m.sendPending() || m.conn.state !== 'ready') return false;
+        const current = window.__shown.filter((r) => Number.isFinite(r.scene_seq) && r.scene_seq >= m.sentSeq);
+        const preview = current[0];
+        const finer = preview && current.slice(1).find((r) => r.refining && r.quality && preview.quality && r.quality.level > preview.quality.level);
+        return finer ? { preview, finer } : false;
+      },
+      await page.evaluate(() => window.mmvi.errors.length),
+      { timeout, polling: 'raf' },
+    );
+    const v = await h.jsonValue();
+    if (v.error) throw new Error(`the server answered the refinement with an error: ${v.error.code}: ${v.error.message}`);
+    return v;
+  } catch (e) {
+    if (!/Timeout/.test(e.message)) throw e;
+    const info = await page.evaluate(() => ({ sentSeq: window.mmvi.sentSeq, pending: window.mmvi.sendPending(), state: window.mmvi.conn?.state, last: window.__shown.slice(-4).map(({ sig, ...r }) => r) }));
+    throw new Error(`no finer frame of the newest scene within ${timeout / 1000} s (the safety net): ${JSON.stringify(info)}`);
+  }
+}
+
 // The page keeps the canvas size when a frame's is within 2 px of it (web/js/protocol.js drawSize).
 const drawnAtOwnSize = (r) => Math.abs(r.image[0] - r.canvas[0]) <= 2 && Math.abs(r.image[1] - r.canvas[1]) <= 2;
 const qualityOk = (q) => q !== null && typeof q === 'object' && Number.isInteger(q.level) && Number.isInteger(q.levels) && q.level >= 0 && q.level < q.levels && q.scale > 0;
@@ -1435,8 +1462,11 @@ describe('interactive at the default resolution (1280×800)', () => {
     assert.ok(coverage > 0.01 && std > 2, `the canvas showed a blank preview (coverage ${coverage.toFixed(3)}, std ${std.toFixed(2)})`);
     // The refinement of the session's scene has begun (the drag below cuts it short; the
     // release is where the full still is waited for).
-    const finer = await shownCurrent(page, 1, 'after the preview', { kind: 'refining' });
-    assert.ok(qualityOk(finer.quality) && finer.quality.level > first.quality.level && finer.badge, `a finer frame with the badge on: ${brief(finer)}`);
+    // The view may still settle after `hello` (a `resize` is a newer scene, whose refinement
+    // starts again from its own preview), so "finer" is judged within the newest scene: a
+    // refining frame above that scene's first frame.
+    const { preview, finer } = await finerOfNewestScene(page);
+    assert.ok(qualityOk(finer.quality) && finer.quality.level > preview.quality.level && finer.badge, `a finer frame with the badge on: ${brief(preview)} then ${brief(finer)}`);
   });
 
   test('a drag whose every move waits for its frame: interactive frames of ever newer scenes, no still; after the release refinement frames, then the full still, and the badge goes', DRAG_TIMEOUT, async () => {
