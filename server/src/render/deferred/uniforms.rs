@@ -66,6 +66,30 @@ pub struct LightCamera {
 }
 const _: () = assert!(std::mem::size_of::<LightCamera>() == 64);
 
+impl LightCamera {
+    /// The light camera at `origin` looking along `forward` (perspective for a point light),
+    /// with its image basis from [`basis`].
+    pub fn new(
+        origin: Vec3,
+        point: bool,
+        forward: Vec3,
+        half_extent: f32,
+        texel_footprint: f32,
+    ) -> LightCamera {
+        let (right, up) = basis(forward);
+        LightCamera {
+            origin: origin.to_array(),
+            point: point as u32,
+            forward: forward.to_array(),
+            half_extent,
+            right: right.to_array(),
+            texel_footprint,
+            up: up.to_array(),
+            pad0: 0.0,
+        }
+    }
+}
+
 /// Mirrors WGSL `struct DeferredInfo` (shaders/lib/deferred_common.wgsl). `cam` and `light`
 /// are the light of the current entry and light pass, copied in from a [`LightSlot`] before
 /// that light's passes.
@@ -181,41 +205,21 @@ pub fn light_camera(frame: &FrameUniform, l: usize, centre: Vec3, radius: f32, s
     let side = side.max(1) as f32;
     if light.point == 0 {
         let forward = -Vec3::from(light.vector).normalize();
-        let (right, up) = basis(forward);
         // A margin of one texel keeps the sphere's rim inside the image.
         let h = radius * (1.0 + 2.0 / side);
         let origin = centre - forward * (2.0 * radius);
         let texel = 2.0 * h / side;
-        LightCamera {
-            origin: origin.to_array(),
-            point: 0,
-            forward: forward.to_array(),
-            half_extent: h,
-            right: right.to_array(),
-            texel_footprint: texel * texel,
-            up: up.to_array(),
-            pad0: 0.0,
-        }
+        LightCamera::new(origin, false, forward, h, texel * texel)
     } else {
         let p = Vec3::from(light.vector);
         let to_centre = centre - p;
         let dist = to_centre.length();
         let forward = if dist > 1e-6 * radius { to_centre / dist } else { Vec3::NEG_Z };
-        let (right, up) = basis(forward);
         let max_half = MAX_POINT_HALF_ANGLE_DEG.to_radians();
         let half = if dist > radius * 1.0001 { (radius / dist).asin().min(max_half) } else { max_half };
         let h = half.tan() * (1.0 + 2.0 / side);
         let texel = 2.0 * h / side;
-        LightCamera {
-            origin: p.to_array(),
-            point: 1,
-            forward: forward.to_array(),
-            half_extent: h,
-            right: right.to_array(),
-            texel_footprint: texel * texel,
-            up: up.to_array(),
-            pad0: 0.0,
-        }
+        LightCamera::new(p, true, forward, h, texel * texel)
     }
 }
 
