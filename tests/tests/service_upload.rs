@@ -365,6 +365,53 @@ async fn service_upload_of_a_zipped_dicom_series_is_unpacked_and_read() {
     srv.shutdown().await;
 }
 
+/// `dir` as a zip archive, subfolders too, its files under `prefix/`.
+fn zip_tree(dir: &Path, prefix: &str) -> Vec<u8> {
+    use std::io::Write;
+    fn add(z: &mut zip::ZipWriter<std::io::Cursor<Vec<u8>>>, dir: &Path, prefix: &str) {
+        let opts =
+            zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Deflated);
+        let mut names: Vec<_> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
+        names.sort();
+        for p in names {
+            let name = format!("{prefix}/{}", p.file_name().unwrap().to_string_lossy());
+            if p.is_dir() {
+                add(z, &p, &name);
+            } else {
+                z.start_file(name, opts).unwrap();
+                z.write_all(&std::fs::read(&p).unwrap()).unwrap();
+            }
+        }
+    }
+    let mut z = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+    add(&mut z, dir, prefix);
+    z.finish().unwrap().into_inner()
+}
+
+/// An OME-Zarr folder zipped as one file (`cells.ome.zarr/` inside `cells.zip`) is unpacked
+/// and read as one modality per channel, named from the channel labels.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn service_upload_of_a_zipped_ome_zarr_gives_one_modality_per_channel() {
+    let tmp = tempfile::tempdir().unwrap();
+    let srv = server_with(&tmp, None, 64 << 20, false).await;
+    let image = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/ome_zarr/three_channels_v04.zarr");
+    let zipped = zip_tree(&image, "cells.ome.zarr");
+    let p = [
+        Part { name: "id", file_name: None, data: b"cells" },
+        Part { name: "file", file_name: Some("cells.zip"), data: &zipped },
+        Part { name: "clusters", file_name: None, data: b"4" },
+    ];
+    let r = upload(srv.addr, None, &p).await;
+    assert_eq!(r.status, 202, "{}", r.text());
+    let job = wait_job(srv.addr, r.json()["url"].as_str().unwrap(), None).await;
+    assert_eq!(job["state"], "succeeded", "{job}");
+    let v = get(srv.addr, "/api/volumes/cells", None).await.json();
+    let names: Vec<&str> =
+        v["modalities"].as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["DAPI", "GFP", "mCherry"], "{v}");
+    srv.shutdown().await;
+}
+
 /// A zip whose entry climbs out of its folder fails the job naming the entry, writes nothing
 /// outside, and leaves the data directory as it was.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

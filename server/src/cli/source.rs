@@ -24,7 +24,14 @@ pub struct SourceArgs {
     /// Spacing in mm for files that carry none (TIFF, raw), as X,Y,Z.
     #[arg(long, value_delimiter = ',', num_args = 3)]
     pub spacing: Option<Vec<f64>>,
-    /// Volume files, one modality each.
+    /// OME-Zarr: the multiscale level to read (0 = finest); default: the finest whose voxels
+    /// fit `--max-voxels`.
+    #[arg(long)]
+    pub level: Option<usize>,
+    /// OME-Zarr: the time point to read from an image with a `t` axis.
+    #[arg(long)]
+    pub time: Option<u64>,
+    /// Volume files, one modality each (an OME-Zarr folder: one per channel).
     #[arg(value_name = "FILE")]
     pub files: Vec<PathBuf>,
 }
@@ -36,6 +43,11 @@ impl SourceArgs {
             return Ok(phantom::phantom(self.demo_size as usize));
         }
         if let Some(m) = &self.manifest {
+            if self.level.is_some() || self.time.is_some() {
+                bail!(
+                    "--level and --time are for OME-Zarr files on the command line; a manifest gives `level` and `time` per entry"
+                );
+            }
             return Ok(volume::manifest::load_manifest(m, self.max_voxels)?);
         }
         if self.files.is_empty() {
@@ -44,8 +56,17 @@ impl SourceArgs {
         let spacing = self.spacing.as_ref().map(|s| [s[0], s[1], s[2]]);
         let mut modalities = Vec::new();
         for f in &self.files {
-            let opts = ReadOptions { spacing, max_voxels: Some(self.max_voxels), ..Default::default() };
-            modalities.push(volume::read_file(f, &opts)?);
+            let opts = ReadOptions {
+                spacing,
+                max_voxels: Some(self.max_voxels),
+                level: self.level,
+                time: self.time,
+                ..Default::default()
+            };
+            modalities.extend(volume::read_modalities(f, &opts)?);
+        }
+        if modalities.len() > volume::MAX_MODALITIES {
+            bail!("{} modalities; at most {} are allowed", modalities.len(), volume::MAX_MODALITIES);
         }
         let name = modalities.first().map(|m| m.name.clone()).unwrap_or_default();
         Ok(MultiVolume { name, modalities })

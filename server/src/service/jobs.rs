@@ -694,7 +694,9 @@ impl crate::transform::Progress for JobProgress<'_> {
 impl Pipeline for TransformPipeline {
     fn run(&self, input: &UploadInput, work_dir: &Path, ctx: &JobCtx) -> Result<Artifact, JobError> {
         use crate::transform::{ClusterTarget, TransformOptions, transform};
-        use crate::volume::{LoadLimits, MultiVolume, ReadOptions, limits, manifest, read_file, resample};
+        use crate::volume::{
+            LoadLimits, MultiVolume, ReadOptions, limits, manifest, read_modalities, resample,
+        };
         let bad = |e: &dyn std::fmt::Display| JobError::Input(e.to_string());
         // A cancel inside a reader or resampling ends the job cancelled, not failed.
         let vol = |e: crate::volume::VolumeError| {
@@ -744,9 +746,12 @@ impl Pipeline for TransformPipeline {
                         cancel: cancel.clone(),
                         ..Default::default()
                     };
-                    let m = read_file(f, &opts).map_err(vol)?;
-                    used = used.saturating_add(m.voxels.len() as u64 * limits::HOST_BYTES_PER_FILE_VOXEL);
-                    modalities.push(m);
+                    // One modality per file, or one per channel of an OME-Zarr folder.
+                    for m in read_modalities(f, &opts).map_err(vol)? {
+                        used = used.saturating_add(m.voxels.len() as u64 * limits::HOST_BYTES_PER_FILE_VOXEL);
+                        modalities.push(m);
+                    }
+                    load.check_modalities("upload", modalities.len()).map_err(|e| bad(&e))?;
                 }
                 MultiVolume { name: input.id.clone(), modalities }
             }

@@ -24,6 +24,13 @@
 //! endian = "little"
 //! spacing = [0.5, 0.5, 1.0]    # also for TIFF stacks
 //! origin = [0.0, 0.0, 0.0]
+//!
+//! [[modality]]
+//! name = "cells"
+//! path = "cells.ome.zarr"      # an OME-Zarr folder: one modality per channel (cells-DAPI, ...)
+//! channel = "DAPI"             # optional: only this channel (index or omero label)
+//! level = 1                    # optional: this multiscale level (default: finest that fits)
+//! time = 0                     # optional: the time point (needed with a time axis)
 //! ```
 
 use std::collections::{BTreeMap, HashSet};
@@ -75,6 +82,11 @@ pub struct ManifestModality {
     pub raw: Option<RawSpec>,
     /// `series`: which series of a DICOM folder (UID or description).
     pub series: Option<String>,
+    /// `channel`, `level`, `time`: an OME-Zarr image's channel (index or label), multiscale
+    /// level and time point.
+    pub channel: Option<String>,
+    pub level: Option<usize>,
+    pub time: Option<u64>,
 }
 
 #[derive(Debug, Deserialize, Serialize)]
@@ -111,6 +123,24 @@ struct EntryToml {
     /// A DICOM folder's series: Series Instance UID or Series Description.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     series: Option<String>,
+    /// An OME-Zarr image's channel (index or `omero` label); without it every channel is a
+    /// modality (named `NAME-LABEL`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    channel: Option<ChannelToml>,
+    /// An OME-Zarr multiscale level (0 = finest); without it, the finest that fits.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    level: Option<usize>,
+    /// An OME-Zarr image's time point.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    time: Option<u64>,
+}
+
+/// `channel`: an index or a label.
+#[derive(Debug, Deserialize, Serialize)]
+#[serde(untagged)]
+enum ChannelToml {
+    Index(u64),
+    Label(String),
 }
 
 /// `label_names`: a lookup table's path, or the names inline (label value → name).
@@ -212,6 +242,12 @@ pub fn parse_manifest(path: &Path, text: &str) -> Result<Manifest> {
             resolved_path,
             raw,
             series: e.series,
+            channel: e.channel.map(|c| match c {
+                ChannelToml::Index(i) => i.to_string(),
+                ChannelToml::Label(l) => l,
+            }),
+            level: e.level,
+            time: e.time,
         });
     }
     Ok(Manifest { name, modalities })
@@ -245,6 +281,9 @@ pub fn load_manifest_with(path: &Path, limits: &LoadLimits) -> Result<MultiVolum
             max_voxels: Some(limits.next_file_voxels(used_bytes)),
             confine: limits.confine.clone(),
             series: m.series.clone(),
+            channel: m.channel.clone(),
+            level: m.level,
+            time: m.time,
             cancel: limits.cancel.clone(),
         };
         let wrap = |source: VolumeError| VolumeError::InManifest {
@@ -267,12 +306,22 @@ pub fn load_manifest_with(path: &Path, limits: &LoadLimits) -> Result<MultiVolum
             .map_err(wrap)?,
             None => m.resolved_path.clone(),
         };
-        let mut modality = super::read_file(&file, &opts).map_err(wrap)?;
-        modality.label_names = m.label_names(path).map_err(wrap)?;
-        used_bytes = used_bytes.saturating_add(
-            (modality.voxels.len() as u64).saturating_mul(super::limits::HOST_BYTES_PER_FILE_VOXEL),
-        );
-        modalities.push(modality);
+        // One entry is one modality, or one per channel of an OME-Zarr image.
+        for mut modality in super::read_modalities(&file, &opts).map_err(wrap)? {
+            modality.label_names = m.label_names(path).map_err(wrap)?;
+            used_bytes = used_bytes.saturating_add(
+                (modality.voxels.len() as u64).saturating_mul(super::limits::HOST_BYTES_PER_FILE_VOXEL),
+            );
+            if modalities.iter().any(|o: &super::Modality| o.name == modality.name) {
+                return Err(wrap(VolumeError::Invalid {
+                    message: format!("a second modality named `{}`", modality.name),
+                }));
+            }
+            modalities.push(modality);
+        }
+        limits
+            .check_modalities(&path.display().to_string(), modalities.len())
+            .map_err(|e| manifest_err(path, e.to_string()))?;
     }
     Ok(MultiVolume { name: manifest.name, modalities })
 }
@@ -340,6 +389,9 @@ pub fn write_manifest(path: &Path, name: &str, entries: &[ManifestEntry]) -> Res
                 endian: None,
                 origin: None,
                 series: None,
+                channel: None,
+                level: None,
+                time: None,
             })
             .collect(),
     };

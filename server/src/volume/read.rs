@@ -34,6 +34,12 @@ pub struct ReadOptions {
     pub confine: Option<PathBuf>,
     /// A DICOM folder's series, by Series Instance UID or Series Description.
     pub series: Option<String>,
+    /// An OME-Zarr image's channel, by index or `omero` label; `None`: every channel.
+    pub channel: Option<String>,
+    /// An OME-Zarr multiscale level (0 = finest); `None`: the finest that fits the budget.
+    pub level: Option<usize>,
+    /// An OME-Zarr image's time point; needed when its `time` axis has more than one.
+    pub time: Option<u64>,
     /// Checked while the voxels are read or skipped (per 4 MiB) and decoded; a cancelled read
     /// ends with [`VolumeError::Cancelled`].
     pub cancel: super::Cancel,
@@ -61,6 +67,8 @@ pub enum FileFormat {
     MetaImage,
     /// DICOM: a folder holding a series, or one `.dcm`/`.dicom` file.
     Dicom,
+    /// OME-Zarr: a folder with `zarr.json` or `.zattrs` naming `multiscales` (often `.zarr`).
+    OmeZarr,
 }
 
 impl FileFormat {
@@ -68,7 +76,9 @@ impl FileFormat {
     pub fn from_path(path: &Path) -> Option<FileFormat> {
         let name = path.file_name()?.to_string_lossy().to_ascii_lowercase();
         let ends = |s: &str| name.ends_with(s);
-        if ends(".nii") || ends(".nii.gz") || ends(".hdr") || ends(".img") {
+        if ends(".zarr") || ends(".ome.zarr") {
+            Some(FileFormat::OmeZarr)
+        } else if ends(".nii") || ends(".nii.gz") || ends(".hdr") || ends(".img") {
             Some(FileFormat::Nifti)
         } else if ends(".nrrd") || ends(".nhdr") {
             Some(FileFormat::Nrrd)
@@ -86,12 +96,33 @@ impl FileFormat {
     }
 }
 
-/// Reads one modality from `path` (NIfTI, NRRD, TIFF, MetaImage, a DICOM folder or file, raw +
-/// JSON sidecar), chosen by the file
-/// name; with an inline raw description in `opts.raw` any name is read as raw voxels. Applies
-/// the options (name, labels, window, spacing where the file has none, the voxel budget, which
-/// is checked before anything is allocated) and sets `source`.
+/// Reads one modality from `path`: [`read_modalities`] for a file that holds one (every format
+/// but a multi-channel OME-Zarr image without [`ReadOptions::channel`], which is refused with
+/// its channels listed).
 pub fn read_file(path: &Path, opts: &ReadOptions) -> Result<Modality> {
+    let mut all = read_modalities(path, opts)?;
+    if all.len() != 1 {
+        let names: Vec<&str> = all.iter().map(|m| m.name.as_str()).collect();
+        return Err(VolumeError::field(
+            path,
+            "channel",
+            format!(
+                "{} channels ({}); pick one (`channel`) or read them all as modalities",
+                all.len(),
+                names.join(", ")
+            ),
+        ));
+    }
+    Ok(all.remove(0))
+}
+
+/// Reads the modalities of `path` (NIfTI, NRRD, TIFF, MetaImage, a DICOM folder or file, raw +
+/// JSON sidecar: one; an OME-Zarr folder: one per channel), chosen by the file name (a folder:
+/// OME-Zarr when its metadata says so, else DICOM); with an inline raw description in
+/// `opts.raw` any name is read as raw voxels. Applies the options (name, labels, window, spacing
+/// where the file has none, the voxel budget, which is checked before anything is allocated)
+/// and sets `source`.
+pub fn read_modalities(path: &Path, opts: &ReadOptions) -> Result<Vec<Modality>> {
     if let Some(w) = opts.window {
         check_window(path, "window", w)?;
     }
@@ -106,11 +137,41 @@ pub fn read_file(path: &Path, opts: &ReadOptions) -> Result<Modality> {
     opts.cancel.check()?;
     let format = if opts.raw.is_some() {
         Some(FileFormat::Raw)
+    } else if path.is_dir()
+        && (super::ome_zarr::find_ome_zarr(path).is_some()
+            || FileFormat::from_path(path) == Some(FileFormat::OmeZarr))
+    {
+        Some(FileFormat::OmeZarr)
     } else if path.is_dir() {
         Some(FileFormat::Dicom)
     } else {
         FileFormat::from_path(path)
     };
+    if format != Some(FileFormat::OmeZarr) {
+        let what = |f: &str| format!("only for an OME-Zarr image ({f} given)");
+        if opts.level.is_some() {
+            return Err(VolumeError::field(path, "level", what("level")));
+        }
+        if opts.time.is_some() {
+            return Err(VolumeError::field(path, "time", what("time")));
+        }
+        if opts.channel.is_some() {
+            return Err(VolumeError::field(path, "channel", what("channel")));
+        }
+    }
+    if format == Some(FileFormat::OmeZarr) {
+        let root = super::ome_zarr::find_ome_zarr(path).unwrap_or_else(|| path.to_path_buf());
+        let mut all = super::ome_zarr::read_ome_zarr(&root, opts)?;
+        opts.cancel.check()?;
+        for m in &mut all {
+            m.labels |= opts.labels;
+            if opts.window.is_some() {
+                m.window = opts.window;
+            }
+            m.source = Some(path.to_path_buf());
+        }
+        return Ok(all);
+    }
     let mut m = match format {
         Some(FileFormat::Nifti) => super::nifti::read_nifti(path, opts)?,
         Some(FileFormat::Nrrd) => super::nrrd::read_nrrd(path, opts)?,
@@ -118,6 +179,7 @@ pub fn read_file(path: &Path, opts: &ReadOptions) -> Result<Modality> {
         Some(FileFormat::Raw) => super::raw::read_raw(path, opts)?,
         Some(FileFormat::MetaImage) => super::metaimage::read_metaimage(path, opts)?,
         Some(FileFormat::Dicom) => super::dicom::read_dicom(path, opts)?,
+        Some(FileFormat::OmeZarr) => return Err(VolumeError::format(path, "not an OME-Zarr folder")),
         None => {
             if !path.exists() {
                 return Err(VolumeError::NotFound { path: path.to_path_buf() });
@@ -132,13 +194,15 @@ pub fn read_file(path: &Path, opts: &ReadOptions) -> Result<Modality> {
         m.window = opts.window;
     }
     m.source = Some(path.to_path_buf());
-    Ok(m)
+    Ok(vec![m])
 }
 
 pub(crate) fn file_stem(path: &Path) -> String {
     let name = path.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     let lower = name.to_ascii_lowercase();
     for ext in [
+        ".ome.zarr",
+        ".zarr",
         ".nii.gz",
         ".nii",
         ".nrrd",
