@@ -183,12 +183,9 @@ fn ome_zarr_cli_info_picks_the_level_and_transform_runs() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let o = Command::new(mmvi_bin()).args(["info", "--json", "--volume"]).arg(&out).output().unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let text = String::from_utf8_lossy(&o.stdout);
-    for name in ["DAPI", "GFP", "mCherry"] {
-        assert!(text.contains(name), "{text}");
-    }
+    let v = mmvi::transform::ClusteredVolume::load(&out).unwrap();
+    let names: Vec<&str> = v.modalities.iter().map(|m| m.name.as_str()).collect();
+    assert_eq!(names, ["DAPI", "GFP", "mCherry"]);
 }
 
 #[test]
