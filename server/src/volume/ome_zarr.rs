@@ -317,15 +317,9 @@ pub fn read_ome_zarr(path: &Path, opts: &ReadOptions) -> Result<Vec<Modality>> {
 
 /// The channel `want` names: an index or an `omero` label.
 fn pick_channel(path: &Path, want: &str, n: u64, labels: &[Option<String>]) -> Result<u64> {
-    if let Some(i) = labels.iter().position(|l| l.as_deref() == Some(want)) {
-        if (i as u64) < n {
-            return Ok(i as u64);
-        }
-    }
-    if let Ok(i) = want.trim().parse::<u64>() {
-        if i < n {
-            return Ok(i);
-        }
+    let by_label = labels.iter().position(|l| l.as_deref() == Some(want)).map(|i| i as u64);
+    if let Some(i) = by_label.or_else(|| want.trim().parse::<u64>().ok()).filter(|&i| i < n) {
+        return Ok(i);
     }
     let names: Vec<String> = (0..n as usize)
         .map(|i| match labels.get(i).cloned().flatten() {
@@ -786,7 +780,7 @@ fn parse_transforms(f: &Path, field: &str, t: &Value, n: usize) -> Result<(Vec<f
         match kind {
             "scale" if scale.is_none() && translation.is_none() => {
                 let s = numbers("scale")?;
-                if s.iter().any(|&v| v == 0.0) {
+                if s.contains(&0.0) {
                     return Err(VolumeError::field(f, format!("{at}.scale"), "a scale of 0"));
                 }
                 scale = Some(s);
