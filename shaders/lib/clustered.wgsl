@@ -25,26 +25,39 @@
 
 // Rust: ClusterUniform.
 struct ClusterInfo {
-    // K, clusters per texture line, texels per cluster (ceil(n / 4)), label-modality mask.
-    shape: vec4<u32>,
-    // error per unit of the r8unorm texel (normalized units), error-aware strength, 1 if an error volume is
-    // bound, unused.
-    error: vec4<f32>,
-    // visible-modality mask of the baked transfer functions, unused x 3.
-    state: vec4<u32>,
+    // K.
+    count: u32,
+    // Clusters per texture line.
+    per_line: u32,
+    // Texels per cluster (ceil(n / 4)).
+    texels_per_cluster: u32,
+    // Mask of label modalities.
+    label_mask: u32,
+    // Error per unit of the r8unorm texel (normalized units).
+    error_unit: f32,
+    // Error-aware strength.
+    error_strength: f32,
+    // 1 if an error volume is bound.
+    has_error_volume: f32,
+    pad0: f32,
+    // Visible-modality mask of the baked transfer functions.
+    visible_mask: u32,
+    pad1: u32,
+    pad2: u32,
+    pad3: u32,
 }
 
 // Pipeline variant: trilinear weights lowered by the per-voxel clustering error.
 override ERROR_AWARE: bool = false;
 
 fn voxel_of(p: vec3<f32>) -> vec3<f32> {
-    return (p - volume.origin.xyz) / volume.spacing.xyz;
+    return (p - volume.origin.xyz) / volume.spacing;
 }
 
 fn brick_of(pv: vec3<f32>) -> vec3<u32> {
-    let top = volume.dims.xyz - vec3<u32>(1u);
+    let top = volume.dims - vec3<u32>(1u);
     let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
-    return min(vec3<u32>(floor(p)) / volume.bricks.w, volume.bricks.xyz - vec3<u32>(1u));
+    return min(vec3<u32>(floor(p)) / volume.brick_edge, volume.bricks - vec3<u32>(1u));
 }
 
 fn brick_occupied(b: vec3<u32>) -> bool {
@@ -52,11 +65,11 @@ fn brick_occupied(b: vec3<u32>) -> bool {
 }
 
 fn brick_exit(pv: vec3<f32>, dv: vec3<f32>, inv_dv: vec3<f32>, b: vec3<u32>) -> f32 {
-    let size = f32(volume.bricks.w);
+    let size = f32(volume.brick_edge);
     let first = b == vec3<u32>(0u);
-    let last = b == volume.bricks.xyz - vec3<u32>(1u);
+    let last = b == volume.bricks - vec3<u32>(1u);
     let lo = select(vec3<f32>(b) * size, vec3<f32>(-0.5), first);
-    let hi = select(vec3<f32>(b + vec3<u32>(1u)) * size, vec3<f32>(volume.dims.xyz) - vec3<f32>(0.5), last);
+    let hi = select(vec3<f32>(b + vec3<u32>(1u)) * size, vec3<f32>(volume.dims) - vec3<f32>(0.5), last);
     let t = select(lo - pv, hi - pv, dv >= vec3<f32>(0.0)) * inv_dv;
     return max(min(min(t.x, t.y), t.z), 0.0);
 }
@@ -72,8 +85,8 @@ fn cluster_of(i: vec3<u32>) -> u32 {
 
 // Texel t of cluster k's row, as u16 values in f32.
 fn table_texel(k: u32, t: u32) -> vec4<f32> {
-    let per_line = max(clusters.shape.y, 1u);
-    let tpr = clusters.shape.z;
+    let per_line = max(clusters.per_line, 1u);
+    let tpr = clusters.texels_per_cluster;
     let c = vec2<i32>(i32((k % per_line) * tpr + t), i32(k / per_line));
     return vec4<f32>(textureLoad(cluster_table, c, 0));
 }
@@ -93,12 +106,12 @@ fn intensity(x: Intensities, m: u32) -> f32 {
 
 // The intensities of the nearest voxel (what label modalities use).
 fn nearest_intensities(pv: vec3<f32>) -> Intensities {
-    let top = volume.dims.xyz - vec3<u32>(1u);
+    let top = volume.dims - vec3<u32>(1u);
     let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
     let i = min(vec3<u32>(floor(p + vec3<f32>(0.5))), top);
     let k = cluster_of(i);
     var x = Intensities(table_texel(k, 0u), vec4<f32>(0.0));
-    if clusters.shape.z > 1u {
+    if clusters.texels_per_cluster > 1u {
         x.hi = table_texel(k, 1u);
     }
     x.lo *= 1.0 / 65535.0;
@@ -108,18 +121,18 @@ fn nearest_intensities(pv: vec3<f32>) -> Intensities {
 
 // Per-voxel clustering error (normalized units) of voxel i.
 fn voxel_error(i: vec3<u32>) -> f32 {
-    return textureLoad(cluster_error, vec3<i32>(i), 0).r * clusters.error.x;
+    return textureLoad(cluster_error, vec3<i32>(i), 0).r * clusters.error_unit;
 }
 
 // Post-classification input: the 8 neighbouring IDs, their table rows, trilinear weights
 // (optionally lowered by each voxel's error), label modalities from the nearest voxel.
 fn post_intensities(pv: vec3<f32>, mask: u32) -> Intensities {
-    let top = volume.dims.xyz - vec3<u32>(1u);
+    let top = volume.dims - vec3<u32>(1u);
     let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
     let i0 = min(vec3<u32>(floor(p)), top);
     let i1 = min(i0 + vec3<u32>(1u), top);
     let f = p - vec3<f32>(i0);
-    let two = clusters.shape.z > 1u;
+    let two = clusters.texels_per_cluster > 1u;
     var lo: array<vec4<f32>, 8>;
     var hi: array<vec4<f32>, 8>;
     var err: array<f32, 8>;
@@ -130,12 +143,12 @@ fn post_intensities(pv: vec3<f32>, mask: u32) -> Intensities {
         if two {
             hi[c] = table_texel(k, 1u);
         }
-        if ERROR_AWARE && clusters.error.z > 0.5 {
+        if ERROR_AWARE && clusters.has_error_volume > 0.5 {
             err[c] = voxel_error(idx);
         }
     }
     var x: Intensities;
-    if ERROR_AWARE && clusters.error.z > 0.5 {
+    if ERROR_AWARE && clusters.has_error_volume > 0.5 {
         // Weights w_c (1 - strength * error_c), renormalized.
         var sum = 0.0;
         var acc_lo = vec4<f32>(0.0);
@@ -144,7 +157,7 @@ fn post_intensities(pv: vec3<f32>, mask: u32) -> Intensities {
             let wx = select(1.0 - f.x, f.x, (c & 1u) != 0u);
             let wy = select(1.0 - f.y, f.y, (c & 2u) != 0u);
             let wz = select(1.0 - f.z, f.z, (c & 4u) != 0u);
-            let w = wx * wy * wz * max(1.0 - clusters.error.y * err[c], 0.0);
+            let w = wx * wy * wz * max(1.0 - clusters.error_strength * err[c], 0.0);
             sum += w;
             acc_lo += w * lo[c];
             acc_hi += w * hi[c];
@@ -175,10 +188,10 @@ fn post_intensities(pv: vec3<f32>, mask: u32) -> Intensities {
     }
     x.lo *= 1.0 / 65535.0;
     x.hi *= 1.0 / 65535.0;
-    if (clusters.shape.w & mask) != 0u {
+    if (clusters.label_mask & mask) != 0u {
         let n = nearest_intensities(pv);
-        for (var m = 0u; m < volume.dims.w; m++) {
-            if ((clusters.shape.w >> m) & 1u) != 0u {
+        for (var m = 0u; m < volume.modalities; m++) {
+            if ((clusters.label_mask >> m) & 1u) != 0u {
                 if m < 4u {
                     x.lo[m] = n.lo[m];
                 } else {
@@ -193,7 +206,7 @@ fn post_intensities(pv: vec3<f32>, mask: u32) -> Intensities {
 // Fused (rgb, alpha) of intensities x (alpha per reference step).
 fn fuse(x: Intensities, mask: u32) -> vec4<f32> {
     var f = fusion_begin();
-    for (var m = 0u; m < volume.dims.w; m++) {
+    for (var m = 0u; m < volume.modalities; m++) {
         if ((mask >> m) & 1u) != 0u {
             f = fusion_add(f, tf_lookup(tf_table, m, intensity(x, m)));
         }
@@ -208,13 +221,13 @@ fn classify_post(pv: vec3<f32>, mask: u32) -> vec4<f32> {
 
 // The visible-modality mask of the baked transfer functions.
 fn visible_mask() -> u32 {
-    return clusters.state.x;
+    return clusters.visible_mask;
 }
 
 // Pre-classified (rgb, alpha) of the nearest voxel: one ID fetch, one fused-table fetch (the
 // mask is baked into the table).
 fn classify_pre(pv: vec3<f32>, mask: u32) -> vec4<f32> {
-    let top = volume.dims.xyz - vec3<u32>(1u);
+    let top = volume.dims - vec3<u32>(1u);
     let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
     let i = min(vec3<u32>(floor(p + vec3<f32>(0.5))), top);
     return fused_table[cluster_of(i)];
@@ -223,7 +236,7 @@ fn classify_pre(pv: vec3<f32>, mask: u32) -> vec4<f32> {
 // Texture coordinates of voxel coordinates pv (voxel centres at integers); clamp-to-edge
 // gives the clamped trilinear of post_intensities at the borders.
 fn volume_coords(pv: vec3<f32>) -> vec3<f32> {
-    return (pv + vec3<f32>(0.5)) / vec3<f32>(volume.dims.xyz);
+    return (pv + vec3<f32>(0.5)) / vec3<f32>(volume.dims);
 }
 
 // Pre-classified, trilinearly filtered (rgb, alpha) at voxel coordinates pv: one fetch of the
@@ -250,9 +263,9 @@ struct PostGradient {
 
 fn classify_gradient_post(pv: vec3<f32>, mask: u32) -> PostGradient {
     let x = post_intensities(pv, mask);
-    let labels = clusters.shape.w;
+    let labels = clusters.label_mask;
     var need = false;
-    for (var m = 0u; m < volume.dims.w; m++) {
+    for (var m = 0u; m < volume.modalities; m++) {
         if ((mask >> m) & 1u) != 0u {
             if ((labels >> m) & 1u) != 0u || tf_lookup_slope(tf_table, m, intensity(x, m)).slope != 0.0 {
                 need = true;
@@ -275,7 +288,7 @@ fn classify_gradient_post(pv: vec3<f32>, mask: u32) -> PostGradient {
     }
     var f = fusion_begin();
     var grad_transmit = vec3<f32>(0.0);
-    for (var m = 0u; m < volume.dims.w; m++) {
+    for (var m = 0u; m < volume.modalities; m++) {
         if ((mask >> m) & 1u) != 0u {
             let s = tf_lookup_slope(tf_table, m, intensity(x, m));
             var ga = vec3<f32>(0.0);
@@ -294,5 +307,5 @@ fn classify_gradient_post(pv: vec3<f32>, mask: u32) -> PostGradient {
             f = fusion_add(f, s.rgba);
         }
     }
-    return PostGradient(fusion_end(f), -grad_transmit / (2.0 * volume.spacing.xyz));
+    return PostGradient(fusion_end(f), -grad_transmit / (2.0 * volume.spacing));
 }

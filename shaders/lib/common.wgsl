@@ -6,54 +6,88 @@
 
 // Rust: VolumeUniform.
 struct VolumeInfo {
-    // Voxel dims (xyz), number of modalities (w).
-    dims: vec4<u32>,
-    // Brick grid dims (xyz), brick edge in voxels (w).
-    bricks: vec4<u32>,
-    // World spacing (xyz), reference step = finest spacing (w).
-    spacing: vec4<f32>,
+    // Voxel dims.
+    dims: vec3<u32>,
+    modalities: u32,
+    // Brick grid dims.
+    bricks: vec3<u32>,
+    // Brick edge in voxels.
+    brick_edge: u32,
+    // World spacing.
+    spacing: vec3<f32>,
+    // The reference step = finest spacing.
+    ds_ref: f32,
     // World position of voxel (0,0,0)'s centre.
     origin: vec4<f32>,
     box_min: vec4<f32>,
     box_max: vec4<f32>,
-    // Mask of label modalities (sampled nearest), unused x 3.
-    flags: vec4<u32>,
+    // Mask of label modalities (sampled nearest).
+    label_mask: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
 }
 
 // Rust: LightUniform.
 struct LightInfo {
-    // Directional (w = 0): unit vector towards the light. Point (w = 1): world position.
-    vector: vec4<f32>,
-    // RGB x intensity; w = squared distance light -> volume centre (point lights).
-    radiance: vec4<f32>,
+    // Directional: unit vector towards the light. Point: world position.
+    vector: vec3<f32>,
+    // 1 for a point light, 0 for a directional one.
+    point: u32,
+    // RGB x intensity.
+    radiance: vec3<f32>,
+    // Squared distance light -> volume centre (point lights: the falloff's normalization).
+    distance2: f32,
 }
 
 // Rust: ClipUniform (render::clip). The clip region in world units: the crop box ∩ the planes.
 struct ClipInfo {
-    // Crop box low corner (xyz); w = number of planes in use.
-    lo: vec4<f32>,
-    hi: vec4<f32>,
+    // Crop box corners (world).
+    lo: vec3<f32>,
+    // Planes in use (at most MAX_CLIP_PLANES).
+    plane_count: u32,
+    hi: vec3<f32>,
+    pad0: f32,
     // Keep the points p with xyz · p <= w.
     planes: array<vec4<f32>, MAX_CLIP_PLANES>,
 }
 
 // Rust: FrameUniform.
 struct FrameInfo {
-    // Camera position; w = 1 perspective, 0 orthographic.
-    eye: vec4<f32>,
-    forward: vec4<f32>,
-    // Unit right; w = half view width.
-    right: vec4<f32>,
-    // Unit up; w = half view height.
-    up: vec4<f32>,
-    // Background RGB; w = ambient.
-    background: vec4<f32>,
-    // width, height, lights, flags.
-    size: vec4<u32>,
-    // step_voxels, phase_g, gradient_shading, unused.
-    params: vec4<f32>,
-    // first row, rows, visible modality mask, unused.
-    misc: vec4<u32>,
+    // Camera position.
+    eye: vec3<f32>,
+    // 1 perspective, 0 orthographic.
+    perspective: u32,
+    // Unit view direction.
+    forward: vec3<f32>,
+    pad0: f32,
+    // Unit screen right and half the view width (tan(fov/2) * aspect, or world units when
+    // orthographic).
+    right: vec3<f32>,
+    half_width: f32,
+    // Unit screen up and half the view height.
+    up: vec3<f32>,
+    half_height: f32,
+    // Background RGB.
+    background: vec3<f32>,
+    ambient: f32,
+    width: u32,
+    height: u32,
+    // Lights in use (at most MAX_LIGHTS).
+    light_count: u32,
+    // FLAG_*.
+    flags: u32,
+    step_voxels: f32,
+    // Henyey-Greenstein anisotropy.
+    phase_g: f32,
+    gradient_shading: f32,
+    pad1: f32,
+    // The row slice of this dispatch (render::chunks): first row and rows in it.
+    first_row: u32,
+    rows: u32,
+    // Bit i: modality i has a transfer function with some opacity.
+    visible_mask: u32,
+    pad2: u32,
     clip: ClipInfo,
     lights: array<LightInfo, MAX_LIGHTS>,
 }

@@ -12,18 +12,18 @@
 @group(0) @binding(11) var linear_clamp: sampler;
 
 fn filtered(t: texture_3d<f32>, labels: bool, pv: vec3<f32>) -> f32 {
-    let top = volume.dims.xyz - vec3<u32>(1u);
+    let top = volume.dims - vec3<u32>(1u);
     if labels {
         let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
         let i = min(vec3<u32>(floor(p + vec3<f32>(0.5))), top);
         return textureLoad(t, vec3<i32>(i), 0).r;
     }
-    let uvw = (pv + vec3<f32>(0.5)) / vec3<f32>(volume.dims.xyz);
+    let uvw = (pv + vec3<f32>(0.5)) / vec3<f32>(volume.dims);
     return textureSampleLevel(t, linear_clamp, uvw, 0.0).r;
 }
 
 fn sample_modality(m: u32, pv: vec3<f32>) -> f32 {
-    let labels = ((volume.flags.x >> m) & 1u) != 0u;
+    let labels = ((volume.label_mask >> m) & 1u) != 0u;
     switch m {
         case 0u: { return filtered(modality0, labels, pv); }
         case 1u: { return filtered(modality1, labels, pv); }

@@ -101,15 +101,15 @@ pub fn normal_from_gradient(grad: Vec3) -> Vec3 {
 
 /// Mirrors `light_sample` (shaders/lib/light.wgsl): (to_light, t_max, radiance).
 pub fn light_sample(light: &LightUniform, p: Vec3, ds_ref: f32) -> (Vec3, f32, Vec3) {
-    let v = Vec3::new(light.vector[0], light.vector[1], light.vector[2]);
-    let rad = Vec3::new(light.radiance[0], light.radiance[1], light.radiance[2]);
-    if light.vector[3] < 0.5 {
+    let v = Vec3::from(light.vector);
+    let rad = Vec3::from(light.radiance);
+    if light.point == 0 {
         return (v, 1e30, rad);
     }
     let to = v - p;
     let r2 = to.dot(to).max(0.25 * ds_ref * ds_ref);
     let r = r2.sqrt();
-    (to / r, r, rad * (light.radiance[3] / r2))
+    (to / r, r, rad * (light.distance2 / r2))
 }
 
 fn v3(a: [f32; 4]) -> Vec3 {
@@ -156,7 +156,7 @@ impl<'a> Field<'a> {
 
 impl Field<'_> {
     fn voxel_of(&self, p: Vec3) -> Vec3 {
-        (p - v3(self.vol.origin)) / v3(self.vol.spacing)
+        (p - v3(self.vol.origin)) / Vec3::from(self.vol.spacing)
     }
 
     /// Mirrors `sample_modality` (shaders/lib/raw_volume.wgsl): nearest for labels, else
@@ -166,7 +166,7 @@ impl Field<'_> {
         let top = [d[0] - 1, d[1] - 1, d[2] - 1];
         let topf = Vec3::new(top[0] as f32, top[1] as f32, top[2] as f32);
         let p = pv.clamp(Vec3::ZERO, topf);
-        if (self.vol.flags[0] >> m) & 1 != 0 {
+        if (self.vol.label_mask >> m) & 1 != 0 {
             let q = p + Vec3::splat(0.5);
             let i = [
                 (q.x.floor() as u32).min(top[0]),
@@ -207,7 +207,7 @@ impl Field<'_> {
         let mut transmit = 1.0f32;
         let mut weighted = Vec3::ZERO;
         let mut weight = 0.0f32;
-        for m in 0..self.vol.dims[3] as usize {
+        for m in 0..self.vol.modalities as usize {
             if (self.mask >> m) & 1 != 0 {
                 let c = tf_lookup(&self.tfs.table, m, self.sample(m, pv));
                 transmit *= 1.0 - c[3];
@@ -227,12 +227,12 @@ impl Field<'_> {
         let mut weighted = Vec3::ZERO;
         let mut weight = 0.0f32;
         let mut grad_transmit = Vec3::ZERO;
-        for m in 0..self.vol.dims[3] as usize {
+        for m in 0..self.vol.modalities as usize {
             if (self.mask >> m) & 1 == 0 {
                 continue;
             }
             let (c, slope) = tf_lookup_slope(table, m, self.sample(m, pv));
-            let ga = if (self.vol.flags[0] >> m) & 1 != 0 {
+            let ga = if (self.vol.label_mask >> m) & 1 != 0 {
                 let d = |o: Vec3| {
                     tf_lookup(table, m, self.sample(m, pv + o))[3]
                         - tf_lookup(table, m, self.sample(m, pv - o))[3]
@@ -249,7 +249,7 @@ impl Field<'_> {
             weighted += c[3] * Vec3::new(c[0], c[1], c[2]);
             weight += c[3];
         }
-        let grad = -grad_transmit / (2.0 * v3(self.vol.spacing));
+        let grad = -grad_transmit / (2.0 * Vec3::from(self.vol.spacing));
         if weight <= 0.0 { (Vec3::ZERO, 0.0, grad) } else { (weighted / weight, 1.0 - transmit, grad) }
     }
 
@@ -262,7 +262,7 @@ impl Field<'_> {
         step_voxels: f32,
         clip: &ClipUniform,
     ) -> (f32, u64) {
-        let ds_ref = self.vol.spacing[3];
+        let ds_ref = self.vol.ds_ref;
         let (_, far) = clip_segment(p, dir, clip);
         let t_end = far.min(t_max);
         if t_end <= 0.0 {
@@ -270,7 +270,7 @@ impl Field<'_> {
         }
         let (n, ds) = segment_steps(t_end, step_voxels * ds_ref);
         let exponent = ds / ds_ref;
-        let dv = dir / v3(self.vol.spacing);
+        let dv = dir / Vec3::from(self.vol.spacing);
         let pv0 = self.voxel_of(p);
         let mut trans = 1.0f32;
         let mut samples = 0u64;
@@ -314,14 +314,14 @@ pub fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y
     if far <= t0 {
         return px;
     }
-    let ds_ref = vol.spacing[3];
-    let step_voxels = frame.params[0];
+    let ds_ref = vol.ds_ref;
+    let step_voxels = frame.step_voxels;
     let (n, ds) = segment_steps(far - t0, step_voxels * ds_ref);
     let exponent = ds / ds_ref;
-    let dv = dir / v3(vol.spacing);
+    let dv = dir / Vec3::from(vol.spacing);
     let pv0 = field.voxel_of(origin + dir * t0);
-    let gradient_shading = frame.params[2];
-    let n_lights = (frame.size[2] as usize).min(MAX_LIGHTS);
+    let gradient_shading = frame.gradient_shading;
+    let n_lights = (frame.light_count as usize).min(MAX_LIGHTS);
     let shade_gradient = gradient_shading > 0.0 && (!reference || n_lights > 0);
     let mut k = 0u32;
     while k < n && px.trans >= VIEW_TERMINATION {
@@ -338,7 +338,7 @@ pub fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y
         if alpha > 0.0 {
             let a = correct_alpha(alpha, exponent);
             if reference {
-                let mut light = Vec3::splat(frame.background[3]);
+                let mut light = Vec3::splat(frame.ambient);
                 if n_lights > 0 {
                     let p = origin + dir * (t0 + t);
                     let mut normal = Vec3::ZERO;
@@ -352,7 +352,7 @@ pub fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y
                         let (tl, s) =
                             field.shadow_transmittance(p, to_light, t_max, step_voxels, &frame.clip);
                         px.shadow_samples += s;
-                        light += radiance * (tl * light_shading(normal, w, to_light, dir, frame.params[1]));
+                        light += radiance * (tl * light_shading(normal, w, to_light, dir, frame.phase_g));
                     }
                 }
                 px.rgb += (px.trans * a) * c * light;
@@ -406,8 +406,8 @@ pub fn raycast_frame(
     adapter: &str,
     start: Instant,
 ) -> Frame {
-    let (width, height) = (frame.size[0], frame.size[1]);
-    let bg = v3(frame.background);
+    let (width, height) = (frame.width, frame.height);
+    let bg = Vec3::from(frame.background);
     let mut rgba8 = Vec::with_capacity(pixels.len() * 4);
     let mut linear = Vec::with_capacity(pixels.len() * 4);
     let (mut samples, mut shadow_samples) = (0u64, 0u64);
@@ -457,7 +457,7 @@ pub fn render_cpu(
     let channels = quantized_channels(volume);
     let vol = VolumeUniform::new(&volume.grid, &labels);
     let mut frame = FrameUniform::new(scene, &volume.grid, width, height);
-    frame.misc[2] = baked.visible_mask;
+    frame.visible_mask = baked.visible_mask;
     let field = Field::new(&vol, &channels, &baked);
     let pixels: Vec<Pixel> = (0..width * height)
         .into_par_iter()

@@ -35,17 +35,97 @@ macro_rules! twin {
 
 fn twins() -> Vec<Twin> {
     vec![
-        twin!("VolumeInfo", VolumeUniform, [dims, bricks, spacing, origin, box_min, box_max, flags]),
-        twin!("LightInfo", LightUniform, [vector, radiance]),
-        twin!("ClipInfo", ClipUniform, [lo, hi, planes]),
+        twin!(
+            "VolumeInfo",
+            VolumeUniform,
+            [
+                dims, modalities, bricks, brick_edge, spacing, ds_ref, origin, box_min, box_max, label_mask,
+                pad0, pad1, pad2
+            ]
+        ),
+        twin!("LightInfo", LightUniform, [vector, point, radiance, distance2]),
+        twin!("ClipInfo", ClipUniform, [lo, plane_count, hi, pad0, planes]),
         twin!(
             "FrameInfo",
             FrameUniform,
-            [eye, forward, right, up, background, size, params, misc, clip, lights]
+            [
+                eye,
+                perspective,
+                forward,
+                pad0,
+                right,
+                half_width,
+                up,
+                half_height,
+                background,
+                ambient,
+                width,
+                height,
+                light_count,
+                flags,
+                step_voxels,
+                phase_g,
+                gradient_shading,
+                pad1,
+                first_row,
+                rows,
+                visible_mask,
+                pad2,
+                clip,
+                lights
+            ]
         ),
-        twin!("LightCamera", LightCamera, [origin, forward, right, up]),
-        twin!("DeferredInfo", DeferredUniform, [config, params, camera, march, extra, cam, light]),
-        twin!("ClusterInfo", ClusterUniform, [shape, error, state]),
+        twin!(
+            "LightCamera",
+            LightCamera,
+            [origin, point, forward, half_extent, right, texel_footprint, up, pad0]
+        ),
+        twin!(
+            "DeferredInfo",
+            DeferredUniform,
+            [
+                layers,
+                light_side,
+                flags,
+                counter_rows,
+                node_threshold,
+                fixed_scale,
+                negligible_visibility,
+                light_termination,
+                pixel_area,
+                light_depth_pad,
+                view_pad,
+                splat_gate,
+                light_step,
+                attenuation_stride,
+                pad0,
+                pad1,
+                dilation,
+                light_index,
+                pad2,
+                pad3,
+                cam,
+                light
+            ]
+        ),
+        twin!(
+            "ClusterInfo",
+            ClusterUniform,
+            [
+                count,
+                per_line,
+                texels_per_cluster,
+                label_mask,
+                error_unit,
+                error_strength,
+                has_error_volume,
+                pad0,
+                visible_mask,
+                pad1,
+                pad2,
+                pad3
+            ]
+        ),
     ]
 }
 

@@ -55,7 +55,7 @@ impl RawVolume {
         let start = Instant::now();
         let (reference, baked) = raycast_inputs(&self.names, &self.labels, scene, algorithm, width, height)?;
         let mut frame = FrameUniform::new(scene, &self.grid, width, height);
-        frame.misc[2] = baked.visible_mask;
+        frame.visible_mask = baked.visible_mask;
         // The occupancy grid of this frame's transfer functions (one byte per brick).
         let occupancy = baked.occupancy(&self.ranges);
         let field =

@@ -364,7 +364,7 @@ impl<'a> ClusteredField<'a> {
     }
 
     pub fn voxel_of(&self, p: Vec3) -> Vec3 {
-        (p - v3(self.vol.origin)) / v3(self.vol.spacing)
+        (p - v3(self.vol.origin)) / Vec3::from(self.vol.spacing)
     }
 
     fn nearest_index(&self, pv: Vec3) -> [u32; 3] {
@@ -429,7 +429,7 @@ impl<'a> ClusteredField<'a> {
     /// Mirrors `classify_post`.
     pub fn classify_post(&self, pv: Vec3) -> [f32; 4] {
         let x = self.post_intensities(pv);
-        fuse(self.baked, self.mask, self.vol.dims[3] as usize, |m| x[m])
+        fuse(self.baked, self.mask, self.vol.modalities as usize, |m| x[m])
     }
 
     /// Mirrors `classify_pre`.
@@ -441,7 +441,7 @@ impl<'a> ClusteredField<'a> {
     /// modality, alpha differences for labels, product rule across modalities).
     pub fn gradient_post(&self, pv: Vec3) -> Vec3 {
         let table = &self.baked.table;
-        let n = self.vol.dims[3] as usize;
+        let n = self.vol.modalities as usize;
         let x = self.post_intensities(pv);
         let visible = |m: usize| (self.mask >> m) & 1 != 0;
         let label = |m: usize| (self.labels >> m) & 1 != 0;
@@ -470,7 +470,7 @@ impl<'a> ClusteredField<'a> {
             grad_transmit = grad_transmit * (1.0 - c[3]) - transmit * ga;
             transmit *= 1.0 - c[3];
         }
-        -grad_transmit / (2.0 * v3(self.vol.spacing))
+        -grad_transmit / (2.0 * Vec3::from(self.vol.spacing))
     }
 }
 
@@ -479,29 +479,29 @@ impl<'a> ClusteredField<'a> {
 
 /// Mirrors `project_camera`: (pixel x, pixel y, depth, pixel cross-section, view direction).
 pub fn project_camera(frame: &FrameUniform, pixel_area: f32, x: Vec3) -> Option<(f32, f32, f32, f32, Vec3)> {
-    let (eye, fwd, right, up) = (v3(frame.eye), v3(frame.forward), v3(frame.right), v3(frame.up));
+    let (eye, fwd, right, up) = (Vec3::from(frame.eye), Vec3::from(frame.forward), Vec3::from(frame.right), Vec3::from(frame.up));
     let v = x - eye;
     let z = v.dot(fwd);
     let (sx, sy, depth, area, dir);
-    if frame.eye[3] > 0.5 {
+    if frame.perspective != 0 {
         if z <= 1e-6 {
             return None;
         }
         let d = v.length();
-        sx = v.dot(right) / (z * frame.right[3]);
-        sy = v.dot(up) / (z * frame.up[3]);
+        sx = v.dot(right) / (z * frame.half_width);
+        sy = v.dot(up) / (z * frame.half_height);
         let c = z / d;
         depth = d;
         area = d * d * pixel_area * c * c * c;
         dir = v / d;
     } else {
-        sx = v.dot(right) / frame.right[3];
-        sy = v.dot(up) / frame.up[3];
+        sx = v.dot(right) / frame.half_width;
+        sy = v.dot(up) / frame.half_height;
         depth = z;
         area = pixel_area;
         dir = fwd;
     }
-    let (w, h) = (frame.size[0] as f32, frame.size[1] as f32);
+    let (w, h) = (frame.width as f32, frame.height as f32);
     Some(((sx + 1.0) * 0.5 * w - 0.5, (1.0 - sy) * 0.5 * h - 0.5, depth, area, dir))
 }
 
@@ -509,33 +509,33 @@ pub fn project_camera(frame: &FrameUniform, pixel_area: f32, x: Vec3) -> Option<
 pub fn light_ray(lc: &LightCamera, tx: u32, ty: u32, side: u32) -> (Vec3, Vec3, f32) {
     let sx = ((tx as f32 + 0.5) / side as f32) * 2.0 - 1.0;
     let sy = 1.0 - ((ty as f32 + 0.5) / side as f32) * 2.0;
-    let h = lc.forward[3];
-    let offset = v3(lc.right) * (sx * h) + v3(lc.up) * (sy * h);
-    if lc.origin[3] > 0.5 {
-        let dir = (v3(lc.forward) + offset).normalize();
-        let c = dir.dot(v3(lc.forward));
-        (v3(lc.origin), dir, lc.right[3] * c * c * c)
+    let h = lc.half_extent;
+    let offset = Vec3::from(lc.right) * (sx * h) + Vec3::from(lc.up) * (sy * h);
+    if lc.point != 0 {
+        let dir = (Vec3::from(lc.forward) + offset).normalize();
+        let c = dir.dot(Vec3::from(lc.forward));
+        (Vec3::from(lc.origin), dir, lc.texel_footprint * c * c * c)
     } else {
-        (v3(lc.origin) + offset, v3(lc.forward), lc.right[3])
+        (Vec3::from(lc.origin) + offset, Vec3::from(lc.forward), lc.texel_footprint)
     }
 }
 
 /// Mirrors `project_light`: (texel x, texel y, light depth), `None` behind a point light.
 pub fn project_light(lc: &LightCamera, side: u32, x: Vec3) -> Option<(f32, f32, f32)> {
-    let v = x - v3(lc.origin);
-    let z = v.dot(v3(lc.forward));
-    let h = lc.forward[3];
+    let v = x - Vec3::from(lc.origin);
+    let z = v.dot(Vec3::from(lc.forward));
+    let h = lc.half_extent;
     let (sx, sy, depth);
-    if lc.origin[3] > 0.5 {
+    if lc.point != 0 {
         if z <= 1e-6 {
             return None;
         }
-        sx = v.dot(v3(lc.right)) / (z * h);
-        sy = v.dot(v3(lc.up)) / (z * h);
+        sx = v.dot(Vec3::from(lc.right)) / (z * h);
+        sy = v.dot(Vec3::from(lc.up)) / (z * h);
         depth = v.length();
     } else {
-        sx = v.dot(v3(lc.right)) / h;
-        sy = v.dot(v3(lc.up)) / h;
+        sx = v.dot(Vec3::from(lc.right)) / h;
+        sy = v.dot(Vec3::from(lc.up)) / h;
         depth = z;
     }
     let s = side as f32;
@@ -588,10 +588,10 @@ pub fn visibility(
     let (near, far) = clip_segment(origin, dir, &frame.clip);
     let t0 = near.max(0.0);
     if far > t0 {
-        let ds_ref = vol.spacing[3];
-        let (n, ds) = segment_steps(far - t0, frame.params[0] * ds_ref);
+        let ds_ref = vol.ds_ref;
+        let (n, ds) = segment_steps(far - t0, frame.step_voxels * ds_ref);
         let exponent = ds / ds_ref;
-        let dv = dir / v3(vol.spacing);
+        let dv = dir / Vec3::from(vol.spacing);
         let pv0 = field.voxel_of(origin + dir * t0);
         let mut k = 0u32;
         while k < n && trans >= VIEW_TERMINATION {
@@ -615,8 +615,8 @@ pub fn visibility(
         }
     }
     avf.finish(last_hit, trans, last_t);
-    let bg = v3(frame.background);
-    let c = frame.background[3] * rgb + trans * bg;
+    let bg = Vec3::from(frame.background);
+    let c = frame.ambient * rgb + trans * bg;
     PixelVisibility { nodes: avf.nodes(), base: [c.x, c.y, c.z, 1.0 - trans], merges: avf.merges, samples }
 }
 
@@ -648,7 +648,7 @@ pub fn rasterize_pixel(
     img: &mut [[u32; 2]],
 ) -> u32 {
     let side = geometry.side;
-    let width = frame.size[0];
+    let width = frame.width;
     let first = n[0][0];
     if first >= 0.5 * NO_HIT {
         return 0;
@@ -782,7 +782,7 @@ pub fn march_light_ray(
     let mut out = RayCounts::default();
     let lc = &cams[l];
     let light = &frame.lights[l];
-    let side = deferred.config[1];
+    let side = deferred.light_side;
     let (origin, dir, footprint) = light_ray(lc, tx, ty, side);
     let vol = &field.vol;
     let (near, far) = clip_segment(origin, dir, &frame.clip);
@@ -790,22 +790,22 @@ pub fn march_light_ray(
     if far <= t_in {
         return out;
     }
-    let t_begin = if deferred.config[2] & DFLAG_PAPER_ENTRY != 0 { band.0.max(t_in) } else { t_in };
+    let t_begin = if deferred.flags & DFLAG_PAPER_ENTRY != 0 { band.0.max(t_in) } else { t_in };
     let t_end = band.1.min(far);
     if t_end <= t_begin {
         return out;
     }
-    let ds_ref = vol.spacing[3];
-    let ds = deferred.march[0];
+    let ds_ref = vol.ds_ref;
+    let ds = deferred.light_step;
     let exponent = ds / ds_ref;
     let n = ((t_end - t_begin) / ds).ceil() as u32;
-    let dv = dir / v3(vol.spacing);
+    let dv = dir / Vec3::from(vol.spacing);
     let pv0 = field.voxel_of(origin + dir * t_begin);
-    let (width, height) = (frame.size[0], frame.size[1]);
-    let pixel_area = deferred.camera[0];
-    let (v_eps, tl_eps) = (deferred.params[2], deferred.params[3]);
+    let (width, height) = (frame.width, frame.height);
+    let pixel_area = deferred.pixel_area;
+    let (v_eps, tl_eps) = (deferred.negligible_visibility, deferred.light_termination);
     // Before the nearest depth, `stride` samples at a time (as the light pass takes them).
-    let stride = (deferred.march[1] as u32).max(1);
+    let stride = (deferred.attenuation_stride as u32).max(1);
     let mut tl = 1.0f32;
     let mut k = 0u32;
     while k < n {
@@ -851,20 +851,20 @@ pub fn march_light_ray(
                         let p = qy as usize * width as usize + qx as usize;
                         pix[q] = p;
                         if w > 0.0 {
-                            vw[q] = w * query_gated(&nodes[p], depth, deferred.camera[3]);
+                            vw[q] = w * query_gated(&nodes[p], depth, deferred.splat_gate);
                         }
                     }
                 }
                 if vw.iter().cloned().fold(0.0, f32::max) > v_eps {
                     let (mut normal, mut gw) = (Vec3::ZERO, 0.0);
-                    if frame.params[2] > 0.0 {
+                    if frame.gradient_shading > 0.0 {
                         let grad = field.gradient_light(pv);
-                        gw = gradient_weight(grad.length(), c[3], ds_ref, frame.params[2]);
+                        gw = gradient_weight(grad.length(), c[3], ds_ref, frame.gradient_shading);
                         normal = normal_from_gradient(grad);
                     }
                     let (to_light, _, radiance) = light_sample(light, x, ds_ref);
-                    let phi = light_shading(normal, gw, to_light, view_dir, frame.params[1]);
-                    let a_light = if lc.origin[3] > 0.5 { footprint * td * td } else { footprint };
+                    let phi = light_shading(normal, gw, to_light, view_dir, frame.phase_g);
+                    let a_light = if lc.point != 0 { footprint * td * td } else { footprint };
                     let sigma_ds = -(1.0 - c[3]).max(1e-6).ln() * exponent;
                     let tl_mid = tl * (1.0 - a).sqrt();
                     let value =
@@ -935,7 +935,7 @@ impl DeferredSetup {
         mask: u32,
     ) -> DeferredSetup {
         let mut frame = FrameUniform::new(scene, &volume.grid, width, height);
-        frame.misc[2] = mask;
+        frame.visible_mask = mask;
         let layers = scene.quality.layers;
         let (_, _, centre, radius) = bounds(&volume.grid);
         let side = light_side(&frame, centre, radius, scene.quality.light_oversampling);
