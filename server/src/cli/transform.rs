@@ -3,7 +3,7 @@
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::Args;
@@ -13,8 +13,8 @@ use serde_json::json;
 
 use super::source::SourceArgs;
 use crate::transform::{
-    self, Algorithm, ClusterTarget, Progress, TransformOptions, WeightOptions, WeightScheme, synthetic,
-    weights,
+    self, Algorithm, ClusterTarget, Progress, TransformOptions, WeightOptions, WeightScheme,
+    stopwatch::Stopwatch, synthetic, weights,
 };
 
 #[derive(Debug, Args)]
@@ -77,7 +77,8 @@ pub struct TransformArgs {
     /// modality (adaptive quantization) and voxel passes end the clustering.
     #[arg(long, value_name = "N", default_value_t = transform::DEFAULT_MAX_POINTS)]
     pub max_points: usize,
-    /// Voxel passes that move centres after an adaptive merge.
+    /// Voxel passes that move centres after an adaptive merge (every voxel is then assigned to
+    /// its nearest centre, also with 0).
     #[arg(long, value_name = "N", default_value_t = transform::DEFAULT_REFINE_PASSES)]
     pub refine_passes: usize,
     /// Lloyd iterations on all merged points after clustering their coreset, at most.
@@ -179,7 +180,7 @@ impl Progress for Bars {
 }
 
 pub fn run(args: TransformArgs) -> anyhow::Result<()> {
-    let t_total = Instant::now();
+    let t_total = Stopwatch::start();
     let bars = Bars::new();
     let target = match (args.clusters, args.target_error) {
         (Some(k), None) => ClusterTarget::Clusters(k),
@@ -214,7 +215,7 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
     };
     options.validate()?;
 
-    let t = Instant::now();
+    let t = Stopwatch::start();
     bars.start("load", 0);
     let (volume, label_names) = match &args.synthetic {
         Some(d) => {
@@ -255,7 +256,7 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
         None => args.source.load_resampled_with_label_names()?,
     };
     bars.finish();
-    let load_s = t.elapsed().as_secs_f64();
+    let (load_s, load_cpu) = (t.wall(), t.cpu());
 
     let Some(output) = args.output.as_ref() else {
         bail!("-o OUT.mmvi is required");
@@ -263,16 +264,17 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
     let (mut clustered, report) = transform::transform(&volume, &options, &bars).context("transform")?;
     clustered.set_label_names(&label_names);
 
-    let t = Instant::now();
+    let t = Stopwatch::start();
     bars.start("write", 0);
     clustered.save(output).with_context(|| format!("writing {}", output.display()))?;
     bars.finish();
-    let write_s = t.elapsed().as_secs_f64();
+    let (write_s, write_cpu) = (t.wall(), t.cpu());
     let file_bytes = std::fs::metadata(output).with_context(|| format!("{}", output.display()))?.len();
     let original = volume.resampled_bytes_u16();
     let ratio = original as f64 / file_bytes.max(1) as f64;
     let s = &report.seconds;
-    let total_s = t_total.elapsed().as_secs_f64();
+    let total_s = t_total.wall();
+    let c = &report.cpu_seconds;
 
     if args.json {
         let out = json!({
@@ -285,6 +287,11 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
                 "load": load_s, "weights": s.weights, "merge": s.merge, "cluster": s.cluster,
                 "coreset": s.coreset, "refine": s.refine,
                 "finalize": s.finalize, "write": write_s, "total": total_s,
+            },
+            "cpu_seconds": {
+                "load": load_cpu, "weights": c.weights, "merge": c.merge, "cluster": c.cluster,
+                "coreset": c.coreset, "refine": c.refine,
+                "finalize": c.finalize, "write": write_cpu, "total": t_total.cpu(),
             },
             "target": report.target,
             "algorithm": report.algorithm,

@@ -11,14 +11,14 @@
 //! - [`refine`]: voxel passes after clustering coarsely merged points (noisy float data);
 //! - [`clustered`]: the output type, table packing for the GPU, decoding;
 //! - [`file`]: the `.mmvi` file (layout in `docs/mmvi-format.md`);
-//! - [`synthetic`]: procedural volumes for benchmarks and tests.
-
-use std::time::Instant;
+//! - [`synthetic`]: procedural volumes for benchmarks and tests;
+//! - [`stopwatch`]: wall and CPU seconds per phase.
 
 use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::volume::ResampledVolume;
+use stopwatch::Stopwatch;
 
 pub mod clustered;
 pub mod file;
@@ -26,6 +26,7 @@ pub mod kdtree;
 pub mod kmeans;
 pub mod quantize;
 pub mod refine;
+pub mod stopwatch;
 pub mod synthetic;
 pub mod weights;
 
@@ -108,8 +109,10 @@ pub enum Algorithm {
 
 /// Default budget of merged points (2 Mi: 1.5 GB peak RSS on 25 M voxels of three modalities).
 pub const DEFAULT_MAX_POINTS: usize = 1 << 21;
-/// Default voxel passes after an adaptive merge.
-pub const DEFAULT_REFINE_PASSES: usize = 2;
+/// Default voxel passes that move centres after an adaptive merge (the last voxel assignment
+/// always runs). 0: on the noisy benchmark set two passes lowered the NAE by 0.4 % (0.00699 →
+/// 0.00696) for a third more CPU time (`BENCHMARKS.md`).
+pub const DEFAULT_REFINE_PASSES: usize = 0;
 /// Default Lloyd iterations on the merged points after their coreset.
 pub const DEFAULT_FINE_ITERATIONS: usize = 8;
 /// A coreset is clustered first when the merged points are more than twice as many as this
@@ -136,7 +139,8 @@ pub struct TransformOptions {
     /// Most merged points: where `quant_bits` gives more distinct vectors, a coarser grid is
     /// used (adaptive quantization) and the clustering ends with voxel passes.
     pub max_points: usize,
-    /// Voxel passes that move centres after an adaptive (coarser) merge; a last pass assigns.
+    /// Voxel passes that move centres after an adaptive (coarser) merge; a last pass assigns
+    /// (also with 0).
     pub refine_passes: usize,
     /// Lloyd iterations on all merged points after clustering their coreset, at most.
     pub fine_iterations: usize,
@@ -272,7 +276,10 @@ pub struct TransformReport {
     /// Tree searches, and point visits that the bounds made unnecessary.
     pub searches: u64,
     pub skipped: u64,
+    /// Wall seconds per phase (on a loaded machine they say little).
     pub seconds: PhaseSeconds,
+    /// CPU seconds (user + system, all threads) per phase ([`stopwatch`]).
+    pub cpu_seconds: PhaseSeconds,
 }
 
 fn validate_volume(volume: &ResampledVolume) -> Result<(), TransformError> {
@@ -338,23 +345,23 @@ pub fn transform(
     let n = volume.channels.len();
     let voxels = volume.grid.voxel_count();
     let mut seconds = PhaseSeconds::default();
+    let mut cpu = PhaseSeconds::default();
 
-    let t = Instant::now();
+    let t = Stopwatch::start();
     let steps = n as u64 * (options.weights.scheme.occlusion as u64 + options.weights.scheme.boundary as u64);
     progress.begin("weights", steps);
     let weights = weights::compute_weights(volume, &options.weights, &|| progress.advance(1))?;
     progress.end();
-    seconds.weights = t.elapsed().as_secs_f64();
+    (seconds.weights, cpu.weights) = (t.wall(), t.cpu());
 
-    let labels: Vec<bool> = volume.channels.iter().map(|c| c.labels).collect();
     let mut scale = ScaleReport::default();
     let (centres, ids, distinct, bits, iterations, rounds, searches, skipped) = match options.algorithm {
         Algorithm::Fast => {
-            let t = Instant::now();
+            let t = Stopwatch::start();
             progress.begin("merge", 0);
             let merged = quantize::merge_bounded(volume, &weights, options.quant_bits, options.max_points)?;
             progress.end();
-            seconds.merge = t.elapsed().as_secs_f64();
+            (seconds.merge, cpu.merge) = (t.wall(), t.cpu());
             progress.message(&format!(
                 "{} distinct vectors at {} bits, {} points at {} bits",
                 merged.distinct_at_requested,
@@ -365,9 +372,9 @@ pub fn transform(
             if progress.cancelled() {
                 return Err(TransformError::Cancelled);
             }
-            let t = Instant::now();
-            let c = cluster_merged(volume, &weights, &merged, options, labels, progress, &mut seconds)?;
-            seconds.cluster = t.elapsed().as_secs_f64();
+            let t = Stopwatch::start();
+            let c = cluster_merged(volume, &weights, &merged, options, progress, &mut seconds, &mut cpu)?;
+            (seconds.cluster, cpu.cluster) = (t.wall(), t.cpu());
             scale = c.scale;
             (
                 c.centres,
@@ -381,7 +388,7 @@ pub fn transform(
             )
         }
         Algorithm::PlainLloyd => {
-            let t = Instant::now();
+            let t = Stopwatch::start();
             let k = match options.target {
                 ClusterTarget::Clusters(k) => k,
                 ClusterTarget::Error(_) => {
@@ -401,13 +408,16 @@ pub fn transform(
                 options.tolerance,
                 progress,
             );
-            seconds.cluster = t.elapsed().as_secs_f64();
+            (seconds.cluster, cpu.cluster) = (t.wall(), t.cpu());
             let (centres, ids) = compact(r.centres, r.ids, n);
             (centres, ids, voxels, 0, r.iterations, 0, 0, 0)
         }
     };
 
-    let t = Instant::now();
+    if progress.cancelled() {
+        return Err(TransformError::Cancelled);
+    }
+    let t = Stopwatch::start();
     progress.begin("finalize", 0);
     let k = centres.len() / n;
     let table =
@@ -434,6 +444,7 @@ pub fn transform(
         searches,
         skipped,
         seconds: PhaseSeconds::default(),
+        cpu_seconds: PhaseSeconds::default(),
     };
     let provenance = serde_json::json!({
         "generator": format!("mmvi {}", env!("CARGO_PKG_VERSION")),
@@ -465,8 +476,8 @@ pub fn transform(
         provenance,
     };
     progress.end();
-    seconds.finalize = t.elapsed().as_secs_f64();
-    Ok((clustered, TransformReport { seconds, ..report }))
+    (seconds.finalize, cpu.finalize) = (t.wall(), t.cpu());
+    Ok((clustered, TransformReport { seconds, cpu_seconds: cpu, ..report }))
 }
 
 #[derive(Default)]
@@ -499,11 +510,12 @@ fn cluster_merged(
     weights: &Weights,
     merged: &quantize::Merged,
     options: &TransformOptions,
-    labels: Vec<bool>,
     progress: &dyn Progress,
     seconds: &mut PhaseSeconds,
+    cpu: &mut PhaseSeconds,
 ) -> Result<Clustering, TransformError> {
     let n = volume.channels.len();
+    let labels: Vec<bool> = volume.channels.iter().map(|c| c.labels).collect();
     let points = &merged.points;
     let mut scale = ScaleReport { merged_points: points.len(), ..Default::default() };
     let mut kopts = KMeansOptions {
@@ -520,7 +532,7 @@ fn cluster_merged(
         if points.len() > cells.saturating_mul(2)
             && let Some(b) = quantize::bits_for_cells(points, merged.bits, cells)
         {
-            let t = Instant::now();
+            let t = Stopwatch::start();
             let (core, _) = quantize::coarsen(points, b);
             scale.coreset_points = core.len();
             progress.message(&format!("coreset: {} points at {b} bits", core.len()));
@@ -529,7 +541,7 @@ fn cluster_merged(
             split_rounds = r.split_rounds;
             searches += r.searches;
             skipped += r.skipped;
-            seconds.coreset = t.elapsed().as_secs_f64();
+            (seconds.coreset, cpu.coreset) = (t.wall(), t.cpu());
             kopts.initial_centres = Some(r.centres);
             kopts.max_iterations = options.fine_iterations;
         }
@@ -540,7 +552,7 @@ fn cluster_merged(
     searches += r.searches;
     skipped += r.skipped;
     let (centres, ids) = if merged.bits < merged.requested_bits && r.clusters(n) > 0 {
-        let t = Instant::now();
+        let t = Stopwatch::start();
         let (centres, ids, report) =
             refine::refine(volume, weights, merged, r.centres, &labels, options.refine_passes, progress)?;
         searches += report.searched;
@@ -548,7 +560,7 @@ fn cluster_merged(
         iterations += report.passes;
         scale.refine = Some(report);
         let out = compact(centres, ids, n);
-        seconds.refine = t.elapsed().as_secs_f64();
+        (seconds.refine, cpu.refine) = (t.wall(), t.cpu());
         out
     } else {
         let ids = merged.point_of_voxel.par_iter().map(|&p| r.assignment[p as usize]).collect();

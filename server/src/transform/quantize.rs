@@ -8,6 +8,8 @@
 //! one cell share a cluster, and the weighted centroid of a cluster of points equals the
 //! weighted mean of its voxels.
 
+use std::sync::atomic::{AtomicU64, Ordering};
+
 use rayon::prelude::*;
 
 use crate::volume::ResampledVolume;
@@ -132,6 +134,152 @@ fn merge_at(
     bits: u32,
     max_points: usize,
 ) -> Result<Merged, TransformError> {
+    let key_bits = bits as usize * volume.channels.len();
+    // The bitmap pays where it is not much bigger than the voxels' own buffers.
+    if key_bits <= BITMAP_MAX_KEY_BITS as usize && (1u64 << key_bits) <= 64 * volume.grid.voxel_count() as u64
+    {
+        merge_bitmap(volume, weights, bits, max_points)
+    } else {
+        merge_sorted(volume, weights, bits, max_points)
+    }
+}
+
+/// Longest cell index (bits per modality × modalities) merged with a bitmap of the occupied
+/// cells instead of a sort: 2³⁰ bits are 128 MiB (10 bits × 3 modalities). The bitmap is
+/// used only with at least one voxel per 64 of its bits (the noisy 25 M-voxel set: yes;
+/// 7 M voxels of 8-bit MRI at 10 bits × 3: no, they sort as before).
+const BITMAP_MAX_KEY_BITS: u32 = 30;
+
+/// A bitmap over the cells of a grid, set from several threads.
+struct CellBitmap {
+    words: Vec<AtomicU64>,
+}
+
+impl CellBitmap {
+    fn new(key_bits: u32) -> CellBitmap {
+        let len = (1usize << key_bits).div_ceil(64);
+        CellBitmap { words: (0..len).map(|_| AtomicU64::new(0)).collect() }
+    }
+
+    #[inline]
+    fn set(&self, key: u32) {
+        let (w, bit) = (key as usize / 64, 1u64 << (key % 64));
+        // Most cells are set many times on smooth data: read before the locked write.
+        if self.words[w].load(Ordering::Relaxed) & bit == 0 {
+            self.words[w].fetch_or(bit, Ordering::Relaxed);
+        }
+    }
+
+    fn count(&self) -> usize {
+        self.words.par_iter().map(|w| w.load(Ordering::Relaxed).count_ones() as usize).sum()
+    }
+
+    /// The same cells on a grid of `coarse` bits per modality (from `bits`).
+    fn coarsen(&self, n: usize, bits: u32, coarse: u32) -> CellBitmap {
+        let out = CellBitmap::new(coarse * n as u32);
+        self.words.par_iter().enumerate().for_each(|(i, w)| {
+            let mut m = w.load(Ordering::Relaxed);
+            while m != 0 {
+                let key = (i * 64) as u64 + m.trailing_zeros() as u64;
+                out.set(coarsen_key(key, n, bits, coarse) as u32);
+                m &= m - 1;
+            }
+        });
+        out
+    }
+
+    /// Per word, the set bits in the words before it: the rank of a key is its point number
+    /// (points ordered by cell index, as the sorting merge orders them).
+    fn ranks(&self) -> Vec<u32> {
+        let counts: Vec<u32> =
+            self.words.par_iter().map(|w| w.load(Ordering::Relaxed).count_ones()).collect();
+        let mut acc = 0u32;
+        counts
+            .into_iter()
+            .map(|c| {
+                let r = acc;
+                acc += c;
+                r
+            })
+            .collect()
+    }
+
+    #[inline]
+    fn rank(&self, ranks: &[u32], key: u32) -> u32 {
+        let (w, b) = (key as usize / 64, key % 64);
+        let below = self.words[w].load(Ordering::Relaxed) & ((1u64 << b) - 1);
+        ranks[w] + below.count_ones()
+    }
+}
+
+/// [`merge_sorted`] for short cell indices: the occupied cells are marked in a bitmap (one
+/// pass over the voxels, no sort), the distinct count at every coarser grid comes from the
+/// bitmap's set bits, and a voxel's point number is the rank of its cell among the occupied
+/// ones. The same points in the same order as the sorting merge.
+fn merge_bitmap(
+    volume: &ResampledVolume,
+    weights: &Weights,
+    bits: u32,
+    max_points: usize,
+) -> Result<Merged, TransformError> {
+    let n = volume.channels.len();
+    let voxels = volume.grid.voxel_count();
+    if voxels > u32::MAX as usize {
+        return Err(TransformError::TooManyVoxels { voxels: voxels as u64, limit: u32::MAX as u64 });
+    }
+    let levels = (1u64 << bits) as f32;
+    let max_q = (1u64 << bits) - 1;
+    let channels: Vec<&[f32]> = volume.channels.iter().map(|c| c.data.as_slice()).collect();
+    // Each voxel's cell index, in the buffer that ends as its point number.
+    let mut point_of_voxel = vec![0u32; voxels];
+    let fine = CellBitmap::new(bits * n as u32);
+    point_of_voxel.par_chunks_mut(BLOCK).enumerate().for_each(|(b, keys)| {
+        for (o, k) in keys.iter_mut().enumerate() {
+            let v = b * BLOCK + o;
+            let mut key = 0u32;
+            for (i, c) in channels.iter().enumerate() {
+                let x = c[v];
+                let x = if x.is_nan() { 0.0 } else { x };
+                let q = ((x * levels) as i64).clamp(0, max_q as i64) as u32;
+                key |= q << (bits as usize * i);
+            }
+            *k = key;
+            fine.set(key);
+        }
+    });
+    let distinct = fine.count();
+    let (mut used, mut used_bits, mut p) = (fine, bits, distinct);
+    if distinct > max_points && bits > 1 {
+        // Adaptive quantization: the finest coarser grid whose occupied cells fit the budget.
+        let mut coarse = bits - 1;
+        loop {
+            used = used.coarsen(n, used_bits, coarse);
+            (used_bits, p) = (coarse, used.count());
+            if p <= max_points || coarse == 1 {
+                break;
+            }
+            coarse -= 1;
+        }
+        // The cell of every voxel on that grid (a power-of-two grid: the fine cell's bits
+        // shifted, exactly the cell the coarse quantization of the value gives).
+        point_of_voxel.par_iter_mut().for_each(|k| *k = coarsen_key(*k as u64, n, bits, used_bits) as u32);
+    }
+    let ranks = used.ranks();
+    point_of_voxel.par_iter_mut().for_each(|k| *k = used.rank(&ranks, *k));
+    drop(ranks);
+    drop(used);
+    let mut m = accumulate(volume, weights, point_of_voxel, p, used_bits);
+    m.distinct_at_requested = distinct;
+    Ok(m)
+}
+
+/// The merge by sorting `(cell, voxel)` pairs, for any cell-index length.
+fn merge_sorted(
+    volume: &ResampledVolume,
+    weights: &Weights,
+    bits: u32,
+    max_points: usize,
+) -> Result<Merged, TransformError> {
     let n = volume.channels.len();
     let voxels = volume.grid.voxel_count();
     if voxels > u32::MAX as usize {
@@ -190,7 +338,7 @@ fn merge_at(
             coarse -= 1;
         }
         drop(cells);
-        let mut m = merge_at(volume, weights, coarse, usize::MAX)?;
+        let mut m = merge_sorted(volume, weights, coarse, usize::MAX)?;
         m.distinct_at_requested = p;
         return Ok(m);
     }
@@ -204,9 +352,22 @@ fn merge_at(
     drop(local);
     drop(cells);
 
-    // 3. Per point: Σ w, Σ w·x, count. Summed per fixed group of consecutive voxels, groups
-    //    added in order (deterministic); groups keep their own P-sized sums, so with many
-    //    points one group is used.
+    Ok(accumulate(volume, weights, point_of_voxel, p, bits))
+}
+
+/// Step 3 of a merge: per point `Σ w`, `Σ w·x` and the count, from each voxel's point.
+fn accumulate(
+    volume: &ResampledVolume,
+    weights: &Weights,
+    point_of_voxel: Vec<u32>,
+    p: usize,
+    bits: u32,
+) -> Merged {
+    let n = volume.channels.len();
+    let voxels = point_of_voxel.len();
+    let channels: Vec<&[f32]> = volume.channels.iter().map(|c| c.data.as_slice()).collect();
+    // Summed per fixed group of consecutive voxels, groups added in order (deterministic);
+    // groups keep their own P-sized sums, so with many points one group is used.
     let groups = if p * n * 16 * GROUPS <= GROUP_BYTES { GROUPS } else { 1 };
     let per_group = voxels.div_ceil(groups);
     type Sums = (Vec<f64>, Vec<f64>, Vec<u32>);
@@ -241,13 +402,13 @@ fn merge_at(
         *m = if sw[j] > 0.0 { swx[j] / sw[j] } else { 0.0 } as f32;
         *a = (sw[j] / c) as f32;
     });
-    Ok(Merged {
+    Merged {
         points: WeightedPoints { dims: n, means, axis, counts },
         point_of_voxel,
         bits,
         requested_bits: bits,
         distinct_at_requested: p,
-    })
+    }
 }
 
 /// A weighted coreset of `points`: the points merged again on a grid of `bits` per modality
@@ -389,6 +550,37 @@ mod tests {
             assert!((a - b).abs() < 1e-6);
         }
         assert_eq!(bits_for_cells(&full.points, 10, 20), Some(m.bits));
+    }
+
+    #[test]
+    fn bitmap_and_sorting_merges_give_the_same_points() {
+        let mut s = 0x9e3779b97f4a7c15u64;
+        let mut r = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        };
+        // Three noisy modalities, a few values outside [0, 1] and exactly on cell edges.
+        let mut chans: Vec<Vec<f32>> = (0..3).map(|_| (0..6000).map(|_| r() * 1.2 - 0.1).collect()).collect();
+        chans[0][..4].copy_from_slice(&[0.0, 1.0, 0.5, 0.25]);
+        let v = volume(chans);
+        let w = Weights::PerVoxel((0..3).map(|_| (0..6000).map(|_| 0.01 + r()).collect()).collect());
+        for max in [usize::MAX, 4000, 700, 30, 1] {
+            let a = merge_bitmap(&v, &w, 10, max).unwrap();
+            let b = merge_sorted(&v, &w, 10, max).unwrap();
+            assert_eq!((a.bits, a.distinct_at_requested), (b.bits, b.distinct_at_requested), "max {max}");
+            assert_eq!(a.point_of_voxel, b.point_of_voxel, "max {max}");
+            assert_eq!(a.points, b.points, "max {max}");
+            assert!(a.points.len() <= max || a.bits == 1);
+        }
+        // Two modalities at 10 bits take the bitmap path too.
+        let two = volume(v.channels[..2].iter().map(|c| c.data.clone()).collect());
+        let w2 = Weights::Uniform(vec![1.0, 1.0]);
+        assert_eq!(
+            merge(&two, &w2, 10).unwrap().points,
+            merge_sorted(&two, &w2, 10, usize::MAX).unwrap().points
+        );
     }
 
     #[test]

@@ -370,6 +370,8 @@ fn lloyd_reports_iterations_and_a_cancel_stops_it_at_the_next_check() {
 #[test]
 fn a_cancel_inside_the_voxel_passes_stops_them() {
     let (v, o) = scalable_case();
+    // Passes that move centres, then the last assignment: the cancel acts between passes.
+    let o = TransformOptions { refine_passes: 2, ..o };
     let p = CancelAt::new("refine");
     let e = transform(&v, &o, &p).unwrap_err();
     assert!(matches!(e, TransformError::Cancelled), "{e}");

@@ -28,6 +28,11 @@
 //!    of slices along z. That is O(1) per voxel and bin whatever r is, so the whole weight costs
 //!    O(B · N) simple additions instead of O(N · (2r+1)³). Bins absent from a slab's slices
 //!    are skipped, and each voxel only gathers the three bins it needs.
+//! 4. **Histograms where they fit.** With at most 32 bins and r ≤ 2 (the counts fit a byte;
+//!    the defaults), the box sums run once over per-voxel B-byte histograms instead of once
+//!    per bin (the window's histogram slides along x; rows and slices add as byte vectors):
+//!    the same integer counts, combined in the same order, so the same weights bit for bit,
+//!    several times faster on noisy data, where every bin occurs in every slice.
 //!
 //! Work is split into slabs of z-slices (with an r-slice halo) processed in parallel; every
 //! voxel's value depends only on integer counts, so the result does not depend on threads.
@@ -290,6 +295,118 @@ fn extent(i: usize, r: usize, n: usize) -> usize {
 /// Occlusion weight `1 − occ(x)` of one modality (see the module notes for the
 /// approximation). `data` is x fastest with `dims`.
 pub fn occlusion_weights(data: &[f32], dims: [usize; 3], radius: usize, delta: f32) -> Vec<f32> {
+    let bins = Binning::new(delta).bins;
+    let side = 2 * radius as u64 + 1;
+    if bins <= HIST_MAX_BINS && side.pow(3) <= u8::MAX as u64 {
+        occlusion_weights_by_histograms(data, dims, radius, delta)
+    } else {
+        occlusion_weights_by_bins(data, dims, radius, delta)
+    }
+}
+
+/// Most bins (1/δ) and largest cube (the counts must fit a u8: radius ≤ 2) for which the
+/// occlusion is counted with per-voxel histograms.
+const HIST_MAX_BINS: usize = 32;
+
+/// [`occlusion_weights`] with one box sum of per-voxel bin histograms instead of one box sum
+/// per bin: the window's histogram slides along x (two updates per voxel), then the rows'
+/// histograms are summed along y and the slices' along z by running sums of `B`-byte vectors.
+/// The same integer counts, combined in the same order, as [`occlusion_weights_by_bins`]:
+/// the same weights, bit for bit, at a fraction of the work on noisy data (where every bin
+/// occurs in every slice).
+fn occlusion_weights_by_histograms(data: &[f32], dims: [usize; 3], radius: usize, delta: f32) -> Vec<f32> {
+    let [nx, ny, nz] = dims;
+    let slice = nx * ny;
+    let n = slice * nz;
+    assert_eq!(data.len(), n, "occlusion_weights: data length does not match dims");
+    if n == 0 {
+        return Vec::new();
+    }
+    let binning = Binning::new(delta);
+    let nb = binning.bins;
+    let bins: Vec<u8> = data.par_iter().map(|&x| binning.locate(x).0 as u8).collect();
+    let r = radius;
+    let ring = 2 * r + 2;
+    let threads = rayon::current_num_threads().max(1);
+    let slab = nz.div_ceil(threads * 2).max(1);
+    let mut out = vec![0f32; n];
+    out.par_chunks_mut(slab * slice).enumerate().for_each(|(s, out_slab)| {
+        let z0 = s * slab;
+        let z1 = (z0 + slab).min(nz);
+        // 2D box histograms of the slices in the window (ring buffer by z), their running
+        // sum over z, and the per-row histograms of one slice.
+        let mut boxes = vec![vec![0u8; slice * nb]; ring];
+        let mut acc = vec![0u8; slice * nb];
+        let mut rows = vec![0u8; slice * nb];
+        let box_2d = |z: usize, rows: &mut [u8], out: &mut [u8]| {
+            let src = &bins[z * slice..(z + 1) * slice];
+            for (row, dst) in src.chunks_exact(nx).zip(rows.chunks_exact_mut(nx * nb)) {
+                let mut h = [0u8; HIST_MAX_BINS];
+                for &b in &row[..(r + 1).min(nx)] {
+                    h[b as usize] += 1;
+                }
+                for (x, d) in dst.chunks_exact_mut(nb).enumerate() {
+                    d.copy_from_slice(&h[..nb]);
+                    if x + r + 1 < nx {
+                        h[row[x + r + 1] as usize] += 1;
+                    }
+                    if x >= r {
+                        h[row[x - r] as usize] -= 1;
+                    }
+                }
+            }
+            let w = nx * nb;
+            let mut col = vec![0u8; w];
+            for y in 0..=r.min(ny - 1) {
+                col.iter_mut().zip(&rows[y * w..(y + 1) * w]).for_each(|(c, &v)| *c += v);
+            }
+            for y in 0..ny {
+                out[y * w..(y + 1) * w].copy_from_slice(&col);
+                if y + r + 1 < ny {
+                    col.iter_mut().zip(&rows[(y + r + 1) * w..(y + r + 2) * w]).for_each(|(c, &v)| *c += v);
+                }
+                if y >= r {
+                    col.iter_mut().zip(&rows[(y - r) * w..(y - r + 1) * w]).for_each(|(c, &v)| *c -= v);
+                }
+            }
+        };
+        for z in z0.saturating_sub(r)..(z0 + r + 1).min(nz) {
+            box_2d(z, &mut rows, &mut boxes[z % ring]);
+            acc.iter_mut().zip(&boxes[z % ring]).for_each(|(a, &v)| *a += v);
+        }
+        for z in z0..z1 {
+            if z > z0 {
+                if z + r < nz {
+                    let slot = (z + r) % ring;
+                    box_2d(z + r, &mut rows, &mut boxes[slot]);
+                    acc.iter_mut().zip(&boxes[slot]).for_each(|(a, &v)| *a += v);
+                }
+                if z > r {
+                    acc.iter_mut().zip(&boxes[(z - r - 1) % ring]).for_each(|(a, &v)| *a -= v);
+                }
+            }
+            let lo = (z - z0) * slice;
+            for (i, o) in out_slab[lo..lo + slice].iter_mut().enumerate() {
+                let v = z * slice + i;
+                let (b, f) = binning.locate(data[v]);
+                let h = &acc[i * nb..(i + 1) * nb];
+                // As the per-bin sums add them: bin b − 1, then b, then b + 1.
+                let mut count = if b > 0 { (1.0 - f) * h[b - 1] as f32 } else { 0.0 };
+                count += h[b] as f32;
+                if b + 1 < nb {
+                    count += f * h[b + 1] as f32;
+                }
+                let (x, y) = (i % nx, i / nx);
+                let nr = (extent(x, r, nx) * extent(y, r, ny) * extent(z, r, nz)) as f32;
+                *o = (1.0 - count / nr).clamp(0.0, 1.0);
+            }
+        }
+    });
+    out
+}
+
+/// [`occlusion_weights`] by one box sum per bin (any number of bins and radius).
+fn occlusion_weights_by_bins(data: &[f32], dims: [usize; 3], radius: usize, delta: f32) -> Vec<f32> {
     let [nx, ny, nz] = dims;
     let slice = nx * ny;
     let n = slice * nz;
@@ -617,6 +734,27 @@ mod tests {
             let slow = naive(&data, dims, r, delta);
             for (i, (a, b)) in fast.iter().zip(&slow).enumerate() {
                 assert!((a - b).abs() < 1e-5, "dims {dims:?} r {r} voxel {i}: {a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn occlusion_by_histograms_equals_occlusion_by_bins_bit_for_bit() {
+        for (dims, r, delta) in [
+            ([23, 17, 13], 2, 0.05),
+            ([9, 31, 7], 1, 0.1),
+            ([40, 3, 11], 2, 1.0 / 32.0),
+            ([2, 2, 9], 2, 0.3),
+            ([1, 1, 1], 0, 0.5),
+        ] {
+            let n = dims.iter().product();
+            // Continuous values with a few outside [0, 1] (clamped into the end bins).
+            let data: Vec<f32> = noise(n, 11).iter().map(|v| v * 1.1 - 0.05).collect();
+            let a = occlusion_weights_by_histograms(&data, dims, r, delta);
+            let b = occlusion_weights_by_bins(&data, dims, r, delta);
+            assert_eq!(a.len(), b.len());
+            for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+                assert_eq!(x.to_bits(), y.to_bits(), "dims {dims:?} r {r} δ {delta} voxel {i}: {x} vs {y}");
             }
         }
     }
