@@ -41,6 +41,7 @@ fn json_report_has_the_promised_keys_and_the_seed_fixes_the_file() {
     }
     for phase in ["load", "weights", "merge", "cluster", "finalize", "write", "total"] {
         assert!(j["seconds"][phase].as_f64().is_some(), "seconds.{phase}");
+        assert!(j["cpu_seconds"][phase].as_f64().is_some_and(|v| v >= 0.0), "cpu_seconds.{phase}");
     }
     assert!(j["distinct_vectors"].as_u64().unwrap() >= 64);
     assert!(j["iterations"].as_u64().unwrap() > 0);

@@ -54,11 +54,12 @@ mod tests {
 
     #[test]
     fn cpu_time_grows_with_work() {
-        let Some(before) = process_cpu_seconds() else {
-            // Only Linux has /proc; the figure is then reported as 0.
-            assert!(!cfg!(target_os = "linux"), "/proc/self/stat unreadable on Linux");
-            return;
-        };
+        let before = process_cpu_seconds();
+        if cfg!(target_os = "linux") {
+            assert!(before.is_some(), "/proc/self/stat unreadable on Linux");
+        }
+        // Only Linux has /proc; elsewhere the figure is reported as 0.
+        let Some(before) = before else { return };
         let t = Stopwatch::start();
         // Spin until the process clock has ticked (work, not sleep: sleeping uses no CPU).
         let mut x = 0u64;
