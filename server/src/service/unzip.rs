@@ -5,7 +5,8 @@
 //!
 //! An archive is untrusted input: entries that would land outside the folder (absolute paths,
 //! `..`), symbolic links and special files are refused with the entry named; macOS's
-//! `__MACOSX/` and hidden files are skipped; the bytes actually written (not what the headers
+//! `__MACOSX/` and hidden files are skipped, except Zarr v2's metadata (`.zattrs`, `.zgroup`,
+//! `.zarray`, `.zmetadata`: a zipped OME-Zarr image needs them); the bytes actually written (not what the headers
 //! claim) are counted against a budget, and so is the number of entries, so a zip bomb stops
 //! at the budget; the job's cancel flag is checked per entry and per 4 MiB written. On any
 //! error the partly written folder is left to the job's work folder, which the job removes.
@@ -14,6 +15,9 @@ use std::io::{Read, Write};
 use std::path::{Component, Path, PathBuf};
 
 use crate::volume::Cancel;
+
+/// Hidden names that are kept: Zarr v2's metadata files.
+const ZARR_METADATA: [&str; 4] = [".zattrs", ".zgroup", ".zarray", ".zmetadata"];
 
 /// Most entries in one archive.
 pub const MAX_ENTRIES: usize = 100_000;
@@ -43,7 +47,7 @@ fn relative_name(raw: &str) -> Result<Option<PathBuf>, String> {
         match c {
             Component::Normal(s) => {
                 let s = s.to_string_lossy();
-                if s.starts_with('.') || s == "__MACOSX" {
+                if (s.starts_with('.') && !ZARR_METADATA.contains(&&*s)) || s == "__MACOSX" {
                     return Ok(None); // hidden files and macOS metadata: skipped
                 }
                 out.push(&*s);
@@ -147,6 +151,8 @@ mod tests {
                 ("ct/sub/b.dcm", b"bbb"),
                 ("__MACOSX/ct/._a.dcm", b"x"),
                 ("ct/.DS_Store", b"x"),
+                ("ct/img.zarr/.zattrs", b"{}"),
+                ("ct/img.zarr/0/.zarray", b"{}"),
             ],
         );
         let dest = d.path().join("ct");
@@ -154,6 +160,7 @@ mod tests {
         assert_eq!(std::fs::read(dest.join("ct/a.dcm")).unwrap(), b"aa");
         assert_eq!(std::fs::read(dest.join("ct/sub/b.dcm")).unwrap(), b"bbb");
         assert!(!dest.join("__MACOSX").exists() && !dest.join("ct/.DS_Store").exists());
+        assert!(dest.join("ct/img.zarr/.zattrs").is_file() && dest.join("ct/img.zarr/0/.zarray").is_file());
         assert!(is_zip("CT.ZIP") && !is_zip(".zip") && folder_name("ct.zip") == "ct");
     }
 
