@@ -646,6 +646,7 @@ mod tests {
             ("MMVI_MAX_FIELD_BYTES", "77"),
             ("MMVI_MAX_FRAME_COST", "77"),
             ("MMVI_FRAME_QUOTA_PER_MINUTE", "1e12"),
+            ("MMVI_BACKEND", "cpu"),
         ];
         assert_eq!(pairs.len(), ENV_VARS.len(), "the test names every variable");
         let l = ConfigLayer::from_env(env(&pairs)).unwrap();
@@ -685,6 +686,7 @@ mod tests {
         );
         assert_eq!(cfg.max_frame_cost, 77.0);
         assert_eq!(cfg.frame_quota_per_minute, 1e12);
+        assert_eq!(cfg.backend, crate::render::backend::BackendChoice::Cpu);
     }
 
     #[test]
