@@ -479,7 +479,8 @@ impl<'a> ClusteredField<'a> {
 
 /// Mirrors `project_camera`: (pixel x, pixel y, depth, pixel cross-section, view direction).
 pub fn project_camera(frame: &FrameUniform, pixel_area: f32, x: Vec3) -> Option<(f32, f32, f32, f32, Vec3)> {
-    let (eye, fwd, right, up) = (Vec3::from(frame.eye), Vec3::from(frame.forward), Vec3::from(frame.right), Vec3::from(frame.up));
+    let (eye, fwd, right, up) =
+        (Vec3::from(frame.eye), Vec3::from(frame.forward), Vec3::from(frame.right), Vec3::from(frame.up));
     let v = x - eye;
     let z = v.dot(fwd);
     let (sx, sy, depth, area, dir);
