@@ -124,6 +124,10 @@ pub fn render(
 
 type FrameParts = (Vec<u8>, Vec<f32>, DeferredStats);
 
+/// One thread group's share of a light pass: its accumulation buffer (linear RGB per pixel),
+/// its ray counts, rays cast, rays skipped.
+type GroupLight = (Vec<[f32; 3]>, RayCounts, u64, u64);
+
 #[allow(clippy::too_many_arguments)]
 fn frame(
     field: &ClusteredField<'_>,
@@ -196,7 +200,7 @@ fn frame(
         // Light rays: group g takes the texel rows g, g + groups, ... and splats into its own
         // buffer; the buffers are summed in group order.
         let t0 = Instant::now();
-        let parts: Vec<Option<(Vec<[f32; 3]>, RayCounts, u64, u64)>> = (0..groups)
+        let parts: Vec<Option<GroupLight>> = (0..groups)
             .into_par_iter()
             .map(|g| {
                 let mut acc = vec![[0.0f32; 3]; pixels];
