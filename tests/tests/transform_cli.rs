@@ -53,10 +53,15 @@ fn json_report_has_the_promised_keys_and_the_seed_fixes_the_file() {
 fn text_report_and_progress_off_a_terminal() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("t.mmvi");
-    let o = transform(&["--synthetic", "30x30x8", "-k", "16", "-o", out.to_str().unwrap()]);
+    // `--device cpu`: `auto` lists the wgpu adapters, and a Vulkan loader may print its own
+    // complaints (XDG_RUNTIME_DIR) on stderr, which is not what this test is about.
+    let o =
+        transform(&["--synthetic", "30x30x8", "-k", "16", "--device", "cpu", "-o", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = String::from_utf8_lossy(&o.stdout);
-    for needle in ["clusters: 16", "distinct vectors:", "NAE:", "weighted NAE:", "compression:", "seconds:"] {
+    for needle in
+        ["on cpu", "clusters: 16", "distinct vectors:", "NAE:", "weighted NAE:", "compression:", "seconds:"]
+    {
         assert!(text.contains(needle), "missing {needle:?} in\n{text}");
     }
     // stderr is a pipe here: no progress bars.
@@ -87,6 +92,10 @@ fn bad_options_fail_with_a_message() {
         ),
         (vec!["--synthetic", "8x8", "-o", o], "WxHxD"),
         (vec!["--synthetic", "8x8x8", "-k", "0", "-o", o], "at least one cluster"),
+        (
+            vec!["--synthetic", "8x8x8", "--device", "tpu", "-o", o],
+            "unknown device `tpu`: expected cpu, gpu or auto",
+        ),
     ] {
         let r = transform(&args);
         assert!(!r.status.success(), "{args:?} should fail");

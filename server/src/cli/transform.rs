@@ -94,12 +94,21 @@ pub struct TransformArgs {
     /// Benchmark baseline: plain Lloyd on every voxel, brute-force assignment (slow).
     #[arg(long)]
     pub plain_lloyd: bool,
+    /// Where the clustering's assignment searches run: cpu, gpu (the adapter MMVI_ADAPTER
+    /// names, else the best one; software adapters such as lavapipe included) or auto (the GPU
+    /// only on a hardware adapter, else the CPU).
+    #[arg(long, value_name = "cpu|gpu|auto", default_value = "auto", value_parser = parse_device)]
+    pub device: transform::ClusterDevice,
     /// Output file (.mmvi).
     #[arg(short = 'o', long, value_name = "OUT.mmvi", required_unless_present = "export_synthetic")]
     pub output: Option<PathBuf>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+}
+
+fn parse_device(s: &str) -> Result<transform::ClusterDevice, String> {
+    s.parse()
 }
 
 fn parse_scheme(s: &str) -> Result<WeightScheme, String> {
@@ -212,6 +221,7 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
         refine_passes: args.refine_passes,
         fine_iterations: args.fine_iterations,
         coreset_min_points: args.coreset_min_points,
+        device: args.device,
     };
     options.validate()?;
 
@@ -295,6 +305,7 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
             },
             "target": report.target,
             "algorithm": report.algorithm,
+            "device": report.device,
             "weights": options.weights.scheme.to_string(),
             "voxels": report.voxels,
             "dims": volume.grid.dims,
@@ -344,8 +355,8 @@ pub fn run(args: TransformArgs) -> anyhow::Result<()> {
         );
     }
     println!(
-        "clusters: {} ({:.1} voxels per cluster), {} iterations, {} split rounds",
-        report.clusters, report.voxels_per_cluster, report.iterations, report.split_rounds
+        "clusters: {} ({:.1} voxels per cluster), {} iterations, {} split rounds, on {}",
+        report.clusters, report.voxels_per_cluster, report.iterations, report.split_rounds, report.device
     );
     let per: Vec<String> = report.per_modality.iter().map(|m| format!("{} {:.5}", m.name, m.nae)).collect();
     println!("NAE: {:.5} ({}), weighted NAE: {:.5}", report.nae, per.join(", "), report.weighted_nae);

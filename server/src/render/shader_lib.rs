@@ -37,6 +37,7 @@ pub const SOURCES: &[(&str, &str)] = &[
     ("deferred_entry.wgsl", include_str!("../../../shaders/deferred_entry.wgsl")),
     ("deferred_light.wgsl", include_str!("../../../shaders/deferred_light.wgsl")),
     ("deferred_resolve.wgsl", include_str!("../../../shaders/deferred_resolve.wgsl")),
+    ("transform_assign.wgsl", include_str!("../../../shaders/transform_assign.wgsl")),
 ];
 
 /// The shaders that are pipelines (the rest, under `lib/`, are only included).

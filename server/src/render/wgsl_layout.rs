@@ -13,6 +13,7 @@ use super::deferred::{DeferredKey, DeferredPass};
 use super::shader_lib;
 use super::uniforms::{FrameUniform, LightUniform, VolumeUniform};
 use super::volume_gpu::Sampling;
+use crate::transform::gpu_kmeans::AssignUniform;
 
 /// A Rust twin: WGSL struct name, Rust type name, size, and (member, offset) in order.
 struct Twin {
@@ -44,6 +45,7 @@ fn twins() -> Vec<Twin> {
             ]
         ),
         twin!("LightInfo", LightUniform, [vector, point, radiance, distance2]),
+        twin!("AssignInfo", AssignUniform, [queries, centres, groups_x, pad0]),
         twin!("ClipInfo", ClipUniform, [lo, plane_count, hi, pad0, planes]),
         twin!(
             "FrameInfo",

@@ -640,6 +640,9 @@ pub struct TransformPipeline {
     pub max_voxels: u64,
     /// Host-memory budget of one upload's load ([`crate::volume::LoadLimits::max_load_bytes`]).
     pub max_load_bytes: u64,
+    /// Where the transform clusters: from the config key `backend` (`auto`: the GPU on a
+    /// hardware adapter, else the CPU; `gpu`; `cpu`), see [`crate::transform::gpu_kmeans`].
+    pub device: crate::transform::ClusterDevice,
 }
 
 /// Transform progress → job progress: the clustering stages fill 0.3–0.9 of the bar.
@@ -765,7 +768,7 @@ impl Pipeline for TransformPipeline {
         let label_names = volume.label_names();
         drop(volume);
         ctx.progress("clustering", 0.3)?;
-        let mut options = TransformOptions::default();
+        let mut options = TransformOptions { device: self.device, ..TransformOptions::default() };
         if let Some(k) = input.clusters {
             options.target = ClusterTarget::Clusters(k);
         }

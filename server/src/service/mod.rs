@@ -161,6 +161,11 @@ impl AppState {
             Arc::new(jobs::TransformPipeline {
                 max_voxels: config.max_voxels,
                 max_load_bytes: config.max_load_bytes(),
+                device: match config.backend {
+                    crate::render::backend::BackendChoice::Auto => crate::transform::ClusterDevice::Auto,
+                    crate::render::backend::BackendChoice::Gpu => crate::transform::ClusterDevice::Gpu,
+                    crate::render::backend::BackendChoice::Cpu => crate::transform::ClusterDevice::Cpu,
+                },
             })
         });
         let job_limits = jobs::JobLimits {

@@ -34,10 +34,11 @@ use serde::Serialize;
 
 use crate::volume::ResampledVolume;
 
+use super::gpu_kmeans::GpuAssigner;
 use super::kdtree::KdTree;
 use super::quantize::WeightedPoints;
 use super::weights::Weights;
-use super::{Cancelled, Progress};
+use super::{Cancelled, Progress, TransformError};
 
 /// How many clusters.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -143,6 +144,10 @@ struct ClusterStat {
 
 struct State<'a> {
     pts: &'a WeightedPoints,
+    /// Searches on the GPU instead of the k-d tree ([`super::gpu_kmeans`]).
+    gpu: Option<&'a GpuAssigner>,
+    /// Asked between GPU dispatches.
+    progress: &'a dyn Progress,
     n: usize,
     labels: Vec<bool>,
     centres: Vec<f32>,
@@ -179,7 +184,71 @@ impl<'a> State<'a> {
     }
 
     /// Assigns every point whose bounds do not rule a change out. Returns how many changed.
-    fn assign(&mut self) -> u64 {
+    fn assign(&mut self) -> Result<u64, TransformError> {
+        match self.gpu {
+            Some(gpu) => self.assign_gpu(gpu),
+            None => Ok(self.assign_cpu()),
+        }
+    }
+
+    /// [`State::assign`] with the searches on the GPU: the bounds decide on the CPU which points
+    /// need one, the GPU finds their nearest and second-nearest centre (brute force), which give
+    /// the new upper and lower bound.
+    fn assign_gpu(&mut self, gpu: &GpuAssigner) -> Result<u64, TransformError> {
+        let n = self.n;
+        let mut upper = std::mem::take(&mut self.upper);
+        let me = &*self;
+        let parts: Vec<(Vec<u32>, u64)> = upper
+            .par_chunks_mut(CHUNK)
+            .enumerate()
+            .map(|(ci, up)| {
+                let (mut need, mut skipped) = (Vec::new(), 0);
+                for (j, u) in up.iter_mut().enumerate() {
+                    let p = ci * CHUNK + j;
+                    if *u <= me.lower[p] {
+                        skipped += 1;
+                        continue;
+                    }
+                    *u = me.dist2(p, me.assign[p] as usize).sqrt();
+                    if *u <= me.lower[p] {
+                        skipped += 1;
+                        continue;
+                    }
+                    need.push(p as u32);
+                }
+                (need, skipped)
+            })
+            .collect();
+        self.upper = upper;
+        let mut need = Vec::new();
+        for (v, skipped) in parts {
+            need.extend(v);
+            self.skipped += skipped;
+        }
+        let queries: Vec<f32> = need
+            .par_iter()
+            .flat_map_iter(|&p| {
+                let p = p as usize;
+                self.pts.mean(p).iter().chain(self.pts.axis(p)).copied()
+            })
+            .collect();
+        let found = gpu.nearest2(&self.centres, n, &queries, self.progress)?;
+        drop(queries);
+        let mut changed = 0;
+        for (&p, r) in need.iter().zip(&found) {
+            let p = p as usize;
+            if r.index != self.assign[p] {
+                changed += 1;
+            }
+            self.assign[p] = r.index;
+            self.upper[p] = r.d1.sqrt();
+            self.lower[p] = r.d2.sqrt();
+        }
+        self.searches += need.len() as u64;
+        Ok(changed)
+    }
+
+    fn assign_cpu(&mut self) -> u64 {
         let tree = KdTree::build(&self.centres, self.n);
         let mut assign = std::mem::take(&mut self.assign);
         let mut upper = std::mem::take(&mut self.upper);
@@ -477,11 +546,11 @@ impl<'a> State<'a> {
         split
     }
 
-    fn lloyd(&mut self) -> (u64, f64) {
-        let changed = self.assign();
+    fn lloyd(&mut self) -> Result<(u64, f64), TransformError> {
+        let changed = self.assign()?;
         let objective = self.update();
         self.iterations += 1;
-        (changed, objective)
+        Ok((changed, objective))
     }
 
     fn weighted_error(&self) -> f64 {
@@ -574,6 +643,18 @@ pub fn weighted_kmeans(
     options: &KMeansOptions,
     progress: &dyn Progress,
 ) -> Result<KMeansResult, Cancelled> {
+    // Without a GPU the only error is a cancel.
+    weighted_kmeans_on(points, options, progress, None).map_err(|_| Cancelled)
+}
+
+/// [`weighted_kmeans`] with the assignment searches on `gpu` where given
+/// ([`super::gpu_kmeans`]); fails also where the GPU does.
+pub fn weighted_kmeans_on(
+    points: &WeightedPoints,
+    options: &KMeansOptions,
+    progress: &dyn Progress,
+    gpu: Option<&GpuAssigner>,
+) -> Result<KMeansResult, TransformError> {
     let n = points.dims;
     let p = points.len();
     let wanted = match options.target {
@@ -608,6 +689,8 @@ pub fn weighted_kmeans(
     let amax_sqrt = (0..p).map(|q| points.axis(q).iter().copied().fold(0f32, f32::max).sqrt()).collect();
     let mut st = State {
         pts: points,
+        gpu,
+        progress,
         n,
         labels: options.labels.clone(),
         centres: vec![0.5; n],
@@ -633,7 +716,7 @@ pub fn weighted_kmeans(
     if let Some(c) = initial {
         // Start from given centres: the first assignment searches every point.
         st.centres = c.clone();
-        st.assign();
+        st.assign()?;
     }
     let mut rng = SplitMix64(options.seed);
     let mut objective = st.update();
@@ -645,7 +728,7 @@ pub fn weighted_kmeans(
     let mut rounds = 0;
     while initial.is_none() && !done(&st) {
         if progress.cancelled() {
-            return Err(Cancelled);
+            return Err(TransformError::Cancelled);
         }
         let k = st.k();
         // Grow by a fraction per round (splitting everything at once gives worse optima).
@@ -659,7 +742,7 @@ pub fn weighted_kmeans(
         }
         rounds += 1;
         for _ in 0..options.iterations_per_split.max(1) {
-            objective = st.lloyd().1;
+            objective = st.lloyd()?.1;
         }
         progress.advance((st.k() - k) as u64);
         progress.message(&format!("K = {}, weighted error {:.5}", st.k(), st.weighted_error()));
@@ -668,10 +751,10 @@ pub fn weighted_kmeans(
     progress.begin("lloyd", options.max_iterations as u64);
     for i in 0..options.max_iterations {
         if progress.cancelled() {
-            return Err(Cancelled);
+            return Err(TransformError::Cancelled);
         }
         let prev = objective;
-        let (changed, obj) = st.lloyd();
+        let (changed, obj) = st.lloyd()?;
         objective = obj;
         progress.advance(1);
         let change = if prev > 0.0 { (prev - obj) / prev } else { 0.0 };
@@ -686,7 +769,7 @@ pub fn weighted_kmeans(
     progress.end();
     // Make the assignment final (the last update may have moved centres) and drop empty
     // clusters.
-    if st.assign() > 0 {
+    if st.assign()? > 0 {
         objective = st.update();
     } else {
         st.group();

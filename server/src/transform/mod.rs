@@ -9,6 +9,8 @@
 //! - [`kmeans`]: weighted k-means (split seeding, k-d tree, Hamerly bounds) and the plain
 //!   Lloyd baseline;
 //! - [`refine`]: voxel passes after clustering coarsely merged points (noisy float data);
+//! - [`gpu_kmeans`]: the assignment searches of [`kmeans`] and [`refine`] on the GPU (wgpu
+//!   compute, `--device gpu`), the centre update staying on the CPU;
 //! - [`clustered`]: the output type, table packing for the GPU, decoding;
 //! - [`file`]: the `.mmvi` file (layout in `docs/mmvi-format.md`);
 //! - [`synthetic`]: procedural volumes for benchmarks and tests;
@@ -22,6 +24,7 @@ use stopwatch::Stopwatch;
 
 pub mod clustered;
 pub mod file;
+pub mod gpu_kmeans;
 pub mod kdtree;
 pub mod kmeans;
 pub mod quantize;
@@ -32,6 +35,7 @@ pub mod weights;
 
 pub use clustered::{ClusterIds, ClusterTable, ClusteredVolume, ErrorVolume, ModalityInfo, TableTexture};
 pub use file::{FileError, MmviInfo, MmviLimits, describe};
+pub use gpu_kmeans::{ClusterDevice, GpuAssigner};
 pub use kmeans::{ClusterTarget, KMeansOptions};
 pub use weights::{WeightOptions, WeightScheme, Weights};
 
@@ -61,6 +65,9 @@ pub enum TransformError {
     InvalidParameter { name: &'static str, value: String, reason: String },
     #[error("cancelled")]
     Cancelled,
+    /// The GPU path failed (no adapter, device lost, a buffer over the limits).
+    #[error("GPU clustering: {0}")]
+    Gpu(String),
     #[error("a cluster row needs {texels_per_row} texels but the texture may be only {max_width} wide")]
     TableTooWide { texels_per_row: usize, max_width: u32 },
 }
@@ -147,6 +154,9 @@ pub struct TransformOptions {
     /// A coreset is clustered first only with at least this many cells
     /// ([`CORESET_MIN_POINTS`]; tests lower it).
     pub coreset_min_points: usize,
+    /// Where the assignment searches run ([`gpu_kmeans`]): the CPU by default; `--device` of
+    /// the CLI defaults to `auto`.
+    pub device: ClusterDevice,
 }
 
 impl Default for TransformOptions {
@@ -164,6 +174,7 @@ impl Default for TransformOptions {
             refine_passes: DEFAULT_REFINE_PASSES,
             fine_iterations: DEFAULT_FINE_ITERATIONS,
             coreset_min_points: CORESET_MIN_POINTS,
+            device: ClusterDevice::Cpu,
         }
     }
 }
@@ -255,6 +266,8 @@ pub struct TransformReport {
     pub clusters: usize,
     pub target: ClusterTarget,
     pub algorithm: Algorithm,
+    /// Where it clustered: `cpu`, or `gpu: <adapter>`.
+    pub device: String,
     pub voxels: usize,
     pub modalities: usize,
     /// Distinct quantized vectors at the requested bits; equal to `voxels` for plain Lloyd.
@@ -334,14 +347,34 @@ pub fn cluster_for_rendering(
     transform(volume, &options, &NoProgress)
 }
 
-/// Stage 1: weights, merge, cluster, and the clustered volume with its error report.
+/// Stage 1: weights, merge, cluster, and the clustered volume with its error report. The
+/// clustering runs where `options.device` says ([`GpuAssigner::open`]: `gpu` without an
+/// adapter is an error, `auto` then falls back to the CPU).
 pub fn transform(
     volume: &ResampledVolume,
     options: &TransformOptions,
     progress: &dyn Progress,
 ) -> Result<(ClusteredVolume, TransformReport), TransformError> {
     options.validate()?;
+    let gpu = match options.algorithm {
+        Algorithm::Fast => GpuAssigner::open(options.device)?,
+        Algorithm::PlainLloyd => None,
+    };
+    transform_on(volume, options, progress, gpu.as_ref())
+}
+
+/// [`transform`] with the assignment searches on `gpu` where given (`options.device` is then
+/// not looked at), else on the CPU. The plain Lloyd baseline always runs on the CPU.
+pub fn transform_on(
+    volume: &ResampledVolume,
+    options: &TransformOptions,
+    progress: &dyn Progress,
+    gpu: Option<&GpuAssigner>,
+) -> Result<(ClusteredVolume, TransformReport), TransformError> {
+    options.validate()?;
     validate_volume(volume)?;
+    let gpu = gpu.filter(|_| options.algorithm == Algorithm::Fast);
+    let device = gpu.map_or_else(|| "cpu".to_string(), GpuAssigner::describe);
     let n = volume.channels.len();
     let voxels = volume.grid.voxel_count();
     let mut seconds = PhaseSeconds::default();
@@ -373,7 +406,8 @@ pub fn transform(
                 return Err(TransformError::Cancelled);
             }
             let t = Stopwatch::start();
-            let c = cluster_merged(volume, &weights, &merged, options, progress, &mut seconds, &mut cpu)?;
+            let c =
+                cluster_merged(volume, &weights, &merged, options, progress, gpu, &mut seconds, &mut cpu)?;
             (seconds.cluster, cpu.cluster) = (t.wall(), t.cpu());
             scale = c.scale;
             (
@@ -428,6 +462,7 @@ pub fn transform(
         clusters: k,
         target: options.target,
         algorithm: options.algorithm,
+        device: device.clone(),
         voxels,
         modalities: n,
         distinct_vectors: distinct,
@@ -449,6 +484,7 @@ pub fn transform(
     let provenance = serde_json::json!({
         "generator": format!("mmvi {}", env!("CARGO_PKG_VERSION")),
         "algorithm": options.algorithm,
+        "device": device,
         "target": options.target,
         "weights": options.weights.scheme.to_string(),
         "occlusion_radius": options.weights.occlusion_radius,
@@ -505,12 +541,16 @@ struct Clustering {
 ///    whole clustering on the points as before;
 /// 3. where the merge was coarser than asked (adaptive quantization), `refine_passes` voxel
 ///    passes and a last voxel assignment ([`refine`]), else each voxel takes its point's cluster.
+///
+/// With `gpu`, every assignment search of steps 1–3 runs there ([`gpu_kmeans`]).
+#[allow(clippy::too_many_arguments)] // the phase timers, passed on
 fn cluster_merged(
     volume: &ResampledVolume,
     weights: &Weights,
     merged: &quantize::Merged,
     options: &TransformOptions,
     progress: &dyn Progress,
+    gpu: Option<&GpuAssigner>,
     seconds: &mut PhaseSeconds,
     cpu: &mut PhaseSeconds,
 ) -> Result<Clustering, TransformError> {
@@ -536,7 +576,7 @@ fn cluster_merged(
             let (core, _) = quantize::coarsen(points, b);
             scale.coreset_points = core.len();
             progress.message(&format!("coreset: {} points at {b} bits", core.len()));
-            let r = kmeans::weighted_kmeans(&core, &kopts, progress)?;
+            let r = kmeans::weighted_kmeans_on(&core, &kopts, progress, gpu)?;
             iterations += r.iterations;
             split_rounds = r.split_rounds;
             searches += r.searches;
@@ -546,15 +586,23 @@ fn cluster_merged(
             kopts.max_iterations = options.fine_iterations;
         }
     }
-    let r = kmeans::weighted_kmeans(points, &kopts, progress)?;
+    let r = kmeans::weighted_kmeans_on(points, &kopts, progress, gpu)?;
     iterations += r.iterations;
     split_rounds = split_rounds.max(r.split_rounds);
     searches += r.searches;
     skipped += r.skipped;
     let (centres, ids) = if merged.bits < merged.requested_bits && r.clusters(n) > 0 {
         let t = Stopwatch::start();
-        let (centres, ids, report) =
-            refine::refine(volume, weights, merged, r.centres, &labels, options.refine_passes, progress)?;
+        let (centres, ids, report) = refine::refine(
+            volume,
+            weights,
+            merged,
+            r.centres,
+            &labels,
+            options.refine_passes,
+            progress,
+            gpu,
+        )?;
         searches += report.searched;
         skipped += report.skipped;
         iterations += report.passes;

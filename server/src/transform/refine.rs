@@ -22,15 +22,18 @@ use serde::Serialize;
 
 use crate::volume::ResampledVolume;
 
+use super::gpu_kmeans::GpuAssigner;
 use super::kdtree::KdTree;
 use super::quantize::Merged;
 use super::weights::Weights;
-use super::{Cancelled, Progress};
+use super::{Progress, TransformError};
 
 /// Voxel groups summed apart (fixed, so the sums do not depend on the thread count).
 const GROUPS: usize = 16;
 /// Voxels between two looks at the cancel flag.
 const CANCEL_STRIDE: usize = 1 << 16;
+/// Voxels per parallel slice of a group on the GPU path (bounds on the CPU).
+const GPU_SLICE: usize = 1 << 16;
 
 /// What the refinement did.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
@@ -47,7 +50,9 @@ pub struct RefineReport {
 /// Refines `centres` (`K × n`, clustered on `merged`'s points) with `passes` voxel passes,
 /// then assigns every voxel to its nearest centre. Label components (`labels[i]`) keep their
 /// values (a weighted mode over voxels is not worth its memory here). Returns the centres and
-/// the cluster of every voxel.
+/// the cluster of every voxel. With `gpu`, the searches (per point and per voxel) run there
+/// ([`super::gpu_kmeans`]); the bounds and sums stay here, in the same order.
+#[allow(clippy::too_many_arguments)] // the clustering's state, passed on
 pub fn refine(
     volume: &ResampledVolume,
     weights: &Weights,
@@ -56,7 +61,8 @@ pub fn refine(
     labels: &[bool],
     passes: usize,
     progress: &dyn Progress,
-) -> Result<(Vec<f32>, Vec<u32>, RefineReport), Cancelled> {
+    gpu: Option<&GpuAssigner>,
+) -> Result<(Vec<f32>, Vec<u32>, RefineReport), TransformError> {
     let n = volume.channels.len();
     let pts = &merged.points;
     let mut ids = vec![0u32; merged.point_of_voxel.len()];
@@ -65,23 +71,35 @@ pub fn refine(
     progress.begin("refine", passes as u64 + 1);
     for pass in 0..=passes {
         if progress.cancelled() {
-            return Err(Cancelled);
+            return Err(TransformError::Cancelled);
         }
         let last = pass == passes;
         let k = centres.len() / n;
         let tree = KdTree::build(&centres, n);
-        // Per point: its nearest centre and a lower bound on the distance to the others.
-        let lower: Vec<f32> = point_assign
-            .par_iter_mut()
-            .enumerate()
-            .map(|(p, asg)| {
-                let (m, a) = (pts.mean(p), pts.axis(p));
-                let d = if *asg == u32::MAX { f32::INFINITY } else { dist2(m, a, &centres, *asg, n) };
-                let (_, i1, lower) = tree.nearest_bounded(m, a, d, *asg);
-                *asg = i1;
-                lower.sqrt()
-            })
-            .collect();
+        // Per point: its nearest centre and a lower bound on the distance to the others (on
+        // the GPU: the second-nearest distance itself).
+        let lower: Vec<f32> = match gpu {
+            Some(gpu) => {
+                let queries: Vec<f32> = (0..pts.len())
+                    .into_par_iter()
+                    .flat_map_iter(|p| pts.mean(p).iter().chain(pts.axis(p)).copied())
+                    .collect();
+                let found = gpu.nearest2(&centres, n, &queries, progress)?;
+                point_assign.iter_mut().zip(&found).for_each(|(a, r)| *a = r.index);
+                found.iter().map(|r| r.d2.sqrt()).collect()
+            }
+            None => point_assign
+                .par_iter_mut()
+                .enumerate()
+                .map(|(p, asg)| {
+                    let (m, a) = (pts.mean(p), pts.axis(p));
+                    let d = if *asg == u32::MAX { f32::INFINITY } else { dist2(m, a, &centres, *asg, n) };
+                    let (_, i1, lower) = tree.nearest_bounded(m, a, d, *asg);
+                    *asg = i1;
+                    lower.sqrt()
+                })
+                .collect(),
+        };
         let per_group = ids.len().div_ceil(GROUPS);
         let ctx = Pass {
             volume,
@@ -93,14 +111,29 @@ pub fn refine(
             lower: &lower,
             n,
         };
-        let parts: Vec<Option<GroupSums>> = ids
-            .par_chunks_mut(per_group.max(1))
-            .enumerate()
-            .map(|(g, out)| ctx.group(g * per_group, out, k, !last, progress))
-            .collect();
+        let parts: Vec<Option<GroupSums>> = match gpu {
+            Some(gpu) => {
+                // Group after group: bounds on the CPU, searches on the GPU, then each group's
+                // sums in voxel order (the CPU path's sums, in its order).
+                let mut counts = Vec::with_capacity(GROUPS);
+                for (g, out) in ids.chunks_mut(per_group.max(1)).enumerate() {
+                    counts.push(ctx.group_gpu(g * per_group, out, gpu, progress)?);
+                }
+                ids.par_chunks(per_group.max(1))
+                    .zip(counts)
+                    .enumerate()
+                    .map(|(g, (out, c))| Some(ctx.sums(g * per_group, out, k, !last, c)))
+                    .collect()
+            }
+            None => ids
+                .par_chunks_mut(per_group.max(1))
+                .enumerate()
+                .map(|(g, out)| ctx.group(g * per_group, out, k, !last, progress))
+                .collect(),
+        };
         let mut total = GroupSums::new(if last { 0 } else { k * n });
         for part in parts {
-            let part = part.ok_or(Cancelled)?;
+            let part = part.ok_or(TransformError::Cancelled)?;
             total.add(&part);
         }
         report.searched += total.searched;
@@ -159,6 +192,14 @@ impl GroupSums {
     }
 }
 
+/// What the GPU path's search of a group counted.
+#[derive(Clone, Copy, Default)]
+struct Counts {
+    changed: u64,
+    searched: u64,
+    skipped: u64,
+}
+
 struct Pass<'a> {
     volume: &'a ResampledVolume,
     weights: &'a Weights,
@@ -171,6 +212,100 @@ struct Pass<'a> {
 }
 
 impl Pass<'_> {
+    /// Voxel `v`'s intensities and weights into `x` and `w`; its cell's cluster `c1`, the
+    /// squared distance to it, and whether the cell bound proves `c1` nearest.
+    #[inline]
+    fn voxel(&self, v: usize, x: &mut [f32], w: &mut [f32]) -> (u32, f32, bool) {
+        let n = self.n;
+        let pts = &self.merged.points;
+        let p = self.merged.point_of_voxel[v] as usize;
+        let c1 = self.point_assign[p];
+        let (m, a) = (pts.mean(p), pts.axis(p));
+        let (mut r2, mut ratio, mut d1) = (0f32, f32::INFINITY, 0f32);
+        let cc = &self.centres[c1 as usize * n..(c1 as usize + 1) * n];
+        for i in 0..n {
+            x[i] = self.volume.channels[i].data[v];
+            w[i] = self.weights.get(i, v);
+            let e = x[i] - m[i];
+            r2 += w[i] * e * e;
+            ratio = ratio.min(if a[i] > 0.0 { w[i] / a[i] } else { 0.0 });
+            let f = x[i] - cc[i];
+            d1 += w[i] * f * f;
+        }
+        let bound = ratio.max(0.0).sqrt() * self.lower[p] - r2.sqrt();
+        (c1, d1, d1.sqrt() <= bound * (1.0 - 1e-5))
+    }
+
+    /// Assigns the voxels `base..base + out.len()` with the searches on the GPU: the cell bound
+    /// per voxel in parallel slices, then one search for every voxel it does not settle.
+    fn group_gpu(
+        &self,
+        base: usize,
+        out: &mut [u32],
+        gpu: &GpuAssigner,
+        progress: &dyn Progress,
+    ) -> Result<Counts, TransformError> {
+        let n = self.n;
+        let parts: Vec<(Vec<u32>, Vec<f32>, u64)> = out
+            .par_chunks_mut(GPU_SLICE)
+            .enumerate()
+            .map(|(si, slice)| {
+                let mut x = [0f32; super::MAX_MODALITIES];
+                let mut w = [0f32; super::MAX_MODALITIES];
+                let (mut need, mut queries, mut skipped) = (Vec::new(), Vec::new(), 0);
+                for (j, o) in slice.iter_mut().enumerate() {
+                    let at = si * GPU_SLICE + j;
+                    let (c1, _, keep) = self.voxel(base + at, &mut x, &mut w);
+                    *o = c1;
+                    if keep {
+                        skipped += 1;
+                    } else {
+                        need.push(at as u32);
+                        queries.extend_from_slice(&x[..n]);
+                        queries.extend_from_slice(&w[..n]);
+                    }
+                }
+                (need, queries, skipped)
+            })
+            .collect();
+        let mut counts = Counts::default();
+        let (mut need, mut queries) = (Vec::new(), Vec::new());
+        for (nd, q, skipped) in parts {
+            need.extend(nd);
+            queries.extend(q);
+            counts.skipped += skipped;
+        }
+        let found = gpu.nearest2(self.centres, n, &queries, progress)?;
+        for (&at, r) in need.iter().zip(&found) {
+            let o = &mut out[at as usize];
+            if r.index != *o {
+                counts.changed += 1;
+            }
+            *o = r.index;
+        }
+        counts.searched = need.len() as u64;
+        Ok(counts)
+    }
+
+    /// The GPU path's group sums: those of [`Pass::group`] from the assigned voxels, in voxel
+    /// order.
+    fn sums(&self, base: usize, ids: &[u32], k: usize, sums: bool, c: Counts) -> GroupSums {
+        let n = self.n;
+        let mut s = GroupSums::new(if sums { k * n } else { 0 });
+        (s.changed, s.searched, s.skipped) = (c.changed, c.searched, c.skipped);
+        if sums {
+            for (j, &id) in ids.iter().enumerate() {
+                let v = base + j;
+                for i in 0..n {
+                    let w = self.weights.get(i, v) as f64;
+                    s.sw[id as usize * n + i] += w;
+                    s.swx[id as usize * n + i] += w * self.volume.channels[i].data[v] as f64;
+                }
+            }
+        }
+        s
+    }
+
     /// Assigns the voxels `base..base + out.len()`; with `sums`, adds them to their centre's
     /// weighted sums. `None` when cancelled.
     fn group(
@@ -185,28 +320,13 @@ impl Pass<'_> {
         let mut s = GroupSums::new(if sums { k * n } else { 0 });
         let mut x = [0f32; super::MAX_MODALITIES];
         let mut w = [0f32; super::MAX_MODALITIES];
-        let pts = &self.merged.points;
         for (j, o) in out.iter_mut().enumerate() {
             if j % CANCEL_STRIDE == 0 && progress.cancelled() {
                 return None;
             }
             let v = base + j;
-            let p = self.merged.point_of_voxel[v] as usize;
-            let c1 = self.point_assign[p];
-            let (m, a) = (pts.mean(p), pts.axis(p));
-            let (mut r2, mut ratio, mut d1) = (0f32, f32::INFINITY, 0f32);
-            let cc = &self.centres[c1 as usize * n..(c1 as usize + 1) * n];
-            for i in 0..n {
-                x[i] = self.volume.channels[i].data[v];
-                w[i] = self.weights.get(i, v);
-                let e = x[i] - m[i];
-                r2 += w[i] * e * e;
-                ratio = ratio.min(if a[i] > 0.0 { w[i] / a[i] } else { 0.0 });
-                let f = x[i] - cc[i];
-                d1 += w[i] * f * f;
-            }
-            let bound = ratio.max(0.0).sqrt() * self.lower[p] - r2.sqrt();
-            let id = if d1.sqrt() <= bound * (1.0 - 1e-5) {
+            let (c1, d1, keep) = self.voxel(v, &mut x, &mut w);
+            let id = if keep {
                 s.skipped += 1;
                 c1
             } else {
