@@ -4,8 +4,8 @@
 //! What runs where:
 //! - **GPU**: for a batch of query vectors (a merged point's mean and axis weights, or a
 //!   voxel's intensities and weights), the nearest and the second-nearest centre under the
-//!   query's own diagonal metric, by brute force over all K centres (tiled through workgroup
-//!   memory). That is the Lloyd assignment of the merged points ([`super::kmeans`]), the
+//!   query's own diagonal metric, by brute force over all K centres (one invocation per
+//!   query; all of them read the same centre at the same time). That is the Lloyd assignment of the merged points ([`super::kmeans`]), the
 //!   per-point pass and the voxel pass of the refinement ([`super::refine`]): the searches
 //!   the CPU path does in its k-d tree.
 //! - **CPU**: which queries need a search at all (Hamerly's bounds for the points, the cell
@@ -227,14 +227,14 @@ impl GpuAssigner {
         format!("gpu: {}", self.ctx.adapter_summary())
     }
 
-    fn pipeline(&self, dims: usize) -> Result<wgpu::ComputePipeline, TransformError> {
+    fn pipeline(&self, vecs: usize) -> Result<wgpu::ComputePipeline, TransformError> {
         let mut cache =
             self.pipelines.lock().map_err(|_| TransformError::Gpu("pipeline cache poisoned".into()))?;
-        if let Some(p) = cache.get(&dims) {
+        if let Some(p) = cache.get(&vecs) {
             return Ok(p.clone());
         }
         let device = self.ctx.device();
-        let constants = [("DIMS", dims as f64)];
+        let constants = [("VECS", vecs as f64)];
         let pipeline = self
             .ctx
             .scoped("creating the transform assignment pipeline", || {
@@ -251,7 +251,7 @@ impl GpuAssigner {
                 })
             })
             .map_err(gpu_error)?;
-        cache.insert(dims, pipeline.clone());
+        cache.insert(vecs, pipeline.clone());
         Ok(pipeline)
     }
 
@@ -262,7 +262,7 @@ impl GpuAssigner {
         let work = if self.software { WORK_PER_DISPATCH_SOFTWARE } else { WORK_PER_DISPATCH_HARDWARE };
         let limits = self.ctx.limits();
         let binding = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
-        let by_buffer = binding / (8 * dims.max(1) as u64).max(12);
+        let by_buffer = binding / (32 * vecs_of(dims) as u64).max(12);
         let q = (work / k.max(1) as u64).clamp(WORKGROUP as u64, MAX_QUERIES_PER_DISPATCH).min(by_buffer);
         (q / WORKGROUP as u64).max(1) as usize * WORKGROUP as usize
     }
@@ -296,12 +296,22 @@ impl GpuAssigner {
         if k > u32::MAX as usize {
             return Err(TransformError::Gpu(format!("{k} centres exceed the u32 index")));
         }
-        let pipeline = self.pipeline(dims)?;
+        let vecs = vecs_of(dims);
+        if vecs > 2 {
+            return Err(TransformError::Gpu(format!("{dims} modalities: the GPU pass takes at most 8")));
+        }
+        let pipeline = self.pipeline(vecs)?;
         let ctx = &self.ctx;
         let device = ctx.device();
         let batch = self.batch_queries(k, dims).min(count);
-        let centre_bytes = (centres.len() * 4) as u64;
-        let query_bytes = (batch * stride * 4) as u64;
+        // Padded to whole vec4s with zeros (a zero weight and a zero difference add nothing).
+        let width = 4 * vecs;
+        let mut padded = vec![0f32; k * width];
+        for (p, c) in padded.chunks_exact_mut(width).zip(centres.chunks_exact(dims)) {
+            p[..dims].copy_from_slice(c);
+        }
+        let centre_bytes = (padded.len() * 4) as u64;
+        let query_bytes = (batch * 2 * width * 4) as u64;
         let out_bytes = (batch * 3 * 4) as u64;
         ctx.check_buffer("the cluster centres", centre_bytes).map_err(gpu_error)?;
         ctx.check_buffer("the query batch", query_bytes).map_err(gpu_error)?;
@@ -334,7 +344,8 @@ impl GpuAssigner {
                 (uniform, centre_buf, query_buf, out_buf, readback, bind_group)
             })
             .map_err(gpu_error)?;
-        ctx.queue().write_buffer(&centre_buf, 0, bytemuck::cast_slice(centres));
+        ctx.queue().write_buffer(&centre_buf, 0, bytemuck::cast_slice(&padded));
+        let mut packed = vec![0f32; batch * 2 * width];
         let mut out = Vec::with_capacity(count);
         for chunk in queries.chunks(batch * stride) {
             if progress.cancelled() {
@@ -346,7 +357,11 @@ impl GpuAssigner {
             let groups_y = groups.div_ceil(groups_x);
             let info = AssignUniform { queries: n as u32, centres: k as u32, groups_x, pad0: 0 };
             ctx.queue().write_buffer(&uniform, 0, bytemuck::bytes_of(&info));
-            ctx.queue().write_buffer(&query_buf, 0, bytemuck::cast_slice(chunk));
+            for (p, q) in packed.chunks_exact_mut(2 * width).zip(chunk.chunks_exact(stride)) {
+                p[..dims].copy_from_slice(&q[..dims]);
+                p[width..width + dims].copy_from_slice(&q[dims..]);
+            }
+            ctx.queue().write_buffer(&query_buf, 0, bytemuck::cast_slice(&packed[..n * 2 * width]));
             let mut encoder =
                 device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("GpuAssigner") });
             {
@@ -380,6 +395,11 @@ impl GpuAssigner {
         ctx.take_errors("the cluster assignment").map_err(gpu_error)?;
         Ok(out)
     }
+}
+
+/// vec4s per vector of `dims` modalities in the shader.
+fn vecs_of(dims: usize) -> usize {
+    dims.div_ceil(4).max(1)
 }
 
 /// The same search on the CPU, brute force in the shader's order (tests compare the two).
