@@ -141,6 +141,44 @@ fn gpu_cli_bench_prints_json_rows() {
     }
 }
 
+/// `--error-aware-strength` reaches the deferred renderer (its NAE rows are measured with it);
+/// a value out of range is refused with the option's name.
+#[test]
+fn gpu_cli_bench_error_aware_strength() {
+    let run = |strength: &str| {
+        mmvi(&[
+            "bench",
+            "--demo",
+            "--demo-size",
+            "16",
+            "--sizes",
+            "16",
+            "--lights",
+            "1",
+            "--algorithms",
+            "deferred",
+            "--frames",
+            "1",
+            "--warmup",
+            "0",
+            "--nae-layers",
+            "7",
+            "--error-aware-strength",
+            strength,
+            "--json",
+        ])
+    };
+    let o = run("2");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["error_aware_strength"], 2.0);
+    let nae = v["nae_layers"][0]["nae_exact"].as_f64().unwrap();
+    assert!(nae.is_finite() && nae >= 0.0, "{nae}");
+    let o = run("1000");
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("error_aware_strength"), "{}", stderr(&o));
+}
+
 #[test]
 fn gpu_cli_adapter_errors_are_clear() {
     let dir = tempfile::tempdir().unwrap();

@@ -73,6 +73,10 @@ pub struct BenchArgs {
     /// Image size of the NAE measurement (default: the smallest of --sizes).
     #[arg(long)]
     pub nae_size: Option<u32>,
+    /// Error-aware post-classification of `deferred` (DeferredOptions::error_aware_strength,
+    /// 0 = off; needs a `.mmvi` with an error volume): its frames and its NAE rows.
+    #[arg(long, value_name = "S", default_value_t = 0.0)]
+    pub error_aware_strength: f32,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -278,6 +282,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             "ratios": ratios,
             "cpu_over_gpu": speedups,
             "nae_layers": nae_rows,
+            "error_aware_strength": args.error_aware_strength,
         });
         println!("{}", serde_json::to_string_pretty(&out)?);
         return Ok(());
@@ -351,8 +356,9 @@ fn bench_backend(
         };
         h.context("no volume uploaded")
     };
-    let timed = DeferredOptions { pass_timing: false, ..DeferredOptions::default() };
-    let with_passes = DeferredOptions::default();
+    let with_passes =
+        DeferredOptions { error_aware_strength: args.error_aware_strength, ..DeferredOptions::default() };
+    let timed = DeferredOptions { pass_timing: false, ..with_passes.clone() };
     for &size in &args.sizes {
         for &algorithm in &args.algorithms {
             let lights = match algorithm {
