@@ -282,6 +282,19 @@ fn check_rgb(field: &str, c: &[f32; 3]) -> Result<(), RenderError> {
     Ok(())
 }
 
+/// `value` with the members of every object in key order.
+fn sorted_by_key(value: &Value) -> Value {
+    match value {
+        Value::Object(m) => {
+            let mut keys: Vec<&String> = m.keys().collect();
+            keys.sort();
+            Value::Object(keys.into_iter().map(|k| (k.clone(), sorted_by_key(&m[k]))).collect())
+        }
+        Value::Array(a) => Value::Array(a.iter().map(sorted_by_key).collect()),
+        other => other.clone(),
+    }
+}
+
 impl Scene {
     /// Parses and validates a scene from JSON text. Errors name the field.
     pub fn from_json_str(text: &str) -> Result<Scene, RenderError> {
@@ -291,9 +304,13 @@ impl Scene {
         Ok(scene)
     }
 
-    /// Parses and validates a scene from a JSON value.
+    /// Parses and validates a scene from a JSON value. Members are read in key order, so
+    /// that of two bad fields the error always names the same one (the Python client mirrors
+    /// this): `serde_json` keeps insertion order where a dependency turns on its
+    /// `preserve_order` feature, as `zarrs` does.
     pub fn from_value(value: &Value) -> Result<Scene, RenderError> {
-        let scene: Scene = serde_path_to_error::deserialize(value).map_err(path_error)?;
+        let value = sorted_by_key(value);
+        let scene: Scene = serde_path_to_error::deserialize(&value).map_err(path_error)?;
         scene.validate()?;
         Ok(scene)
     }
@@ -450,6 +467,20 @@ pub fn merge(base: Value, patch: Value) -> Value {
 mod tests {
     use super::*;
     use serde_json::json;
+
+    #[test]
+    fn of_two_bad_fields_a_merged_scene_names_the_first_by_key() {
+        // `shading` comes before `ambient` in the scene's own order (and so in a merged value
+        // where maps keep insertion order); the error names `ambient` either way.
+        for patch in [
+            json!({"shading": {"phase_g": "x"}, "ambient": "y"}),
+            json!({"lights": [{"type": "point", "intensity": "x", "color": "red"}]}),
+        ] {
+            let e = Scene::default().merged(&patch).unwrap_err();
+            let RenderError::Scene { field, .. } = &e else { panic!("{e}") };
+            assert!(field == "ambient" || field == "lights[0].color", "{patch}: {e}");
+        }
+    }
 
     #[test]
     fn empty_object_is_default_scene() {
