@@ -42,6 +42,18 @@ pub struct RenderOutput {
     pub stats: Value,
 }
 
+impl RenderOutput {
+    /// A renderer's frame as the render thread sends it: the image, and the stats with the
+    /// `backend` that drew it.
+    pub fn from_frame(frame: crate::render::Frame, backend: &str) -> Result<RenderOutput, BackendError> {
+        let mut stats = serde_json::to_value(&frame.stats).unwrap_or(Value::Null);
+        stats["backend"] = Value::from(backend);
+        let image = RgbaImage::from_raw(frame.width, frame.height, frame.rgba8)
+            .ok_or_else(|| BackendError::Gpu("the renderer returned a buffer of the wrong size".into()))?;
+        Ok(RenderOutput { image, stats })
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum BackendError {
     #[error("invalid scene: {0}")]

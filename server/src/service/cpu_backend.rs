@@ -9,7 +9,6 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use image::RgbaImage;
 use serde_json::Value;
 
 use super::backend::{BackendError, BackendFactory, BackendInfo, RenderBackend, RenderOutput, SceneModel};
@@ -109,11 +108,7 @@ impl RenderBackend for CpuBackend {
             .renderer
             .render_cancellable(&handle, &scene, algorithm, width, height, cancel)
             .map_err(cpu_err)?;
-        let mut stats = serde_json::to_value(&frame.stats).unwrap_or(Value::Null);
-        stats["backend"] = Value::from("cpu");
-        let image = RgbaImage::from_raw(frame.width, frame.height, frame.rgba8)
-            .ok_or_else(|| BackendError::Gpu("the renderer returned a buffer of the wrong size".into()))?;
-        Ok(RenderOutput { image, stats })
+        RenderOutput::from_frame(frame, "cpu")
     }
 
     fn gpu_bytes(&self) -> u64 {

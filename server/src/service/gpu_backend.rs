@@ -13,7 +13,6 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use image::RgbaImage;
 use serde_json::Value;
 
 use super::backend::{BackendError, BackendFactory, BackendInfo, RenderBackend, RenderOutput, SceneModel};
@@ -155,11 +154,7 @@ impl RenderBackend for GpuBackend {
             Ok(f) => f,
             Err(e) => return Err(self.lost(gpu_err(e))),
         };
-        let mut stats = serde_json::to_value(&frame.stats).unwrap_or(Value::Null);
-        stats["backend"] = Value::from("gpu");
-        let image = RgbaImage::from_raw(frame.width, frame.height, frame.rgba8)
-            .ok_or_else(|| BackendError::Gpu("the renderer returned a buffer of the wrong size".into()))?;
-        Ok(RenderOutput { image, stats })
+        RenderOutput::from_frame(frame, "gpu")
     }
 
     fn gpu_bytes(&self) -> u64 {
