@@ -212,6 +212,12 @@ impl CellBitmap {
     }
 }
 
+/// The cell of a normalized value on a grid of `levels` cells per axis (NaN in cell 0).
+fn cell_of(x: f32, levels: f32, max_q: u64) -> u64 {
+    let x = if x.is_nan() { 0.0 } else { x };
+    ((x * levels) as i64).clamp(0, max_q as i64) as u64
+}
+
 /// [`merge_sorted`] for short cell indices: the occupied cells are marked in a bitmap (one
 /// pass over the voxels, no sort), the distinct count at every coarser grid comes from the
 /// bitmap's set bits, and a voxel's point number is the rank of its cell among the occupied
@@ -238,10 +244,7 @@ fn merge_bitmap(
             let v = b * BLOCK + o;
             let mut key = 0u32;
             for (i, c) in channels.iter().enumerate() {
-                let x = c[v];
-                let x = if x.is_nan() { 0.0 } else { x };
-                let q = ((x * levels) as i64).clamp(0, max_q as i64) as u32;
-                key |= q << (bits as usize * i);
+                key |= (cell_of(c[v], levels, max_q) as u32) << (bits as usize * i);
             }
             *k = key;
             fine.set(key);
@@ -291,10 +294,7 @@ fn merge_sorted(
     let key = |v: usize| -> u64 {
         let mut k = 0u64;
         for (i, c) in channels.iter().enumerate() {
-            let x = c[v];
-            let x = if x.is_nan() { 0.0 } else { x };
-            let q = ((x * levels) as i64).clamp(0, max_q as i64) as u64;
-            k |= q << (bits as usize * i);
+            k |= cell_of(c[v], levels, max_q) << (bits as usize * i);
         }
         k
     };
