@@ -339,8 +339,13 @@ impl<'a> ClusteredField<'a> {
         }
     }
 
-    fn dims(&self) -> [u32; 3] {
+    pub fn dims(&self) -> [u32; 3] {
         [self.vol.dims[0], self.vol.dims[1], self.vol.dims[2]]
+    }
+
+    /// The cluster ID of voxel `i` (x-fastest index).
+    pub fn id_at(&self, i: usize) -> usize {
+        self.volume.ids.get(i) as usize
     }
 
     fn id(&self, i: [u32; 3]) -> usize {
@@ -478,6 +483,7 @@ impl<'a> ClusteredField<'a> {
 // Projections (mirrors shaders/lib/deferred_common.wgsl).
 
 /// Mirrors `project_camera`: (pixel x, pixel y, depth, pixel cross-section, view direction).
+#[inline]
 pub fn project_camera(frame: &FrameUniform, pixel_area: f32, x: Vec3) -> Option<(f32, f32, f32, f32, Vec3)> {
     let (eye, fwd, right, up) =
         (Vec3::from(frame.eye), Vec3::from(frame.forward), Vec3::from(frame.right), Vec3::from(frame.up));
@@ -507,6 +513,7 @@ pub fn project_camera(frame: &FrameUniform, pixel_area: f32, x: Vec3) -> Option<
 }
 
 /// Mirrors `light_ray`: (origin, direction, footprint).
+#[inline]
 pub fn light_ray(lc: &LightCamera, tx: u32, ty: u32, side: u32) -> (Vec3, Vec3, f32) {
     let sx = ((tx as f32 + 0.5) / side as f32) * 2.0 - 1.0;
     let sy = 1.0 - ((ty as f32 + 0.5) / side as f32) * 2.0;
