@@ -13,33 +13,34 @@ use rayon::prelude::*;
 
 use super::super::deferred::cpu_twin::{
     ClusteredField, DeferredSetup, LightVolumes, PixelVisibility, RayCounts, bake_for, entry_band,
-    march_light_ray, rasterize_pixel, resolve, visibility,
+    march_light_ray, rasterize_pixel, resolve,
 };
 use super::super::deferred::{DeferredOptions, DeferredStats, PassTime};
 use super::super::scene::{LightClassification, MAX_LIGHTS};
 use super::super::volume_gpu::BakedTransferFunctions;
 use super::super::{Algorithm, CancelToken, Frame, RenderError, RenderStats, Result, Scene};
+use super::light_pass::{self, LightField, RayInputs};
+use super::skip::SkipGrid;
 use super::tiles;
+use super::visibility::{self, Visibility};
 use crate::transform::ClusteredVolume;
 
 /// What a volume keeps between deferred frames: the baked transfer functions the tables
-/// were made for, and the light volumes (made on first use, dropped when the transfer
-/// functions change).
+/// were made for, the visibility pass's skip grid, and the light volumes (made on first use,
+/// dropped when the transfer functions change).
 pub struct DeferredCache {
     baked: BakedTransferFunctions,
     error_strength: f32,
-    light_volumes: Option<LightVolumes>,
+    visibility_skip: Option<SkipGrid>,
+    light_field: Option<LightField>,
 }
 
 impl DeferredCache {
-    /// Bytes of the light volumes (fused RGBA + gradient, f32, + the empty-cell mask: 29 per
-    /// voxel).
+    /// Bytes of the light volumes (fused RGBA + gradient interleaved, f32, + the empty-cell
+    /// mask: 33 per voxel) and the skip grids.
     pub fn bytes(&self) -> u64 {
-        self.light_volumes.as_ref().map_or(0, |lv| {
-            (std::mem::size_of_val(lv.fused.as_slice())
-                + std::mem::size_of_val(lv.gradient.as_slice())
-                + lv.empty_cells.len()) as u64
-        })
+        self.light_field.as_ref().map_or(0, |lf| lf.bytes())
+            + self.visibility_skip.as_ref().map_or(0, |g| g.bytes())
     }
 }
 
@@ -63,29 +64,29 @@ pub fn render(
     if !reuse {
         *cache = None; // free the old light volumes first
     }
-    let cache =
-        cache.get_or_insert_with(|| DeferredCache { baked, error_strength: strength, light_volumes: None });
-    let DeferredCache { baked, light_volumes, .. } = cache;
+    let cache = cache.get_or_insert_with(|| DeferredCache {
+        baked,
+        error_strength: strength,
+        visibility_skip: None,
+        light_field: None,
+    });
+    let DeferredCache { baked, light_field, visibility_skip, .. } = cache;
     let mut passes = Vec::new();
     let t0 = Instant::now();
-    let mut field = ClusteredField::new(volume, baked, strength);
+    let field = ClusteredField::new(volume, baked, strength);
+    let skip = visibility_skip.get_or_insert_with(|| visibility::visibility_skip(&field));
     passes.push(PassTime { pass: "preclassify".into(), ms: t0.elapsed().as_secs_f64() * 1e3 });
     let light_pre =
         scene.quality.light_classification == LightClassification::Pre && !scene.lights.is_empty();
     let mut built = false;
-    if light_pre {
-        if light_volumes.is_none() {
-            let t0 = Instant::now();
-            *light_volumes = Some(LightVolumes::new(&field));
-            built = true;
-            passes.push(PassTime { pass: "light_volumes".into(), ms: t0.elapsed().as_secs_f64() * 1e3 });
-        }
-        field.light_volumes = light_volumes.take();
+    if light_pre && light_field.is_none() {
+        let t0 = Instant::now();
+        *light_field = Some(LightField::new(LightVolumes::new(&field), field.dims()));
+        built = true;
+        passes.push(PassTime { pass: "light_volumes".into(), ms: t0.elapsed().as_secs_f64() * 1e3 });
     }
-    let out = frame(&field, volume, scene, width, height, options, cancel, &mut passes);
-    if light_pre {
-        *light_volumes = field.light_volumes.take();
-    }
+    let lf = if light_pre { light_field.as_ref() } else { None };
+    let out = frame(&field, skip, lf, volume, scene, width, height, options, cancel, &mut passes);
     let (rgba8, linear, mut stats) = out?;
     stats.light_volumes_built = built;
     stats.light_volume_bytes = cache.bytes();
@@ -131,6 +132,8 @@ type GroupLight = (Vec<[f32; 3]>, RayCounts, u64, u64);
 #[allow(clippy::too_many_arguments)]
 fn frame(
     field: &ClusteredField<'_>,
+    skip: &SkipGrid,
+    light_field: Option<&LightField>,
     volume: &ClusteredVolume,
     scene: &Scene,
     width: u32,
@@ -147,24 +150,48 @@ fn frame(
     // Visibility: nodes and base colour per pixel.
     let t0 = Instant::now();
     let vis: Vec<PixelVisibility> = tiles::map_pixels(width, height, cancel, &what, |x, y| {
-        visibility(field, &frame, layers, options.node_threshold, options.vis_classification, x, y)
+        visibility::pixel(
+            field,
+            Some(skip),
+            &frame,
+            layers,
+            options.node_threshold,
+            options.vis_classification,
+            x,
+            y,
+        )
     })?;
     let mut stats = empty_stats(scene, options, layers, geometry.side, geometry.dilation);
-    let mut nodes = Vec::with_capacity(pixels);
     let mut base = Vec::with_capacity(pixels);
-    for v in vis {
+    for v in &vis {
         stats.visibility_samples += v.samples as u64;
         stats.node_merges += v.merges as u64;
         stats.hit_pixels += (v.nodes[0][0] < 0.5 * super::super::deferred::uniforms::NO_HIT) as u64;
-        nodes.push(v.nodes);
         base.push(v.base);
     }
+    let nodes = Visibility::new(layers as usize, deferred.splat_gate, &vis);
+    drop(vis);
+    // The twin's light rays (post-classified light samples) read per-pixel node lists.
+    let twin_nodes: Vec<Vec<[f32; 2]>> = if light_field.is_none() && !cams.is_empty() {
+        (0..pixels).map(|p| nodes.pixel_nodes(p).to_vec()).collect()
+    } else {
+        Vec::new()
+    };
     passes.push(PassTime { pass: "visibility".into(), ms: t0.elapsed().as_secs_f64() * 1e3 });
 
     // Light passes.
     let side = geometry.side;
     let texels = side as usize * side as usize;
     let groups = tiles::groups();
+    let inputs = light_field.map(|lf| RayInputs {
+        field: lf,
+        origin: Vec3::from_slice(&field.vol.origin[..3]),
+        spacing: Vec3::from(field.vol.spacing),
+        ds_ref: field.vol.ds_ref,
+        frame: &frame,
+        deferred: &deferred,
+        vis: &nodes,
+    });
     let mut light = vec![[0.0f32; 3]; pixels];
     for (l, lc) in cams.iter().enumerate().take(MAX_LIGHTS) {
         // Entry points: per-thread images merged by max (exact in any order).
@@ -179,7 +206,8 @@ fn frame(
                     if k % tiles::TILE_PIXELS as usize == 0 && cancel.is_cancelled() {
                         break;
                     }
-                    writes += rasterize_pixel(&frame, &nodes[idx], idx, lc, &geometry, &mut img) as u64;
+                    writes +=
+                        rasterize_pixel(&frame, nodes.pixel_nodes(idx), idx, lc, &geometry, &mut img) as u64;
                 }
                 (img, writes)
             })
@@ -220,9 +248,21 @@ fn frame(
                             None => skipped += 1,
                             Some(band) => {
                                 cast += 1;
-                                counts += march_light_ray(
-                                    field, &frame, &deferred, &cams, &nodes, l, band, tx, ty, &mut sink,
-                                );
+                                counts += match &inputs {
+                                    Some(inputs) => light_pass::march(inputs, lc, l, band, tx, ty, &mut sink),
+                                    None => march_light_ray(
+                                        field,
+                                        &frame,
+                                        &deferred,
+                                        &cams,
+                                        &twin_nodes,
+                                        l,
+                                        band,
+                                        tx,
+                                        ty,
+                                        &mut sink,
+                                    ),
+                                };
                             }
                         }
                     }
@@ -263,9 +303,9 @@ fn frame(
 
     let total = stats.light_rays_cast + stats.light_rays_skipped;
     stats.skipped_share = if total > 0 { stats.light_rays_skipped as f64 / total as f64 } else { 0.0 };
-    stats.visibility_bytes = (pixels * layers as usize * 8) as u64;
-    // The frame's working memory: nodes, base colours, light sum, the groups' accumulation
-    // buffers and entry images, the output.
+    stats.visibility_bytes = nodes.bytes();
+    // The frame's working memory: nodes and gates, base colours, light sum, the groups'
+    // accumulation buffers and entry images, the output.
     let per_group = (pixels * 12 + texels * 8) as u64;
     stats.frame_gpu_bytes =
         stats.visibility_bytes + (pixels * (16 + 12 + 4 + 16)) as u64 + groups as u64 * per_group;

@@ -13,14 +13,19 @@
 //! [`Frame`] and [`RenderStats`] (`adapter` names the CPU). Volumes are held against a
 //! memory budget (`MMVI_CPU_MEMORY_MB`, default half the available memory).
 //!
-//! Files: `raycast.rs` (`standard`, `reference`), `deferred.rs` (the deferred passes),
-//! `tiles.rs` (the work split and cancellation).
+//! Files: `raycast.rs` (`standard`, `reference`), `deferred.rs` (the deferred frame: its
+//! passes in order and the per-volume cache), `visibility.rs` (the visibility pass, flat
+//! nodes), `light_pass.rs` (the light rays over interleaved light volumes), `skip.rs`
+//! (empty-space skipping by bricks), `tiles.rs` (the work split and cancellation).
 
 use std::collections::HashMap;
 
 pub mod deferred;
+pub mod light_pass;
 pub mod raycast;
+pub mod skip;
 pub mod tiles;
+pub mod visibility;
 
 use super::deferred::{DeferredOptions, check_clustered};
 use super::volume_gpu::check_volume;
