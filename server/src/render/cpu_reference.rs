@@ -116,6 +116,14 @@ fn v3(a: [f32; 4]) -> Vec3 {
     Vec3::new(a[0], a[1], a[2])
 }
 
+/// Where one sample position reads: see [`Field::cell`].
+#[derive(Clone, Copy)]
+struct Cell {
+    corners: [usize; 8],
+    f: Vec3,
+    nearest: usize,
+}
+
 /// The sampled volume: u16 voxels and baked transfer functions, as on the GPU.
 pub struct Field<'a> {
     vol: &'a VolumeUniform,
@@ -159,40 +167,51 @@ impl Field<'_> {
         (p - v3(self.vol.origin)) / Vec3::from(self.vol.spacing)
     }
 
-    /// Mirrors `sample_modality` (shaders/lib/raw_volume.wgsl): nearest for labels, else
-    /// trilinear.
-    fn sample(&self, m: usize, pv: Vec3) -> f32 {
+    /// Where a sample at voxel coordinates `pv` reads (clamped to the grid, as the hardware
+    /// filter clamps): the 8 corners of its trilinear cell, its fractional position, and its
+    /// nearest voxel. The same for every modality, so it is found once per position.
+    #[inline]
+    fn cell(&self, pv: Vec3) -> Cell {
         let d = self.vol.dims;
         let top = [d[0] - 1, d[1] - 1, d[2] - 1];
         let topf = Vec3::new(top[0] as f32, top[1] as f32, top[2] as f32);
         let p = pv.clamp(Vec3::ZERO, topf);
-        if (self.vol.label_mask >> m) & 1 != 0 {
-            let q = p + Vec3::splat(0.5);
-            let i = [
-                (q.x.floor() as u32).min(top[0]),
-                (q.y.floor() as u32).min(top[1]),
-                (q.z.floor() as u32).min(top[2]),
-            ];
-            return self.channels[m][(i[0] + d[0] * (i[1] + d[1] * i[2])) as usize] as f32 * (1.0 / 65535.0);
-        }
-        let i0 = [
-            (p.x.floor() as u32).min(top[0]),
-            (p.y.floor() as u32).min(top[1]),
-            (p.z.floor() as u32).min(top[2]),
-        ];
+        // p ≥ 0 (a NaN clamps to 0), so truncation is the floor.
+        let q = p + Vec3::splat(0.5);
+        let n = [(q.x as u32).min(top[0]), (q.y as u32).min(top[1]), (q.z as u32).min(top[2])];
+        let i0 = [(p.x as u32).min(top[0]), (p.y as u32).min(top[1]), (p.z as u32).min(top[2])];
         let i1 = [(i0[0] + 1).min(top[0]), (i0[1] + 1).min(top[1]), (i0[2] + 1).min(top[2])];
         let f = p - Vec3::new(i0[0] as f32, i0[1] as f32, i0[2] as f32);
-        let ch = &self.channels[m];
-        let at = |x: u32, y: u32, z: u32| ch[(x + d[0] * (y + d[1] * z)) as usize] as f32;
+        let at = |x: u32, y: u32, z: u32| (x + d[0] * (y + d[1] * z)) as usize;
         let (a, b) = (i0, i1);
-        let c000 = at(a[0], a[1], a[2]);
-        let c100 = at(b[0], a[1], a[2]);
-        let c010 = at(a[0], b[1], a[2]);
-        let c110 = at(b[0], b[1], a[2]);
-        let c001 = at(a[0], a[1], b[2]);
-        let c101 = at(b[0], a[1], b[2]);
-        let c011 = at(a[0], b[1], b[2]);
-        let c111 = at(b[0], b[1], b[2]);
+        Cell {
+            corners: [
+                at(a[0], a[1], a[2]),
+                at(b[0], a[1], a[2]),
+                at(a[0], b[1], a[2]),
+                at(b[0], b[1], a[2]),
+                at(a[0], a[1], b[2]),
+                at(b[0], a[1], b[2]),
+                at(a[0], b[1], b[2]),
+                at(b[0], b[1], b[2]),
+            ],
+            f,
+            nearest: at(n[0], n[1], n[2]),
+        }
+    }
+
+    /// Mirrors `sample_modality` (shaders/lib/raw_volume.wgsl) at a found cell: nearest for
+    /// labels, else trilinear.
+    #[inline]
+    fn sample_at(&self, m: usize, cell: &Cell) -> f32 {
+        let ch = &self.channels[m];
+        if (self.vol.label_mask >> m) & 1 != 0 {
+            return ch[cell.nearest] as f32 * (1.0 / 65535.0);
+        }
+        let k = &cell.corners;
+        let (c000, c100, c010, c110) = (ch[k[0]] as f32, ch[k[1]] as f32, ch[k[2]] as f32, ch[k[3]] as f32);
+        let (c001, c101, c011, c111) = (ch[k[4]] as f32, ch[k[5]] as f32, ch[k[6]] as f32, ch[k[7]] as f32);
+        let f = cell.f;
         let c00 = c000 + (c100 - c000) * f.x;
         let c10 = c010 + (c110 - c010) * f.x;
         let c01 = c001 + (c101 - c001) * f.x;
@@ -204,12 +223,13 @@ impl Field<'_> {
 
     /// Mirrors `classify` + fusion (shaders/lib/raw_volume.wgsl, fusion.wgsl): (rgb, alpha).
     fn classify(&self, pv: Vec3) -> (Vec3, f32) {
+        let cell = self.cell(pv);
         let mut transmit = 1.0f32;
         let mut weighted = Vec3::ZERO;
         let mut weight = 0.0f32;
         for m in 0..self.vol.modalities as usize {
             if (self.mask >> m) & 1 != 0 {
-                let c = tf_lookup(&self.tfs.table, m, self.sample(m, pv));
+                let c = tf_lookup(&self.tfs.table, m, self.sample_at(m, &cell));
                 transmit *= 1.0 - c[3];
                 weighted += c[3] * Vec3::new(c[0], c[1], c[2]);
                 weight += c[3];
@@ -227,20 +247,30 @@ impl Field<'_> {
         let mut weighted = Vec3::ZERO;
         let mut weight = 0.0f32;
         let mut grad_transmit = Vec3::ZERO;
+        let centre = self.cell(pv);
+        // The cells at pv ± x, y, z, found once, on the first modality that needs them.
+        let mut around: Option<[Cell; 6]> = None;
         for m in 0..self.vol.modalities as usize {
             if (self.mask >> m) & 1 == 0 {
                 continue;
             }
-            let (c, slope) = tf_lookup_slope(table, m, self.sample(m, pv));
-            let ga = if (self.vol.label_mask >> m) & 1 != 0 {
-                let d = |o: Vec3| {
-                    tf_lookup(table, m, self.sample(m, pv + o))[3]
-                        - tf_lookup(table, m, self.sample(m, pv - o))[3]
+            let (c, slope) = tf_lookup_slope(table, m, self.sample_at(m, &centre));
+            let is_label = (self.vol.label_mask >> m) & 1 != 0;
+            let ga = if is_label || slope != 0.0 {
+                let cells = around.get_or_insert_with(|| {
+                    let c = |o: Vec3| self.cell(pv + o);
+                    [c(Vec3::X), c(-Vec3::X), c(Vec3::Y), c(-Vec3::Y), c(Vec3::Z), c(-Vec3::Z)]
+                });
+                let d = |k: usize| {
+                    if is_label {
+                        tf_lookup(table, m, self.sample_at(m, &cells[2 * k]))[3]
+                            - tf_lookup(table, m, self.sample_at(m, &cells[2 * k + 1]))[3]
+                    } else {
+                        self.sample_at(m, &cells[2 * k]) - self.sample_at(m, &cells[2 * k + 1])
+                    }
                 };
-                Vec3::new(d(Vec3::X), d(Vec3::Y), d(Vec3::Z))
-            } else if slope != 0.0 {
-                let d = |o: Vec3| self.sample(m, pv + o) - self.sample(m, pv - o);
-                slope * Vec3::new(d(Vec3::X), d(Vec3::Y), d(Vec3::Z))
+                let g = Vec3::new(d(0), d(1), d(2));
+                if is_label { g } else { slope * g }
             } else {
                 Vec3::ZERO
             };
