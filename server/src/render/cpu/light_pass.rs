@@ -92,7 +92,7 @@ impl LightField {
         let o = &self.offsets;
         let at = |a: usize| {
             let i = i0[a] as usize;
-            (o[a][i], o[a][(i + 1).min(d[a] as usize - 1)])
+            (o[a][i] as usize, o[a][(i + 1).min(d[a] as usize - 1)] as usize)
         };
         let ((x0, x1), (y0, y1), (z0, z1)) = (at(0), at(1), at(2));
         let idx = [
@@ -105,7 +105,7 @@ impl LightField {
             x0 + y1 + z1,
             x1 + y1 + z1,
         ];
-        (idx.map(|i| i as usize), f)
+        (idx, f)
     }
 
     /// The filtered alpha at `pv` (the twin's `classify_light(pv)[3]`: where the twin finds
@@ -113,7 +113,18 @@ impl LightField {
     #[inline]
     fn alpha(&self, pv: Vec3) -> f32 {
         let (idx, f) = self.cell(pv);
-        lerp3(idx.map(|i| self.texels[i][3]), f)
+        let t = &self.texels;
+        let r = [
+            t[idx[0]][3],
+            t[idx[1]][3],
+            t[idx[2]][3],
+            t[idx[3]][3],
+            t[idx[4]][3],
+            t[idx[5]][3],
+            t[idx[6]][3],
+            t[idx[7]][3],
+        ];
+        lerp3(r, f)
     }
 
     /// The filtered texel at `pv`: fused RGBA (the twin's `classify_light`) and gradient (its
@@ -122,7 +133,9 @@ impl LightField {
     #[inline]
     fn texel(&self, pv: Vec3) -> [f32; 8] {
         let (idx, f) = self.cell(pv);
-        let v = idx.map(|i| &self.texels[i]);
+        let t = &self.texels;
+        let v =
+            [&t[idx[0]], &t[idx[1]], &t[idx[2]], &t[idx[3]], &t[idx[4]], &t[idx[5]], &t[idx[6]], &t[idx[7]]];
         let mut out = [0.0f32; 8];
         for (m, o) in out.iter_mut().enumerate() {
             *o = lerp3([v[0][m], v[1][m], v[2][m], v[3][m], v[4][m], v[5][m], v[6][m], v[7][m]], f);
