@@ -207,7 +207,7 @@ impl LightVolumes {
                 let v = v as u32;
                 let i = [v % d[0], (v / d[0]) % d[1], v / (d[0] * d[1])];
                 let c = field.fused[field.id(i)];
-                let g = field.gradient_post(Vec3::new(i[0] as f32, i[1] as f32, i[2] as f32));
+                let g = field.gradient_at_voxel(i);
                 (c.map(f16_round), g.to_array().map(f16_round))
             })
             .unzip();
@@ -445,15 +445,40 @@ impl<'a> ClusteredField<'a> {
     /// Mirrors `classify_gradient_post`: the gradient of the fused alpha (chain rule per
     /// modality, alpha differences for labels, product rule across modalities).
     pub fn gradient_post(&self, pv: Vec3) -> Vec3 {
+        self.gradient_with(pv, |p| self.post_intensities(p))
+    }
+
+    /// `gradient_post` at the centre of voxel `i`, as the light volumes take it. There every
+    /// trilinear weight but the voxel's own is 0, so `post_intensities` is the voxel's row
+    /// (and its ±1 neighbours', clamped at the edge) scaled, bit for bit: 7 rows instead of
+    /// 56. Not with error-aware weights (their normalization rounds), where it falls back.
+    pub fn gradient_at_voxel(&self, i: [u32; 3]) -> Vec3 {
+        let pv = Vec3::new(i[0] as f32, i[1] as f32, i[2] as f32);
+        if self.error_strength > 0.0 && self.volume.error.is_some() {
+            return self.gradient_post(pv);
+        }
+        let d = self.dims();
+        let top = Vec3::new((d[0] - 1) as f32, (d[1] - 1) as f32, (d[2] - 1) as f32);
+        self.gradient_with(pv, |p| {
+            let p = p.clamp(Vec3::ZERO, top);
+            let mut x = self.row([p.x as u32, p.y as u32, p.z as u32]);
+            for v in x.iter_mut() {
+                *v *= 1.0 / 65535.0;
+            }
+            x
+        })
+    }
+
+    /// The gradient of the fused alpha from the intensities `at(p)` at pv and its ±1
+    /// neighbours along each axis.
+    fn gradient_with(&self, pv: Vec3, at: impl Fn(Vec3) -> [f32; 8]) -> Vec3 {
         let table = &self.baked.table;
         let n = self.vol.modalities as usize;
-        let x = self.post_intensities(pv);
+        let x = at(pv);
         let visible = |m: usize| (self.mask >> m) & 1 != 0;
         let label = |m: usize| (self.labels >> m) & 1 != 0;
         let need = (0..n).any(|m| visible(m) && (label(m) || tf_lookup_slope(table, m, x[m]).1 != 0.0));
-        let around = |o: Vec3| {
-            if need { (self.post_intensities(pv + o), self.post_intensities(pv - o)) } else { (x, x) }
-        };
+        let around = |o: Vec3| if need { (at(pv + o), at(pv - o)) } else { (x, x) };
         let (px, mx) = around(Vec3::X);
         let (py, my) = around(Vec3::Y);
         let (pz, mz) = around(Vec3::Z);
@@ -1079,6 +1104,35 @@ pub fn render_deferred_cpu(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_voxel_gradient_is_gradient_post_at_the_voxel() {
+        use crate::render::test_scenes::mini_phantom;
+        use crate::transform::{self, ClusterTarget, NoProgress, TransformOptions};
+        let v = mini_phantom(12);
+        let opts = TransformOptions { target: ClusterTarget::Clusters(64), ..Default::default() };
+        let cv = transform::transform(&v, &opts, &NoProgress).expect("transform").0;
+        let scene = Scene::default();
+        let baked = bake_for(&cv, &scene, 8, 8).expect("bake");
+        let field = ClusteredField::new(&cv, &baked, 0.0);
+        let d = field.dims();
+        let mut nonzero = 0;
+        for z in 0..d[2] {
+            for y in 0..d[1] {
+                for x in 0..d[0] {
+                    let g = field.gradient_at_voxel([x, y, z]);
+                    let truth = field.gradient_post(Vec3::new(x as f32, y as f32, z as f32));
+                    assert_eq!(
+                        g.to_array().map(f32::to_bits),
+                        truth.to_array().map(f32::to_bits),
+                        "{x} {y} {z}"
+                    );
+                    nonzero += (g != Vec3::ZERO) as u32;
+                }
+            }
+        }
+        assert!(nonzero > 100, "{nonzero} voxels with a gradient");
+    }
 
     #[test]
     fn ordered_floats_keep_their_order() {
