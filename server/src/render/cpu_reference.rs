@@ -128,6 +128,9 @@ struct Cell {
 pub struct Field<'a> {
     vol: &'a VolumeUniform,
     channels: &'a [Vec<u16>],
+    /// The same voxels interleaved, up to 4 modalities per voxel (then `channels` is empty):
+    /// a sample reads 8 voxels for all modalities at once.
+    voxels: Option<&'a [[u16; 4]]>,
     tfs: &'a BakedTransferFunctions,
     mask: u32,
     /// The occupancy grid (1 = a sample in the brick can have opacity) and its brick counts:
@@ -139,7 +142,16 @@ impl<'a> Field<'a> {
     /// The field of quantized `channels` (one per modality, [`quantized_channels`]) on `vol`
     /// under the baked transfer functions `tfs`.
     pub fn new(vol: &'a VolumeUniform, channels: &'a [Vec<u16>], tfs: &'a BakedTransferFunctions) -> Self {
-        Field { vol, channels, tfs, mask: tfs.visible_mask, occupancy: None }
+        Field { vol, channels, voxels: None, tfs, mask: tfs.visible_mask, occupancy: None }
+    }
+
+    /// The field of voxels interleaved by [`interleave`] (at most 4 modalities).
+    pub fn interleaved(
+        vol: &'a VolumeUniform,
+        voxels: &'a [[u16; 4]],
+        tfs: &'a BakedTransferFunctions,
+    ) -> Self {
+        Field { vol, channels: &[], voxels: Some(voxels), tfs, mask: tfs.visible_mask, occupancy: None }
     }
 
     /// The field that skips the samples of empty bricks (`occupancy`, from
@@ -204,6 +216,9 @@ impl Field<'_> {
     /// labels, else trilinear.
     #[inline]
     fn sample_at(&self, m: usize, cell: &Cell) -> f32 {
+        if let Some(vox) = self.voxels {
+            return self.samples_one(vox, m, cell);
+        }
         let ch = &self.channels[m];
         if (self.vol.label_mask >> m) & 1 != 0 {
             return ch[cell.nearest] as f32 * (1.0 / 65535.0);
@@ -221,15 +236,69 @@ impl Field<'_> {
         (c0 + (c1 - c0) * f.z) * (1.0 / 65535.0)
     }
 
+    /// `sample_at` from interleaved voxels.
+    fn samples_one(&self, vox: &[[u16; 4]], m: usize, cell: &Cell) -> f32 {
+        if (self.vol.label_mask >> m) & 1 != 0 {
+            return vox[cell.nearest][m] as f32 * (1.0 / 65535.0);
+        }
+        let r = |i: usize| vox[cell.corners[i]][m] as f32;
+        let f = cell.f;
+        let c00 = r(0) + (r(1) - r(0)) * f.x;
+        let c10 = r(2) + (r(3) - r(2)) * f.x;
+        let c01 = r(4) + (r(5) - r(4)) * f.x;
+        let c11 = r(6) + (r(7) - r(6)) * f.x;
+        let c0 = c00 + (c10 - c00) * f.y;
+        let c1 = c01 + (c11 - c01) * f.y;
+        (c0 + (c1 - c0) * f.z) * (1.0 / 65535.0)
+    }
+
+    /// `sample_at` of every visible modality (0 for the others).
+    #[inline]
+    fn samples(&self, cell: &Cell) -> [f32; 8] {
+        let mut x = [0.0f32; 8];
+        let n = self.vol.modalities as usize;
+        let Some(vox) = self.voxels else {
+            for (m, v) in x.iter_mut().enumerate().take(n) {
+                if (self.mask >> m) & 1 != 0 {
+                    *v = self.sample_at(m, cell);
+                }
+            }
+            return x;
+        };
+        let k = &cell.corners;
+        let c = [vox[k[0]], vox[k[1]], vox[k[2]], vox[k[3]], vox[k[4]], vox[k[5]], vox[k[6]], vox[k[7]]];
+        let f = cell.f;
+        for m in 0..4 {
+            let r = |i: usize| c[i][m] as f32;
+            let c00 = r(0) + (r(1) - r(0)) * f.x;
+            let c10 = r(2) + (r(3) - r(2)) * f.x;
+            let c01 = r(4) + (r(5) - r(4)) * f.x;
+            let c11 = r(6) + (r(7) - r(6)) * f.x;
+            let c0 = c00 + (c10 - c00) * f.y;
+            let c1 = c01 + (c11 - c01) * f.y;
+            x[m] = (c0 + (c1 - c0) * f.z) * (1.0 / 65535.0);
+        }
+        let labels = self.vol.label_mask & self.mask;
+        if labels != 0 {
+            let near = vox[cell.nearest];
+            for (m, v) in x.iter_mut().enumerate().take(4) {
+                if (labels >> m) & 1 != 0 {
+                    *v = near[m] as f32 * (1.0 / 65535.0);
+                }
+            }
+        }
+        x
+    }
+
     /// Mirrors `classify` + fusion (shaders/lib/raw_volume.wgsl, fusion.wgsl): (rgb, alpha).
     fn classify(&self, pv: Vec3) -> (Vec3, f32) {
-        let cell = self.cell(pv);
+        let x = self.samples(&self.cell(pv));
         let mut transmit = 1.0f32;
         let mut weighted = Vec3::ZERO;
         let mut weight = 0.0f32;
-        for m in 0..self.vol.modalities as usize {
+        for (m, &xm) in x.iter().enumerate().take(self.vol.modalities as usize) {
             if (self.mask >> m) & 1 != 0 {
-                let c = tf_lookup(&self.tfs.table, m, self.sample_at(m, &cell));
+                let c = tf_lookup(&self.tfs.table, m, xm);
                 transmit *= 1.0 - c[3];
                 weighted += c[3] * Vec3::new(c[0], c[1], c[2]);
                 weight += c[3];
@@ -247,26 +316,26 @@ impl Field<'_> {
         let mut weighted = Vec3::ZERO;
         let mut weight = 0.0f32;
         let mut grad_transmit = Vec3::ZERO;
-        let centre = self.cell(pv);
-        // The cells at pv ± x, y, z, found once, on the first modality that needs them.
-        let mut around: Option<[Cell; 6]> = None;
+        let x = self.samples(&self.cell(pv));
+        // The samples at pv ± x, y, z (every visible modality), taken once, on the first
+        // modality that needs them.
+        let mut around: Option<[[f32; 8]; 6]> = None;
         for m in 0..self.vol.modalities as usize {
             if (self.mask >> m) & 1 == 0 {
                 continue;
             }
-            let (c, slope) = tf_lookup_slope(table, m, self.sample_at(m, &centre));
+            let (c, slope) = tf_lookup_slope(table, m, x[m]);
             let is_label = (self.vol.label_mask >> m) & 1 != 0;
             let ga = if is_label || slope != 0.0 {
-                let cells = around.get_or_insert_with(|| {
-                    let c = |o: Vec3| self.cell(pv + o);
-                    [c(Vec3::X), c(-Vec3::X), c(Vec3::Y), c(-Vec3::Y), c(Vec3::Z), c(-Vec3::Z)]
+                let s = around.get_or_insert_with(|| {
+                    let at = |o: Vec3| self.samples(&self.cell(pv + o));
+                    [at(Vec3::X), at(-Vec3::X), at(Vec3::Y), at(-Vec3::Y), at(Vec3::Z), at(-Vec3::Z)]
                 });
                 let d = |k: usize| {
                     if is_label {
-                        tf_lookup(table, m, self.sample_at(m, &cells[2 * k]))[3]
-                            - tf_lookup(table, m, self.sample_at(m, &cells[2 * k + 1]))[3]
+                        tf_lookup(table, m, s[2 * k][m])[3] - tf_lookup(table, m, s[2 * k + 1][m])[3]
                     } else {
-                        self.sample_at(m, &cells[2 * k]) - self.sample_at(m, &cells[2 * k + 1])
+                        s[2 * k][m] - s[2 * k + 1][m]
                     }
                 };
                 let g = Vec3::new(d(0), d(1), d(2));
@@ -402,6 +471,13 @@ pub fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y
 }
 
 /// The modalities quantized to u16, as the GPU textures hold them.
+/// Up to 4 quantized channels interleaved per voxel (the others 0), for [`Field::interleaved`].
+pub fn interleave(channels: &[Vec<u16>]) -> Vec<[u16; 4]> {
+    assert!(channels.len() <= 4, "at most 4 modalities interleave");
+    let n = channels.first().map_or(0, |c| c.len());
+    (0..n).into_par_iter().map(|i| std::array::from_fn(|m| channels.get(m).map_or(0, |c| c[i]))).collect()
+}
+
 pub fn quantized_channels(volume: &ResampledVolume) -> Vec<Vec<u16>> {
     volume.channels.iter().map(|c| c.data.par_iter().map(|&v| quantize(v)).collect()).collect()
 }
