@@ -82,7 +82,7 @@ impl LightField {
     /// The trilinear cell of `pv` (clamped to the grid, as the hardware filter clamps): the
     /// indices of its 8 corners (bit 0 x, bit 1 y, bit 2 z set = the upper neighbour, which
     /// is the voxel itself at the edge) and the fractional position.
-    #[inline]
+    #[inline(always)]
     fn cell(&self, pv: Vec3) -> ([usize; 8], Vec3) {
         let d = self.dims;
         let p = pv.clamp(Vec3::ZERO, self.top);
@@ -247,8 +247,11 @@ pub fn march(
         let a = correct_alpha(c[3], exponent);
         let x = origin + dir * td;
         if let Some((px, py, depth, area, view_dir)) = project_camera(frame, pixel_area, x) {
-            let (x0, y0) = (px.floor(), py.floor());
-            if x0 >= -1.0 && y0 >= -1.0 && x0 < width as f32 && y0 < height as f32 {
+            // floor(px) ≥ −1 ⇔ px ≥ −1 and floor(px) < width ⇔ px < width (false for NaN);
+            // inside, the floor is −1 below 0 and the truncation above (no libm call).
+            if px >= -1.0 && py >= -1.0 && px < width as f32 && py < height as f32 {
+                let floor = |v: f32| if v < 0.0 { -1.0 } else { (v as u32) as f32 };
+                let (x0, y0) = (floor(px), floor(py));
                 let (fx, fy) = (px - x0, py - y0);
                 let mut vw = [0.0f32; 4];
                 let mut pix = [0usize; 4];

@@ -131,7 +131,8 @@ fn search(nodes: &[[f32; 2]], d: f32) -> usize {
     while size > 1 {
         let half = size / 2;
         let mid = lo + half;
-        lo = if nodes[mid][0] <= d { mid } else { lo };
+        // Arithmetic, not a branch: the comparison goes either way as often.
+        lo += half * (nodes[mid][0] <= d) as usize;
         size -= half;
     }
     lo

@@ -377,9 +377,10 @@ impl<'a> ClusteredField<'a> {
         let top = Vec3::new((d[0] - 1) as f32, (d[1] - 1) as f32, (d[2] - 1) as f32);
         let p = pv.clamp(Vec3::ZERO, top);
         [
-            ((p.x + 0.5).floor() as u32).min(d[0] - 1),
-            ((p.y + 0.5).floor() as u32).min(d[1] - 1),
-            ((p.z + 0.5).floor() as u32).min(d[2] - 1),
+            // p + 0.5 > 0 (clamped), so truncation is the floor (and no libm call).
+            ((p.x + 0.5) as u32).min(d[0] - 1),
+            ((p.y + 0.5) as u32).min(d[1] - 1),
+            ((p.z + 0.5) as u32).min(d[2] - 1),
         ]
     }
 
@@ -508,7 +509,7 @@ impl<'a> ClusteredField<'a> {
 // Projections (mirrors shaders/lib/deferred_common.wgsl).
 
 /// Mirrors `project_camera`: (pixel x, pixel y, depth, pixel cross-section, view direction).
-#[inline]
+#[inline(always)]
 pub fn project_camera(frame: &FrameUniform, pixel_area: f32, x: Vec3) -> Option<(f32, f32, f32, f32, Vec3)> {
     let (eye, fwd, right, up) =
         (Vec3::from(frame.eye), Vec3::from(frame.forward), Vec3::from(frame.right), Vec3::from(frame.up));
@@ -734,9 +735,10 @@ fn trilinear_cell(dims: [u32; 3], pv: Vec3) -> (impl Fn(usize) -> [u32; 3], Vec3
     let top = [dims[0] - 1, dims[1] - 1, dims[2] - 1];
     let p = pv.clamp(Vec3::ZERO, Vec3::new(top[0] as f32, top[1] as f32, top[2] as f32));
     let i0 = [
-        (p.x.floor() as u32).min(top[0]),
-        (p.y.floor() as u32).min(top[1]),
-        (p.z.floor() as u32).min(top[2]),
+        // p ≥ 0 (clamped), so truncation is the floor.
+        (p.x as u32).min(top[0]),
+        (p.y as u32).min(top[1]),
+        (p.z as u32).min(top[2]),
     ];
     let i1 = [(i0[0] + 1).min(top[0]), (i0[1] + 1).min(top[1]), (i0[2] + 1).min(top[2])];
     let f = p - Vec3::new(i0[0] as f32, i0[1] as f32, i0[2] as f32);
