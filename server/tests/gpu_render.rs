@@ -154,6 +154,77 @@ fn gpu_standard_matches_cpu_standard() {
     }
 }
 
+/// The modalities are packed up to four to a texel (texture g holds modalities 4g .. 4g + 3,
+/// one, two or four channels, a group of three padded): volumes of 3 and 6 modalities, labels
+/// among them, render on the GPU as on the CPU, standard (with its gradient
+/// from the neighbours of each group) and reference (shadow rays), both sampling variants.
+#[test]
+fn gpu_packed_modalities_match_the_cpu_for_three_and_six() {
+    let base = phantom(32);
+    let channel = |name: &str| base.channel(name).unwrap().clone();
+    let renamed = |name: &str, from: &str, invert: bool| {
+        let mut c = channel(from);
+        c.name = name.into();
+        if invert {
+            c.data.iter_mut().for_each(|v| *v = 1.0 - *v);
+        }
+        c
+    };
+    let six = ResampledVolume {
+        name: "six".into(),
+        grid: base.grid.clone(),
+        channels: vec![
+            channel("labels"),
+            channel("MRI"),
+            renamed("inverted", "MRI", true),
+            renamed("labels2", "labels", false),
+            channel("CT"),
+            channel("vessels"),
+        ],
+    };
+    let three = ResampledVolume {
+        name: "three".into(),
+        grid: base.grid.clone(),
+        channels: vec![channel("vessels"), channel("labels"), channel("MRI")],
+    };
+    let mut s = phantom_scene();
+    let tfs = |v: serde_json::Value| serde_json::from_value::<TransferFunction>(v).unwrap();
+    let map = s.transfer_functions.as_mut().unwrap();
+    map.insert(
+        "inverted".into(),
+        tfs(json!({"points": [[0.0, 0.3, 0.5, 0.9, 0.0], [0.5, 0.3, 0.5, 0.9, 0.0], [0.7, 0.3, 0.6, 0.9, 0.04]]})),
+    );
+    map.insert(
+        "labels2".into(),
+        tfs(json!({"points": [[0.0, 0.9, 0.8, 0.1, 0.0], [0.93, 0.9, 0.8, 0.1, 0.0], [0.94, 0.9, 0.8, 0.1, 0.4]]})),
+    );
+    s.quality.step_voxels = 0.5;
+    // Per volume, modalities whose texel channel is checked to matter: the last of a padded
+    // group of three, the whole second texture of six.
+    for (v, probe) in [(&three, vec!["MRI"]), (&six, vec!["CT", "vessels"])] {
+        let mut s = s.clone();
+        s.transfer_functions.as_mut().unwrap().retain(|name, _| v.channel(name).is_some());
+        for (a, size, tolerance) in [(Algorithm::Standard, 64, 0.003), (Algorithm::Reference, 48, 0.005)] {
+            let cpu = render_cpu(v, &s, a, size, size).unwrap();
+            let lit = cpu.rgba8.chunks(4).filter(|p| p[0] > 40 || p[1] > 40).count();
+            assert!(lit > 100, "{} {a:?}: only {lit} lit pixels on the CPU", v.name);
+            // The probed modalities show: without them the image is another one.
+            let mut without = s.clone();
+            without.transfer_functions.as_mut().unwrap().retain(|name, _| !probe.contains(&name.as_str()));
+            let cpu_without = render_cpu(v, &without, a, size, size).unwrap();
+            let shown = nae_rgba8(&cpu_without.rgba8, &cpu.rgba8).unwrap();
+            assert!(shown > tolerance, "{} {a:?}: {probe:?} change the image by NAE {shown} only", v.name);
+            for ctx in contexts() {
+                let mut r = Renderer::new(&ctx).unwrap();
+                let gpu = render(&mut r, v, &s, a, size, size);
+                let nae = nae_rgba8(&gpu.rgba8, &cpu.rgba8).unwrap();
+                eprintln!("{} modalities, {a:?}, {:?}: NAE {nae:.6}", v.channels.len(), ctx.sampling());
+                assert!(nae <= tolerance, "{} {a:?} {:?}: NAE {nae}", v.name, ctx.sampling());
+            }
+        }
+    }
+}
+
 #[test]
 fn gpu_slab_transmittance_matches_exp_minus_sigma_l() {
     for mut r in backends() {

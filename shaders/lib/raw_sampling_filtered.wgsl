@@ -1,37 +1,32 @@
-// Sampling variant "filtered" of lib/raw_volume.wgsl: r16unorm textures sampled with the
-// hardware's trilinear filter (clamp to edge), nearest (textureLoad) for label modalities.
+// Sampling variant "filtered" of lib/raw_volume.wgsl: the modalities packed up to four to a
+// texel (texture g holds modalities 4g .. 4g + 3 as r16unorm, rg16unorm or rgba16unorm),
+// sampled with the hardware's trilinear filter (clamp to edge): one fetch per sample for up
+// to four modalities. Label modalities take the nearest voxel (one textureLoad for the group).
 
-@group(0) @binding(3) var modality0: texture_3d<f32>;
-@group(0) @binding(4) var modality1: texture_3d<f32>;
-@group(0) @binding(5) var modality2: texture_3d<f32>;
-@group(0) @binding(6) var modality3: texture_3d<f32>;
-@group(0) @binding(7) var modality4: texture_3d<f32>;
-@group(0) @binding(8) var modality5: texture_3d<f32>;
-@group(0) @binding(9) var modality6: texture_3d<f32>;
-@group(0) @binding(10) var modality7: texture_3d<f32>;
-@group(0) @binding(11) var linear_clamp: sampler;
+@group(0) @binding(3) var modalities0: texture_3d<f32>;
+@group(0) @binding(4) var modalities1: texture_3d<f32>;
+@group(0) @binding(5) var linear_clamp: sampler;
 
-fn filtered(t: texture_3d<f32>, labels: bool, pv: vec3<f32>) -> f32 {
-    let top = volume.dims - vec3<u32>(1u);
-    if labels {
+// The texel of one group at `pv`; bit c of `labels` = channel c is a label modality.
+fn group_texel(t: texture_3d<f32>, labels: u32, pv: vec3<f32>) -> vec4<f32> {
+    let uvw = (pv + vec3<f32>(0.5)) / vec3<f32>(volume.dims);
+    var v = textureSampleLevel(t, linear_clamp, uvw, 0.0);
+    if labels != 0u {
+        let top = volume.dims - vec3<u32>(1u);
         let p = clamp(pv, vec3<f32>(0.0), vec3<f32>(top));
         let i = min(vec3<u32>(floor(p + vec3<f32>(0.5))), top);
-        return textureLoad(t, vec3<i32>(i), 0).r;
+        let nearest = textureLoad(t, vec3<i32>(i), 0);
+        v = select(v, nearest, (vec4<u32>(labels) & vec4<u32>(1u, 2u, 4u, 8u)) != vec4<u32>(0u));
     }
-    let uvw = (pv + vec3<f32>(0.5)) / vec3<f32>(volume.dims);
-    return textureSampleLevel(t, linear_clamp, uvw, 0.0).r;
+    return v;
 }
 
-fn sample_modality(m: u32, pv: vec3<f32>) -> f32 {
-    let labels = ((volume.label_mask >> m) & 1u) != 0u;
-    switch m {
-        case 0u: { return filtered(modality0, labels, pv); }
-        case 1u: { return filtered(modality1, labels, pv); }
-        case 2u: { return filtered(modality2, labels, pv); }
-        case 3u: { return filtered(modality3, labels, pv); }
-        case 4u: { return filtered(modality4, labels, pv); }
-        case 5u: { return filtered(modality5, labels, pv); }
-        case 6u: { return filtered(modality6, labels, pv); }
-        default: { return filtered(modality7, labels, pv); }
+// Modalities 4g .. 4g + 3 at voxel coordinates `pv`, in [0, 1] (channels past the last
+// modality read 0).
+fn sample_group(g: u32, pv: vec3<f32>) -> vec4<f32> {
+    let labels = (volume.label_mask >> (4u * g)) & 15u;
+    if g == 0u {
+        return group_texel(modalities0, labels, pv);
     }
+    return group_texel(modalities1, labels, pv);
 }

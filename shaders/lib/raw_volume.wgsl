@@ -1,9 +1,11 @@
 // Group 0 of the raw-volume passes (standard, reference): the volume uniform, the baked
-// transfer functions, the occupancy grid, and the modalities (one 3D texture each, unused
-// slots hold a 1x1x1 dummy) with `sample_modality` from the sampling variant the pipeline
-// was built with: "lib/raw_sampling.wgsl" resolves to raw_sampling_filtered.wgsl (r16unorm,
-// hardware trilinear) or raw_sampling_manual.wgsl (r16uint, trilinear from 8 textureLoads).
-// Label modalities are sampled nearest. Rust: render::volume_gpu::GpuVolume; CPU twin:
+// transfer functions, the occupancy grid, and the modalities packed up to four to a texel
+// (texture g holds modalities 4g .. 4g + 3; an unused slot holds a 1x1x1 dummy) with
+// `sample_group` from the sampling variant the pipeline was built with:
+// "lib/raw_sampling.wgsl" resolves to raw_sampling_filtered.wgsl (16-bit unorm, hardware
+// trilinear) or raw_sampling_manual.wgsl (16-bit uint, trilinear from 8 textureLoads).
+// Label modalities are sampled nearest. One fetch serves every modality of a group (the
+// paper's four modalities in one texel). Rust: render::volume_gpu::GpuVolume; CPU twin:
 // render::cpu_reference.
 
 @group(0) @binding(0) var<storage, read> volume: VolumeInfo;
@@ -16,59 +18,93 @@ fn voxel_of(p: vec3<f32>) -> vec3<f32> {
 
 #include "lib/raw_sampling.wgsl"
 
+// The texture groups holding modalities.
+fn modality_groups() -> u32 {
+    return (volume.modalities + 3u) / 4u;
+}
+
+// The bits of `mask` for group g's modalities, as bits 0..3.
+fn group_bits(mask: u32, g: u32) -> u32 {
+    let present = min(volume.modalities - 4u * g, 4u);
+    return (mask >> (4u * g)) & ((1u << present) - 1u);
+}
+
 // Fused (rgb, alpha) of the visible modalities at voxel coordinates `pv` (alpha per
-// reference step, not yet corrected for the step length).
+// reference step, not yet corrected for the step length), in modality order.
 fn classify(pv: vec3<f32>, mask: u32) -> vec4<f32> {
     var f = fusion_begin();
-    for (var m = 0u; m < volume.modalities; m++) {
-        if ((mask >> m) & 1u) != 0u {
-            f = fusion_add(f, tf_lookup(tf_table, m, sample_modality(m, pv)));
+    for (var g = 0u; g < modality_groups(); g++) {
+        let group_mask = group_bits(mask, g);
+        if group_mask == 0u {
+            continue;
+        }
+        let s = sample_group(g, pv);
+        for (var c = 0u; c < 4u; c++) {
+            if ((group_mask >> c) & 1u) != 0u {
+                f = fusion_add(f, tf_lookup(tf_table, 4u * g + c, s[c]));
+            }
         }
     }
     return fusion_end(f);
 }
 
-// Central differences one voxel apart of modality m's intensity (per voxel, x2).
-fn intensity_differences(m: u32, pv: vec3<f32>) -> vec3<f32> {
-    let gx = sample_modality(m, pv + vec3<f32>(1.0, 0.0, 0.0)) - sample_modality(m, pv - vec3<f32>(1.0, 0.0, 0.0));
-    let gy = sample_modality(m, pv + vec3<f32>(0.0, 1.0, 0.0)) - sample_modality(m, pv - vec3<f32>(0.0, 1.0, 0.0));
-    let gz = sample_modality(m, pv + vec3<f32>(0.0, 0.0, 1.0)) - sample_modality(m, pv - vec3<f32>(0.0, 0.0, 1.0));
-    return vec3<f32>(gx, gy, gz);
-}
-
-// Central differences one voxel apart of modality m's alpha (per voxel, x2): for label
-// modalities, whose intensities are class numbers.
-fn alpha_differences(m: u32, pv: vec3<f32>) -> vec3<f32> {
-    let ex = vec3<f32>(1.0, 0.0, 0.0);
-    let ey = vec3<f32>(0.0, 1.0, 0.0);
-    let ez = vec3<f32>(0.0, 0.0, 1.0);
-    let gx = tf_lookup(tf_table, m, sample_modality(m, pv + ex)).a - tf_lookup(tf_table, m, sample_modality(m, pv - ex)).a;
-    let gy = tf_lookup(tf_table, m, sample_modality(m, pv + ey)).a - tf_lookup(tf_table, m, sample_modality(m, pv - ey)).a;
-    let gz = tf_lookup(tf_table, m, sample_modality(m, pv + ez)).a - tf_lookup(tf_table, m, sample_modality(m, pv - ez)).a;
-    return vec3<f32>(gx, gy, gz);
-}
-
 // Fused colour and alpha (as `classify`) and the gradient of the fused alpha in world
-// units. Per modality: the TF's alpha slope times the central-difference gradient of the
-// intensity (chain rule; nothing more to fetch where the TF is flat), or for labels the
-// central difference of alpha itself; combined by the product rule of
-// 1 - alpha = prod(1 - alpha_i).
+// units. Per modality: the TF's alpha slope times the central-difference gradient (one
+// voxel apart) of the intensity (chain rule; nothing more to fetch where the TF is flat), or
+// for labels the central difference of alpha itself; combined by the product rule of
+// 1 - alpha = prod(1 - alpha_i). The six neighbours are fetched once per group, for all of
+// its modalities, where one of them needs them.
 struct Classified {
     rgba: vec4<f32>,
     grad: vec3<f32>,
 }
 
 fn classify_gradient(pv: vec3<f32>, mask: u32) -> Classified {
+    let ex = vec3<f32>(1.0, 0.0, 0.0);
+    let ey = vec3<f32>(0.0, 1.0, 0.0);
+    let ez = vec3<f32>(0.0, 0.0, 1.0);
     var f = fusion_begin();
     var grad_transmit = vec3<f32>(0.0);
-    for (var m = 0u; m < volume.modalities; m++) {
-        if ((mask >> m) & 1u) != 0u {
-            let s = tf_lookup_slope(tf_table, m, sample_modality(m, pv));
+    for (var g = 0u; g < modality_groups(); g++) {
+        let group_mask = group_bits(mask, g);
+        if group_mask == 0u {
+            continue;
+        }
+        let s4 = sample_group(g, pv);
+        var fetched = false;
+        var xp = vec4<f32>(0.0);
+        var xm = vec4<f32>(0.0);
+        var yp = vec4<f32>(0.0);
+        var ym = vec4<f32>(0.0);
+        var zp = vec4<f32>(0.0);
+        var zm = vec4<f32>(0.0);
+        for (var c = 0u; c < 4u; c++) {
+            if ((group_mask >> c) & 1u) == 0u {
+                continue;
+            }
+            let m = 4u * g + c;
+            let s = tf_lookup_slope(tf_table, m, s4[c]);
+            let label = ((volume.label_mask >> m) & 1u) != 0u;
             var ga = vec3<f32>(0.0);
-            if ((volume.label_mask >> m) & 1u) != 0u {
-                ga = alpha_differences(m, pv);
-            } else if s.slope != 0.0 {
-                ga = s.slope * intensity_differences(m, pv);
+            if label || s.slope != 0.0 {
+                if !fetched {
+                    xp = sample_group(g, pv + ex);
+                    xm = sample_group(g, pv - ex);
+                    yp = sample_group(g, pv + ey);
+                    ym = sample_group(g, pv - ey);
+                    zp = sample_group(g, pv + ez);
+                    zm = sample_group(g, pv - ez);
+                    fetched = true;
+                }
+                if label {
+                    ga = vec3<f32>(
+                        tf_lookup(tf_table, m, xp[c]).a - tf_lookup(tf_table, m, xm[c]).a,
+                        tf_lookup(tf_table, m, yp[c]).a - tf_lookup(tf_table, m, ym[c]).a,
+                        tf_lookup(tf_table, m, zp[c]).a - tf_lookup(tf_table, m, zm[c]).a,
+                    );
+                } else {
+                    ga = s.slope * vec3<f32>(xp[c] - xm[c], yp[c] - ym[c], zp[c] - zm[c]);
+                }
             }
             grad_transmit = grad_transmit * (1.0 - s.rgba.a) - f.transmit * ga;
             f = fusion_add(f, s.rgba);

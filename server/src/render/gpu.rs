@@ -44,7 +44,7 @@ pub struct GpuOptions {
     /// Budget for volume data in bytes; `None` = `MMVI_GPU_MEMORY_MB` or an estimate.
     pub memory_budget: Option<u64>,
     /// Force a sampling variant; `None` = `MMVI_SAMPLING` or the best the adapter has
-    /// (filtered r16unorm where it is filterable, else manual).
+    /// (filtered where the 16-bit unorm formats are filterable, else manual).
     pub sampling: Option<Sampling>,
 }
 
@@ -206,16 +206,25 @@ impl GpuContext {
             | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS
             | wgpu::Features::TEXTURE_FORMAT_16BIT_NORM;
         let features = adapter.features() & wanted_features;
+        // The raw textures are r16unorm, rg16unorm or rgba16unorm (by the modalities packed).
         let filterable_r16 = features.contains(wgpu::Features::TEXTURE_FORMAT_16BIT_NORM)
-            && adapter
-                .get_texture_format_features(wgpu::TextureFormat::R16Unorm)
-                .flags
-                .contains(wgpu::TextureFormatFeatureFlags::FILTERABLE);
+            && [
+                wgpu::TextureFormat::R16Unorm,
+                wgpu::TextureFormat::Rg16Unorm,
+                wgpu::TextureFormat::Rgba16Unorm,
+            ]
+            .iter()
+            .all(|&f| {
+                adapter
+                    .get_texture_format_features(f)
+                    .flags
+                    .contains(wgpu::TextureFormatFeatureFlags::FILTERABLE)
+            });
         let sampling = match opts.sampling {
             Some(Sampling::Filtered) if !filterable_r16 => {
                 return Err(RenderError::RequestDevice {
                     adapter: info.name.clone(),
-                    message: "sampling `filtered` needs a filterable r16unorm (TEXTURE_FORMAT_16BIT_NORM)"
+                    message: "sampling `filtered` needs filterable r16unorm, rg16unorm and rgba16unorm (TEXTURE_FORMAT_16BIT_NORM)"
                         .into(),
                 });
             }
@@ -409,15 +418,15 @@ impl GpuContext {
         }
     }
 
-    /// Checks that a volume of `dims` with `modalities` channels of `bytes_per_voxel` bytes
-    /// each fits the adapter's 3D texture limit and the memory budget.
+    /// Checks that a volume of `dims` with `modalities` channels taking `bytes_per_voxel`
+    /// bytes per voxel in all fits the adapter's 3D texture limit and the memory budget.
     pub fn check_volume_fits(&self, dims: [usize; 3], modalities: usize, bytes_per_voxel: u64) -> Result<()> {
         let limit = self.limits.max_texture_dimension_3d;
         if dims.iter().any(|&d| d == 0 || d > limit as usize) {
             return Err(RenderError::DimsTooLarge { dims, limit });
         }
         let voxels = dims.iter().map(|&d| d as u64).product::<u64>();
-        let needed = voxels.saturating_mul(modalities as u64).saturating_mul(bytes_per_voxel);
+        let needed = voxels.saturating_mul(bytes_per_voxel);
         if needed > self.memory_budget {
             return Err(RenderError::OverMemoryBudget {
                 needed_mib: needed as f64 / (1u64 << 20) as f64,

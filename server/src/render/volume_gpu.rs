@@ -1,4 +1,5 @@
-//! Volume data on the GPU: the raw modalities (one r16uint 3D texture each), the baked
+//! Volume data on the GPU: the raw modalities (16-bit, packed up to four to a texel of one 3D
+//! texture: [`RAW_GROUPS`] textures), the baked
 //! transfer functions (one rgba32float row of [`TF_SIZE`] entries per modality), and the
 //! occupancy grid for empty-space skipping (one r8uint texel per brick of
 //! [`BRICK_SIZE`]³ voxels), rebuilt whenever the transfer functions change.
@@ -19,27 +20,52 @@ use super::{RenderError, Result};
 use crate::transform::{ClusterIds, ClusteredVolume};
 use crate::volume::{ReferenceGrid, ResampledVolume};
 
-/// Bytes per voxel and modality on the GPU (r16unorm or r16uint).
-pub const BYTES_PER_VOXEL: u64 = 2;
+/// Modalities per texel of a raw texture: the raw-volume passes fetch up to four modalities
+/// with one sample (`sample_group` in `shaders/lib/raw_sampling_*.wgsl`).
+pub const MODALITIES_PER_TEXEL: usize = 4;
+
+/// Raw textures per volume: texture g holds modalities `4g .. 4g + 3`.
+pub const RAW_GROUPS: usize = MAX_MODALITIES.div_ceil(MODALITIES_PER_TEXEL);
+
+/// Channels of the texel of raw texture `g` for `modalities` modalities: 0 (unused), 1, 2 or
+/// 4 (there is no three-channel 16-bit format; a group of three pads a fourth channel).
+pub fn group_channels(modalities: usize, g: usize) -> usize {
+    match modalities.saturating_sub(MODALITIES_PER_TEXEL * g).min(MODALITIES_PER_TEXEL) {
+        3 => 4,
+        c => c,
+    }
+}
+
+/// GPU bytes per voxel of `modalities` raw modalities (2 per channel, padding included).
+pub fn raw_bytes_per_voxel(modalities: usize) -> u64 {
+    (0..RAW_GROUPS).map(|g| 2 * group_channels(modalities, g) as u64).sum()
+}
 
 /// How the raw-volume passes sample the modalities (a pipeline variant). Both store the same
 /// u16 values; they differ in who interpolates.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Sampling {
-    /// r16unorm textures, the hardware's trilinear filter: one fetch per sample and modality.
-    /// Needs `TEXTURE_FORMAT_16BIT_NORM` with a filterable r16unorm.
+    /// 16-bit unorm textures, the hardware's trilinear filter: one fetch per sample for up to
+    /// four modalities. Needs `TEXTURE_FORMAT_16BIT_NORM` with filterable r16unorm,
+    /// rg16unorm and rgba16unorm.
     Filtered,
-    /// r16uint textures, trilinear from 8 `textureLoad`s: exactly the CPU twin's arithmetic,
-    /// on every adapter.
+    /// 16-bit uint textures, trilinear from 8 `textureLoad`s of up to four modalities: exactly
+    /// the CPU twin's arithmetic, on every adapter.
     Manual,
 }
 
 impl Sampling {
-    pub fn texture_format(self) -> wgpu::TextureFormat {
-        match self {
-            Sampling::Filtered => wgpu::TextureFormat::R16Unorm,
-            Sampling::Manual => wgpu::TextureFormat::R16Uint,
+    /// The format of a raw texture of `channels` (1, 2 or 4) modalities.
+    pub fn texture_format(self, channels: usize) -> wgpu::TextureFormat {
+        use wgpu::TextureFormat as F;
+        match (self, channels) {
+            (Sampling::Filtered, 1) => F::R16Unorm,
+            (Sampling::Filtered, 2) => F::Rg16Unorm,
+            (Sampling::Filtered, _) => F::Rgba16Unorm,
+            (Sampling::Manual, 1) => F::R16Uint,
+            (Sampling::Manual, 2) => F::Rg16Uint,
+            (Sampling::Manual, _) => F::Rgba16Uint,
         }
     }
 
@@ -351,7 +377,7 @@ impl ClusteredTextures {
     }
 }
 
-/// The raw modalities, one 3D texture each.
+/// The raw modalities, packed up to four to a texel (texture g holds modalities 4g .. 4g + 3).
 pub struct RawChannels {
     pub textures: Vec<wgpu::Texture>,
     pub bytes: u64,
@@ -408,12 +434,12 @@ pub fn raw_volume_layout(device: &wgpu::Device, sampling: Sampling) -> wgpu::Bin
         Sampling::Filtered => wgpu::TextureSampleType::Float { filterable: true },
         Sampling::Manual => wgpu::TextureSampleType::Uint,
     };
-    for m in 0..MAX_MODALITIES as u32 {
-        entries.push(tex(3 + m, sample_type, wgpu::TextureViewDimension::D3));
+    for g in 0..RAW_GROUPS as u32 {
+        entries.push(tex(3 + g, sample_type, wgpu::TextureViewDimension::D3));
     }
     if sampling == Sampling::Filtered {
         entries.push(wgpu::BindGroupLayoutEntry {
-            binding: 3 + MAX_MODALITIES as u32,
+            binding: 3 + RAW_GROUPS as u32,
             visibility: wgpu::ShaderStages::COMPUTE,
             ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
             count: None,
@@ -457,6 +483,21 @@ fn texture_3d(
     })
 }
 
+/// The texels of raw texture `g`: per voxel (x fastest) its `c` channels, modalities
+/// `4g ..` in order, 0 in a padding channel.
+fn interleave_group(channels: &[Vec<u16>], g: usize, c: usize) -> Vec<u16> {
+    let first = MODALITIES_PER_TEXEL * g;
+    let group = &channels[first..(first + c).min(channels.len())];
+    let voxels = channels.first().map_or(0, |ch| ch.len());
+    let mut out = vec![0u16; voxels * c];
+    out.par_chunks_mut(c).enumerate().for_each(|(v, texel)| {
+        for (slot, ch) in texel.iter_mut().zip(group) {
+            *slot = ch[v];
+        }
+    });
+    out
+}
+
 /// Writes `data` (x fastest, `bytes_per_texel` each) into a 3D texture in z slabs of at most
 /// ~32 MiB, so the staging memory stays bounded.
 fn write_3d(queue: &wgpu::Queue, texture: &wgpu::Texture, dims: [u32; 3], bytes_per_texel: u32, data: &[u8]) {
@@ -497,7 +538,8 @@ impl GpuVolume {
         ctx.check_lost()?;
         check_volume(volume)?;
         let g = &volume.grid;
-        ctx.check_volume_fits(g.dims, volume.channels.len(), BYTES_PER_VOXEL)?;
+        let nm = volume.channels.len();
+        ctx.check_volume_fits(g.dims, nm, raw_bytes_per_voxel(nm))?;
         let device = ctx.device();
         let dims = [g.dims[0] as u32, g.dims[1] as u32, g.dims[2] as u32];
         let channels: Vec<Vec<u16>> =
@@ -508,22 +550,23 @@ impl GpuVolume {
         let nb = brick_ranges.bricks;
 
         ctx.scoped("uploading the volume", || {
-            let textures: Vec<wgpu::Texture> = channels
-                .iter()
-                .enumerate()
-                .map(|(m, data)| {
+            let textures: Vec<wgpu::Texture> = (0..RAW_GROUPS)
+                .filter(|&gi| group_channels(nm, gi) > 0)
+                .map(|gi| {
+                    let c = group_channels(nm, gi);
                     let t = texture_3d(
                         device,
-                        &format!("GpuVolume::modality{m}"),
+                        &format!("GpuVolume::modalities{gi}"),
                         dims,
-                        sampling.texture_format(),
+                        sampling.texture_format(c),
                     );
-                    write_3d(ctx.queue(), &t, dims, 2, bytemuck::cast_slice(data));
+                    let data = interleave_group(&channels, gi, c);
+                    write_3d(ctx.queue(), &t, dims, 2 * c as u32, bytemuck::cast_slice(&data));
                     t
                 })
                 .collect();
             let dummy =
-                texture_3d(device, "GpuVolume::unused_modality", [1, 1, 1], sampling.texture_format());
+                texture_3d(device, "GpuVolume::unused_modalities", [1, 1, 1], sampling.texture_format(1));
             let sampler = linear_clamp_sampler(device, "GpuVolume::linear_clamp");
             let tf_texture = device.create_texture(&wgpu::TextureDescriptor {
                 label: Some("GpuVolume::transfer_functions"),
@@ -549,8 +592,8 @@ impl GpuVolume {
             });
             ctx.queue().write_buffer(&uniform_buffer, 0, bytemuck::bytes_of(&uniform));
 
-            let views: Vec<wgpu::TextureView> = (0..MAX_MODALITIES)
-                .map(|m| textures.get(m).unwrap_or(&dummy).create_view(&Default::default()))
+            let views: Vec<wgpu::TextureView> = (0..RAW_GROUPS)
+                .map(|gi| textures.get(gi).unwrap_or(&dummy).create_view(&Default::default()))
                 .collect();
             let tf_view = tf_texture.create_view(&Default::default());
             let occ_view = occupancy_texture.create_view(&Default::default());
@@ -559,15 +602,15 @@ impl GpuVolume {
                 wgpu::BindGroupEntry { binding: 1, resource: wgpu::BindingResource::TextureView(&tf_view) },
                 wgpu::BindGroupEntry { binding: 2, resource: wgpu::BindingResource::TextureView(&occ_view) },
             ];
-            for (m, v) in views.iter().enumerate() {
+            for (gi, v) in views.iter().enumerate() {
                 entries.push(wgpu::BindGroupEntry {
-                    binding: 3 + m as u32,
+                    binding: 3 + gi as u32,
                     resource: wgpu::BindingResource::TextureView(v),
                 });
             }
             if sampling == Sampling::Filtered {
                 entries.push(wgpu::BindGroupEntry {
-                    binding: 3 + MAX_MODALITIES as u32,
+                    binding: 3 + RAW_GROUPS as u32,
                     resource: wgpu::BindingResource::Sampler(&sampler),
                 });
             }
@@ -576,7 +619,7 @@ impl GpuVolume {
                 layout,
                 entries: &entries,
             });
-            let raw_bytes = channels.len() as u64 * g.voxel_count() as u64 * BYTES_PER_VOXEL;
+            let raw_bytes = g.voxel_count() as u64 * raw_bytes_per_voxel(nm);
             let bytes = raw_bytes
                 + (TF_SIZE as u64 * MAX_MODALITIES as u64 * 16)
                 + brick_ranges.brick_count() as u64
@@ -620,7 +663,7 @@ impl GpuVolume {
             });
         }
         // Raw modalities and clustered textures together against the budget.
-        let raw = g.voxel_count() as u64 * cv.modalities.len() as u64 * BYTES_PER_VOXEL;
+        let raw = g.voxel_count() as u64 * raw_bytes_per_voxel(cv.modalities.len());
         let needed = raw + ClusteredTextures::bytes_of(cv);
         if needed > ctx.memory_budget() {
             return Err(RenderError::OverMemoryBudget {
@@ -673,7 +716,7 @@ impl GpuVolume {
                 cv.grid.dims
             )));
         }
-        let needed = raw.grid.voxel_count() as u64 * raw.channels.len() as u64 * BYTES_PER_VOXEL
+        let needed = raw.grid.voxel_count() as u64 * raw_bytes_per_voxel(raw.channels.len())
             + ClusteredTextures::bytes_of(cv);
         if needed > ctx.memory_budget() {
             return Err(RenderError::OverMemoryBudget {
@@ -779,5 +822,19 @@ mod tests {
         assert_eq!(r.bricks, [2, 1, 1]);
         assert_eq!(r.ranges[0], [0, 7]);
         assert_eq!(r.ranges[1], [7, 7]);
+    }
+
+    #[test]
+    fn modalities_pack_four_to_a_texel_with_three_padded() {
+        let channels: Vec<usize> =
+            (1..=8).map(|n| (0..RAW_GROUPS).map(|g| group_channels(n, g)).sum()).collect();
+        assert_eq!(channels, [1, 2, 4, 4, 5, 6, 8, 8]);
+        assert_eq!(raw_bytes_per_voxel(3), 8);
+        assert_eq!(raw_bytes_per_voxel(6), 12);
+        // Texture 1 of six modalities: modalities 4 and 5, voxel by voxel.
+        let ch: Vec<Vec<u16>> = (0..6u16).map(|m| vec![10 * m, 10 * m + 1]).collect();
+        assert_eq!(interleave_group(&ch, 1, 2), [40, 50, 41, 51]);
+        // A group of three gets a zero fourth channel.
+        assert_eq!(interleave_group(&ch[..3], 0, 4), [0, 10, 20, 0, 1, 11, 21, 0]);
     }
 }

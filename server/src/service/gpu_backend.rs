@@ -104,9 +104,8 @@ impl RenderBackend for GpuBackend {
     }
 
     fn estimate_upload_bytes(&self, volume: &VolumeData) -> u64 {
-        let raw = volume.meta.voxels
-            * volume.meta.modalities.len() as u64
-            * crate::render::volume_gpu::BYTES_PER_VOXEL;
+        let raw =
+            volume.meta.voxels * crate::render::volume_gpu::raw_bytes_per_voxel(volume.meta.modalities.len());
         let clustered = volume
             .clustered
             .as_ref()
