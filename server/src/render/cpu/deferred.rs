@@ -12,8 +12,8 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use super::super::deferred::cpu_twin::{
-    ClusteredField, DeferredSetup, LightVolumes, PixelVisibility, RayCounts, bake_for, entry_band,
-    march_light_ray, rasterize_pixel, resolve,
+    ClusteredField, DeferredSetup, LightVolumes, RayCounts, bake_for, entry_band, march_light_ray,
+    rasterize_pixel, resolve,
 };
 use super::super::deferred::{DeferredOptions, DeferredStats, PassTime};
 use super::super::scene::{LightClassification, MAX_LIGHTS};
@@ -147,30 +147,34 @@ fn frame(
         DeferredSetup::new(volume, scene, width, height, options, field.mask);
     let pixels = width as usize * height as usize;
 
-    // Visibility: nodes and base colour per pixel.
+    // Visibility: nodes (written in place into one flat buffer) and base colour per pixel.
     let t0 = Instant::now();
-    let vis: Vec<PixelVisibility> = tiles::map_pixels(width, height, cancel, &what, |x, y| {
-        visibility::pixel(
-            field,
-            Some(skip),
-            &frame,
-            layers,
-            options.node_threshold,
-            options.vis_classification,
-            x,
-            y,
-        )
-    })?;
+    let mut flat = vec![[0.0f32; 2]; pixels * layers as usize];
+    let per_pixel =
+        tiles::fill_pixels(width, height, layers as usize, &mut flat, cancel, &what, |x, y, out| {
+            let v = visibility::pixel(
+                field,
+                Some(skip),
+                &frame,
+                layers,
+                options.node_threshold,
+                options.vis_classification,
+                x,
+                y,
+            );
+            out.copy_from_slice(&v.nodes);
+            (v.base, v.samples, v.merges)
+        })?;
     let mut stats = empty_stats(scene, options, layers, geometry.side, geometry.dilation);
+    let nodes = Visibility::from_nodes(layers as usize, deferred.splat_gate, flat);
     let mut base = Vec::with_capacity(pixels);
-    for v in &vis {
-        stats.visibility_samples += v.samples as u64;
-        stats.node_merges += v.merges as u64;
-        stats.hit_pixels += (v.nodes[0][0] < 0.5 * super::super::deferred::uniforms::NO_HIT) as u64;
-        base.push(v.base);
+    for (p, &(b, samples, merges)) in per_pixel.iter().enumerate() {
+        stats.visibility_samples += samples as u64;
+        stats.node_merges += merges as u64;
+        stats.hit_pixels += nodes.hit(p) as u64;
+        base.push(b);
     }
-    let nodes = Visibility::new(layers as usize, deferred.splat_gate, &vis);
-    drop(vis);
+    drop(per_pixel);
     // The twin's light rays (post-classified light samples) read per-pixel node lists.
     let twin_nodes: Vec<Vec<[f32; 2]>> = if light_field.is_none() && !cams.is_empty() {
         (0..pixels).map(|p| nodes.pixel_nodes(p).to_vec()).collect()

@@ -47,6 +47,49 @@ pub fn map_pixels<T: Send>(
     Ok(out)
 }
 
+/// `f(x, y, out)` for every pixel of a `width` × `height` image, tiles in parallel, where
+/// `out` is the pixel's `per_pixel` items of `buf` (row-major): a pass whose per-pixel result
+/// is large writes it in place instead of into a vector per pixel. Returns what `f` returns
+/// per pixel, row-major; `Err(Cancelled)` once `cancel` is cancelled (`buf` then holds a part).
+pub fn fill_pixels<T: Send, S: Send>(
+    width: u32,
+    height: u32,
+    per_pixel: usize,
+    buf: &mut [T],
+    cancel: &CancelToken,
+    what: &str,
+    f: impl Fn(u32, u32, &mut [T]) -> S + Sync,
+) -> Result<Vec<S>> {
+    let rows = rows_per_tile(width);
+    let tile_items = (rows * width) as usize * per_pixel;
+    assert_eq!(buf.len(), width as usize * height as usize * per_pixel, "fill_pixels: buffer size");
+    let tiles: Vec<Option<Vec<S>>> = buf
+        .par_chunks_mut(tile_items.max(1))
+        .enumerate()
+        .map(|(t, chunk)| {
+            if cancel.is_cancelled() {
+                return None;
+            }
+            let y0 = t as u32 * rows;
+            Some(
+                chunk
+                    .chunks_exact_mut(per_pixel)
+                    .enumerate()
+                    .map(|(i, out)| f(i as u32 % width, y0 + i as u32 / width, out))
+                    .collect(),
+            )
+        })
+        .collect();
+    cancel.check(what)?;
+    let mut out = Vec::with_capacity(width as usize * height as usize);
+    for t in tiles {
+        out.extend(
+            t.ok_or_else(|| RenderError::Cancelled { what: what.into(), reason: "cancelled".into() })?,
+        );
+    }
+    Ok(out)
+}
+
 /// How many independent accumulation buffers a pass splits its work into: one per rayon
 /// thread (at most 8, which bounds the memory), so that the same machine sums in the same
 /// order every frame.

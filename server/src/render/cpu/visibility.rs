@@ -26,21 +26,27 @@ pub struct Visibility {
 }
 
 impl Visibility {
-    /// Flattens per-pixel results (in pixel order); `tol` is the splat gate.
-    pub fn new(layers: usize, tol: f32, pixels: &[PixelVisibility]) -> Visibility {
-        let mut nodes = Vec::with_capacity(pixels.len() * layers);
-        let mut gate = Vec::with_capacity(pixels.len());
-        for p in pixels {
-            debug_assert_eq!(p.nodes.len(), layers);
-            nodes.extend_from_slice(&p.nodes);
-            let (first, last) = (p.nodes[0][0], p.nodes[layers - 1][0]);
-            gate.push(if first >= 0.5 * NO_HIT {
-                [f32::INFINITY, f32::NEG_INFINITY]
-            } else {
-                [first - tol, last + tol]
-            });
-        }
+    /// The visibility functions of `nodes` (`layers` per pixel, in pixel order, as the
+    /// visibility pass wrote them); `tol` is the splat gate.
+    pub fn from_nodes(layers: usize, tol: f32, nodes: Vec<[f32; 2]>) -> Visibility {
+        let gate = nodes
+            .chunks_exact(layers)
+            .map(|p| {
+                let (first, last) = (p[0][0], p[layers - 1][0]);
+                if first >= 0.5 * NO_HIT {
+                    [f32::INFINITY, f32::NEG_INFINITY]
+                } else {
+                    [first - tol, last + tol]
+                }
+            })
+            .collect();
         Visibility { layers, nodes, gate }
+    }
+
+    /// Whether pixel `p`'s ray hit anything.
+    #[inline]
+    pub fn hit(&self, p: usize) -> bool {
+        self.gate[p][0] <= self.gate[p][1]
     }
 
     /// The nodes of pixel `p`.
@@ -263,16 +269,7 @@ mod tests {
                 // The cached walk, over a sweep of depths up and down through one pixel and
                 // its neighbours (the pattern of a light ray).
                 let tol = 0.05;
-                let vis = Visibility::new(
-                    layers,
-                    tol,
-                    &[0usize, 1].map(|_| PixelVisibility {
-                        nodes: nodes.clone(),
-                        base: [0.0; 4],
-                        merges: 0,
-                        samples: 0,
-                    }),
-                );
+                let vis = Visibility::from_nodes(layers, tol, [nodes.clone(), nodes.clone()].concat());
                 let mut cache = QueryCache::new();
                 for i in 0..60 {
                     let q = if i < 30 {
