@@ -7,7 +7,8 @@
 @group(0) @binding(4) var modalities1: texture_3d<f32>;
 @group(0) @binding(5) var linear_clamp: sampler;
 
-// The texel of one group at `pv`; bit c of `labels` = channel c is a label modality.
+// The texel of one group at `pv` (`sample_group` in lib/raw_volume.wgsl picks the texture);
+// bit c of `labels` = channel c is a label modality.
 fn group_texel(t: texture_3d<f32>, labels: u32, pv: vec3<f32>) -> vec4<f32> {
     let uvw = (pv + vec3<f32>(0.5)) / vec3<f32>(volume.dims);
     var v = textureSampleLevel(t, linear_clamp, uvw, 0.0);
@@ -19,14 +20,4 @@ fn group_texel(t: texture_3d<f32>, labels: u32, pv: vec3<f32>) -> vec4<f32> {
         v = select(v, nearest, (vec4<u32>(labels) & vec4<u32>(1u, 2u, 4u, 8u)) != vec4<u32>(0u));
     }
     return v;
-}
-
-// Modalities 4g .. 4g + 3 at voxel coordinates `pv`, in [0, 1] (channels past the last
-// modality read 0).
-fn sample_group(g: u32, pv: vec3<f32>) -> vec4<f32> {
-    let labels = (volume.label_mask >> (4u * g)) & 15u;
-    if g == 0u {
-        return group_texel(modalities0, labels, pv);
-    }
-    return group_texel(modalities1, labels, pv);
 }

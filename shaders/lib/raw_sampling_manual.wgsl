@@ -41,21 +41,12 @@ fn nearest(t: texture_3d<u32>, pv: vec3<f32>) -> vec4<f32> {
     return vec4<f32>(textureLoad(t, vec3<i32>(i), 0)) * (1.0 / 65535.0);
 }
 
-// The texel of one group at `pv`; bit c of `labels` = channel c is a label modality.
+// The texel of one group at `pv` (`sample_group` in lib/raw_volume.wgsl picks the texture);
+// bit c of `labels` = channel c is a label modality.
 fn group_texel(t: texture_3d<u32>, labels: u32, pv: vec3<f32>) -> vec4<f32> {
     var v = trilinear(t, pv);
     if labels != 0u {
         v = select(v, nearest(t, pv), (vec4<u32>(labels) & vec4<u32>(1u, 2u, 4u, 8u)) != vec4<u32>(0u));
     }
     return v;
-}
-
-// Modalities 4g .. 4g + 3 at voxel coordinates `pv`, in [0, 1] (channels past the last
-// modality read 0).
-fn sample_group(g: u32, pv: vec3<f32>) -> vec4<f32> {
-    let labels = (volume.label_mask >> (4u * g)) & 15u;
-    if g == 0u {
-        return group_texel(modalities0, labels, pv);
-    }
-    return group_texel(modalities1, labels, pv);
 }

@@ -18,6 +18,16 @@ fn voxel_of(p: vec3<f32>) -> vec3<f32> {
 
 #include "lib/raw_sampling.wgsl"
 
+// Modalities 4g .. 4g + 3 at voxel coordinates `pv`, in [0, 1] (channels past the last
+// modality read 0), from the variant's `group_texel` of texture g.
+fn sample_group(g: u32, pv: vec3<f32>) -> vec4<f32> {
+    let labels = (volume.label_mask >> (4u * g)) & 15u;
+    if g == 0u {
+        return group_texel(modalities0, labels, pv);
+    }
+    return group_texel(modalities1, labels, pv);
+}
+
 // The texture groups holding modalities.
 fn modality_groups() -> u32 {
     return (volume.modalities + 3u) / 4u;

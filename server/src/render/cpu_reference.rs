@@ -64,6 +64,20 @@ pub fn tf_lookup_slope(table: &[[f32; 4]], m: usize, x: f32) -> ([f32; 4], f32) 
     (std::array::from_fn(|c| a[c] * (1.0 - w) + b[c] * w), (b[3] - a[3]) * (n - 1) as f32)
 }
 
+/// Trilinear interpolation of a cell's 8 corners (bit 0 x, bit 1 y, bit 2 z set = the upper
+/// neighbour) at fractional position `f`, in the order of the shaders' manual filter
+/// (`trilinear` in shaders/lib/raw_sampling_manual.wgsl): x, then y, then z.
+#[inline(always)]
+pub fn lerp3(r: [f32; 8], f: Vec3) -> f32 {
+    let c00 = r[0] + (r[1] - r[0]) * f.x;
+    let c10 = r[2] + (r[3] - r[2]) * f.x;
+    let c01 = r[4] + (r[5] - r[4]) * f.x;
+    let c11 = r[6] + (r[7] - r[6]) * f.x;
+    let c0 = c00 + (c10 - c00) * f.y;
+    let c1 = c01 + (c11 - c01) * f.y;
+    c0 + (c1 - c0) * f.z
+}
+
 /// Mirrors `correct_alpha` (shaders/lib/fusion.wgsl).
 pub fn correct_alpha(alpha: f32, exponent: f32) -> f32 {
     let t = 1.0 - alpha;
@@ -224,16 +238,7 @@ impl Field<'_> {
             return ch[cell.nearest] as f32 * (1.0 / 65535.0);
         }
         let k = &cell.corners;
-        let (c000, c100, c010, c110) = (ch[k[0]] as f32, ch[k[1]] as f32, ch[k[2]] as f32, ch[k[3]] as f32);
-        let (c001, c101, c011, c111) = (ch[k[4]] as f32, ch[k[5]] as f32, ch[k[6]] as f32, ch[k[7]] as f32);
-        let f = cell.f;
-        let c00 = c000 + (c100 - c000) * f.x;
-        let c10 = c010 + (c110 - c010) * f.x;
-        let c01 = c001 + (c101 - c001) * f.x;
-        let c11 = c011 + (c111 - c011) * f.x;
-        let c0 = c00 + (c10 - c00) * f.y;
-        let c1 = c01 + (c11 - c01) * f.y;
-        (c0 + (c1 - c0) * f.z) * (1.0 / 65535.0)
+        lerp3(std::array::from_fn(|c| ch[k[c]] as f32), cell.f) * (1.0 / 65535.0)
     }
 
     /// `sample_at` from interleaved voxels.
@@ -241,15 +246,7 @@ impl Field<'_> {
         if (self.vol.label_mask >> m) & 1 != 0 {
             return vox[cell.nearest][m] as f32 * (1.0 / 65535.0);
         }
-        let r = |i: usize| vox[cell.corners[i]][m] as f32;
-        let f = cell.f;
-        let c00 = r(0) + (r(1) - r(0)) * f.x;
-        let c10 = r(2) + (r(3) - r(2)) * f.x;
-        let c01 = r(4) + (r(5) - r(4)) * f.x;
-        let c11 = r(6) + (r(7) - r(6)) * f.x;
-        let c0 = c00 + (c10 - c00) * f.y;
-        let c1 = c01 + (c11 - c01) * f.y;
-        (c0 + (c1 - c0) * f.z) * (1.0 / 65535.0)
+        lerp3(std::array::from_fn(|c| vox[cell.corners[c]][m] as f32), cell.f) * (1.0 / 65535.0)
     }
 
     /// `sample_at` of every visible modality (0 for the others).
@@ -268,15 +265,8 @@ impl Field<'_> {
         let k = &cell.corners;
         let c = [vox[k[0]], vox[k[1]], vox[k[2]], vox[k[3]], vox[k[4]], vox[k[5]], vox[k[6]], vox[k[7]]];
         let f = cell.f;
-        for m in 0..4 {
-            let r = |i: usize| c[i][m] as f32;
-            let c00 = r(0) + (r(1) - r(0)) * f.x;
-            let c10 = r(2) + (r(3) - r(2)) * f.x;
-            let c01 = r(4) + (r(5) - r(4)) * f.x;
-            let c11 = r(6) + (r(7) - r(6)) * f.x;
-            let c0 = c00 + (c10 - c00) * f.y;
-            let c1 = c01 + (c11 - c01) * f.y;
-            x[m] = (c0 + (c1 - c0) * f.z) * (1.0 / 65535.0);
+        for (m, xm) in x.iter_mut().enumerate().take(4) {
+            *xm = lerp3(std::array::from_fn(|i| c[i][m] as f32), f) * (1.0 / 65535.0);
         }
         let labels = self.vol.label_mask & self.mask;
         if labels != 0 {

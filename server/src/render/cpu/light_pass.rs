@@ -12,7 +12,7 @@ use rayon::prelude::*;
 
 use super::super::clip::clip_segment;
 use super::super::cpu_reference::{
-    correct_alpha, gradient_weight, light_sample, light_shading, normal_from_gradient,
+    correct_alpha, gradient_weight, lerp3, light_sample, light_shading, normal_from_gradient,
 };
 use super::super::deferred::cpu_twin::{LightVolumes, RayCounts, light_ray, project_camera};
 use super::super::deferred::uniforms::{DFLAG_PAPER_ENTRY, DeferredUniform, LightCamera};
@@ -142,18 +142,6 @@ impl LightField {
         }
         out
     }
-}
-
-/// The twin's trilinear interpolation of 8 corners (bit 0 x, bit 1 y, bit 2 z), in its order.
-#[inline(always)]
-fn lerp3(r: [f32; 8], f: Vec3) -> f32 {
-    let c00 = r[0] + (r[1] - r[0]) * f.x;
-    let c10 = r[2] + (r[3] - r[2]) * f.x;
-    let c01 = r[4] + (r[5] - r[4]) * f.x;
-    let c11 = r[6] + (r[7] - r[6]) * f.x;
-    let c0 = c00 + (c10 - c00) * f.y;
-    let c1 = c01 + (c11 - c01) * f.y;
-    c0 + (c1 - c0) * f.z
 }
 
 /// What a light ray needs from the frame.

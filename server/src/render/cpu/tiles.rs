@@ -36,10 +36,20 @@ pub fn map_pixels<T: Send>(
             Some((y0..y1).flat_map(|y| (0..width).map(move |x| (x, y))).map(|(x, y)| f(x, y)).collect())
         })
         .collect();
+    join_tiles(tiles, width as usize * height as usize, cancel, what)
+}
+
+/// The tiles' results in order; `Err(Cancelled)` where the token is cancelled (a tile is
+/// skipped, `None`, only once it is, which `check` reports).
+fn join_tiles<S>(
+    tiles: Vec<Option<Vec<S>>>,
+    items: usize,
+    cancel: &CancelToken,
+    what: &str,
+) -> Result<Vec<S>> {
     cancel.check(what)?;
-    let mut out = Vec::with_capacity(width as usize * height as usize);
+    let mut out = Vec::with_capacity(items);
     for t in tiles {
-        // A tile is skipped only once the token is cancelled, which `check` reported.
         out.extend(
             t.ok_or_else(|| RenderError::Cancelled { what: what.into(), reason: "cancelled".into() })?,
         );
@@ -80,14 +90,7 @@ pub fn fill_pixels<T: Send, S: Send>(
             )
         })
         .collect();
-    cancel.check(what)?;
-    let mut out = Vec::with_capacity(width as usize * height as usize);
-    for t in tiles {
-        out.extend(
-            t.ok_or_else(|| RenderError::Cancelled { what: what.into(), reason: "cancelled".into() })?,
-        );
-    }
-    Ok(out)
+    join_tiles(tiles, width as usize * height as usize, cancel, what)
 }
 
 /// How many independent accumulation buffers a pass splits its work into: one per rayon

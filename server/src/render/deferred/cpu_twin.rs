@@ -10,7 +10,7 @@ use rayon::prelude::*;
 
 use super::super::clip::clip_segment;
 use super::super::cpu_reference::{
-    correct_alpha, gradient_weight, light_sample, light_shading, normal_from_gradient, segment_steps,
+    correct_alpha, gradient_weight, lerp3, light_sample, light_shading, normal_from_gradient, segment_steps,
     tf_lookup, tf_lookup_slope,
 };
 use super::super::output::srgb8;
@@ -309,16 +309,7 @@ impl<'a> ClusteredField<'a> {
             data[(i[0] + d[0] * (i[1] + d[1] * i[2])) as usize]
         };
         let v: [[f32; N]; 8] = std::array::from_fn(at);
-        std::array::from_fn(|m| {
-            let r = |c: usize| v[c][m];
-            let c00 = r(0) + (r(1) - r(0)) * f.x;
-            let c10 = r(2) + (r(3) - r(2)) * f.x;
-            let c01 = r(4) + (r(5) - r(4)) * f.x;
-            let c11 = r(6) + (r(7) - r(6)) * f.x;
-            let c0 = c00 + (c10 - c00) * f.y;
-            let c1 = c01 + (c11 - c01) * f.y;
-            c0 + (c1 - c0) * f.z
-        })
+        std::array::from_fn(|m| lerp3(std::array::from_fn(|c| v[c][m]), f))
     }
 
     /// Mirrors the light pass's `light_classify`: `classify_pre_filtered` (one filtered fetch
