@@ -226,8 +226,8 @@ impl Field<'_> {
         }
     }
 
-    /// Mirrors `sample_modality` (shaders/lib/raw_volume.wgsl) at a found cell: nearest for
-    /// labels, else trilinear.
+    /// Mirrors a channel of `sample_group` (shaders/lib/raw_volume.wgsl) at a found cell:
+    /// nearest for labels, else trilinear.
     #[inline]
     fn sample_at(&self, m: usize, cell: &Cell) -> f32 {
         if let Some(vox) = self.voxels {
