@@ -12,8 +12,8 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use super::super::deferred::cpu_twin::{
-    ClusteredField, DeferredSetup, LightVolumes, RayCounts, bake_for, entry_band, march_light_ray,
-    rasterize_pixel, resolve,
+    ClusteredField, DeferredSetup, LightVolumes, PixelNodes, RayCounts, bake_for, entry_band,
+    march_light_ray, rasterize_pixel, resolve,
 };
 use super::super::deferred::{DeferredOptions, DeferredStats, PassTime};
 use super::super::scene::{LightClassification, MAX_LIGHTS};
@@ -175,12 +175,6 @@ fn frame(
         base.push(b);
     }
     drop(per_pixel);
-    // The twin's light rays (post-classified light samples) read per-pixel node lists.
-    let twin_nodes: Vec<Vec<[f32; 2]>> = if light_field.is_none() && !cams.is_empty() {
-        (0..pixels).map(|p| nodes.pixel_nodes(p).to_vec()).collect()
-    } else {
-        Vec::new()
-    };
     passes.push(PassTime { pass: "visibility".into(), ms: t0.elapsed().as_secs_f64() * 1e3 });
 
     // Light passes.
@@ -255,16 +249,7 @@ fn frame(
                                 counts += match &inputs {
                                     Some(inputs) => light_pass::march(inputs, lc, l, band, tx, ty, &mut sink),
                                     None => march_light_ray(
-                                        field,
-                                        &frame,
-                                        &deferred,
-                                        &cams,
-                                        &twin_nodes,
-                                        l,
-                                        band,
-                                        tx,
-                                        ty,
-                                        &mut sink,
+                                        field, &frame, &deferred, &cams, &nodes, l, band, tx, ty, &mut sink,
                                     ),
                                 };
                             }

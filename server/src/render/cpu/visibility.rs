@@ -10,7 +10,7 @@ use glam::Vec3;
 use super::super::clip::clip_segment;
 use super::super::cpu_reference::{correct_alpha, segment_steps};
 use super::super::deferred::VisClassification;
-use super::super::deferred::cpu_twin::{Avf, ClusteredField, PixelVisibility, visibility};
+use super::super::deferred::cpu_twin::{Avf, ClusteredField, PixelNodes, PixelVisibility, visibility};
 use super::super::deferred::uniforms::NO_HIT;
 use super::super::uniforms::{FrameUniform, VIEW_TERMINATION};
 use super::skip::SkipGrid;
@@ -47,12 +47,6 @@ impl Visibility {
     #[inline]
     pub fn hit(&self, p: usize) -> bool {
         self.gate[p][0] <= self.gate[p][1]
-    }
-
-    /// The nodes of pixel `p`.
-    #[inline]
-    pub fn pixel_nodes(&self, p: usize) -> &[[f32; 2]] {
-        &self.nodes[p * self.layers..(p + 1) * self.layers]
     }
 
     /// The twin's `query_gated` on pixel `p` (the same value), its binary search without
@@ -99,6 +93,13 @@ impl Visibility {
     /// Bytes held.
     pub fn bytes(&self) -> u64 {
         (std::mem::size_of_val(self.nodes.as_slice()) + std::mem::size_of_val(self.gate.as_slice())) as u64
+    }
+}
+
+impl PixelNodes for Visibility {
+    #[inline]
+    fn pixel_nodes(&self, p: usize) -> &[[f32; 2]] {
+        &self.nodes[p * self.layers..(p + 1) * self.layers]
     }
 }
 

@@ -790,15 +790,28 @@ fn light_ray_contributions(
     RayOutput { splats, counts }
 }
 
+/// The stored visibility nodes of each pixel, as the light rays read them (a list per pixel
+/// here, one flat buffer in the CPU backend).
+pub trait PixelNodes {
+    /// The nodes of pixel `p`.
+    fn pixel_nodes(&self, p: usize) -> &[[f32; 2]];
+}
+
+impl PixelNodes for [Vec<[f32; 2]>] {
+    fn pixel_nodes(&self, p: usize) -> &[[f32; 2]] {
+        &self[p]
+    }
+}
+
 /// One light ray of light `l` through texel (tx, ty) over its entry band (mirrors the ray
 /// loop of `shaders/deferred_light.wgsl`): every splat goes to `splat(pixel, linear RGB)`.
 #[allow(clippy::too_many_arguments)]
-pub fn march_light_ray(
+pub fn march_light_ray<N: PixelNodes + ?Sized>(
     field: &ClusteredField<'_>,
     frame: &FrameUniform,
     deferred: &DeferredUniform,
     cams: &[LightCamera],
-    nodes: &[Vec<[f32; 2]>],
+    nodes: &N,
     l: usize,
     band: (f32, f32),
     tx: u32,
@@ -877,7 +890,7 @@ pub fn march_light_ray(
                         let p = qy as usize * width as usize + qx as usize;
                         pix[q] = p;
                         if w > 0.0 {
-                            vw[q] = w * query_gated(&nodes[p], depth, deferred.splat_gate);
+                            vw[q] = w * query_gated(nodes.pixel_nodes(p), depth, deferred.splat_gate);
                         }
                     }
                 }
