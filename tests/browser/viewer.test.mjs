@@ -1390,7 +1390,9 @@ async function finerOfNewestScene(page, timeout = WAIT_MS) {
         if (m.sendPending() || m.conn.state !== 'ready') return false;
         const current = window.__shown.filter((r) => Number.isFinite(r.scene_seq) && r.scene_seq >= m.sentSeq);
         const preview = current[0];
-        const finer = preview && current.slice(1).find((r) => r.refining && r.quality && preview.quality && r.quality.level > preview.quality.level);
+        // A refinement frame above the preview, or the full still itself where the preview was
+        // one step below it (a fast renderer: nothing lies between them).
+        const finer = preview && current.slice(1).find((r) => r.quality && preview.quality && r.quality.level > preview.quality.level && (r.refining || (r.still && r.quality.level === r.quality.levels - 1)));
         return finer ? { preview, finer } : false;
       },
       await page.evaluate(() => window.mmvi.errors.length),
@@ -1466,7 +1468,9 @@ describe('interactive at the default resolution (1280×800)', () => {
     // starts again from its own preview), so "finer" is judged within the newest scene: a
     // refining frame above that scene's first frame.
     const { preview, finer } = await finerOfNewestScene(page);
-    assert.ok(qualityOk(finer.quality) && finer.quality.level > preview.quality.level && finer.badge, `a finer frame with the badge on: ${brief(preview)} then ${brief(finer)}`);
+    assert.ok(qualityOk(finer.quality) && finer.quality.level > preview.quality.level, `a finer frame: ${brief(preview)} then ${brief(finer)}`);
+    if (finer.refining) assert.ok(finer.badge, `a refinement frame with the badge on: ${brief(finer)}`);
+    else assert.ok(isFullStill(finer) && !finer.badge, `else the full still, the badge off: ${brief(finer)}`);
   });
 
   test('a drag whose every move waits for its frame: interactive frames of ever newer scenes, no still; after the release refinement frames, then the full still, and the badge goes', DRAG_TIMEOUT, async () => {
