@@ -338,16 +338,26 @@ for (const vp of VIEWPORTS) {
     let cdp = null;
     const errors = [];
     const shot = (step) => page.screenshot({ path: path.join(ART, `${vp.name}-${step}.png`) });
-    const openPanel = async () => {
-      if (await page.evaluate(() => document.body.classList.contains('panel-closed'))) {
+    // Toggles the panel with its button until it is `closed` (or open). A tap right after a
+    // touch drag can be taken as part of the gesture and change nothing, so the helper waits
+    // for the page's class to flip and taps again if it did not (at most 3 taps).
+    const setPanel = async (closed) => {
+      const isClosed = () => page.evaluate(() => document.body.classList.contains('panel-closed'));
+      for (let i = 0; i < 3 && (await isClosed()) !== closed; i++) {
         await tap(page, cdp, '#btn-panel');
-        await page.waitForTimeout(350); // the sheet slides in
+        await page
+          .waitForFunction((c) => document.body.classList.contains('panel-closed') === c, closed, { timeout: 3000 })
+          .catch(() => {});
       }
+      assert.equal(await isClosed(), closed, `the panel did not ${closed ? 'close' : 'open'} after 3 taps`);
+      await page.waitForTimeout(350); // the sheet slides (Playwright's clicks also wait until stable)
+    };
+    const openPanel = async () => {
+      if (await page.evaluate(() => document.body.classList.contains('panel-closed'))) await setPanel(false);
     };
     const closePanelOnPhone = async () => {
       if (vp.name === 'phone' && !(await page.evaluate(() => document.body.classList.contains('panel-closed')))) {
-        await tap(page, cdp, '#btn-panel');
-        await page.waitForTimeout(350);
+        await setPanel(true);
       }
     };
 
