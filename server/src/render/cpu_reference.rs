@@ -14,7 +14,10 @@ use super::scene::{MAX_LIGHTS, Scene};
 use super::uniforms::{
     BRICK_SIZE, FrameUniform, LightUniform, SHADOW_TERMINATION, TF_SIZE, VIEW_TERMINATION, VolumeUniform,
 };
-use super::volume_gpu::{BakedTransferFunctions, check_volume, quantize};
+use super::volume_gpu::{BakedTransferFunctions, check_volume};
+// The voxels as the GPU textures hold them: quantized to u16, up to 4 interleaved per voxel
+// (for [`Field::interleaved`]).
+pub use super::volume_gpu::{interleave, quantized_channels};
 use super::{Algorithm, Frame, RenderError, RenderStats, Result, check_size};
 use crate::volume::ResampledVolume;
 
@@ -159,7 +162,7 @@ impl<'a> Field<'a> {
         Field { vol, channels, voxels: None, tfs, mask: tfs.visible_mask, occupancy: None }
     }
 
-    /// The field of voxels interleaved by [`interleave`] (at most 4 modalities).
+    /// The field of voxels interleaved by [`interleave`] (`[u16; 4]`, at most 4 modalities).
     pub fn interleaved(
         vol: &'a VolumeUniform,
         voxels: &'a [[u16; 4]],
@@ -458,18 +461,6 @@ pub fn march(field: &Field<'_>, frame: &FrameUniform, reference: bool, x: u32, y
         k += 1;
     }
     px
-}
-
-/// The modalities quantized to u16, as the GPU textures hold them.
-/// Up to 4 quantized channels interleaved per voxel (the others 0), for [`Field::interleaved`].
-pub fn interleave(channels: &[Vec<u16>]) -> Vec<[u16; 4]> {
-    assert!(channels.len() <= 4, "at most 4 modalities interleave");
-    let n = channels.first().map_or(0, |c| c.len());
-    (0..n).into_par_iter().map(|i| std::array::from_fn(|m| channels.get(m).map_or(0, |c| c[i]))).collect()
-}
-
-pub fn quantized_channels(volume: &ResampledVolume) -> Vec<Vec<u16>> {
-    volume.channels.iter().map(|c| c.data.par_iter().map(|&v| quantize(v)).collect()).collect()
 }
 
 /// Checks the inputs of a CPU `standard` / `reference` frame: whether it is `reference`, and

@@ -207,7 +207,7 @@ impl GpuContext {
             | wgpu::Features::TEXTURE_FORMAT_16BIT_NORM;
         let features = adapter.features() & wanted_features;
         // The raw textures are r16unorm, rg16unorm or rgba16unorm (by the modalities packed).
-        let filterable_r16 = features.contains(wgpu::Features::TEXTURE_FORMAT_16BIT_NORM)
+        let filterable_16bit = features.contains(wgpu::Features::TEXTURE_FORMAT_16BIT_NORM)
             && [
                 wgpu::TextureFormat::R16Unorm,
                 wgpu::TextureFormat::Rg16Unorm,
@@ -221,7 +221,7 @@ impl GpuContext {
                     .contains(wgpu::TextureFormatFeatureFlags::FILTERABLE)
             });
         let sampling = match opts.sampling {
-            Some(Sampling::Filtered) if !filterable_r16 => {
+            Some(Sampling::Filtered) if !filterable_16bit => {
                 return Err(RenderError::RequestDevice {
                     adapter: info.name.clone(),
                     message: "sampling `filtered` needs filterable r16unorm, rg16unorm and rgba16unorm (TEXTURE_FORMAT_16BIT_NORM)"
@@ -229,7 +229,7 @@ impl GpuContext {
                 });
             }
             Some(s) => s,
-            None if filterable_r16 => Sampling::Filtered,
+            None if filterable_16bit => Sampling::Filtered,
             None => Sampling::Manual,
         };
         let limits = adapter.limits();

@@ -21,7 +21,7 @@ use crate::transform::{ClusterIds, ClusteredVolume};
 use crate::volume::{ReferenceGrid, ResampledVolume};
 
 /// Modalities per texel of a raw texture: the raw-volume passes fetch up to four modalities
-/// with one sample (`sample_group` in `shaders/lib/raw_sampling_*.wgsl`).
+/// with one sample (`sample_group` in `shaders/lib/raw_volume.wgsl`).
 pub const MODALITIES_PER_TEXEL: usize = 4;
 
 /// Raw textures per volume: texture g holds modalities `4g .. 4g + 3`.
@@ -483,19 +483,17 @@ fn texture_3d(
     })
 }
 
-/// The texels of raw texture `g`: per voxel (x fastest) its `c` channels, modalities
-/// `4g ..` in order, 0 in a padding channel.
-fn interleave_group(channels: &[Vec<u16>], g: usize, c: usize) -> Vec<u16> {
-    let first = MODALITIES_PER_TEXEL * g;
-    let group = &channels[first..(first + c).min(channels.len())];
-    let voxels = channels.first().map_or(0, |ch| ch.len());
-    let mut out = vec![0u16; voxels * c];
-    out.par_chunks_mut(c).enumerate().for_each(|(v, texel)| {
-        for (slot, ch) in texel.iter_mut().zip(group) {
-            *slot = ch[v];
-        }
-    });
-    out
+/// The modalities quantized to u16, as the GPU textures hold them.
+pub fn quantized_channels(volume: &ResampledVolume) -> Vec<Vec<u16>> {
+    volume.channels.iter().map(|c| c.data.par_iter().map(|&v| quantize(v)).collect()).collect()
+}
+
+/// Per voxel (x fastest) `C` channels: `channels` in order, 0 past the last (a padding
+/// channel). The texels of a raw texture of C channels, and the CPU backend's voxels.
+pub fn interleave<const C: usize>(channels: &[Vec<u16>]) -> Vec<[u16; C]> {
+    assert!(channels.len() <= C, "at most {C} modalities interleave");
+    let n = channels.first().map_or(0, |c| c.len());
+    (0..n).into_par_iter().map(|i| std::array::from_fn(|m| channels.get(m).map_or(0, |c| c[i]))).collect()
 }
 
 /// Writes `data` (x fastest, `bytes_per_texel` each) into a 3D texture in z slabs of at most
@@ -542,8 +540,7 @@ impl GpuVolume {
         ctx.check_volume_fits(g.dims, nm, raw_bytes_per_voxel(nm))?;
         let device = ctx.device();
         let dims = [g.dims[0] as u32, g.dims[1] as u32, g.dims[2] as u32];
-        let channels: Vec<Vec<u16>> =
-            volume.channels.iter().map(|c| c.data.par_iter().map(|&v| quantize(v)).collect()).collect();
+        let channels = quantized_channels(volume);
         let brick_ranges = BrickRanges::compute(g, &channels);
         let labels: Vec<bool> = volume.channels.iter().map(|c| c.labels).collect();
         let uniform = VolumeUniform::new(g, &labels);
@@ -560,8 +557,15 @@ impl GpuVolume {
                         dims,
                         sampling.texture_format(c),
                     );
-                    let data = interleave_group(&channels, gi, c);
-                    write_3d(ctx.queue(), &t, dims, 2 * c as u32, bytemuck::cast_slice(&data));
+                    let first = MODALITIES_PER_TEXEL * gi;
+                    let group = &channels[first..(first + c).min(nm)];
+                    let bytes =
+                        |t: &wgpu::Texture, data: &[u8]| write_3d(ctx.queue(), t, dims, 2 * c as u32, data);
+                    match c {
+                        1 => bytes(&t, bytemuck::cast_slice(&group[0])), // a single modality as it is
+                        2 => bytes(&t, bytemuck::cast_slice(&interleave::<2>(group))),
+                        _ => bytes(&t, bytemuck::cast_slice(&interleave::<4>(group))),
+                    }
                     t
                 })
                 .collect();
@@ -833,8 +837,8 @@ mod tests {
         assert_eq!(raw_bytes_per_voxel(6), 12);
         // Texture 1 of six modalities: modalities 4 and 5, voxel by voxel.
         let ch: Vec<Vec<u16>> = (0..6u16).map(|m| vec![10 * m, 10 * m + 1]).collect();
-        assert_eq!(interleave_group(&ch, 1, 2), [40, 50, 41, 51]);
+        assert_eq!(interleave::<2>(&ch[4..6]), [[40, 50], [41, 51]]);
         // A group of three gets a zero fourth channel.
-        assert_eq!(interleave_group(&ch[..3], 0, 4), [0, 10, 20, 0, 1, 11, 21, 0]);
+        assert_eq!(interleave::<4>(&ch[..3]), [[0, 10, 20, 0], [1, 11, 21, 0]]);
     }
 }
