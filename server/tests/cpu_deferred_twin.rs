@@ -6,8 +6,8 @@
 use std::sync::OnceLock;
 
 use mmvi::render::cpu::CpuRenderer;
-use mmvi::render::deferred::DeferredOptions;
 use mmvi::render::deferred::cpu_twin::render_deferred_cpu;
+use mmvi::render::deferred::{DeferredOptions, VisClassification};
 use mmvi::render::{Algorithm, Scene};
 use mmvi::transform::{self, ClusterTarget, ClusteredVolume, NoProgress, TransformOptions};
 use mmvi::volume::{ResampledVolume, phantom, resample};
@@ -44,7 +44,8 @@ fn scene(patch: Value) -> Scene {
 }
 
 /// Every case: the backend's linear image equals the twin's within float summation order,
-/// and it took no more samples (the skipped ones read opacity 0).
+/// and it took no more light samples and fewer visibility samples (the skipped ones read
+/// opacity 0), with post-classified (the default) and pre-classified visibility.
 #[test]
 fn cpu_backend_deferred_is_its_twin() {
     let (raw, cv) = demo();
@@ -77,6 +78,11 @@ fn cpu_backend_deferred_is_its_twin() {
             DeferredOptions::default(),
         ),
         ("no lights", json!({"lights": []}), DeferredOptions::default()),
+        (
+            "pre-classified visibility (nearest voxel)",
+            json!({}),
+            DeferredOptions { vis_classification: VisClassification::Pre, ..Default::default() },
+        ),
     ];
     let mut failures = Vec::new();
     for (name, patch, options) in cases {
@@ -113,6 +119,14 @@ fn cpu_backend_deferred_is_its_twin() {
         if d.attenuation_samples + d.band_samples > twin.counts.attenuation_samples + twin.counts.band_samples
         {
             failures.push(format!("{name}: more light samples than the twin"));
+        }
+        // The skip grid of either classification steps over samples that read opacity 0.
+        let twin_vis = twin.counts.visibility_samples;
+        if d.visibility_samples >= twin_vis {
+            failures.push(format!(
+                "{name}: visibility samples {} not below the twin's {twin_vis}",
+                d.visibility_samples
+            ));
         }
     }
     assert!(failures.is_empty(), "{failures:?}");

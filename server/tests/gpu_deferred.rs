@@ -200,9 +200,10 @@ fn nae_table(
             "camera": camera, "lights": lights, "transfer_functions": tfs,
             "ambient": 0.15, "background": [0.0, 0.0, 0.0],
             "shading": {"phase_g": 0.2, "gradient_shading": 0.5},
-            "quality": {"step_voxels": 0.5, "layers": 31, "entry_points": "exact", "light_oversampling": 2.0}
+            "quality": {"step_voxels": 0.5, "layers": 31, "entry_points": "exact"}
         });
         let exact = scene(base.clone());
+        assert_eq!(exact.quality.light_oversampling, mmvi::render::scene::DEFAULT_LIGHT_OVERSAMPLING);
         let paper =
             scene(mmvi::render::scene::merge(base.clone(), json!({"quality": {"entry_points": "paper"}})));
         let post =
@@ -245,13 +246,15 @@ fn check_table(label: &str, table: &[(String, f64, f64, f64, f64)]) {
     for (name, e, p, mean, q) in table {
         eprintln!("{label} {name}: exact {e:.4} paper {p:.4} exact+post {q:.4} (reference mean {mean:.3})");
     }
+    // The defaults (post-classified visibility, light oversampling 1.25) measured 0.0039–0.0060
+    // on the demo and 0.0046–0.0071 on Colin27 (docs/deferred.md); 0.008 keeps that gain.
     for (name, e, _, _, q) in table {
-        assert!(*e <= 0.01, "{label} {name}: NAE {e} > 0.01 (images in tests/artifacts/deferred)");
-        assert!(*q <= 0.01, "{label} {name}: NAE {q} > 0.01 with post-classified light samples");
+        assert!(*e <= 0.008, "{label} {name}: NAE {e} > 0.008 (images in tests/artifacts/deferred)");
+        assert!(*q <= 0.008, "{label} {name}: NAE {q} > 0.008 with post-classified light samples");
     }
 }
 
-/// NAE ≤ 0.01 against the reference on the demo phantom, 31 layers, six placements
+/// NAE ≤ 0.008 against the reference on the demo phantom, 31 layers, six placements
 /// (one with the light on the far side of the volume from the camera, one below with the
 /// light behind), exact entry points; paper entry points measured.
 #[test]
@@ -705,9 +708,11 @@ fn gpu_deferred_upload_with_clusters_keeps_the_originals_for_the_ray_casters() {
 }
 
 /// The error of the light-sampling choices (measured, printed for docs/deferred.md): the
-/// attenuation stride before the nearest depth (1, 2, 4) and the light oversampling (1, 1.5,
-/// 2) on the demo phantom, two placements, 31 layers, exact entry points, against the
-/// reference. The default stride costs at most 0.001 of NAE over taking every step.
+/// attenuation stride before the nearest depth (1, 2, 4), the light oversampling (1, 1.25,
+/// 1.5, 2) and the visibility pass's classification on the demo phantom, two placements, 31
+/// layers, exact entry points, against the reference. The default stride costs at most 0.001
+/// of NAE over taking every step, the default oversampling at most 0.001 over 2 with fewer
+/// than half the band samples, and post-classified visibility has less error than pre.
 #[test]
 fn gpu_deferred_light_sampling_choices_error() {
     let ctx = context();
@@ -723,7 +728,8 @@ fn gpu_deferred_light_sampling_choices_error() {
         r.set_deferred_options(DeferredOptions::default()).unwrap();
         let reference = r.render(&h, &scene(base.clone()), Algorithm::Reference, 64, 64).unwrap();
         let mut by_stride = Vec::new();
-        for (stride, os) in [(1, 2.0), (2, 2.0), (4, 2.0), (2, 1.5), (2, 1.0)] {
+        let mut by_os = Vec::new();
+        for (stride, os) in [(1, 2.0), (2, 2.0), (4, 2.0), (2, 1.5), (2, 1.25), (2, 1.0)] {
             r.set_deferred_options(opts(|o| o.attenuation_stride = stride)).unwrap();
             let s = scene(mmvi::render::scene::merge(
                 base.clone(),
@@ -739,7 +745,26 @@ fn gpu_deferred_light_sampling_choices_error() {
             if os == 2.0 {
                 by_stride.push((stride, e, st.attenuation_samples));
             }
+            if stride == 2 {
+                by_os.push((os, e, st.band_samples));
+            }
         }
+        // The default oversampling (1.25) against 2: at most 0.001 more error, fewer than half
+        // the band samples.
+        let at = |os: f64| *by_os.iter().find(|b| b.0 == os).expect("measured");
+        let (two, default) = (at(2.0), at(mmvi::render::scene::DEFAULT_LIGHT_OVERSAMPLING as f64));
+        assert!(default.1 <= two.1 + 0.001, "{name}: oversampling 1.25 NAE {} vs 2: {}", default.1, two.1);
+        assert!(2 * default.2 < two.2, "{name}: band samples {} at 1.25 vs {} at 2", default.2, two.2);
+        // Post-classified visibility (the default) against the nearest voxel's fused row.
+        let post = r.render(&h, &scene(base.clone()), Algorithm::Deferred, 64, 64).unwrap();
+        r.set_deferred_options(opts(|o| o.vis_classification = VisClassification::Pre)).unwrap();
+        let pre = r.render(&h, &scene(base.clone()), Algorithm::Deferred, 64, 64).unwrap();
+        let (ep, eq) = (
+            nae_rgba8(&reference.rgba8, &post.rgba8).unwrap(),
+            nae_rgba8(&reference.rgba8, &pre.rgba8).unwrap(),
+        );
+        eprintln!("choices {name}: visibility post NAE {ep:.4}, pre {eq:.4}");
+        assert!(ep < eq, "{name}: post-classified visibility NAE {ep} not below pre {eq}");
         let (e1, a1) = (by_stride[0].1, by_stride[0].2);
         let (e2, a2) = (by_stride[1].1, by_stride[1].2);
         assert!(e2 <= e1 + 0.001, "{name}: stride 2 NAE {e2} vs every step {e1}");

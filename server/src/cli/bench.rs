@@ -18,7 +18,7 @@ use serde_json::json;
 use super::render::{cluster_on_the_fly, parse_algorithm, read_scene};
 use super::source::SourceArgs;
 use crate::render::backend::{AnyRenderer, BackendChoice, BackendKind};
-use crate::render::deferred::{DeferredOptions, PassTime};
+use crate::render::deferred::{DeferredOptions, PassTime, VisClassification};
 use crate::render::output::nae_rgba8;
 use crate::render::scene::{Light, LightKind};
 use crate::render::{Algorithm, GpuOptions, MAX_IMAGE_SIDE, Scene, VolumeHandle};
@@ -77,6 +77,10 @@ pub struct BenchArgs {
     /// 0 = off; needs a `.mmvi` with an error volume): its frames and its NAE rows.
     #[arg(long, value_name = "S", default_value_t = 0.0)]
     pub error_aware_strength: f32,
+    /// How `deferred`'s visibility pass classifies its samples: `pre` (the nearest voxel's
+    /// fused row) or `post` (trilinear intensities, then the transfer functions; the default).
+    #[arg(long, value_name = "pre|post", value_parser = parse_vis_classification)]
+    pub vis_classification: Option<VisClassification>,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -87,6 +91,14 @@ pub struct BenchArgs {
     /// overrides --backend. The rows carry `backend`.
     #[arg(long, value_delimiter = ',', value_parser = parse_backend)]
     pub backends: Option<Vec<BackendChoice>>,
+}
+
+pub fn parse_vis_classification(s: &str) -> Result<VisClassification, String> {
+    match s {
+        "pre" => Ok(VisClassification::Pre),
+        "post" => Ok(VisClassification::Post),
+        _ => Err(format!("`{s}` is not pre or post")),
+    }
 }
 
 pub fn parse_backend(s: &str) -> Result<BackendChoice, String> {
@@ -356,8 +368,12 @@ fn bench_backend(
         };
         h.context("no volume uploaded")
     };
-    let with_passes =
-        DeferredOptions { error_aware_strength: args.error_aware_strength, ..DeferredOptions::default() };
+    let defaults = DeferredOptions::default();
+    let with_passes = DeferredOptions {
+        error_aware_strength: args.error_aware_strength,
+        vis_classification: args.vis_classification.unwrap_or(defaults.vis_classification),
+        ..defaults
+    };
     let timed = DeferredOptions { pass_timing: false, ..with_passes.clone() };
     for &size in &args.sizes {
         for &algorithm in &args.algorithms {

@@ -241,13 +241,18 @@ pub struct Quality {
     pub light_classification: LightClassification,
 }
 
+/// `quality.light_oversampling` by default: light texels 1.25 × finer than a camera pixel at
+/// the volume centre. Its error against 2 (the earlier default) is within 0.0004 NAE on the
+/// six placements of the deferred tests, with about 42 % of the light samples (docs/deferred.md).
+pub const DEFAULT_LIGHT_OVERSAMPLING: f32 = 1.25;
+
 impl Default for Quality {
     fn default() -> Self {
         Quality {
             step_voxels: 0.5,
             layers: 31,
             entry_points: EntryPoints::Exact,
-            light_oversampling: 2.0,
+            light_oversampling: DEFAULT_LIGHT_OVERSAMPLING,
             light_classification: LightClassification::Pre,
         }
     }

@@ -26,6 +26,7 @@ use std::time::{Duration, Instant};
 use serde_json::{Value, json};
 
 use super::volumes::VolumeKey;
+use crate::render::scene::DEFAULT_LIGHT_OVERSAMPLING;
 
 /// One quality level of a scene.
 #[derive(Clone, Debug, PartialEq)]
@@ -96,7 +97,7 @@ fn num(v: &Value, path: &[&str], default: f64) -> f64 {
 pub fn ladder(scene: &Value, max_scale: f64) -> Vec<QualityLevel> {
     let step = num(scene, &["quality", "step_voxels"], 0.5);
     let layers = num(scene, &["quality", "layers"], 31.0) as u64;
-    let over = num(scene, &["quality", "light_oversampling"], 2.0);
+    let over = num(scene, &["quality", "light_oversampling"], DEFAULT_LIGHT_OVERSAMPLING as f64);
     let gradient = num(scene, &["shading", "gradient_shading"], 0.5);
     let mut out: Vec<QualityLevel> = Vec::new();
     let mut push = |scale: f64, step: f64, layers: u64, over: f64, keep_gradient: bool| {

@@ -10,6 +10,7 @@
 use serde_json::Value;
 
 use super::error::ApiError;
+use crate::render::scene::DEFAULT_LIGHT_OVERSAMPLING;
 
 /// What the estimate reads of a frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -70,7 +71,7 @@ pub fn input_from_scene(
         lights: scene.get("lights").and_then(Value::as_array).map_or(0, Vec::len),
         deferred: algorithm == "deferred",
         layers: num("layers", 31.0) as u32,
-        light_oversampling: num("light_oversampling", 2.0),
+        light_oversampling: num("light_oversampling", DEFAULT_LIGHT_OVERSAMPLING as f64),
     }
 }
 

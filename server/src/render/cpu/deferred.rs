@@ -15,7 +15,7 @@ use super::super::deferred::cpu_twin::{
     ClusteredField, DeferredSetup, LightVolumes, PixelNodes, RayCounts, bake_for, entry_band,
     march_light_ray, rasterize_pixel, resolve,
 };
-use super::super::deferred::{DeferredOptions, DeferredStats, PassTime};
+use super::super::deferred::{DeferredOptions, DeferredStats, PassTime, VisClassification};
 use super::super::scene::{LightClassification, MAX_LIGHTS};
 use super::super::volume_gpu::BakedTransferFunctions;
 use super::super::{Algorithm, CancelToken, Frame, RenderError, RenderStats, Result, Scene};
@@ -31,7 +31,8 @@ use crate::transform::ClusteredVolume;
 pub struct DeferredCache {
     baked: BakedTransferFunctions,
     error_strength: f32,
-    visibility_skip: Option<SkipGrid>,
+    /// The visibility pass's skip grid and the classification it was made for.
+    visibility_skip: Option<(VisClassification, SkipGrid)>,
     light_field: Option<LightField>,
 }
 
@@ -40,7 +41,7 @@ impl DeferredCache {
     /// mask: 33 per voxel) and the skip grids.
     pub fn bytes(&self) -> u64 {
         self.light_field.as_ref().map_or(0, |lf| lf.bytes())
-            + self.visibility_skip.as_ref().map_or(0, |g| g.bytes())
+            + self.visibility_skip.as_ref().map_or(0, |(_, g)| g.bytes())
     }
 }
 
@@ -74,7 +75,11 @@ pub fn render(
     let mut passes = Vec::new();
     let t0 = Instant::now();
     let field = ClusteredField::new(volume, baked, strength);
-    let skip = visibility_skip.get_or_insert_with(|| visibility::visibility_skip(&field));
+    let vis = options.vis_classification;
+    if visibility_skip.as_ref().is_some_and(|(c, _)| *c != vis) {
+        *visibility_skip = None;
+    }
+    let (_, skip) = visibility_skip.get_or_insert_with(|| (vis, visibility::visibility_skip(&field, vis)));
     passes.push(PassTime { pass: "preclassify".into(), ms: t0.elapsed().as_secs_f64() * 1e3 });
     let light_pre =
         scene.quality.light_classification == LightClassification::Pre && !scene.lights.is_empty();

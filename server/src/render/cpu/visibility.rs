@@ -165,14 +165,18 @@ pub fn query_branchless(nodes: &[[f32; 2]], d: f32) -> f32 {
     a[1] + (b[1] - a[1]) * w
 }
 
-/// The skip grid of the visibility pass: a voxel is occupied where its cluster's fused
-/// opacity is above 0 (what the nearest-voxel, pre-classified sample reads).
-pub fn visibility_skip(field: &ClusteredField<'_>) -> SkipGrid {
-    SkipGrid::new(field.dims(), |i| field.fused[field.id_at(i)][3] > 0.0)
+/// The skip grid of the visibility pass for `classification`: with `pre` a voxel is occupied
+/// where its cluster's fused opacity is above 0 (what the nearest-voxel sample reads); with
+/// `post` where a trilinear sample of the cell it is the lower corner of can have opacity.
+pub fn visibility_skip(field: &ClusteredField<'_>, classification: VisClassification) -> SkipGrid {
+    match classification {
+        VisClassification::Pre => SkipGrid::new(field.dims(), |i| field.fused[field.id_at(i)][3] > 0.0),
+        VisClassification::Post => SkipGrid::new(field.dims(), |i| field.post_cell_occupied(i)),
+    }
 }
 
-/// One pixel's visibility: the twin's loop with empty bricks stepped over (pre-classified
-/// samples), or the twin itself (post-classified ones, or no grid).
+/// One pixel's visibility: the twin's loop with empty bricks stepped over (`skip` must be the
+/// grid of `classification`), or the twin itself without a grid.
 #[allow(clippy::too_many_arguments)]
 pub fn pixel(
     field: &ClusteredField<'_>,
@@ -184,7 +188,7 @@ pub fn pixel(
     x: u32,
     y: u32,
 ) -> PixelVisibility {
-    let Some(skip) = skip.filter(|_| classification == VisClassification::Pre) else {
+    let Some(skip) = skip else {
         return visibility(field, frame, layers, threshold, classification, x, y);
     };
     let (origin, dir) = frame.camera_ray(x, y);
@@ -210,7 +214,10 @@ pub fn pixel(
                 k = k.saturating_add(jump);
                 continue;
             }
-            let s = field.classify_pre(pv);
+            let s = match classification {
+                VisClassification::Pre => field.classify_pre(pv),
+                VisClassification::Post => field.classify_post(pv),
+            };
             samples += 1;
             if s[3] > 0.0 {
                 let a = correct_alpha(s[3], exponent);

@@ -344,6 +344,31 @@ impl<'a> ClusteredField<'a> {
         self.volume.ids.get((i[0] + d[0] * (i[1] + d[1] * i[2])) as usize) as usize
     }
 
+    /// Whether a post-classified sample whose trilinear cell has lower corner `i` (voxel
+    /// index, x-fastest) can have opacity: some visible modality's transfer function is above
+    /// 0 between the smallest and largest intensity of the cell's corners. Trilinear weights,
+    /// error-aware or not, keep every intensity within that range, so `false` means alpha 0.
+    pub fn post_cell_occupied(&self, i: usize) -> bool {
+        let d = self.dims().map(|v| v as usize);
+        let (x, y, z) = (i % d[0], (i / d[0]) % d[1], i / (d[0] * d[1]));
+        let next = |v: usize, k: usize| (v + 1).min(d[k] - 1);
+        let nm = (self.vol.modalities as usize).min(8);
+        let mut lo = [u16::MAX; 8];
+        let mut hi = [0u16; 8];
+        for zz in [z, next(z, 2)] {
+            for yy in [y, next(y, 1)] {
+                for xx in [x, next(x, 0)] {
+                    let row = self.volume.table.row(self.id_at(xx + d[0] * (yy + d[1] * zz)));
+                    for m in 0..nm.min(row.len()) {
+                        lo[m] = lo[m].min(row[m]);
+                        hi[m] = hi[m].max(row[m]);
+                    }
+                }
+            }
+        }
+        (0..nm).any(|m| self.mask & (1 << m) != 0 && self.baked.max_alpha(m, lo[m], hi[m]) > 0.0)
+    }
+
     fn row(&self, i: [u32; 3]) -> [f32; 8] {
         let r = self.volume.table.row(self.id(i));
         std::array::from_fn(|m| r.get(m).map_or(0.0, |&v| v as f32))

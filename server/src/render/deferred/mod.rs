@@ -65,10 +65,11 @@ use visibility::VisibilityPass;
 #[serde(rename_all = "kebab-case")]
 pub enum VisClassification {
     /// Pre-classified nearest voxel: one ID fetch plus one fused-table fetch (the paper's).
-    #[default]
     Pre,
     /// Post-classified: 8 IDs, trilinear intensities, then the transfer functions (what the
-    /// light pass and the reference do).
+    /// light pass and the reference do). The default: it halves the error of the six test
+    /// placements against `pre` for about 1.8 × the visibility pass (docs/deferred.md).
+    #[default]
     Post,
 }
 
@@ -118,7 +119,7 @@ impl Default for DeferredOptions {
     fn default() -> Self {
         DeferredOptions {
             node_threshold: 0.01,
-            vis_classification: VisClassification::Pre,
+            vis_classification: VisClassification::Post,
             accumulation: Accumulation::Auto,
             error_aware_strength: 0.0,
             negligible_visibility: 1e-3,
