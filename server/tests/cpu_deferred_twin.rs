@@ -68,6 +68,11 @@ fn cpu_backend_deferred_is_its_twin() {
         ("attenuation stride 4", json!({}), DeferredOptions { attenuation_stride: 4, ..Default::default() }),
         ("attenuation stride 1", json!({}), DeferredOptions { attenuation_stride: 1, ..Default::default() }),
         (
+            "light step of one view step",
+            json!({}),
+            DeferredOptions { light_step_factor: 1.0, ..Default::default() },
+        ),
+        (
             "orthographic, zoomed out",
             json!({"camera": {"fov_y_deg": 0, "distance": 6.0}}),
             DeferredOptions::default(),

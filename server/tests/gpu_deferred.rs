@@ -755,6 +755,25 @@ fn gpu_deferred_light_sampling_choices_error() {
         let (two, default) = (at(2.0), at(mmvi::render::scene::DEFAULT_LIGHT_OVERSAMPLING as f64));
         assert!(default.1 <= two.1 + 0.001, "{name}: oversampling 1.25 NAE {} vs 2: {}", default.1, two.1);
         assert!(2 * default.2 < two.2, "{name}: band samples {} at 1.25 vs {} at 2", default.2, two.2);
+        // The default light step (two view steps, at most a pixel) against one view step.
+        let fine_step = {
+            r.set_deferred_options(opts(|o| o.light_step_factor = 1.0)).unwrap();
+            r.render(&h, &scene(base.clone()), Algorithm::Deferred, 64, 64).unwrap()
+        };
+        r.set_deferred_options(DeferredOptions::default()).unwrap();
+        let default_step = r.render(&h, &scene(base.clone()), Algorithm::Deferred, 64, 64).unwrap();
+        let (ef, ed) = (
+            nae_rgba8(&reference.rgba8, &fine_step.rgba8).unwrap(),
+            nae_rgba8(&reference.rgba8, &default_step.rgba8).unwrap(),
+        );
+        let band = |f: &Frame| f.stats.deferred.as_ref().unwrap().band_samples;
+        eprintln!(
+            "choices {name}: light step 1 view step NAE {ef:.4} band {}, default {ed:.4} band {}",
+            band(&fine_step),
+            band(&default_step)
+        );
+        assert!(ed <= ef + 0.001, "{name}: default light step NAE {ed} vs one view step {ef}");
+        assert!(band(&default_step) < band(&fine_step), "{name}: the default light step takes fewer samples");
         // Post-classified visibility (the default) against the nearest voxel's fused row.
         let post = r.render(&h, &scene(base.clone()), Algorithm::Deferred, 64, 64).unwrap();
         r.set_deferred_options(opts(|o| o.vis_classification = VisClassification::Pre)).unwrap();

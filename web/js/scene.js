@@ -32,7 +32,7 @@ export function pickAlgorithm(current, meta, { first = false, requested = null }
   return ok(current) ? current : fallback;
 }
 export const LAYER_CHOICES = [7, 15, 31, 63];
-export const OVERSAMPLING_CHOICES = [0.5, 1, 2, 4];
+export const OVERSAMPLING_CHOICES = [0.5, 1, 1.25, 2, 4];
 export const ENTRY_POINT_MODES = ['exact', 'paper'];
 /** Colour maps given to a volume's modalities in order, when the server suggests none. */
 export const DEFAULT_PRESETS = ['bone', 'hot', 'viridis', 'magma', 'cividis', 'inferno'];
@@ -53,7 +53,7 @@ export function defaultLight(i = 0) {
 }
 
 export function defaultQuality() {
-  return { step_voxels: 0.5, layers: 31, entry_points: 'exact', light_oversampling: 1 };
+  return { step_voxels: 0.5, layers: 31, entry_points: 'exact', light_oversampling: 1.25 };
 }
 
 export function defaultState() {

@@ -81,6 +81,9 @@ pub struct BenchArgs {
     /// fused row) or `post` (trilinear intensities, then the transfer functions; the default).
     #[arg(long, value_name = "pre|post", value_parser = parse_vis_classification)]
     pub vis_classification: Option<VisClassification>,
+    /// `deferred`'s light step in view steps (DeferredOptions::light_step_factor, 0.25..=4).
+    #[arg(long, value_name = "F")]
+    pub light_step_factor: Option<f32>,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -372,6 +375,7 @@ fn bench_backend(
     let with_passes = DeferredOptions {
         error_aware_strength: args.error_aware_strength,
         vis_classification: args.vis_classification.unwrap_or(defaults.vis_classification),
+        light_step_factor: args.light_step_factor.unwrap_or(defaults.light_step_factor),
         ..defaults
     };
     let timed = DeferredOptions { pass_timing: false, ..with_passes.clone() };

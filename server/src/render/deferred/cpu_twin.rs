@@ -1003,7 +1003,13 @@ impl DeferredSetup {
         let layers = scene.quality.layers;
         let (_, _, centre, radius) = bounds(&volume.grid);
         let side = light_side(&frame, centre, radius, scene.quality.light_oversampling);
-        let (geometry, cams) = FrameGeometry::new(&frame, &volume.grid, side, scene.quality.step_voxels);
+        let (geometry, cams) = FrameGeometry::new(
+            &frame,
+            &volume.grid,
+            side,
+            scene.quality.step_voxels,
+            options.light_step_factor,
+        );
         let deferred =
             super::deferred_uniform(&frame, scene, options, &geometry, &cams, layers, false, false, 1);
         DeferredSetup { frame, deferred, geometry, cams, layers }

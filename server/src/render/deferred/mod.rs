@@ -105,6 +105,9 @@ pub struct DeferredOptions {
     /// Before the nearest depth (where samples only attenuate the light), a light ray takes
     /// one sample per this many steps (1 = every step; at most 8).
     pub attenuation_stride: u32,
+    /// The light rays' step in view steps (`quality.step_voxels`), at most a camera pixel at
+    /// the volume centre and at least a quarter of the view step; in [0.25, 4].
+    pub light_step_factor: f32,
     /// Time each pass (timestamp queries, or one submission per pass with a CPU clock).
     pub pass_timing: bool,
     /// Read the visibility nodes, the last entry image and the accumulation buffer back
@@ -114,6 +117,14 @@ pub struct DeferredOptions {
 
 /// The attenuation stride of [`DeferredOptions`] by default (its error is in docs/deferred.md).
 pub const DEFAULT_ATTENUATION_STRIDE: u32 = 2;
+
+/// The light step factor of [`DeferredOptions`] by default: light samples two view steps
+/// apart, or one camera pixel where that is shorter. A light sample is splatted into pixels,
+/// so samples finer than a pixel along the ray add work but no resolution; the opacity
+/// correction keeps the transmittance. Against 1: half the band samples at 64² (a third
+/// fewer at 128², where the pixel is the shorter), NAE within 0.0001 on the six placements
+/// (docs/deferred.md).
+pub const DEFAULT_LIGHT_STEP_FACTOR: f32 = 2.0;
 
 impl Default for DeferredOptions {
     fn default() -> Self {
@@ -125,6 +136,7 @@ impl Default for DeferredOptions {
             negligible_visibility: 1e-3,
             light_termination: 0.01,
             attenuation_stride: DEFAULT_ATTENUATION_STRIDE,
+            light_step_factor: DEFAULT_LIGHT_STEP_FACTOR,
             pass_timing: true,
             debug_readback: false,
         }
@@ -148,6 +160,7 @@ impl DeferredOptions {
         check("error_aware_strength", self.error_aware_strength, 0.0, 100.0)?;
         check("negligible_visibility", self.negligible_visibility, 0.0, 1.0)?;
         check("light_termination", self.light_termination, 0.0, 1.0)?;
+        check("light_step_factor", self.light_step_factor, 0.25, 4.0)?;
         if !(1..=8).contains(&self.attenuation_stride) {
             return Err(option_err(
                 "attenuation_stride",
@@ -712,7 +725,8 @@ impl Renderer {
             self.deferred.frame = Some(DeferredFrame::new(&ctx, layout, fkey)?);
         }
 
-        let (geometry, cams) = FrameGeometry::new(&fu, &grid, side, scene.quality.step_voxels);
+        let (geometry, cams) =
+            FrameGeometry::new(&fu, &grid, side, scene.quality.step_voxels, opts.light_step_factor);
         let DeferredState { pipelines, volumes, frame, .. } = &mut self.deferred;
         let Some(frame) = frame.as_ref() else {
             return Err(RenderError::Gpu {

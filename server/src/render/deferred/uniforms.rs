@@ -321,9 +321,9 @@ pub struct FrameGeometry {
     /// A light sample splats into a pixel only within this distance of the pixel's visible
     /// segment [first hit, last hit].
     pub gate: f32,
-    /// Step of the light rays: the reference step, or a camera pixel at the volume centre
-    /// when that is smaller (at least a quarter of the reference step), so that the light
-    /// samples stay denser than the pixels along the rays too (no moiré when zoomed in).
+    /// Step of the light rays: `light_step_factor` view steps, or a camera pixel at the
+    /// volume centre when that is smaller (at least a quarter of the view step), so that the
+    /// light samples stay denser than the pixels along the rays too (no moiré when zoomed in).
     pub light_step: f32,
 }
 
@@ -334,6 +334,7 @@ impl FrameGeometry {
         grid: &ReferenceGrid,
         side: u32,
         step_voxels: f32,
+        light_step_factor: f32,
     ) -> (FrameGeometry, Vec<LightCamera>) {
         let (_, _, centre, radius) = bounds(grid);
         let n = (frame.light_count as usize).min(MAX_LIGHTS);
@@ -357,7 +358,7 @@ impl FrameGeometry {
             depth_pad: 1.5 * pixel + ds,
             view_pad: ds,
             gate: ds,
-            light_step: ds.min(pixel_at_centre(frame, centre)).max(0.25 * ds),
+            light_step: (light_step_factor * ds).min(pixel_at_centre(frame, centre)).max(0.25 * ds),
         };
         (geometry, cams)
     }
