@@ -33,15 +33,20 @@ pub struct DeferredCache {
     error_strength: f32,
     /// The visibility pass's skip grid and the classification it was made for.
     visibility_skip: Option<(VisClassification, SkipGrid)>,
+    /// The voxels' cluster intensities for post-classified visibility (`Some(None)`: made,
+    /// but the fast path does not apply to this volume and these transfer functions).
+    post_voxels: Option<Option<Vec<[u16; 4]>>>,
     light_field: Option<LightField>,
 }
 
 impl DeferredCache {
     /// Bytes of the light volumes (fused RGBA + gradient interleaved, f32, + the empty-cell
-    /// mask: 33 per voxel) and the skip grids.
+    /// mask: 33 per voxel), the skip grids and the post-classified visibility's voxels (8 per
+    /// voxel).
     pub fn bytes(&self) -> u64 {
         self.light_field.as_ref().map_or(0, |lf| lf.bytes())
             + self.visibility_skip.as_ref().map_or(0, |(_, g)| g.bytes())
+            + self.post_voxels.as_ref().and_then(|v| v.as_ref()).map_or(0, |v| 8 * v.len() as u64)
     }
 }
 
@@ -69,9 +74,10 @@ pub fn render(
         baked,
         error_strength: strength,
         visibility_skip: None,
+        post_voxels: None,
         light_field: None,
     });
-    let DeferredCache { baked, light_field, visibility_skip, .. } = cache;
+    let DeferredCache { baked, light_field, visibility_skip, post_voxels, .. } = cache;
     let mut passes = Vec::new();
     let t0 = Instant::now();
     let field = ClusteredField::new(volume, baked, strength);
@@ -80,6 +86,10 @@ pub fn render(
         *visibility_skip = None;
     }
     let (_, skip) = visibility_skip.get_or_insert_with(|| (vis, visibility::visibility_skip(&field, vis)));
+    let post_voxels = match vis {
+        VisClassification::Post => post_voxels.get_or_insert_with(|| field.post_voxels()).as_deref(),
+        VisClassification::Pre => None,
+    };
     passes.push(PassTime { pass: "preclassify".into(), ms: t0.elapsed().as_secs_f64() * 1e3 });
     let light_pre =
         scene.quality.light_classification == LightClassification::Pre && !scene.lights.is_empty();
@@ -91,7 +101,8 @@ pub fn render(
         passes.push(PassTime { pass: "light_volumes".into(), ms: t0.elapsed().as_secs_f64() * 1e3 });
     }
     let lf = if light_pre { light_field.as_ref() } else { None };
-    let out = frame(&field, skip, lf, volume, scene, width, height, options, cancel, &mut passes);
+    let out =
+        frame(&field, skip, post_voxels, lf, volume, scene, width, height, options, cancel, &mut passes);
     let (rgba8, linear, mut stats) = out?;
     stats.light_volumes_built = built;
     stats.light_volume_bytes = cache.bytes();
@@ -138,6 +149,7 @@ type GroupLight = (Vec<[f32; 3]>, RayCounts, u64, u64);
 fn frame(
     field: &ClusteredField<'_>,
     skip: &SkipGrid,
+    post_voxels: Option<&[[u16; 4]]>,
     light_field: Option<&LightField>,
     volume: &ClusteredVolume,
     scene: &Scene,
@@ -160,6 +172,7 @@ fn frame(
             let v = visibility::pixel(
                 field,
                 Some(skip),
+                post_voxels,
                 &frame,
                 layers,
                 options.node_threshold,

@@ -176,11 +176,13 @@ pub fn visibility_skip(field: &ClusteredField<'_>, classification: VisClassifica
 }
 
 /// One pixel's visibility: the twin's loop with empty bricks stepped over (`skip` must be the
-/// grid of `classification`), or the twin itself without a grid.
+/// grid of `classification`), post-classified samples read from `post_voxels` where given
+/// ([`ClusteredField::post_voxels`], the same values), or the twin itself without a grid.
 #[allow(clippy::too_many_arguments)]
 pub fn pixel(
     field: &ClusteredField<'_>,
     skip: Option<&SkipGrid>,
+    post_voxels: Option<&[[u16; 4]]>,
     frame: &FrameUniform,
     layers: u32,
     threshold: f32,
@@ -214,9 +216,10 @@ pub fn pixel(
                 k = k.saturating_add(jump);
                 continue;
             }
-            let s = match classification {
-                VisClassification::Pre => field.classify_pre(pv),
-                VisClassification::Post => field.classify_post(pv),
+            let s = match (classification, post_voxels) {
+                (VisClassification::Pre, _) => field.classify_pre(pv),
+                (VisClassification::Post, Some(v)) => field.classify_post_from(v, pv),
+                (VisClassification::Post, None) => field.classify_post(pv),
             };
             samples += 1;
             if s[3] > 0.0 {

@@ -454,6 +454,55 @@ impl<'a> ClusteredField<'a> {
         fuse(self.baked, self.mask, self.vol.modalities as usize, |m| x[m])
     }
 
+    /// The cluster intensities of every voxel (x-fastest), four modalities interleaved as
+    /// the table holds them (u16), for [`ClusteredField::classify_post_from`]: post-classified
+    /// samples without the ID indirection and with four lanes instead of eight. `None` where
+    /// that path does not apply (more than four modalities, a visible label modality,
+    /// error-aware weights); then `classify_post` it is.
+    pub fn post_voxels(&self) -> Option<Vec<[u16; 4]>> {
+        let n = self.vol.modalities as usize;
+        if n > 4 || self.labels & self.mask != 0 || (self.error_strength > 0.0 && self.volume.error.is_some())
+        {
+            return None;
+        }
+        let d = self.dims();
+        let count = d[0] as usize * d[1] as usize * d[2] as usize;
+        Some(
+            (0..count)
+                .into_par_iter()
+                .map(|i| {
+                    let row = self.volume.table.row(self.id_at(i));
+                    std::array::from_fn(|m| row.get(m).copied().unwrap_or(0))
+                })
+                .collect(),
+        )
+    }
+
+    /// `classify_post` from [`ClusteredField::post_voxels`], bit for bit: the same cell, the
+    /// same lerps per modality, the same fusion.
+    #[inline]
+    pub fn classify_post_from(&self, voxels: &[[u16; 4]], pv: Vec3) -> [f32; 4] {
+        let d = self.dims();
+        let (corner, f) = trilinear_cell(d, pv);
+        let at = |c: usize| {
+            let i = corner(c);
+            voxels[(i[0] + d[0] * (i[1] + d[1] * i[2])) as usize]
+        };
+        let rows: [[u16; 4]; 8] = std::array::from_fn(at);
+        let mut x = [0.0f32; 4];
+        for (m, x) in x.iter_mut().enumerate() {
+            let r = |c: usize| rows[c][m] as f32;
+            let c00 = r(0) + (r(1) - r(0)) * f.x;
+            let c10 = r(2) + (r(3) - r(2)) * f.x;
+            let c01 = r(4) + (r(5) - r(4)) * f.x;
+            let c11 = r(6) + (r(7) - r(6)) * f.x;
+            let c0 = c00 + (c10 - c00) * f.y;
+            let c1 = c01 + (c11 - c01) * f.y;
+            *x = (c0 + (c1 - c0) * f.z) * (1.0 / 65535.0);
+        }
+        fuse(self.baked, self.mask, self.vol.modalities as usize, |m| x[m])
+    }
+
     /// Mirrors `classify_pre`.
     pub fn classify_pre(&self, pv: Vec3) -> [f32; 4] {
         self.fused[self.id(self.nearest_index(pv))]
@@ -1141,6 +1190,44 @@ pub fn render_deferred_cpu(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The CPU backend's post-classified samples from the voxels' intensities are the twin's,
+    /// bit for bit, and the cells the post skip grid calls empty read opacity 0.
+    #[test]
+    fn post_samples_from_the_voxels_are_the_twins() {
+        use crate::render::test_scenes::mini_phantom;
+        use crate::transform::{self, ClusterTarget, NoProgress, TransformOptions};
+        let v = mini_phantom(12);
+        let opts = TransformOptions { target: ClusterTarget::Clusters(64), ..Default::default() };
+        let cv = transform::transform(&v, &opts, &NoProgress).expect("transform").0;
+        let baked = bake_for(&cv, &Scene::default(), 8, 8).expect("bake");
+        let field = ClusteredField::new(&cv, &baked, 0.0);
+        let voxels = field.post_voxels().expect("three modalities, no labels");
+        let d = field.dims();
+        let mut seed = 11u64;
+        let mut next = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let (mut opaque, mut empty_cells) = (0, 0);
+        for _ in 0..5000 {
+            // Inside, on and a little outside the grid (clamped as the GPU does).
+            let pv = Vec3::new(next(), next(), next())
+                * Vec3::new(d[0] as f32 + 1.0, d[1] as f32 + 1.0, d[2] as f32 + 1.0)
+                - Vec3::splat(0.5);
+            let (a, b) = (field.classify_post_from(&voxels, pv), field.classify_post(pv));
+            assert_eq!(a.map(f32::to_bits), b.map(f32::to_bits), "{pv}");
+            opaque += (b[3] > 0.0) as u32;
+            let top = Vec3::new((d[0] - 1) as f32, (d[1] - 1) as f32, (d[2] - 1) as f32);
+            let p = pv.clamp(Vec3::ZERO, top);
+            let i = p.x as usize + d[0] as usize * (p.y as usize + d[1] as usize * p.z as usize);
+            if !field.post_cell_occupied(i) {
+                empty_cells += 1;
+                assert_eq!(b[3], 0.0, "{pv}: a cell called empty has opacity");
+            }
+        }
+        assert!(opaque > 100 && empty_cells > 100, "opaque {opaque}, empty {empty_cells}");
+    }
 
     #[test]
     fn the_voxel_gradient_is_gradient_post_at_the_voxel() {
