@@ -63,6 +63,7 @@ pub mod error;
 pub mod frame;
 pub mod gpu;
 pub mod output;
+pub mod pipeline_cache;
 pub mod reference;
 pub mod scene;
 pub mod shader_lib;
@@ -84,6 +85,7 @@ pub use volume_gpu::{GpuVolume, Sampling};
 
 use crate::volume::ResampledVolume;
 use frame::FrameResources;
+use pipeline_cache::{PipelineCache, PipelineId, PipelineSpec};
 use reference::ReferencePass;
 use standard::StandardPass;
 use uniforms::{FLAG_KEEP_LINEAR, FrameUniform};
@@ -236,18 +238,25 @@ const _: () = {
     assert_send::<Frame>();
 };
 
+/// One uploaded volume and what the deferred renderer made for it (fused table, light
+/// volumes, bind group; on its first deferred frame): one owner, freed together.
+struct VolumeSlot {
+    gpu: GpuVolume,
+    deferred: Option<deferred::ClusteredGpu>,
+}
+
 /// The long-lived renderer: layouts, pipeline cache, volumes, per-frame buffers.
 pub struct Renderer {
     ctx: GpuContext,
     raw_layout: wgpu::BindGroupLayout,
     frame_layout: wgpu::BindGroupLayout,
     raycast_layout: wgpu::PipelineLayout,
-    modules: HashMap<(&'static str, Sampling), wgpu::ShaderModule>,
-    pipelines: HashMap<PipelineKey, wgpu::ComputePipeline>,
-    volumes: HashMap<u64, GpuVolume>,
+    /// The shader modules and pipelines of every renderer here.
+    pipelines: PipelineCache,
+    volumes: HashMap<u64, VolumeSlot>,
     next_key: u64,
     frame: Option<FrameResources>,
-    /// The deferred renderer's layouts, pipelines, clustered volumes and frame buffers.
+    /// The deferred renderer's layouts, pipelines and frame buffers.
     deferred: deferred::DeferredState,
     /// Slice sizes of every pass (`chunks.rs`).
     pacer: ChunkPacer,
@@ -273,8 +282,7 @@ impl Renderer {
             raw_layout,
             frame_layout,
             raycast_layout,
-            modules: HashMap::new(),
-            pipelines: HashMap::new(),
+            pipelines: PipelineCache::default(),
             volumes: HashMap::new(),
             next_key: 1,
             frame: None,
@@ -346,24 +354,26 @@ impl Renderer {
             modalities: v.modalities.clone(),
             dims: v.grid.dims,
         };
-        self.volumes.insert(key, v);
+        self.volumes.insert(key, VolumeSlot { gpu: v, deferred: None });
         handle
     }
 
     /// Frees a volume's GPU memory. Returns whether it was loaded.
     pub fn release(&mut self, handle: &VolumeHandle) -> bool {
-        self.deferred.release(handle.key);
         self.volumes.remove(&handle.key).is_some()
     }
 
     /// The GPU volume behind a handle (for passes built on this renderer).
     pub fn gpu_volume(&self, handle: &VolumeHandle) -> Option<&GpuVolume> {
-        self.volumes.get(&handle.key)
+        self.volumes.get(&handle.key).map(|s| &s.gpu)
     }
 
     /// GPU bytes of every loaded volume plus the frame buffers.
     pub fn gpu_bytes(&self) -> u64 {
-        self.volumes.values().map(|v| v.gpu_bytes()).sum::<u64>()
+        self.volumes
+            .values()
+            .map(|s| s.gpu.gpu_bytes() + s.deferred.as_ref().map_or(0, |d| d.gpu_bytes()))
+            .sum::<u64>()
             + self.frame.as_ref().map_or(0, |f| f.gpu_bytes())
             + self.deferred.gpu_bytes()
     }
@@ -408,45 +418,22 @@ impl Renderer {
     }
 
     fn pipeline(&mut self, key: PipelineKey) -> Result<&wgpu::ComputePipeline> {
-        if !self.pipelines.contains_key(&key) {
-            let (shader, label) = match key.pass {
-                Pass::Standard => (StandardPass::SHADER, StandardPass::LABEL),
-                Pass::Reference => (ReferencePass::SHADER, ReferencePass::LABEL),
-            };
-            let module_key = (shader, key.sampling);
-            if !self.modules.contains_key(&module_key) {
-                let text = shader_lib::resolve_variant(shader, &[key.sampling.include()]).map_err(|e| {
-                    RenderError::Gpu { what: format!("loading {shader}"), message: e.to_string() }
-                })?;
-                let device = self.ctx.device();
-                let module = self.ctx.scoped(&format!("compiling {shader}"), || {
-                    device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                        label: Some(shader),
-                        source: wgpu::ShaderSource::Wgsl(text.into()),
-                    })
-                })?;
-                self.modules.insert(module_key, module);
-            }
-            let module = &self.modules[&module_key];
-            let constants = [("GRADIENT_SHADING", if key.gradient_shading { 1.0 } else { 0.0 })];
-            let device = self.ctx.device();
-            let layout = &self.raycast_layout;
-            let pipeline = self.ctx.scoped(&format!("creating {label}"), || {
-                device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                    label: Some(label),
-                    layout: Some(layout),
-                    module,
-                    entry_point: Some("main"),
-                    compilation_options: wgpu::PipelineCompilationOptions {
-                        constants: &constants,
-                        ..Default::default()
-                    },
-                    cache: None,
-                })
-            })?;
-            self.pipelines.insert(key, pipeline);
-        }
-        Ok(&self.pipelines[&key])
+        let (shader, label) = match key.pass {
+            Pass::Standard => (StandardPass::SHADER, StandardPass::LABEL),
+            Pass::Reference => (ReferencePass::SHADER, ReferencePass::LABEL),
+        };
+        let source =
+            || shader_lib::resolve_variant(shader, &[key.sampling.include()]).map_err(|e| e.to_string());
+        let constants = [("GRADIENT_SHADING", if key.gradient_shading { 1.0 } else { 0.0 })];
+        let spec = PipelineSpec {
+            shader,
+            variant: key.sampling as u64,
+            source: &source,
+            label,
+            layout: &self.raycast_layout,
+            constants: &constants,
+        };
+        self.pipelines.ensure(&self.ctx, PipelineId::Raycast(key), &spec)
     }
 
     #[allow(clippy::too_many_arguments)] // the public entry points' arguments, passed on
@@ -476,6 +463,7 @@ impl Renderer {
         let volume = self
             .volumes
             .get_mut(&handle.key)
+            .map(|s| &mut s.gpu)
             .ok_or_else(|| RenderError::UnknownVolume { id: handle.id.clone() })?;
         let tfs = scene.resolve_transfer_functions(&volume.modalities, &volume.labels)?;
         let mask = volume.set_transfer_functions(&ctx, &tfs);
@@ -492,12 +480,15 @@ impl Renderer {
             gradient_shading: scene.shading.gradient_shading > 0.0,
         };
         self.pipeline(key)?;
-        let pipeline = &self.pipelines[&key];
+        let pipeline = self.pipelines.get(PipelineId::Raycast(key)).ok_or_else(|| RenderError::Gpu {
+            what: "ray-casting pipelines".into(),
+            message: format!("{:?} missing", key.pass),
+        })?;
         let frame = self
             .frame
             .as_ref()
             .ok_or_else(|| RenderError::Gpu { what: "frame buffers".into(), message: "missing".into() })?;
-        let volume = &self.volumes[&handle.key];
+        let volume = &self.volumes[&handle.key].gpu;
         let raw_bind_group = volume.raw_bind_group.as_ref().ok_or_else(|| RenderError::InvalidVolume {
             message: format!("`{}` has no raw modalities on the GPU", handle.id),
         })?;

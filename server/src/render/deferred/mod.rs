@@ -22,7 +22,6 @@
 //! resolve ([`resolve`]). [`cpu_twin`] holds the CPU versions of all of them. `docs/deferred.md`
 //! explains the method, where it differs from the paper, and the measured error.
 
-use std::collections::HashMap;
 use std::time::Instant;
 
 use bytemuck::Zeroable;
@@ -30,6 +29,7 @@ use serde::{Deserialize, Serialize};
 
 use super::chunks::{self, CancelToken, SlicedPass};
 use super::gpu::GpuContext;
+use super::pipeline_cache::{PipelineCache, PipelineId, PipelineSpec};
 use super::scene::{EntryPoints, LightClassification, MAX_LIGHTS, Scene};
 use super::shader_lib;
 use super::uniforms::FrameUniform;
@@ -371,28 +371,20 @@ struct Layouts {
 }
 
 /// The deferred renderer's long-lived state inside a [`Renderer`]: layouts, the pipeline
-/// cache, the clustered volumes (by handle key), the per-frame buffers, the options.
+/// cache, the per-frame buffers, the options (what it makes per volume, a [`ClusteredGpu`],
+/// lives beside the volume in the renderer's one map of volumes).
 #[derive(Default)]
 pub struct DeferredState {
     layouts: Option<Layouts>,
-    modules: HashMap<(&'static str, bool, Option<Sampling>), wgpu::ShaderModule>,
-    pipelines: HashMap<DeferredKey, wgpu::ComputePipeline>,
-    volumes: HashMap<u64, ClusteredGpu>,
     frame: Option<DeferredFrame>,
     options: DeferredOptions,
     debug: Option<DeferredDebug>,
 }
 
 impl DeferredState {
-    /// GPU bytes held beyond the [`GpuVolume`]s: fused tables, uniforms, frame buffers.
+    /// GPU bytes of the frame buffers (uniforms included).
     pub fn gpu_bytes(&self) -> u64 {
-        self.volumes.values().map(|v| v.gpu_bytes()).sum::<u64>()
-            + self.frame.as_ref().map_or(0, |f| f.gpu_bytes())
-    }
-
-    /// Forgets the clustered part of the volume with handle key `key`.
-    pub fn release(&mut self, key: u64) {
-        self.volumes.remove(&key);
+        self.frame.as_ref().map_or(0, |f| f.gpu_bytes())
     }
 
     fn layouts(&mut self, ctx: &GpuContext, raw_layout: &wgpu::BindGroupLayout) -> Result<&Layouts> {
@@ -432,39 +424,19 @@ impl DeferredState {
             .ok_or_else(|| RenderError::Gpu { what: "deferred layouts".into(), message: "missing".into() })
     }
 
+    /// Makes the pipeline of `key` in `cache` (the renderer's one cache) unless it is there.
     fn pipeline(
         &mut self,
+        cache: &mut PipelineCache,
         ctx: &GpuContext,
         raw_layout: &wgpu::BindGroupLayout,
         key: DeferredKey,
     ) -> Result<()> {
         let key = key.normalized();
-        if self.pipelines.contains_key(&key) {
+        if cache.contains(PipelineId::Deferred(key)) {
             return Ok(());
         }
-        self.layouts(ctx, raw_layout)?;
-        let shader = key.shader();
-        let mkey = (shader, key.float_accum, key.raw);
-        if let std::collections::hash_map::Entry::Vacant(slot) = self.modules.entry(mkey) {
-            let text = key.source().map_err(|e| RenderError::Gpu {
-                what: format!("loading {shader}"),
-                message: e.to_string(),
-            })?;
-            let device = ctx.device();
-            let module = ctx.scoped(&format!("compiling {shader}"), || {
-                device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                    label: Some(shader),
-                    source: wgpu::ShaderSource::Wgsl(text.into()),
-                })
-            })?;
-            slot.insert(module);
-        }
-        let (Some(module), Some(layouts)) = (self.modules.get(&mkey), self.layouts.as_ref()) else {
-            return Err(RenderError::Gpu {
-                what: format!("compiling {shader}"),
-                message: "missing module".into(),
-            });
-        };
+        let layouts = self.layouts(ctx, raw_layout)?;
         let layout = match (key.pass, key.raw) {
             (DeferredPass::Preclassify, _) => &layouts.pre,
             (DeferredPass::LightVolumes, _) => &layouts.light_volumes,
@@ -472,21 +444,18 @@ impl DeferredState {
             (_, None) => &layouts.main,
         };
         let constants = key.constants();
-        let device = ctx.device();
-        let pipeline = ctx.scoped(&format!("creating {}", key.label()), || {
-            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(key.label()),
-                layout: Some(layout),
-                module,
-                entry_point: Some("main"),
-                compilation_options: wgpu::PipelineCompilationOptions {
-                    constants: &constants,
-                    ..Default::default()
-                },
-                cache: None,
-            })
-        })?;
-        self.pipelines.insert(key, pipeline);
+        let source = || key.source().map_err(|e| e.to_string());
+        // The module varies with the includes only: accumulation and raw sampling.
+        let variant = u64::from(key.float_accum) | key.raw.map_or(0, |s| 2 + 2 * s as u64);
+        let spec = PipelineSpec {
+            shader: key.shader(),
+            variant,
+            source: &source,
+            label: key.label(),
+            layout,
+            constants: &constants,
+        };
+        cache.ensure(ctx, PipelineId::Deferred(key), &spec)?;
         Ok(())
     }
 }
@@ -581,7 +550,7 @@ pub fn fit_layers(requested: u32, width: u32, height: u32, limits: &wgpu::Limits
 impl Renderer {
     /// Whether `handle` has a clustered representation (can be rendered `deferred`).
     pub fn has_clustered(&self, handle: &VolumeHandle) -> bool {
-        self.volumes.get(&handle.key).is_some_and(|v| v.clustered.is_some())
+        self.volumes.get(&handle.key).is_some_and(|v| v.gpu.clustered.is_some())
     }
 
     pub fn deferred_options(&self) -> &DeferredOptions {
@@ -617,10 +586,11 @@ impl Renderer {
         let opts = self.deferred.options.clone();
         opts.validate()?;
         let ctx = self.ctx.clone();
-        let volume = self
+        let slot = self
             .volumes
             .get(&handle.key)
             .ok_or_else(|| RenderError::UnknownVolume { id: handle.id.clone() })?;
+        let volume = &slot.gpu;
         // A volume without a clustered representation is rendered from its raw modalities.
         let raw_source = match (&volume.clustered, &volume.raw_bind_group) {
             (Some(_), _) => None,
@@ -634,10 +604,14 @@ impl Renderer {
                 });
             }
         };
-        if raw_source.is_none() && !self.deferred.volumes.contains_key(&handle.key) {
+        if raw_source.is_none() && slot.deferred.is_none() {
             let layouts = self.deferred.layouts(&ctx, &self.raw_layout)?;
-            let cg = ClusteredGpu::new(&ctx, &layouts.clustered, &layouts.clustered_core, volume)?;
-            self.deferred.volumes.insert(handle.key, cg);
+            let slot = self
+                .volumes
+                .get_mut(&handle.key)
+                .ok_or_else(|| RenderError::UnknownVolume { id: handle.id.clone() })?;
+            slot.deferred =
+                Some(ClusteredGpu::new(&ctx, &layouts.clustered, &layouts.clustered_core, &slot.gpu)?);
         }
         let n_lights = scene.lights.len().min(MAX_LIGHTS);
         // Pre-classified light samples need the light volumes (made once per volume).
@@ -645,15 +619,15 @@ impl Renderer {
             && n_lights > 0
             && scene.quality.light_classification == LightClassification::Pre;
         if light_pre {
-            self.deferred.layouts(&ctx, &self.raw_layout)?;
-            let DeferredState { layouts, volumes, .. } = &mut self.deferred;
-            if let (Some(l), Some(cg)) = (layouts.as_ref(), volumes.get_mut(&handle.key)) {
+            let l = self.deferred.layouts(&ctx, &self.raw_layout)?;
+            if let Some(cg) = self.volumes.get_mut(&handle.key).and_then(|s| s.deferred.as_mut()) {
                 cg.ensure_light_volumes(&ctx, &l.clustered, &l.clustered_core, &l.light_volumes_out)?;
             }
         }
         let volume = self
             .volumes
             .get_mut(&handle.key)
+            .map(|s| &mut s.gpu)
             .ok_or_else(|| RenderError::UnknownVolume { id: handle.id.clone() })?;
         let tfs = scene.resolve_transfer_functions(&volume.modalities, &volume.labels)?;
         let mask = volume.set_transfer_functions(&ctx, &tfs);
@@ -711,7 +685,7 @@ impl Renderer {
             {
                 continue;
             }
-            self.deferred.pipeline(&ctx, &self.raw_layout, k)?;
+            self.deferred.pipeline(&mut self.pipelines, &ctx, &self.raw_layout, k)?;
         }
         let mut fu = FrameUniform::new(scene, &grid, width, height);
         fu.visible_mask = mask;
@@ -727,15 +701,18 @@ impl Renderer {
 
         let (geometry, cams) =
             FrameGeometry::new(&fu, &grid, side, scene.quality.step_voxels, opts.light_step_factor);
-        let DeferredState { pipelines, volumes, frame, .. } = &mut self.deferred;
+        let DeferredState { frame, .. } = &mut self.deferred;
+        let pipelines = &self.pipelines;
         let Some(frame) = frame.as_ref() else {
             return Err(RenderError::Gpu {
                 what: "deferred frame".into(),
                 message: "missing buffers".into(),
             });
         };
-        let mut cg = volumes.get_mut(&handle.key);
-        let raw_group = self.volumes.get(&handle.key).and_then(|v| v.raw_bind_group.as_ref());
+        let (mut cg, raw_group) = match self.volumes.get_mut(&handle.key) {
+            Some(super::VolumeSlot { gpu, deferred }) => (deferred.as_mut(), gpu.raw_bind_group.as_ref()),
+            None => (None, None),
+        };
         let du = deferred_uniform(
             &fu,
             scene,
@@ -759,10 +736,12 @@ impl Renderer {
         q.write_buffer(&frame.light_slots, 0, &slots);
 
         let pipe = |pass: DeferredPass| {
-            pipelines.get(&DeferredKey { pass, ..base_key }.normalized()).ok_or_else(|| RenderError::Gpu {
-                what: "deferred pipelines".into(),
-                message: format!("{pass:?} missing"),
-            })
+            pipelines.get(PipelineId::Deferred(DeferredKey { pass, ..base_key }.normalized())).ok_or_else(
+                || RenderError::Gpu {
+                    what: "deferred pipelines".into(),
+                    message: format!("{pass:?} missing"),
+                },
+            )
         };
         let p_pre = if raw_source.is_none() { Some(pipe(DeferredPass::Preclassify)?) } else { None };
         let p_volumes = if light_pre { Some(pipe(DeferredPass::LightVolumes)?) } else { None };
