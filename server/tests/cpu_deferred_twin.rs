@@ -6,8 +6,8 @@
 use std::sync::OnceLock;
 
 use mmvi::render::cpu::CpuRenderer;
+use mmvi::render::deferred::DeferredOptions;
 use mmvi::render::deferred::cpu_twin::render_deferred_cpu;
-use mmvi::render::deferred::{DeferredOptions, VisClassification};
 use mmvi::render::{Algorithm, Scene};
 use mmvi::transform::{self, ClusterTarget, ClusteredVolume, NoProgress, TransformOptions};
 use mmvi::volume::{ResampledVolume, phantom, resample};
@@ -85,8 +85,8 @@ fn cpu_backend_deferred_is_its_twin() {
         ("no lights", json!({"lights": []}), DeferredOptions::default()),
         (
             "pre-classified visibility (nearest voxel)",
-            json!({}),
-            DeferredOptions { vis_classification: VisClassification::Pre, ..Default::default() },
+            json!({"quality": {"vis_classification": "pre"}}),
+            DeferredOptions::default(),
         ),
     ];
     let mut failures = Vec::new();

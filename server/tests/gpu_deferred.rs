@@ -302,14 +302,16 @@ fn gpu_deferred_paper_entry_points_leak_exact_do_not() {
         scene(mmvi::render::scene::merge(base.clone(), json!({"quality": {"entry_points": "paper"}})));
     let base = mmvi::render::scene::merge(base, json!({"quality": {"light_classification": "post"}}));
     let exact = scene(base.clone());
-    let paper = scene(mmvi::render::scene::merge(base, json!({"quality": {"entry_points": "paper"}})));
+    let paper = scene(mmvi::render::scene::merge(base.clone(), json!({"quality": {"entry_points": "paper"}})));
     let reference = r.render(&h, &exact, Algorithm::Reference, 64, 64).unwrap();
     // Zoomed in this far a voxel covers about three pixels and the nearest-voxel
     // pre-classification of the visibility pass shows as blocks (measured, not asserted);
     // post-classified visibility integrates what the reference does.
-    let pre = r.render(&h, &exact, Algorithm::Deferred, 64, 64).unwrap();
+    let exact_pre_vis =
+        scene(mmvi::render::scene::merge(base.clone(), json!({"quality": {"vis_classification": "pre"}})));
+    let pre = r.render(&h, &exact_pre_vis, Algorithm::Deferred, 64, 64).unwrap();
     let pre_nae = nae_rgba8(&reference.rgba8, &pre.rgba8).unwrap();
-    r.set_deferred_options(opts(|o| o.vis_classification = VisClassification::Post)).unwrap();
+    assert_eq!(exact.quality.vis_classification, VisClassification::Post);
     let de = r.render(&h, &exact, Algorithm::Deferred, 64, 64).unwrap();
     let dp = r.render(&h, &paper, Algorithm::Deferred, 64, 64).unwrap();
     let de_pre_light = r.render(&h, &exact_pre_light, Algorithm::Deferred, 64, 64).unwrap();
@@ -378,12 +380,10 @@ fn gpu_deferred_visibility_matches_cpu_twin() {
     let mut r = Renderer::new(&ctx).unwrap();
     let cv = mini();
     let h = r.upload_clustered("mini", &cv).unwrap();
-    let s = mini_scene();
     for class in [VisClassification::Pre, VisClassification::Post] {
-        let o = opts(|o| {
-            o.vis_classification = class;
-            o.debug_readback = true;
-        });
+        let mut s = mini_scene();
+        s.quality.vis_classification = class;
+        let o = opts(|o| o.debug_readback = true);
         r.set_deferred_options(o.clone()).unwrap();
         let f = r.render_linear(&h, &s, Algorithm::Deferred, 32, 32).unwrap();
         let dbg = r.deferred_debug().expect("debug readback").clone();
@@ -776,8 +776,11 @@ fn gpu_deferred_light_sampling_choices_error() {
         assert!(band(&default_step) < band(&fine_step), "{name}: the default light step takes fewer samples");
         // Post-classified visibility (the default) against the nearest voxel's fused row.
         let post = r.render(&h, &scene(base.clone()), Algorithm::Deferred, 64, 64).unwrap();
-        r.set_deferred_options(opts(|o| o.vis_classification = VisClassification::Pre)).unwrap();
-        let pre = r.render(&h, &scene(base.clone()), Algorithm::Deferred, 64, 64).unwrap();
+        let pre_vis = scene(mmvi::render::scene::merge(
+            base.clone(),
+            json!({"quality": {"vis_classification": "pre"}}),
+        ));
+        let pre = r.render(&h, &pre_vis, Algorithm::Deferred, 64, 64).unwrap();
         let (ep, eq) = (
             nae_rgba8(&reference.rgba8, &post.rgba8).unwrap(),
             nae_rgba8(&reference.rgba8, &pre.rgba8).unwrap(),

@@ -30,6 +30,7 @@ BAD_SCENES = [
     ({"quality": {"step_voxels": 0.01}}, "quality.step_voxels"),
     ({"quality": {"entry_points": "fast"}}, "quality.entry_points"),
     ({"quality": {"light_oversampling": 8}}, "quality.light_oversampling"),
+    ({"quality": {"vis_classification": "both"}}, "quality.vis_classification"),
     ({"shading": {"phase_g": 1}}, "shading.phase_g"),
     ({"shading": {"gradient_shading": 1.5}}, "shading.gradient_shading"),
     ({"ambient": 11}, "ambient"),

@@ -77,8 +77,9 @@ pub struct BenchArgs {
     /// 0 = off; needs a `.mmvi` with an error volume): its frames and its NAE rows.
     #[arg(long, value_name = "S", default_value_t = 0.0)]
     pub error_aware_strength: f32,
-    /// How `deferred`'s visibility pass classifies its samples: `pre` (the nearest voxel's
-    /// fused row) or `post` (trilinear intensities, then the transfer functions; the default).
+    /// How `deferred`'s visibility pass classifies its samples (`quality.vis_classification`
+    /// of the bench scene): `pre` (the nearest voxel's fused row) or `post` (trilinear
+    /// intensities, then the transfer functions; the default).
     #[arg(long, value_name = "pre|post", value_parser = parse_vis_classification)]
     pub vis_classification: Option<VisClassification>,
     /// `deferred`'s light step in view steps (DeferredOptions::light_step_factor, 0.25..=4).
@@ -211,6 +212,9 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     };
     if let Some(s) = args.step_voxels {
         base.quality.step_voxels = s;
+    }
+    if let Some(v) = args.vis_classification {
+        base.quality.vis_classification = v;
     }
     base.validate().context("bench scene")?;
 
@@ -374,7 +378,6 @@ fn bench_backend(
     let defaults = DeferredOptions::default();
     let with_passes = DeferredOptions {
         error_aware_strength: args.error_aware_strength,
-        vis_classification: args.vis_classification.unwrap_or(defaults.vis_classification),
         light_step_factor: args.light_step_factor.unwrap_or(defaults.light_step_factor),
         ..defaults
     };

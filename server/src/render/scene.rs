@@ -18,6 +18,7 @@ use serde_json::Value;
 
 use super::RenderError;
 pub use super::clip::{Clip, ClipPlane, MAX_CLIP_PLANES};
+pub use super::deferred::VisClassification;
 
 /// The most lights a scene may hold (the size of the lights array in the frame uniform).
 pub const MAX_LIGHTS: usize = 16;
@@ -239,6 +240,9 @@ pub struct Quality {
     pub light_oversampling: f32,
     /// Deferred renderer: `pre` (default) or `post` classification of the light samples.
     pub light_classification: LightClassification,
+    /// Deferred renderer: `post` (default) or `pre` classification of the visibility pass's
+    /// samples (the service's interactive frames take `pre`, the still the scene's).
+    pub vis_classification: VisClassification,
 }
 
 /// `quality.light_oversampling` by default: light texels 1.25 × finer than a camera pixel at
@@ -254,6 +258,7 @@ impl Default for Quality {
             entry_points: EntryPoints::Exact,
             light_oversampling: DEFAULT_LIGHT_OVERSAMPLING,
             light_classification: LightClassification::Pre,
+            vis_classification: VisClassification::Post,
         }
     }
 }
@@ -513,6 +518,9 @@ mod tests {
         assert_eq!(s.quality.light_classification, LightClassification::Pre);
         let post = Scene::from_json_str(r#"{"quality": {"light_classification": "post"}}"#).unwrap();
         assert_eq!(post.quality.light_classification, LightClassification::Post);
+        assert_eq!(s.quality.vis_classification, VisClassification::Post);
+        let pre = Scene::from_json_str(r#"{"quality": {"vis_classification": "pre"}}"#).unwrap();
+        assert_eq!(pre.quality.vis_classification, VisClassification::Pre);
         let tfs = s.resolve_transfer_functions(&["T1".into(), "T2".into()], &[]).unwrap();
         assert!(tfs[0].is_some() && tfs[1].is_none());
         let d =
@@ -545,6 +553,7 @@ mod tests {
         assert!(
             err(r#"{"quality": {"light_classification": "both"}}"#).contains("quality.light_classification")
         );
+        assert!(err(r#"{"quality": {"vis_classification": 1}}"#).contains("quality.vis_classification"));
         assert!(err(r#"{"quality": {"step_voxels": 0}}"#).contains("quality.step_voxels"));
         assert!(err(r#"{"quality": {"entry_points": "fast"}}"#).contains("quality.entry_points"));
         assert!(err(r#"{"shading": {"phase_g": 1}}"#).contains("shading.phase_g"));

@@ -142,8 +142,10 @@ pub fn fixed_ladder(scene: &Value, scale: f64) -> Vec<QualityLevel> {
     vec![interactive, QualityLevel { level: 1, levels: 2, ..full }]
 }
 
-/// The scene as rendered at `level`: its quality knobs replaced (the full level is the scene
-/// itself, unchanged).
+/// The scene as rendered at `level`: its quality knobs replaced, and the deferred
+/// visibility pass pre-classified (the nearest voxel's fused row: about half the visibility
+/// pass's cost; the still keeps the scene's, post-classified by default). The full level is
+/// the scene itself, unchanged.
 pub fn apply(scene: &Value, level: &QualityLevel) -> Value {
     if level.is_full() {
         return scene.clone();
@@ -154,6 +156,7 @@ pub fn apply(scene: &Value, level: &QualityLevel) -> Value {
             q.insert("step_voxels".into(), json!(level.step_voxels));
             q.insert("layers".into(), json!(level.layers));
             q.insert("light_oversampling".into(), json!(level.light_oversampling));
+            q.insert("vis_classification".into(), json!("pre"));
         }
     }
     if let Some(sh) = s.as_object_mut().map(|o| o.entry("shading").or_insert_with(|| json!({}))) {
@@ -340,6 +343,10 @@ mod tests {
         let coarse = apply(&scene(), &l[0]);
         assert_eq!(coarse["quality"]["step_voxels"], 8.0);
         assert_eq!(coarse["shading"]["gradient_shading"], 0.0, "the coarsest drops gradient shading");
+        assert_eq!(
+            coarse["quality"]["vis_classification"], "pre",
+            "interactive frames pre-classify visibility"
+        );
         assert_eq!(apply(&scene(), &l[1])["shading"]["gradient_shading"], 0.5);
         assert_eq!(coarse["quality"]["layers"], 7);
         assert_eq!(coarse["lights"], scene()["lights"], "lights are never changed");

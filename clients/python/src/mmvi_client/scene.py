@@ -63,7 +63,14 @@ _PLANE_FIELDS = ("normal", "offset")
 MAX_CLIP_PLANES = 4
 #: ``clip`` that clips nothing (the whole box, no plane): the server leaves it out of a scene.
 NO_CLIP: dict[str, Any] = {"box": [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], "planes": []}
-_QUALITY_FIELDS = ("step_voxels", "layers", "entry_points", "light_oversampling", "light_classification")
+_QUALITY_FIELDS = (
+    "step_voxels",
+    "layers",
+    "entry_points",
+    "light_oversampling",
+    "light_classification",
+    "vis_classification",
+)
 
 #: The defaults of every field (what ``{}`` means), as ``Scene::default()`` in the server.
 DEFAULTS: dict[str, Any] = {
@@ -81,7 +88,14 @@ DEFAULTS: dict[str, Any] = {
     "ambient": 0.15,
     "background": [0.0, 0.0, 0.0],
     "shading": {"phase_g": 0.0, "gradient_shading": 0.5},
-    "quality": {"step_voxels": 0.5, "layers": 31, "entry_points": "exact", "light_oversampling": 2.0, "light_classification": "pre"},
+    "quality": {
+        "step_voxels": 0.5,
+        "layers": 31,
+        "entry_points": "exact",
+        "light_oversampling": 1.25,
+        "light_classification": "pre",
+        "vis_classification": "post",
+    },
 }
 
 
@@ -271,10 +285,10 @@ def _parse(scene: Any) -> dict[str, Any]:
                             else f"invalid type: {_type_name(x)}, expected `exact` or `paper`",
                         )
                     out["quality"][k] = x
-                elif k == "light_classification":
+                elif k in ("light_classification", "vis_classification"):
                     if x not in ("pre", "post"):
                         raise SceneError(
-                            "quality.light_classification",
+                            f"quality.{k}",
                             f"unknown variant `{x}`, expected `pre` or `post`"
                             if isinstance(x, str)
                             else f"invalid type: {_type_name(x)}, expected `pre` or `post`",

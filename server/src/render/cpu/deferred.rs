@@ -81,7 +81,7 @@ pub fn render(
     let mut passes = Vec::new();
     let t0 = Instant::now();
     let field = ClusteredField::new(volume, baked, strength);
-    let vis = options.vis_classification;
+    let vis = scene.quality.vis_classification;
     if visibility_skip.as_ref().is_some_and(|(c, _)| *c != vis) {
         *visibility_skip = None;
     }
@@ -176,14 +176,14 @@ fn frame(
                 &frame,
                 layers,
                 options.node_threshold,
-                options.vis_classification,
+                scene.quality.vis_classification,
                 x,
                 y,
             );
             out.copy_from_slice(&v.nodes);
             (v.base, v.samples, v.merges)
         })?;
-    let mut stats = empty_stats(scene, options, layers, geometry.side, geometry.dilation);
+    let mut stats = empty_stats(scene, layers, geometry.side, geometry.dilation);
     let nodes = Visibility::from_nodes(layers as usize, deferred.splat_gate, flat);
     let mut base = Vec::with_capacity(pixels);
     for (p, &(b, samples, merges)) in per_pixel.iter().enumerate() {
@@ -319,19 +319,13 @@ fn frame(
     Ok((rgba8, linear, stats))
 }
 
-fn empty_stats(
-    scene: &Scene,
-    options: &DeferredOptions,
-    layers: u32,
-    side: u32,
-    dilation: u32,
-) -> DeferredStats {
+fn empty_stats(scene: &Scene, layers: u32, side: u32, dilation: u32) -> DeferredStats {
     DeferredStats {
         layers,
         layers_requested: scene.quality.layers,
         entry_points: scene.quality.entry_points,
         source: "clustered".into(),
-        vis_classification: options.vis_classification,
+        vis_classification: scene.quality.vis_classification,
         light_classification: scene.quality.light_classification,
         light_volumes_built: false,
         light_volume_bytes: 0,

@@ -1115,7 +1115,7 @@ pub fn render_deferred_cpu(
                 &frame,
                 layers,
                 options.node_threshold,
-                options.vis_classification,
+                scene.quality.vis_classification,
                 i as u32 % width,
                 i as u32 / width,
             )

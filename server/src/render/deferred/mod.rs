@@ -60,7 +60,7 @@ use uniforms::{
 };
 use visibility::VisibilityPass;
 
-/// How the visibility pass classifies its samples.
+/// How the visibility pass classifies its samples (`quality.vis_classification` of the scene).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum VisClassification {
@@ -93,7 +93,6 @@ pub enum Accumulation {
 pub struct DeferredOptions {
     /// A visibility node is added when the accumulated opacity changed by more than this.
     pub node_threshold: f32,
-    pub vis_classification: VisClassification,
     pub accumulation: Accumulation,
     /// Error-aware post-classification: trilinear weights × (1 − strength × voxel error);
     /// 0 = off (plain trilinear, what the reference integrates).
@@ -130,7 +129,6 @@ impl Default for DeferredOptions {
     fn default() -> Self {
         DeferredOptions {
             node_threshold: 0.01,
-            vis_classification: VisClassification::Post,
             accumulation: Accumulation::Auto,
             error_aware_strength: 0.0,
             negligible_visibility: 1e-3,
@@ -664,7 +662,7 @@ impl Renderer {
         let base_key = DeferredKey {
             pass: DeferredPass::Visibility,
             gradient_shading: scene.shading.gradient_shading > 0.0,
-            vis_post: opts.vis_classification == VisClassification::Post,
+            vis_post: scene.quality.vis_classification == VisClassification::Post,
             light_pre,
             error_aware: opts.error_aware_strength > 0.0,
             float_accum,
@@ -968,7 +966,7 @@ impl Renderer {
             vis_classification: if raw_source.is_some() {
                 VisClassification::Post
             } else {
-                opts.vis_classification
+                scene.quality.vis_classification
             },
             light_classification: if light_pre || (raw_source.is_none() && n_lights == 0) {
                 scene.quality.light_classification
