@@ -302,7 +302,8 @@ fn gpu_deferred_paper_entry_points_leak_exact_do_not() {
         scene(mmvi::render::scene::merge(base.clone(), json!({"quality": {"entry_points": "paper"}})));
     let base = mmvi::render::scene::merge(base, json!({"quality": {"light_classification": "post"}}));
     let exact = scene(base.clone());
-    let paper = scene(mmvi::render::scene::merge(base.clone(), json!({"quality": {"entry_points": "paper"}})));
+    let paper =
+        scene(mmvi::render::scene::merge(base.clone(), json!({"quality": {"entry_points": "paper"}})));
     let reference = r.render(&h, &exact, Algorithm::Reference, 64, 64).unwrap();
     // Zoomed in this far a voxel covers about three pixels and the nearest-voxel
     // pre-classification of the visibility pass shows as blocks (measured, not asserted);

@@ -423,15 +423,8 @@ impl<'a> ClusteredField<'a> {
                 x[m] = if sum > 0.0 { acc[m] / sum } else { rows[0][m] };
             }
         } else {
-            for m in 0..8 {
-                let r = |c: usize| rows[c][m];
-                let c00 = r(0) + (r(1) - r(0)) * f.x;
-                let c10 = r(2) + (r(3) - r(2)) * f.x;
-                let c01 = r(4) + (r(5) - r(4)) * f.x;
-                let c11 = r(6) + (r(7) - r(6)) * f.x;
-                let c0 = c00 + (c10 - c00) * f.y;
-                let c1 = c01 + (c11 - c01) * f.y;
-                x[m] = c0 + (c1 - c0) * f.z;
+            for (m, x) in x.iter_mut().enumerate() {
+                *x = lerp3(std::array::from_fn(|c| rows[c][m]), f);
             }
         }
         for v in x.iter_mut() {
@@ -491,14 +484,7 @@ impl<'a> ClusteredField<'a> {
         let rows: [[u16; 4]; 8] = std::array::from_fn(at);
         let mut x = [0.0f32; 4];
         for (m, x) in x.iter_mut().enumerate() {
-            let r = |c: usize| rows[c][m] as f32;
-            let c00 = r(0) + (r(1) - r(0)) * f.x;
-            let c10 = r(2) + (r(3) - r(2)) * f.x;
-            let c01 = r(4) + (r(5) - r(4)) * f.x;
-            let c11 = r(6) + (r(7) - r(6)) * f.x;
-            let c0 = c00 + (c10 - c00) * f.y;
-            let c1 = c01 + (c11 - c01) * f.y;
-            *x = (c0 + (c1 - c0) * f.z) * (1.0 / 65535.0);
+            *x = lerp3(std::array::from_fn(|c| rows[c][m] as f32), f) * (1.0 / 65535.0);
         }
         fuse(self.baked, self.mask, self.vol.modalities as usize, |m| x[m])
     }
