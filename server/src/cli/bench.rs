@@ -540,8 +540,8 @@ fn ratios(all: &[Row]) -> Vec<serde_json::Value> {
             let skipped = d1.and_then(|d| d.skipped_share);
             let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.2}"));
             let text = format!(
-                "{backend} {size}²: deferred 1 light / standard = {} (target <= 1.5), deferred 2 lights / 1 light = {} (target <= 1.4), \
-             reference / deferred 1 light = {} (target >= 10), light rays skipped (1 light) = {}",
+                "{backend} {size}²: deferred 1 light / standard = {} (target <= 1.0), deferred 2 lights / 1 light = {} (target <= 1.35), \
+             reference / deferred 1 light = {} (target >= 20), light rays skipped (1 light) = {}",
                 f(d1_std),
                 f(d2_d1),
                 f(ref_d1),
