@@ -1,7 +1,8 @@
 // Stage 2, the visibility pass (paper §5.2, Algorithm 1; docs/deferred.md): per camera pixel,
 // march the view ray front to back with the step and lattice of the reference renderer,
-// classify each sample (pre-classified: one ID fetch + one fused-table fetch, the paper's
-// choice; or post-classified, pipeline variant VIS_POST), and record the approximate
+// classify each sample (post-classified, pipeline variant VIS_POST, the default of
+// quality.vis_classification; or pre-classified: one ID fetch + one fused-table fetch, the
+// paper's choice), and record the approximate
 // visibility function (lib/avf.wgsl): L nodes (depth, transmittance), node 0 = first hit,
 // the last node = last hit. Also the unshaded composite times the ambient term, plus the
 // background behind, as the frame's base colour.

@@ -1,6 +1,8 @@
 //! Stage 4, the light passes (paper §5.4, Algorithm 2): one compute pass per light, one
-//! invocation per light ray, front to back from the light with post-classification (8
-//! neighbouring IDs, trilinear weights on their intensities, optionally lowered by the
+//! invocation per light ray, front to back from the light in steps of
+//! `DeferredOptions::light_step_factor` view steps (at most a camera pixel), its samples
+//! pre-classified (one filtered fetch of the light volumes; the default) or post-classified
+//! (8 neighbouring IDs, trilinear weights on their intensities, optionally lowered by the
 //! per-voxel error). `exact` entry points (default): the ray starts where it enters the volume
 //! and only attenuates (opacity only, occupancy skipping) up to the nearest depth; `paper`:
 //! it starts at the nearest depth. In the band, each sample is projected into the camera, its

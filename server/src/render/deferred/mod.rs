@@ -253,6 +253,16 @@ pub struct DeferredDebug {
     pub light_cameras: Vec<LightCamera>,
 }
 
+/// One dispatch of a deferred frame: how it is sliced, its label, pipeline and size
+/// (invocations per row, rows).
+#[derive(Clone, Copy)]
+struct Stage<'p> {
+    sliced: SlicedPass,
+    label: &'static str,
+    pipeline: &'p wgpu::ComputePipeline,
+    threads: (u32, u32),
+}
+
 /// Which deferred pipeline.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum DeferredPass {
@@ -817,16 +827,16 @@ impl Renderer {
             // Whole passes: every dispatch covers all its rows.
             q.write_buffer(&frame.frame_uniform, rows_offset, bytemuck::bytes_of(&[0u32, u32::MAX]));
         }
-        // One pass over `rows` rows `threads` invocations wide; `last` records the readback
-        // copies after it.
+        // One stage: a pass over `rows` rows `threads` invocations wide, timed on the CPU as
+        // `name` when GPU timestamps are off; `last` records the readback copies after it.
         let mut pass = |encoder: &mut wgpu::CommandEncoder,
-                        sp: SlicedPass,
-                        label: &str,
-                        pipeline: &wgpu::ComputePipeline,
-                        (threads, rows): (u32, u32),
+                        stage: Stage<'_>,
+                        name: String,
                         tw: Option<wgpu::ComputePassTimestampWrites<'_>>,
                         last: bool|
          -> Result<()> {
+            let t0 = Instant::now();
+            let Stage { sliced: sp, label, pipeline, threads: (threads, rows) } = stage;
             let record = |encoder: &mut wgpu::CommandEncoder,
                           groups: (u32, u32),
                           tw: Option<wgpu::ComputePassTimestampWrites<'_>>| {
@@ -843,84 +853,63 @@ impl Renderer {
                 record(encoder, (threads.div_ceil(8), rows.div_ceil(8)), tw);
                 if last {
                     frame.record_copies(encoder);
+                    let sub = ctx.queue().submit([std::mem::replace(encoder, new_encoder()).finish()]);
+                    ctx.wait(sub, &what)?;
                 }
-                return Ok(());
+            } else {
+                let shape = chunks::PassShape { pass: sp, width: threads, height: rows, max_rows: u32::MAX };
+                chunks::for_each_slice(pacer, cancel, shape, &what, |row, n| {
+                    q.write_buffer(&frame.frame_uniform, rows_offset, bytemuck::bytes_of(&[row, n]));
+                    record(encoder, (threads.div_ceil(8), n.div_ceil(8)), None);
+                    if last && row + n >= rows {
+                        frame.record_copies(encoder);
+                    }
+                    let done = std::mem::replace(encoder, new_encoder());
+                    ctx.wait(ctx.queue().submit([done.finish()]), &what)
+                })?;
             }
-            let shape = chunks::PassShape { pass: sp, width: threads, height: rows, max_rows: u32::MAX };
-            chunks::for_each_slice(pacer, cancel, shape, &what, |row, n| {
-                q.write_buffer(&frame.frame_uniform, rows_offset, bytemuck::bytes_of(&[row, n]));
-                record(encoder, (threads.div_ceil(8), n.div_ceil(8)), None);
-                if last && row + n >= rows {
-                    frame.record_copies(encoder);
-                }
-                let done = std::mem::replace(encoder, new_encoder());
-                ctx.wait(ctx.queue().submit([done.finish()]), &what)
-            })
+            if cpu_timing {
+                cpu_times.push(PassTime { pass: name, ms: t0.elapsed().as_secs_f64() * 1e3 });
+            }
+            Ok(())
         };
-        let t0 = Instant::now();
+        // The frame's stages: visibility, then entry points and light rays per light, then the
+        // resolve into the image.
+        let visibility = Stage {
+            sliced: SlicedPass::Visibility,
+            label: "VisibilityPass::dispatch",
+            pipeline: p_vis,
+            threads: VisibilityPass::threads(width, height),
+        };
+        let entry = Stage {
+            sliced: SlicedPass::Entry,
+            label: "EntryPass::dispatch",
+            pipeline: p_entry,
+            threads: EntryPass::threads(width, height),
+        };
+        let light = Stage {
+            sliced: SlicedPass::Light,
+            label: "LightPass::dispatch",
+            pipeline: p_light,
+            threads: LightPass::threads(side),
+        };
+        let resolve = Stage {
+            sliced: SlicedPass::Resolve,
+            label: "ResolvePass::dispatch",
+            pipeline: p_resolve,
+            threads: ResolvePass::threads(width, height),
+        };
         encoder.clear_buffer(&frame.counters, 0, None);
         encoder.clear_buffer(&frame.accum, 0, None);
-        pass(
-            &mut encoder,
-            SlicedPass::Visibility,
-            "VisibilityPass::dispatch",
-            p_vis,
-            VisibilityPass::threads(width, height),
-            ts("visibility", 0),
-            false,
-        )?;
-        if cpu_timing {
-            cpu_times.push(PassTime { pass: "visibility".into(), ms: t0.elapsed().as_secs_f64() * 1e3 });
-        }
+        pass(&mut encoder, visibility, "visibility".into(), ts("visibility", 0), false)?;
         for l in 0..n_lights {
-            let t0 = Instant::now();
             encoder.clear_buffer(&frame.entry, 0, None);
             frame.select_light(&mut encoder, l);
-            pass(
-                &mut encoder,
-                SlicedPass::Entry,
-                "EntryPass::dispatch",
-                p_entry,
-                EntryPass::threads(width, height),
-                ts("entry", l),
-                false,
-            )?;
-            if cpu_timing {
-                cpu_times
-                    .push(PassTime { pass: format!("entry[{l}]"), ms: t0.elapsed().as_secs_f64() * 1e3 });
-            }
-            let t0 = Instant::now();
-            pass(
-                &mut encoder,
-                SlicedPass::Light,
-                "LightPass::dispatch",
-                p_light,
-                LightPass::threads(side),
-                ts("light", l),
-                false,
-            )?;
-            if cpu_timing {
-                cpu_times
-                    .push(PassTime { pass: format!("light[{l}]"), ms: t0.elapsed().as_secs_f64() * 1e3 });
-            }
+            pass(&mut encoder, entry, format!("entry[{l}]"), ts("entry", l), false)?;
+            pass(&mut encoder, light, format!("light[{l}]"), ts("light", l), false)?;
         }
-        let t0 = Instant::now();
-        pass(
-            &mut encoder,
-            SlicedPass::Resolve,
-            "ResolvePass::dispatch",
-            p_resolve,
-            ResolvePass::threads(width, height),
-            ts("resolve", 0),
-            true,
-        )?;
-        if !sliced {
-            let sub = ctx.queue().submit([encoder.finish()]);
-            ctx.wait(sub, &what)?;
-        }
-        if cpu_timing {
-            cpu_times.push(PassTime { pass: "resolve".into(), ms: t0.elapsed().as_secs_f64() * 1e3 });
-        }
+        pass(&mut encoder, resolve, "resolve".into(), ts("resolve", 0), true)?;
+        drop(encoder);
         let read = frame.read(&ctx)?;
         ctx.take_errors(&what)?;
 

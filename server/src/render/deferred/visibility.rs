@@ -1,7 +1,8 @@
 //! Stage 2, the visibility pass (paper §5.2, Algorithm 1): per camera pixel, the view ray
 //! is marched front to back with the reference renderer's step and lattice, classified from
-//! the clustered volume (pre-classified by default: one ID fetch + one fused-table fetch),
-//! and its approximate visibility function is stored: L nodes (depth, transmittance) per
+//! the clustered volume (post-classified by default: 8 IDs, trilinear intensities, the
+//! transfer functions; `quality.vis_classification = pre`: one ID fetch + one fused-table
+//! fetch), and its approximate visibility function is stored: L nodes (depth, transmittance) per
 //! pixel, node 0 = first hit, the last node = last hit, W × H × L × 8 bytes whatever the number
 //! of lights. The ambient composite (plus the background behind) goes to the frame's base
 //! colour. Shader: `shaders/deferred_visibility.wgsl`; CPU twin: [`super::cpu_twin::visibility`]
